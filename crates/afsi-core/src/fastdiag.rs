@@ -12,6 +12,12 @@
 //! per solve, two dense contractions along each axis (faer matrix products), no iteration, exact
 //! to round-off. Set-up is O(n^3) per axis on 1D matrices of n = k cells + 1 rows.
 //!
+//! One axis (the one with the most unknowns) is not diagonalized: after the contractions along the
+//! others, each transverse eigenmode leaves a banded SPD system along it, `(alpha + beta
+//! Lambda_m) M_b + beta K_b` of half bandwidth k, whose LDL^T factors are computed at set-up.
+//! This partial diagonalization (as in Haidvogel and Zang 1979) is just as exact and saves the
+//! two densest contractions: on the valve channel's 513 x 129 Q2 lattice, about 4x fewer flops.
+//!
 //! A singular operator (pure Neumann Poisson, `alpha = 0`) is handled as the pseudo-inverse in the
 //! M-orthonormal eigenbasis: the null-space (constant) component of the solution is set to zero,
 //! i.e. the solution has zero mean `1^T M x = 0`, and the corresponding component of `b` (its sum)
@@ -112,19 +118,45 @@ impl AxisBasis {
     }
 }
 
+/// The axis solved by banded elimination: per transverse eigenmode `m` (a multi-index over the
+/// other axes), the LDL^T factors of `(alpha + beta Lambda_m) M_b + beta K_b` on the axis' unknowns.
+#[derive(Debug, Clone)]
+struct BandedAxis {
+    axis: usize,
+    /// Half bandwidth: the element order.
+    p: usize,
+    /// `l[k - 1][(pre * n + i) * post + q] = L[i, i - k]` of mode (pre, q); layout of the free tensor.
+    l: Vec<Vec<f64>>,
+    /// `1 / D[i]` of each mode, same layout; 0 on the lines of `eig_lines`.
+    dinv: Vec<f64>,
+    /// Modes whose banded operator is singular (pure Neumann Poisson): `(pre, q, 1 / (alpha + beta
+    /// (Lambda_m + lambda_i)))` with 0 for the null mode, solved in the axis' eigenbasis instead.
+    eig_lines: Vec<(usize, usize, Vec<f64>)>,
+}
+
 /// An exact solver for `(alpha M + beta K) x = b` on a uniform box grid.
+///
+/// All axes but one are diagonalized (their 1D generalized eigenbases); along the remaining axis
+/// (the one with the most unknowns, where a dense eigenbasis would cost most), each transverse
+/// eigenmode leaves a banded symmetric positive definite 1D system of half bandwidth k, factorized
+/// once (LDL^T) at set-up. A solve is two dense contractions per diagonalized axis and one banded
+/// forward/back substitution: for a 2D grid of n0 x n1 unknowns (n0 >= n1), about
+/// `4 n0 n1^2 + 4 (2k + 1) n0 n1` flops instead of the `4 n0 n1 (n0 + n1)` of full diagonalization.
 #[derive(Debug, Clone)]
 pub struct FastDiag {
     grid: Grid,
     alpha: f64,
     beta: f64,
     axes: Vec<AxisBasis>,
-    /// `1 / (alpha + beta sum_a lambda_a)` per eigenmode, C order over the free nodes (0 for a
-    /// null mode).
-    inv: Vec<f64>,
+    banded: BandedAxis,
     /// Lattice index of each unknown, C order over the free nodes.
     unknowns: Vec<usize>,
     singular: bool,
+}
+
+/// Extents of a C-order tensor before, at and after `axis`.
+fn split_dims(dims: &[usize], axis: usize) -> (usize, usize, usize) {
+    (dims[..axis].iter().product(), dims[axis], dims[axis + 1..].iter().product())
 }
 
 impl FastDiag {
@@ -145,21 +177,87 @@ impl FastDiag {
             .map(|a| AxisBasis::new(grid.cells()[a], grid.order(), h[a], bcs[a]))
             .collect::<Result<Vec<_>, _>>()?;
         let nf: Vec<usize> = axes.iter().map(|ax| ax.free.len()).collect();
-        let total: usize = nf.iter().product();
-        let mut sums = vec![0.0; total];
-        sums.par_iter_mut().enumerate().for_each(|(flat, s)| {
-            let mut rem = flat;
+        // The banded axis: most unknowns, the first such (an outer axis vectorizes best).
+        let b = (0..d).fold(0, |best, a| if nf[a] > nf[best] { a } else { best });
+        let (pre, n, post) = split_dims(&nf, b);
+        let p = grid.order();
+        let (m1, k1) = mass_stiffness_1d(grid.cells()[b], p, h[b]);
+        let free = &axes[b].free;
+        let mband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { m1[(free[i], free[i - k])] } else { 0.0 }).collect()).collect();
+        let kband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { k1[(free[i], free[i - k])] } else { 0.0 }).collect()).collect();
+        // Transverse eigenvalue sum of mode (pre, q).
+        let lam_t = |pi: usize, q: usize| -> f64 {
             let mut acc = 0.0;
-            for a in (0..d).rev() {
+            let mut rem = q;
+            for a in (b + 1..d).rev() {
                 acc += axes[a].lambda[rem % nf[a]];
                 rem /= nf[a];
             }
-            *s = alpha + beta * acc;
-        });
-        let scale = sums.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let tiny = 1e-10 * scale;
-        let singular = sums.iter().any(|v| v.abs() <= tiny);
-        let inv = sums.iter().map(|&v| if v.abs() <= tiny { 0.0 } else { 1.0 / v }).collect();
+            let mut rem = pi;
+            for a in (0..b).rev() {
+                acc += axes[a].lambda[rem % nf[a]];
+                rem /= nf[a];
+            }
+            acc
+        };
+        // Scale of the operator's eigenvalues, for the singularity test.
+        let lmax: f64 = axes.iter().map(|ax| ax.lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()))).sum();
+        let tiny = 1e-10 * (alpha + beta * lmax);
+        let modes: Vec<(usize, usize)> = (0..pre).flat_map(|pi| (0..post).map(move |q| (pi, q))).collect();
+        // Per mode: the factors, or the eigen-line for a singular mode.
+        type Factors = (Vec<Vec<f64>>, Vec<f64>, Option<Vec<f64>>);
+        let factors: Vec<Factors> = modes
+            .par_iter()
+            .map(|&(pi, q)| {
+                let lt = lam_t(pi, q);
+                let lam_b = &axes[b].lambda;
+                if lam_b.iter().any(|&lb| (alpha + beta * (lt + lb)).abs() <= tiny) {
+                    let inv = lam_b.iter().map(|&lb| {
+                        let s = alpha + beta * (lt + lb);
+                        if s.abs() <= tiny { 0.0 } else { 1.0 / s }
+                    });
+                    return (vec![vec![0.0; n]; p], vec![0.0; n], Some(inv.collect()));
+                }
+                let c = alpha + beta * lt;
+                let a = |i: usize, k: usize| c * mband[k][i] + beta * kband[k][i];
+                let mut l = vec![vec![0.0; n]; p]; // l[k - 1][i] = L[i, i - k]
+                let mut dg = vec![0.0; n];
+                for i in 0..n {
+                    for k in (1..=p.min(i)).rev() {
+                        let j = i - k;
+                        let mut s = a(i, k);
+                        // l from i - p to j - 1, within the band of both rows.
+                        for ll in i.saturating_sub(p)..j {
+                            s -= l[i - ll - 1][i] * l[j - ll - 1][j] * dg[ll];
+                        }
+                        l[k - 1][i] = s / dg[j];
+                    }
+                    let mut s = a(i, 0);
+                    for ll in i.saturating_sub(p)..i {
+                        s -= l[i - ll - 1][i] * l[i - ll - 1][i] * dg[ll];
+                    }
+                    dg[i] = s;
+                }
+                (l, dg.iter().map(|v| 1.0 / v).collect(), None)
+            })
+            .collect();
+        let total = pre * n * post;
+        let mut l = vec![vec![0.0; total]; p];
+        let mut dinv = vec![0.0; total];
+        let mut eig_lines = Vec::new();
+        for (&(pi, q), (lm, dm, eig)) in modes.iter().zip(factors) {
+            for i in 0..n {
+                let at = (pi * n + i) * post + q;
+                dinv[at] = dm[i];
+                for k in 0..p {
+                    l[k][at] = lm[k][i];
+                }
+            }
+            if let Some(inv) = eig {
+                eig_lines.push((pi, q, inv));
+            }
+        }
+        let singular = eig_lines.iter().any(|(_, _, inv)| inv.contains(&0.0));
         let shape = grid.shape();
         let unknowns = (0..total)
             .into_par_iter()
@@ -173,7 +271,8 @@ impl FastDiag {
                 idx[..d].iter().zip(shape).fold(0, |acc, (&i, &s)| acc * s + i)
             })
             .collect();
-        Ok(FastDiag { grid: grid.clone(), alpha, beta, axes, inv, unknowns, singular })
+        let banded = BandedAxis { axis: b, p, l, dinv, eig_lines };
+        Ok(FastDiag { grid: grid.clone(), alpha, beta, axes, banded, unknowns, singular })
     }
 
     /// Whether the operator has a null space (pure Neumann Poisson); see the module notes.
@@ -187,6 +286,10 @@ impl FastDiag {
     /// The stiffness coefficient.
     pub fn beta(&self) -> f64 {
         self.beta
+    }
+    /// The axis solved by banded elimination (the others are diagonalized).
+    pub fn banded_axis(&self) -> usize {
+        self.banded.axis
     }
     /// Whether the lattice node with flat index `i` is an unknown (not on a Dirichlet face).
     pub fn is_free(&self, flat: usize) -> bool {
@@ -215,16 +318,18 @@ impl FastDiag {
         }
         let d = self.grid.dim();
         let nf: Vec<usize> = self.axes.iter().map(|ax| ax.free.len()).collect();
+        let bax = self.banded.axis;
         // Gather the unknowns (free nodes) into a dense tensor.
         let mut t: Vec<f64> = self.unknowns.par_iter().map(|&l| b[l]).collect();
         let mut u = vec![0.0; t.len()];
-        // Forward: V^T along every axis; scale; backward: V along every axis.
-        for a in 0..d {
+        // Forward: V^T along every diagonalized axis; banded solves; backward: V along them.
+        for a in (0..d).filter(|&a| a != bax) {
             contract(&t, &mut u, &nf, a, self.axes[a].v.transpose());
             std::mem::swap(&mut t, &mut u);
         }
-        t.par_iter_mut().zip(self.inv.par_iter()).for_each(|(v, s)| *v *= s);
-        for a in 0..d {
+        self.banded_solve(&t, &mut u, &nf);
+        std::mem::swap(&mut t, &mut u);
+        for a in (0..d).filter(|&a| a != bax) {
             contract(&t, &mut u, &nf, a, self.axes[a].v.as_ref());
             std::mem::swap(&mut t, &mut u);
         }
@@ -233,6 +338,67 @@ impl FastDiag {
             x[l] = v;
         }
         Ok(())
+    }
+
+    /// `output = A_m^-1 input` along the banded axis, for every transverse mode m.
+    fn banded_solve(&self, input: &[f64], output: &mut [f64], nf: &[usize]) {
+        const BLOCK: usize = 64;
+        let bd = &self.banded;
+        let (pre, n, post) = split_dims(nf, bd.axis);
+        let p = bd.p;
+        let nblk = post.div_ceil(BLOCK);
+        // Each task: one pre index and a block of columns, solved in a contiguous buffer.
+        let blocks: Vec<(usize, usize, usize, Vec<f64>)> = (0..pre * nblk)
+            .into_par_iter()
+            .map(|task| {
+                let (pi, q0) = (task / nblk, (task % nblk) * BLOCK);
+                let w = BLOCK.min(post - q0);
+                let at = |i: usize| (pi * n + i) * post + q0;
+                let mut y = vec![0.0; n * w];
+                for i in 0..n {
+                    let (done, row) = y.split_at_mut(i * w);
+                    let row = &mut row[..w];
+                    row.copy_from_slice(&input[at(i)..at(i) + w]);
+                    for k in 1..=p.min(i) {
+                        let lk = &bd.l[k - 1][at(i)..at(i) + w];
+                        let prev = &done[(i - k) * w..(i - k + 1) * w];
+                        for ((r, &lv), &pv) in row.iter_mut().zip(lk).zip(prev) {
+                            *r -= lv * pv;
+                        }
+                    }
+                }
+                for i in (0..n).rev() {
+                    let (row, later) = y.split_at_mut((i + 1) * w);
+                    let row = &mut row[i * w..];
+                    for (r, &dv) in row.iter_mut().zip(&bd.dinv[at(i)..at(i) + w]) {
+                        *r *= dv;
+                    }
+                    for k in 1..=p.min(n - 1 - i) {
+                        let lk = &bd.l[k - 1][at(i + k)..at(i + k) + w];
+                        let next = &later[(k - 1) * w..k * w];
+                        for ((r, &lv), &nv) in row.iter_mut().zip(lk).zip(next) {
+                            *r -= lv * nv;
+                        }
+                    }
+                }
+                (pi, q0, w, y)
+            })
+            .collect();
+        for (pi, q0, w, y) in blocks {
+            for i in 0..n {
+                let at = (pi * n + i) * post + q0;
+                output[at..at + w].copy_from_slice(&y[i * w..(i + 1) * w]);
+            }
+        }
+        // Singular modes: the pseudo-inverse in the axis' eigenbasis.
+        let v = &self.axes[bd.axis].v;
+        for (pi, q, inv) in &bd.eig_lines {
+            let line: Vec<f64> = (0..n).map(|i| input[(pi * n + i) * post + q]).collect();
+            let coef: Vec<f64> = (0..n).map(|j| inv[j] * (0..n).map(|i| v[(i, j)] * line[i]).sum::<f64>()).collect();
+            for i in 0..n {
+                output[(pi * n + i) * post + q] = (0..n).map(|j| v[(i, j)] * coef[j]).sum();
+            }
+        }
     }
 }
 
@@ -341,10 +507,16 @@ mod tests {
             (Grid::new(&[0.0, 0.0], &[1.0, 1.0], &[3, 3], 2).unwrap(), vec![[N, N], [D, N]], 1.0, 0.0),
             (Grid::new(&[0.0, 0.0, 0.0], &[1.0, 0.5, 2.0], &[3, 2, 2], 2).unwrap(), vec![[D, D], [N, D], [N, N]], 0.7, 1.3),
             (Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0], &[3, 4, 2], 1).unwrap(), vec![[D, D], [D, D], [D, D]], 0.0, 1.0),
+            // The banded axis last (no vectorization along it) and in the middle.
+            (Grid::new(&[0.0, 0.0], &[1.0, 3.0], &[2, 5], 2).unwrap(), vec![[N, D], [D, N]], 2.0, 0.3),
+            (Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 2.0], &[2, 2, 5], 2).unwrap(), vec![[D, N], [N, N], [N, D]], 0.0, 1.0),
+            (Grid::new(&[0.0, 0.0, 0.0], &[1.0, 2.0, 1.0], &[2, 5, 3], 1).unwrap(), vec![[N, N], [N, N], [N, D]], 0.5, 1.0),
         ];
+        let mut banded_axes = std::collections::HashSet::new();
         for (g, bcs, alpha, beta) in cases {
             let fd = FastDiag::new(&g, &bcs, alpha, beta).unwrap();
             assert!(!fd.is_singular());
+            banded_axes.insert(fd.banded_axis());
             let b = lattice_rhs(g.num_nodes());
             let mut x = vec![0.0; g.num_nodes()];
             fd.solve(&b, &mut x).unwrap();
@@ -363,29 +535,32 @@ mod tests {
                 }
             }
         }
+        assert_eq!(banded_axes.len(), 3, "every axis position is exercised as the banded axis");
     }
 
     #[test]
     fn pure_neumann_poisson_is_solved_up_to_the_constant() {
-        let g = Grid::new(&[0.0, 0.0], &[1.0, 2.0], &[4, 5], 2).unwrap();
-        let bcs = [[N, N], [N, N]];
-        let fd = FastDiag::new(&g, &bcs, 0.0, 1.0).unwrap();
-        assert!(fd.is_singular());
-        let mut b = lattice_rhs(g.num_nodes());
-        let mean = b.iter().sum::<f64>() / b.len() as f64;
-        b.iter_mut().for_each(|v| *v -= mean); // compatible: orthogonal to constants
-        let mut x = vec![0.0; g.num_nodes()];
-        fd.solve(&b, &mut x).unwrap();
-        let (k, _) = dense_operator(&g, &bcs, 0.0, 1.0);
-        let (m, _) = dense_operator(&g, &bcs, 1.0, 0.0);
-        let n = x.len();
-        let bnorm = b.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        for i in 0..n {
-            let r: f64 = (0..n).map(|j| k[(i, j)] * x[j]).sum::<f64>() - b[i];
-            assert!(r.abs() < 1e-10 * bnorm, "residual {r}");
+        // The banded axis last (2D) and first (3D, where its singular line is in the middle).
+        for g in [Grid::new(&[0.0, 0.0], &[1.0, 2.0], &[4, 5], 2).unwrap(), Grid::new(&[0.0; 3], &[2.0, 1.0, 1.0], &[4, 2, 3], 1).unwrap()] {
+            let bcs = vec![[N, N]; g.dim()];
+            let fd = FastDiag::new(&g, &bcs, 0.0, 1.0).unwrap();
+            assert!(fd.is_singular());
+            let mut b = lattice_rhs(g.num_nodes());
+            let mean = b.iter().sum::<f64>() / b.len() as f64;
+            b.iter_mut().for_each(|v| *v -= mean); // compatible: orthogonal to constants
+            let mut x = vec![0.0; g.num_nodes()];
+            fd.solve(&b, &mut x).unwrap();
+            let (k, _) = dense_operator(&g, &bcs, 0.0, 1.0);
+            let (m, _) = dense_operator(&g, &bcs, 1.0, 0.0);
+            let n = x.len();
+            let bnorm = b.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for i in 0..n {
+                let r: f64 = (0..n).map(|j| k[(i, j)] * x[j]).sum::<f64>() - b[i];
+                assert!(r.abs() < 1e-10 * bnorm, "residual {r}");
+            }
+            let mean_m: f64 = (0..n).map(|i| (0..n).map(|j| m[(i, j)] * x[j]).sum::<f64>()).sum();
+            assert!(mean_m.abs() < 1e-10, "solution mean {mean_m}");
         }
-        let mean_m: f64 = (0..n).map(|i| (0..n).map(|j| m[(i, j)] * x[j]).sum::<f64>()).sum();
-        assert!(mean_m.abs() < 1e-10, "solution mean {mean_m}");
     }
 
     #[test]
