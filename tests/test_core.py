@@ -1225,7 +1225,8 @@ def test_stub_signatures_match_the_extension():
 def test_stub_properties_are_properties():
     g = grid_2d()
     objs = {"Grid": g._native, "Plan": core.Plan(g, "ib4", np.full((2, 2), 0.5))._native, "DofMap": core.DofMap.interleaved(g, g.node_coordinates(), 2)._native,
-            "FastDiag": core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0)._native}
+            "FastDiag": core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0)._native,
+            "Kron": core.KronOperator([np.eye(3), np.eye(2)])._native}
     for node in _stub_tree().body:
         if isinstance(node, ast.ClassDef):
             for item in node.body:

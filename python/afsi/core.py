@@ -34,7 +34,9 @@ __all__ = [
     "KERNELS",
     "DofMap",
     "FastDiagSolver",
+    "convection",
     "Grid",
+    "KronOperator",
     "Plan",
     "delta",
     "interpolate",
@@ -341,9 +343,63 @@ class FastDiagSolver:
     def is_singular(self) -> bool:
         return self._native.is_singular
 
+    @property
+    def banded_axis(self) -> int:
+        """The axis solved by banded elimination; the others are diagonalized."""
+        return self._native.banded_axis
+
     def solve(self, b: ArrayLike, out: Optional[FloatArray] = None) -> FloatArray:
-        """``x`` with ``(alpha M + beta K) x = b`` on the unknowns, for a lattice vector ``b``."""
+        """``x`` with ``(alpha M + beta K) x = b`` on the unknowns, for a lattice vector ``b``
+        ``(num_nodes,)`` or a batch of them ``(m, num_nodes)`` (one solve per row)."""
         v = _floats(b)
-        if v.shape != (self.grid.num_nodes,):
-            raise ValueError(f"b must have shape ({self.grid.num_nodes},), got {v.shape}")
+        n = self.grid.num_nodes
+        if v.ndim not in (1, 2) or v.shape[-1] != n:
+            raise ValueError(f"b must have shape ({n},) or (m, {n}), got {v.shape}")
+        if v.ndim == 1:
+            return self._native.solve(v[None, :], None if out is None else out.reshape(1, n))[0]
         return self._native.solve(v, out)
+
+
+class KronOperator:
+    """The Kronecker product ``A_0 (x) A_1 (x) ...`` of 1D operators, one per axis, acting on
+    C-order tensors flattened to vectors (lattice vectors, or values at tensor quadrature points).
+
+    ``factors``: 2D arrays or SciPy sparse matrices; each row's nonzeros must be few and contiguous
+    (banded: finite-element matrices of one axis). Applying costs ``O(band)`` per entry and axis.
+    """
+
+    __slots__ = ("_native", "shape")
+
+    def __init__(self, factors: Sequence[object]) -> None:
+        import scipy.sparse as sp
+
+        args = []
+        for a in factors:
+            m = sp.csr_matrix(a)
+            m.sort_indices()
+            args.append((m.shape[0], m.shape[1], m.indptr.astype(np.int64), m.indices.astype(np.int64), _floats(m.data)))
+        self._native = _core.Kron(args)
+        self.shape = (self._native.output_len, self._native.input_len)
+
+    def apply(self, x: ArrayLike, out: Optional[FloatArray] = None) -> FloatArray:
+        """The product applied to ``x`` ``(input_len,)`` or to each row of ``(m, input_len)``."""
+        v = _floats(x)
+        n = self.shape[1]
+        if v.ndim not in (1, 2) or v.shape[-1] != n:
+            raise ValueError(f"x must have shape ({n},) or (m, {n}), got {v.shape}")
+        if v.ndim == 1:
+            return self._native.apply(v[None, :], None if out is None else out.reshape(1, -1))[0]
+        return self._native.apply(v, out)
+
+    __matmul__ = apply
+
+
+def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: Optional[FloatArray] = None) -> FloatArray:
+    """The convection load ``((w . grad) u_c, v_i)`` of Q_k fields on the grid's lattice (k =
+    ``grid.order``): ``w`` ``(dim, num_nodes)``, ``u`` ``(nc, num_nodes)``, result like ``u``.
+    Matrix-free by sum factorization, exact Gauss quadrature (``k + 2`` points per axis)."""
+    uu = _floats(u)
+    ww = _floats(w)
+    if uu.ndim != 2 or ww.ndim != 2:
+        raise ValueError(f"w and u must be 2D arrays (components, num_nodes), got shapes {ww.shape} and {uu.shape}")
+    return _core.convection(grid._native, ww, uu, out)

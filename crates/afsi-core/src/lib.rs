@@ -5,7 +5,10 @@
 //! * [`Kernel`]: regularized delta kernels (linear, IB_3, IB_4, IB_6, B-splines);
 //! * [`Plan`], [`spread`], [`interpolate`]: force spreading and velocity interpolation, exact
 //!   adjoints of each other, rayon-parallel and deterministic for any thread count;
-//! * [`FastDiag`]: exact structured-grid solves of `(alpha M + beta K) x = b` by fast diagonalization.
+//! * [`FastDiag`]: exact structured-grid solves of `(alpha M + beta K) x = b` by fast diagonalization;
+//! * [`Kron`]: Kronecker products of banded 1D operators on lattice tensors (the fluid's matrix-free
+//!   mass, divergence and quadrature operators);
+//! * [`convection`]: the matrix-free, sum-factorized convection load of Q_k lattice fields.
 //!
 //! The core knows nothing of Python or of finite-element libraries: back ends hand it flat arrays.
 
@@ -71,19 +74,23 @@ macro_rules! dispatch {
     }};
 }
 
+mod convection;
 mod coupling;
 mod dofmap;
 mod error;
 pub mod fastdiag;
 mod grid;
 pub mod kernel;
+pub mod tensor;
 
+pub use convection::convection;
 pub use coupling::Plan;
 pub use dofmap::DofMap;
 pub use error::CoreError;
 pub use fastdiag::{Boundary, FastDiag};
 pub use grid::{Grid, DEFAULT_LOCATE_TOL};
 pub use kernel::{Kernel, ALL_KERNELS};
+pub use tensor::{Banded, Kron};
 
 /// Interpolates the lattice field `u` (`num_nodes * k`, node-major) to the points
 /// (`m * dim` coordinates): `m * k` values. Sorts the points; use a [`Plan`] to reuse the sort.

@@ -437,24 +437,86 @@ impl PyFastDiag {
     fn beta(&self) -> f64 {
         self.inner.beta()
     }
-    /// Solves for a lattice vector b (num_nodes,); Dirichlet entries of x are 0.
-    #[pyo3(signature = (b, out = None))]
-    fn solve<'py>(&self, py: Python<'py>, b: PyReadonlyArray1<'py, f64>, out: Option<Bound<'py, PyArray1<f64>>>) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let bb = data(&b);
-        let o = match out {
-            Some(o) => o,
-            None => PyArray1::zeros(py, [self.n], false),
-        };
-        if o.shape() != [self.n] || !o.is_c_contiguous() {
-            return Err(PyValueError::new_err(format!("out must be a C-contiguous array of shape ({},)", self.n)));
-        }
-        {
-            let mut rw = o.try_readwrite().map_err(|e| PyValueError::new_err(format!("out: {e}")))?;
-            let dst = rw.as_slice_mut().map_err(|e| PyValueError::new_err(format!("out: {e}")))?;
-            py.detach(|| self.inner.solve(&bb, dst)).map_err(err)?;
-        }
-        Ok(o)
+    #[getter]
+    fn banded_axis(&self) -> usize {
+        self.inner.banded_axis()
     }
+    /// Solves for each row of b (m, num_nodes); Dirichlet entries of x are 0.
+    #[pyo3(signature = (b, out = None))]
+    fn solve<'py>(&self, py: Python<'py>, b: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let m = b.shape()[0];
+        let bb = data(&b);
+        let n = self.n;
+        if b.shape()[1] != n {
+            return Err(PyValueError::new_err(format!("b must have shape (m, {n}), got {:?}", b.shape())));
+        }
+        into_out(py, out, [m, n], None, |dst, _| {
+            for (x, r) in dst.chunks_mut(n).zip(bb.chunks(n)) {
+                self.inner.solve(r, x)?;
+            }
+            Ok(())
+        })
+    }
+}
+
+/// A Kronecker product of banded 1D operators acting on C-order lattice tensors.
+#[pyclass(name = "Kron", module = "afsi._core", frozen)]
+struct PyKron {
+    inner: afsi_core::Kron,
+}
+
+fn indices(a: &PyReadonlyArray1<'_, i64>, what: &str) -> PyResult<Vec<usize>> {
+    a.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| PyValueError::new_err(format!("{what}: negative entry {v}")))).collect()
+}
+
+#[pymethods]
+impl PyKron {
+    /// `factors[a] = (rows, cols, indptr, indices, data)`: the CSR arrays of axis a's 1D operator.
+    #[new]
+    #[allow(clippy::type_complexity)]
+    fn new(factors: Vec<(usize, usize, PyReadonlyArray1<'_, i64>, PyReadonlyArray1<'_, i64>, PyReadonlyArray1<'_, f64>)>) -> PyResult<Self> {
+        let bands = factors
+            .iter()
+            .map(|(r, c, p, i, v)| afsi_core::Banded::from_csr(*r, *c, &indices(p, "indptr")?, &indices(i, "indices")?, &data(v)).map_err(err))
+            .collect::<PyResult<Vec<_>>>()?;
+        Ok(PyKron { inner: afsi_core::Kron::new(bands).map_err(err)? })
+    }
+    #[getter]
+    fn input_len(&self) -> usize {
+        self.inner.input_len()
+    }
+    #[getter]
+    fn output_len(&self) -> usize {
+        self.inner.output_len()
+    }
+    /// Applies the product to each row of x (m, input_len).
+    #[pyo3(signature = (x, out = None))]
+    fn apply<'py>(&self, py: Python<'py>, x: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (m, nin, nout) = (x.shape()[0], self.inner.input_len(), self.inner.output_len());
+        if x.shape()[1] != nin {
+            return Err(PyValueError::new_err(format!("x must have shape (m, {nin}), got {:?}", x.shape())));
+        }
+        let xx = data(&x);
+        into_out(py, out, [m, nout], None, |dst, _| {
+            for (y, r) in dst.chunks_mut(nout).zip(xx.chunks(nin)) {
+                self.inner.apply(r, y)?;
+            }
+            Ok(())
+        })
+    }
+}
+
+/// The convection load ((w . grad) u_c, v_i) of lattice fields w (dim, n) and u (nc, n): (nc, n).
+#[pyfunction]
+#[pyo3(signature = (grid, w, u, out = None))]
+fn convection<'py>(py: Python<'py>, grid: &PyGrid, w: PyReadonlyArray2<'py, f64>, u: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let (wd, ud) = (data(&w), data(&u));
+    let nc = u.shape()[0];
+    let n = grid.inner.num_nodes();
+    if w.shape() != [grid.inner.dim(), n] || u.shape()[1] != n {
+        return Err(PyValueError::new_err(format!("w must have shape ({}, {n}) and u (nc, {n}); got {:?} and {:?}", grid.inner.dim(), w.shape(), u.shape())));
+    }
+    into_out(py, out, [nc, n], None, |dst, _| afsi_core::convection(&grid.inner, &wd, &ud, nc, dst))
 }
 
 #[pymodule]
@@ -463,10 +525,12 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPlan>()?;
     m.add_class::<PyDofMap>()?;
     m.add_class::<PyFastDiag>()?;
+    m.add_class::<PyKron>()?;
     m.add_function(wrap_pyfunction!(delta, m)?)?;
     m.add_function(wrap_pyfunction!(kernel_width, m)?)?;
     m.add_function(wrap_pyfunction!(interpolate, m)?)?;
     m.add_function(wrap_pyfunction!(spread, m)?)?;
+    m.add_function(wrap_pyfunction!(convection, m)?)?;
     m.add("KERNELS", Kernel::NAMES.to_vec())?;
     m.add("DEFAULT_LOCATE_TOL", afsi_core::DEFAULT_LOCATE_TOL)?;
     Ok(())
