@@ -1,4 +1,5 @@
-"""The scikit-fem fluid spaces: DoF maps, matrices, face DoFs and the quadrature operators."""
+"""The scikit-fem fluid spaces: lattice order, the Kronecker operators against scikit-fem's own
+2D/3D assembly, face DoFs, Dirichlet columns and the convection term."""
 
 from __future__ import annotations
 
@@ -7,33 +8,64 @@ import pytest
 import skfem
 from skfem.helpers import dot, grad
 
-from afsi.backends.skfem import BoxFluidSpaces
+from afsi.backends.skfem import BoxFluidSpaces, laplace_form, mass_form
 
 CASES = [((0.0, 0.0), (2.0, 1.0), (6, 4), 2), ((0.0, 0.0, 0.0), (1.0, 0.5, 1.0), (3, 2, 3), 2), ((-1.0, 0.0), (1.0, 1.0), (5, 3), 1)]
 
 
+def lattice(s, A, test="velocity", trial="velocity"):
+    """A matrix assembled by scikit-fem on its bases, rows and columns permuted to lattice order."""
+    return A.tocsr()[s._perm(test)][:, s._perm(trial)].toarray()
+
+
 @pytest.mark.parametrize("lower, upper, cells, order", CASES)
-def test_spaces_map_onto_the_lattices_and_matrices_integrate(lower, upper, cells, order):
+def test_kronecker_operators_equal_scikit_fem_assembly(lower, upper, cells, order):
     s = BoxFluidSpaces(lower, upper, cells, order)
-    assert s.velocity_map.is_complete and s.pressure_map.is_complete
-    assert s.velocity_grid.num_nodes == s.vbasis.N and s.pressure_grid.num_nodes == s.pbasis.N
-    volume = np.prod(np.subtract(upper, lower))
-    assert abs(s.Mv.sum() - volume) < 1e-12 and abs(s.Mp.sum() - volume) < 1e-12
-    assert np.abs(s.Kv @ np.ones(s.vbasis.N)).max() < 1e-10
-    assert np.abs(s.Kp @ np.ones(s.pbasis.N)).max() < 1e-10
-    # div of u = (x0, 2 x1, [3 x2]) is 1 + 2 (+ 3): B u = div * (1, q).
-    X = s.vbasis.doflocs
-    div = sum(c + 1 for c in range(s.dim))
-    Bu = sum(s.B[c] @ ((c + 1) * X[c]) for c in range(s.dim))
-    np.testing.assert_allclose(Bu, div * (s.Mp @ np.ones(s.pbasis.N)), atol=1e-12)
+    vb, pb = s.vbasis, s.pbasis
+    assert s.n_velocity == vb.N and s.n_pressure == pb.N
+    np.testing.assert_allclose(s.to_basis_order(s.velocity_points), vb.doflocs, atol=1e-14)
+    np.testing.assert_allclose(s.to_basis_order(s.pressure_points, "pressure"), pb.doflocs, atol=1e-14)
+    Mv, Kv = lattice(s, mass_form.assemble(vb)), lattice(s, laplace_form.assemble(vb))
+    Mp, Kp = lattice(s, mass_form.assemble(pb), "pressure", "pressure"), lattice(s, laplace_form.assemble(pb), "pressure", "pressure")
+    rng = np.random.default_rng(0)
+    u = rng.standard_normal((s.dim, s.n_velocity))
+    p = rng.standard_normal(s.n_pressure)
+    tol = dict(rtol=0, atol=1e-12)
+    np.testing.assert_allclose(s.mass(u), u @ Mv.T, **tol)
+    np.testing.assert_allclose(s.stiffness(u), u @ Kv.T, **tol)
+    np.testing.assert_allclose(s.pressure_mass(p), Mp @ p, **tol)
+    np.testing.assert_allclose(s.assembled(2.0, 0.5).toarray(), 2 * Mv + 0.5 * Kv, **tol)
+    np.testing.assert_allclose(s.assembled(0.0, 1.0, "pressure").toarray(), Kp, **tol)
+    B = [lattice(s, skfem.BilinearForm(lambda u, q, w, c=c: grad(u)[c] * q).assemble(vb, pb), "pressure", "velocity") for c in range(s.dim)]
+    np.testing.assert_allclose(s.divergence(u), sum(B[c] @ u[c] for c in range(s.dim)), **tol)
+    np.testing.assert_allclose(s.gradient(p), np.stack([-B[c].T @ p for c in range(s.dim)]), **tol)
+    for c in range(s.dim):
+        np.testing.assert_allclose(s.divergence_matrices[c].toarray(), B[c], **tol)
+    # The matrices integrate: volume, constants in the kernel, div (x0, 2 x1, [3 x2]).
+    assert abs(Mv.sum() - np.prod(np.subtract(upper, lower))) < 1e-12
+    assert np.abs(s.stiffness(np.ones(s.n_velocity))).max() < 1e-10
+    X = s.velocity_points
+    lin = np.stack([(c + 1) * X[c] for c in range(s.dim)])
+    np.testing.assert_allclose(s.divergence(lin), sum(range(1, s.dim + 1)) * s.pressure_mass(np.ones(s.n_pressure)), atol=1e-12)
+
+
+def test_dirichlet_columns_are_the_matrix_columns():
+    s = BoxFluidSpaces((0.0, 0.0, 0.0), (1.0, 2.0, 1.0), (2, 3, 2), 2)
+    faces = ["x-", "y+", "z-"]
+    D, A_D = s.assembled_columns(3.0, 0.7, faces)
+    want = np.unique(np.concatenate([s.face_dofs(f) for f in faces]))
+    np.testing.assert_array_equal(D, want)
+    np.testing.assert_allclose(A_D.toarray(), s.assembled(3.0, 0.7)[:, D].toarray(), rtol=0, atol=1e-12)
 
 
 def test_face_dofs():
     s = BoxFluidSpaces((0.0, 0.0), (8.0, 1.61), (16, 4), 2)
+    X = s.velocity_points
     for face, (axis, value, count) in {"x-": (0, 0.0, 9), "x+": (0, 8.0, 9), "y-": (1, 0.0, 33), "y+": (1, 1.61, 33)}.items():
         d = s.face_dofs(face)
-        assert len(d) == count and np.allclose(s.vbasis.doflocs[axis, d], value)
+        assert len(d) == count and np.allclose(X[axis, d], value)
     assert len(s.face_dofs("x+", "pressure")) == 5
+    assert np.allclose(s.pressure_points[0, s.face_dofs("x+", "pressure")], 8.0)
     with pytest.raises(ValueError, match="valid faces: x-, x\\+, y-, y\\+"):
         s.face_dofs("z-")
 
@@ -41,19 +73,29 @@ def test_face_dofs():
 @pytest.mark.parametrize("lower, upper, cells, order", CASES[:2])
 def test_convection_matches_direct_assembly(lower, upper, cells, order):
     s = BoxFluidSpaces(lower, upper, cells, order)
-    X = s.vbasis.doflocs
+    X = s.velocity_points
     # Smooth (non-polynomial) fields, interpolated at the DoFs.
-    w = [np.sin(X[0] + 0.3 * c) * np.cos(X[1] - c) for c in range(s.dim)]
-    u = [np.cos(2 * X[0]) * X[1] ** 2 + c for c in range(s.dim)]
+    w = np.stack([np.sin(X[0] + 0.3 * c) * np.cos(X[1] - c) for c in range(s.dim)])
+    u = np.stack([np.cos(2 * X[0]) * X[1] ** 2 + c for c in range(s.dim)])
     got = s.convection(w, u)
-    for c in range(s.dim):
-        @skfem.LinearForm
-        def adv(v, p):
-            return dot(p["w"], grad(p["u"])) * v
+    vb = s.vbasis
 
-        wf = [s.vbasis.interpolate(wc) for wc in w]
-        want = adv.assemble(s.vbasis, w=skfem.DiscreteField(value=np.array([np.asarray(f) for f in wf])), u=s.vbasis.interpolate(u[c]))
+    @skfem.LinearForm
+    def adv(v, p):
+        return dot(p["w"], grad(p["u"])) * v
+
+    wf = skfem.DiscreteField(value=np.array([np.asarray(vb.interpolate(s.to_basis_order(wc))) for wc in w]))
+    for c in range(s.dim):
+        want = s.from_basis_order(adv.assemble(vb, w=wf, u=vb.interpolate(s.to_basis_order(u[c]))))
         np.testing.assert_allclose(got[c], want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
+def test_point_evaluation_in_lattice_order():
+    s = BoxFluidSpaces((0.0, 0.0), (2.0, 1.0), (4, 3), 2)
+    X = s.velocity_points
+    u = X[0] ** 2 - X[0] * X[1] + 3 * X[1] ** 2  # in the Q2 space: evaluated exactly
+    pts = np.array([[0.3, 0.7], [1.9, 0.05], [1.0, 0.5]])
+    np.testing.assert_allclose(s.probes(pts) @ u, pts[:, 0] ** 2 - pts[:, 0] * pts[:, 1] + 3 * pts[:, 1] ** 2, atol=1e-13)
 
 
 def test_bad_boxes_are_value_errors():

@@ -28,13 +28,13 @@ def channel(scheme, solver="auto", cells=(16, 4)):
 def test_ipcs_keeps_poiseuille_flow_to_round_off(solver):
     s, f = channel("ipcs", solver)
     f.set_velocity(poiseuille)
-    f.p = G * (L - s.pbasis.doflocs[0])  # exact pressure, 0 at the outlet
+    f.p = G * (L - s.pressure_points[0])  # exact pressure, 0 at the outlet
     for _ in range(20):
         f.step()
-    exact = poiseuille(s.vbasis.doflocs)
+    exact = poiseuille(s.velocity_points)
     err = max(np.abs(f.u[c] - exact[c]).max() for c in range(2))
     assert err < 1e-11, err
-    assert np.abs(f.p - G * (L - s.pbasis.doflocs[0])).max() < 1e-10
+    assert np.abs(f.p - G * (L - s.pressure_points[0])).max() < 1e-10
     assert f.divergence() < 1e-12
 
 
@@ -42,7 +42,7 @@ def test_chorin_converges_to_poiseuille_from_rest():
     s, f = channel("chorin")
     for _ in range(400):
         f.step()
-    exact = poiseuille(s.vbasis.doflocs)
+    exact = poiseuille(s.velocity_points)
     err = np.abs(f.u[0] - exact[0]).max() / exact[0].max()
     # Chorin's splitting leaves an O(dt) boundary-layer error in the steady state.
     assert err < 0.05, err
@@ -64,7 +64,7 @@ def test_solvers_agree():
 def test_stokes_never_evaluates_convection(monkeypatch):
     s = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (4, 4), 2)
     calls = []
-    monkeypatch.setattr(s, "convection", lambda w, u: calls.append(1) or [np.zeros_like(x) for x in u])
+    monkeypatch.setattr(s, "convection", lambda w, u: calls.append(1) or np.zeros_like(u))
     lid = {"x-": ("noslip",), "x+": ("noslip",), "y-": ("noslip",), "y+": ("velocity", lambda x, t: np.array([np.ones(x.shape[1]), np.zeros(x.shape[1])]))}
     stokes = ProjectionFluid(s, 1.0, 0.01, 0.01, lid, convection=False)
     stokes.step()
@@ -78,9 +78,10 @@ def test_switched_off_effects_are_never_built():
     s = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (4, 4), 2)
     noslip = {f: ("noslip",) for f in s.faces}
     ProjectionFluid(s, 1.0, 0.01, 0.01, noslip, convection=False, viscosity=False).step()
-    assert "Kv" not in vars(s) and "_convection_operators" not in vars(s)
+    built = ("_stiffness_v", "vbasis", "pbasis", "mesh")
+    assert not any(b in vars(s) for b in built)
     ProjectionFluid(s, 1.0, 0.01, 0.01, noslip).step()
-    assert "Kv" in vars(s) and "_convection_operators" in vars(s)
+    assert not any(b in vars(s) for b in built)  # fast diagonalization needs no stiffness product
 
 
 def test_boundary_condition_errors_say_what_is_wrong():
@@ -100,3 +101,44 @@ def test_boundary_condition_errors_say_what_is_wrong():
         ProjectionFluid(s, 0, 1, 0.1, ok)
     with pytest.raises(ValueError, match="unknown scheme"):
         ProjectionFluid(s, 1, 1, 0.1, ok, scheme="pisoo")
+
+
+def plates(x):
+    """Poiseuille flow between the plates y = 0 and y = H, in 3D (independent of z)."""
+    return np.array([G / (2 * MU) * x[1] * (H - x[1]), 0 * x[1], 0 * x[1]])
+
+
+@pytest.mark.parametrize("solver", ["fastdiag", "direct", "amg"])
+def test_3d_ipcs_keeps_plane_poiseuille_flow(solver):
+    s = BoxFluidSpaces((0.0, 0.0, 0.0), (L, H, 1.0), (6, 3, 2), 2)
+    exact = lambda x, t: plates(x)  # noqa: E731
+    bcs = {"x-": ("velocity", exact), "x+": ("traction",), "y-": ("noslip",), "y+": ("noslip",), "z-": ("velocity", exact), "z+": ("velocity", exact)}
+    f = ProjectionFluid(s, rho=RHO, mu=MU, dt=0.01, bcs=bcs, scheme="ipcs", solver=solver)
+    f.set_velocity(plates)
+    f.p = G * (L - s.pressure_points[0])
+    for _ in range(5):
+        f.step()
+    tol = 1e-11 if solver != "amg" else 1e-8  # CG to a relative residual of 1e-10
+    assert np.abs(f.u - plates(s.velocity_points)).max() < tol
+    assert np.abs(f.p - G * (L - s.pressure_points[0])).max() < 1e3 * tol
+
+
+def test_3d_solvers_agree_on_a_driven_cavity_with_a_floating_pressure():
+    s = BoxFluidSpaces((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (3, 3, 3), 2)
+    lid = lambda x, t: np.array([np.ones(x.shape[1]), 0 * x[0], 0 * x[0]])  # noqa: E731
+    bcs = {**{f: ("noslip",) for f in s.faces}, "y+": ("velocity", lid)}
+    runs = {}
+    for solver in ("fastdiag", "direct", "amg"):
+        f = ProjectionFluid(s, 1.0, 0.1, 0.05, bcs, solver=solver)
+        assert f.pressure_pinned
+        for _ in range(4):
+            f.step()
+        runs[solver] = f
+    ref = runs["fastdiag"]
+    assert np.abs(ref.u).max() > 0.5 and np.isfinite(ref.u).all()
+    w = s.pressure_mass(np.ones(s.n_pressure))
+    for solver in ("direct", "amg"):
+        f = runs[solver]
+        assert np.abs(f.u - ref.u).max() < 1e-8, solver
+        # Pressure up to a constant, chosen as zero mean by every strategy.
+        assert abs(f.p @ w) < 1e-9 and np.abs(f.p - ref.p).max() < 1e-7 * np.abs(ref.p).max(), solver

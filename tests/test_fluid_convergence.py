@@ -36,7 +36,7 @@ def steady_error(n: int) -> float:
     else:
         raise AssertionError(f"no steady state on {n} cells")
     vb = s.vbasis
-    return float(np.sqrt(l2_error_squared.assemble(vb, u0=vb.interpolate(f.u[0]), u1=vb.interpolate(f.u[1]))))
+    return float(np.sqrt(l2_error_squared.assemble(vb, u0=vb.interpolate(s.to_basis_order(f.u[0])), u1=vb.interpolate(s.to_basis_order(f.u[1])))))
 
 
 def test_kovasznay_velocity_converges_at_third_order():

@@ -52,8 +52,7 @@ def _run(args: argparse.Namespace) -> int:
         with open(os.path.join(args.out, "summary.json"), "w") as fh:
             json.dump({"scene": sim.scene, "summary": summary}, fh, indent=2)
         s = sim.fluid.spaces
-        lattice = np.column_stack([s.velocity_map.to_lattice(u)[:, 0] for u in sim.fluid.u])
-        np.savez(os.path.join(args.out, "velocity.npz"), nodes=s.velocity_grid.node_coordinates(), velocity=lattice,
+        np.savez(os.path.join(args.out, "velocity.npz"), nodes=s.velocity_grid.node_coordinates(), velocity=sim.fluid.u.T,
                  shape=np.array(s.velocity_grid.shape), time=sim.fluid.t)
     return 0
 

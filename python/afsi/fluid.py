@@ -18,9 +18,18 @@ Effects a scene switches off are not assembled or evaluated: ``viscosity=False``
 stiffness term, ``convection=False`` (Stokes) never evaluates the convection operator, and a body
 force is only added when one is given.
 
-Every linear system is ``alpha M + beta K`` with each face wholly Dirichlet or wholly natural, so
-the solver strategy ``"fastdiag"`` (exact fast diagonalization in the Rust core) always applies;
-``"direct"`` factorizes the same matrices once with SuperLU; ``"auto"`` picks fast diagonalization.
+Every linear system is ``alpha M + beta K`` with each face wholly Dirichlet or wholly natural.
+Solver strategies (``solver=``):
+
+* ``"fastdiag"``: exact fast diagonalization in the Rust core (no assembled matrix at all);
+* ``"direct"``: a sparse direct factorization once per run (:class:`afsi.solvers.SparseDirect`);
+* ``"amg"``: algebraic-multigrid preconditioned CG (:class:`afsi.solvers.AMGCG`, needs pyamg);
+* ``"auto"``: fast diagonalization, which applies to every box with whole-face conditions (the
+  only kind this solver accepts) and is the fastest in 2D and 3D (``benches/fluid_step.py``).
+
+Vectors are in the back end's order (lattice order for :class:`BoxFluidSpaces`); a velocity field
+is an array ``(dim, n)``. A step is matrix-free Kronecker products and solves: no assembly, no
+Python loop over cells or DoFs.
 """
 
 from __future__ import annotations
@@ -29,8 +38,6 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from afsi import core
 from afsi.backends.skfem import BoxFluidSpaces
@@ -41,38 +48,58 @@ FloatArray = npt.NDArray[np.float64]
 VelocityFn = Callable[[FloatArray, float], FloatArray]
 
 SCHEMES = ("chorin", "ipcs")
-SOLVERS = ("auto", "fastdiag", "direct")
+SOLVERS = ("auto", "fastdiag", "direct", "amg")
 BC_KINDS = ("noslip", "velocity", "traction")
 
 
-class _DirichletSolver:
-    """Solves ``A x = b`` on the non-Dirichlet DoFs, with ``x = g`` on the Dirichlet DoFs."""
+class _Helmholtz:
+    """Solves ``(alpha M + beta K) x = b`` on the DoFs off the Dirichlet faces, ``x = g`` on them.
 
-    def __init__(self, A: sp.csr_matrix, dirichlet: npt.NDArray[np.int64], solver: str,
-                 fastdiag: Optional[core.FastDiagSolver], dmap: core.DofMap) -> None:
-        self.A = A
-        self.D = dirichlet
-        self.I = np.setdiff1d(np.arange(A.shape[0]), dirichlet)
-        self.fastdiag = fastdiag if solver == "fastdiag" else None
-        self.dmap = dmap
-        self.lu = None if self.fastdiag is not None else spla.splu(A[self.I][:, self.I].tocsc())
+    ``pin``: the operator is singular (pure Neumann Poisson); the solution is returned with zero
+    mean (fast diagonalization does so itself; the sparse strategies fix one DoF, then shift).
+    """
+
+    def __init__(self, spaces: BoxFluidSpaces, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str],
+                 strategy: str, lift: bool, pin: bool = False) -> None:
+        grid = spaces.velocity_grid if space == "velocity" else spaces.pressure_grid
+        n = grid.num_nodes
+        self.spaces, self.space, self.pin = spaces, space, pin
+        self.D, self.A_D = spaces.assembled_columns(alpha, beta, dirichlet_faces, space) if lift else (
+            np.unique(np.concatenate([spaces.face_dofs(f, space) for f in dirichlet_faces])) if dirichlet_faces else np.zeros(0, np.int64), None)
+        if strategy == "fastdiag":
+            kinds = [tuple("dirichlet" if f"{ax}{side}" in dirichlet_faces else "neumann" for side in "-+") for ax in "xyz"[: spaces.dim]]
+            self._fd: Optional[core.FastDiagSolver] = core.FastDiagSolver(grid, kinds, alpha, beta)
+            self._sparse = None
+        else:
+            from afsi import solvers
+
+            self._fd = None
+            free = np.setdiff1d(np.arange(n), self.D)
+            if pin:
+                free = free[1:]
+            A = spaces.assembled(alpha, beta, space)
+            self._sparse = solvers.SparseDirect(A, free) if strategy == "direct" else solvers.AMGCG(A, free)
 
     def solve(self, b: FloatArray, g: Optional[FloatArray] = None) -> FloatArray:
-        rhs = b if g is None else b - self.A @ g
-        if self.fastdiag is not None:
-            x = self.dmap.from_lattice(self.fastdiag.solve(self.dmap.to_lattice(rhs)[:, 0])[:, None])
-        else:
-            x = np.zeros_like(b)
-            x[self.I] = self.lu.solve(rhs[self.I])
-        x[self.D] = 0.0 if g is None else g[self.D]
+        """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
+        lifted = g is not None and self.A_D is not None and bool(np.any(g[..., self.D]))
+        rhs = b - (self.A_D @ g[..., self.D].T).T if lifted else b
+        x = self._fd.solve(rhs) if self._fd is not None else self._sparse.solve(rhs)
+        if self.pin and self._fd is None:
+            mass = self.spaces.pressure_mass if self.space == "pressure" else self.spaces.mass
+            w = mass(np.ones(x.shape[-1]))
+            x = x - (x @ w / w.sum())[..., None] if x.ndim == 2 else x - (x @ w) / w.sum()
+        if g is not None:
+            x[..., self.D] = g[..., self.D]
         return x
 
 
 class ProjectionFluid:
     """A projection-method fluid on a :class:`BoxFluidSpaces` box.
 
-    State: ``u`` (list of ``dim`` velocity-component vectors in the velocity space's DoF order),
-    ``p`` (pressure DoF vector), ``t`` (time).
+    State: ``u`` (velocity field ``(dim, n_velocity)``, rows the components, in the back end's
+    order: ``spaces.velocity_points`` are the DoF coordinates), ``p`` (pressure ``(n_pressure,)``,
+    at ``spaces.pressure_points``), ``t`` (time).
     """
 
     def __init__(
@@ -101,32 +128,21 @@ class ProjectionFluid:
         self.scheme, self.convection = scheme, bool(convection)
         self.solver = "fastdiag" if solver == "auto" else solver
         self.bcs = self._check_bcs(bcs)
-        dim = s.dim
 
         vel_faces = [f for f, bc in self.bcs.items() if bc[0] in ("noslip", "velocity")]
         trac_faces = [f for f, bc in self.bcs.items() if bc[0] == "traction"]
-        Dv = np.unique(np.concatenate([s.face_dofs(f) for f in vel_faces])) if vel_faces else np.zeros(0, np.int64)
-        Dp = np.unique(np.concatenate([s.face_dofs(f, "pressure") for f in trac_faces])) if trac_faces else np.zeros(0, np.int64)
-        self.pressure_pinned = not trac_faces  # pressure defined up to a constant
-
-        def kinds(dirichlet_faces):
-            return [tuple("dirichlet" if f"{ax}{side}" in dirichlet_faces else "neumann" for side in "-+") for ax in "xyz"[:dim]]
-
+        self.pressure_pinned = not trac_faces  # pressure defined up to a constant: zero mean
         alpha = self.rho / self.dt
-        A_v = (alpha * s.Mv + self.mu * s.Kv).tocsr() if self.mu > 0 else (alpha * s.Mv).tocsr()
-        fd = self.solver == "fastdiag"
-        vk, pk = kinds(vel_faces), kinds(trac_faces)
-        self._momentum = _DirichletSolver(A_v, Dv, self.solver, core.FastDiagSolver(s.velocity_grid, vk, alpha, self.mu) if fd else None, s.velocity_map)
-        self._mass = _DirichletSolver(s.Mv, Dv, self.solver, core.FastDiagSolver(s.velocity_grid, vk, 1.0, 0.0) if fd else None, s.velocity_map)
-        if self.pressure_pinned and not fd:
-            Dp = np.array([0])  # the direct solver needs the constant fixed; fastdiag uses the pseudo-inverse
-        self._poisson = _DirichletSolver(s.Kp, Dp, self.solver, core.FastDiagSolver(s.pressure_grid, pk, 0.0, 1.0) if fd else None, s.pressure_map)
-        # (grad p, v) per component: -B^T, since (p, d v / d x_c) = -(d p / d x_c, v) when the
-        # boundary term vanishes (p = 0 on traction faces; v = 0 on Dirichlet faces).
-        self._G = [(-B.T).tocsr() for B in s.B]
+        inflow = any(bc[0] == "velocity" for bc in self.bcs.values())
+        self._momentum = _Helmholtz(s, "velocity", alpha, self.mu, vel_faces, self.solver, lift=inflow)
+        self._mass = _Helmholtz(s, "velocity", 1.0, 0.0, vel_faces, self.solver, lift=False)
+        self._poisson = _Helmholtz(s, "pressure", 0.0, 1.0, trac_faces, self.solver, lift=False, pin=self.pressure_pinned)
+        X = s.velocity_points if inflow else None
+        self._velocity_dofs = {f: (s.face_dofs(f), X[:, s.face_dofs(f)]) for f, bc in self.bcs.items() if bc[0] == "velocity"}
+        self._noslip_dofs = [s.face_dofs(f) for f, bc in self.bcs.items() if bc[0] == "noslip"]
 
-        self.u: List[FloatArray] = [np.zeros(s.vbasis.N) for _ in range(dim)]
-        self.p: FloatArray = np.zeros(s.pbasis.N)
+        self.u: FloatArray = np.zeros((s.dim, s.n_velocity))
+        self.p: FloatArray = np.zeros(s.n_pressure)
         self.t = 0.0
 
     def _check_bcs(self, bcs: Dict[str, Tuple]) -> Dict[str, Tuple]:
@@ -150,58 +166,46 @@ class ProjectionFluid:
             out[f] = bc
         return out
 
-    def boundary_velocity(self, t: float) -> List[FloatArray]:
-        """The Dirichlet data at time t as full velocity vectors (zero off the Dirichlet DoFs)."""
+    def boundary_velocity(self, t: float) -> FloatArray:
+        """The Dirichlet data at time t as a velocity field (zero off the Dirichlet DoFs)."""
         s = self.spaces
-        g = [np.zeros(s.vbasis.N) for _ in range(s.dim)]
-        for f, bc in self.bcs.items():
-            if bc[0] == "velocity":
-                dofs = s.face_dofs(f)
-                vals = np.asarray(bc[1](s.vbasis.doflocs[:, dofs], t), dtype=float).reshape(s.dim, len(dofs))
-                for c in range(s.dim):
-                    g[c][dofs] = vals[c]
-        # No-slip faces win at shared edges and corners: zero there.
-        for f, bc in self.bcs.items():
-            if bc[0] == "noslip":
-                dofs = s.face_dofs(f)
-                for c in range(s.dim):
-                    g[c][dofs] = 0.0
+        g = np.zeros((s.dim, s.n_velocity))
+        if self._velocity_dofs:
+            for f, (dofs, X) in self._velocity_dofs.items():
+                g[:, dofs] = np.asarray(self.bcs[f][1](X, t), dtype=float).reshape(s.dim, len(dofs))
+            for dofs in self._noslip_dofs:  # no-slip wins at shared edges and corners
+                g[:, dofs] = 0.0
         return g
 
     def set_velocity(self, u: Callable[[FloatArray], FloatArray]) -> None:
         """Sets the velocity to the nodal interpolant of ``u(x)`` (x of shape (dim, n))."""
-        vals = np.asarray(u(self.spaces.vbasis.doflocs), dtype=float)
-        self.u = [vals[c].copy() for c in range(self.spaces.dim)]
+        s = self.spaces
+        self.u = np.array(np.broadcast_to(np.asarray(u(s.velocity_points), dtype=float), (s.dim, s.n_velocity)))
 
-    def step(self, body_force: Optional[Sequence[FloatArray]] = None) -> None:
-        """Advances one time step. ``body_force``: load vectors ``(f_c, v)`` per component."""
+    def step(self, body_force: Optional[FloatArray] = None) -> None:
+        """Advances one time step. ``body_force``: load vectors ``(f_c, v)``, ``(dim, n_velocity)``."""
         s, rho, dt = self.spaces, self.rho, self.dt
         t1 = self.t + dt
         g = self.boundary_velocity(t1)
-        Mu = [s.Mv @ uc for uc in self.u]
-        rhs = [(rho / dt) * m for m in Mu]
+        rhs = (rho / dt) * s.mass(self.u)
         if self.convection:
-            conv = s.convection(self.u, self.u)
-            rhs = [r - rho * c for r, c in zip(rhs, conv)]
+            rhs -= rho * s.convection(self.u, self.u)
         if body_force is not None:
-            rhs = [r + f for r, f in zip(rhs, body_force)]
+            rhs += body_force
         if self.scheme == "ipcs":
-            rhs = [r - G @ self.p for r, G in zip(rhs, self._G)]
-        ustar = [self._momentum.solve(r, gc) for r, gc in zip(rhs, g)]
-        div = sum(B @ uc for B, uc in zip(s.B, ustar))
-        phi = self._poisson.solve(-(rho / dt) * div)
-        corr = [self._mass.solve(G @ phi) for G in self._G]
+            rhs -= s.gradient(self.p)
+        ustar = self._momentum.solve(rhs, g)
+        phi = self._poisson.solve(-(rho / dt) * s.divergence(ustar))
         # u* = g and the correction is 0 on the Dirichlet DoFs (both solvers set them).
-        self.u = [us - (dt / rho) * c for us, c in zip(ustar, corr)]
+        self.u = ustar - (dt / rho) * self._mass.solve(s.gradient(phi))
         self.p = self.p + phi if self.scheme == "ipcs" else phi
         self.t = t1
 
     def divergence(self) -> float:
         """``max_i |(div u, q_i)|`` over the pressure test functions: the discrete divergence."""
-        return float(np.abs(sum(B @ uc for B, uc in zip(self.spaces.B, self.u))).max())
+        return float(np.abs(self.spaces.divergence(self.u)).max())
 
     def velocity_at(self, points: FloatArray) -> FloatArray:
         """The velocity at points ``(n, dim)``: ``(n, dim)``."""
-        pts = np.asarray(points, dtype=float)
-        P = self.spaces.vbasis.probes(pts.T)
-        return np.column_stack([P @ uc for uc in self.u])
+        P = self.spaces.probes(np.asarray(points, dtype=float))
+        return (P @ self.u.T)

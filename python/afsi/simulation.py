@@ -78,7 +78,7 @@ class Simulation:
         while self.step_count < steps:
             f.step()
             self.step_count += 1
-            if not all(np.isfinite(u).all() for u in f.u) or not np.isfinite(f.p).all():
+            if not (np.isfinite(f.u).all() and np.isfinite(f.p).all()):
                 raise SimulationError(f"non-finite fluid velocity or pressure at t = {f.t:.6g} (step {self.step_count}); "
                                       f"reduce time.dt (now {f.dt}) or refine fluid.cells")
             if progress is not None:
@@ -93,7 +93,7 @@ class Simulation:
             "steps": self.step_count,
             "wall_time_s": self.wall_time,
             "ms_per_step": 1e3 * self.wall_time / max(self.step_count, 1),
-            "max_velocity": float(max(np.abs(u).max() for u in f.u)),
+            "max_velocity": float(np.abs(f.u).max()),
             "divergence": f.divergence(),
         }
 

@@ -1,20 +1,23 @@
 """scikit-fem back end: the fluid's background box mesh, its Q2 velocity and Q1 pressure spaces.
 
-:class:`BoxFluidSpaces` builds, once, everything a projection step needs from the structured
-background mesh (quadrilaterals in 2D, hexahedra in 3D):
+:class:`BoxFluidSpaces` gives a projection step everything it needs on the structured background
+mesh (quadrilaterals in 2D, hexahedra in 3D), with vectors in **lattice order**: a velocity
+component is a vector over the ``velocity_grid`` lattice (the Q_k DoF points, C order), a pressure
+a vector over the ``pressure_grid`` lattice (the Q1 vertices). That is the order the coupling core
+spreads into and interpolates from, so no reordering happens per step.
 
-* scalar Q_k velocity space (each velocity component lives in it) and Q1 pressure space, with
-  their DoF maps onto the core's lattices (``velocity_grid``: order k, ``pressure_grid``: order 1);
-* the matrices: velocity mass ``Mv`` and stiffness ``Kv`` (on first use), pressure stiffness ``Kp`` and mass
-  ``Mp``, and the divergence blocks ``B[c]`` with ``(B[c] u)_i = (d u / d x_c, q_i)``;
-* the DoFs of each face (``"x-"``, ``"x+"``, ``"y-"``, ``"y+"``, ``"z-"``, ``"z+"``);
-* sparse quadrature operators, so that the convection term ``((w . grad) u, v)`` of a velocity
-  field is a handful of sparse matrix-vector products per step, not a Python loop over cells.
+On the uniform box every operator is a Kronecker product (or a sum of them) of 1D matrices: the
+Q_k mass ``M = Mx (x) My (x) Mz``, the stiffness ``K = Kx (x) My (x) Mz + ...``, the divergence
+blocks ``B_0 = Dx (x) Ny (x) Nz`` with ``(B_c u)_i = (d u / d x_c, q_i)``. The 1D matrices are
+assembled by scikit-fem on a 1D mesh of each axis (``ElementLineP2``/``ElementLineP1``); the
+products are applied matrix-free by the core's :class:`afsi.core.KronOperator` (``O(band)`` per
+entry and axis), and assembled as SciPy sparse matrices only when a sparse solver asks for them.
+The nonlinear convection load is evaluated matrix-free by the core's sum-factorized kernel
+(:func:`afsi.core.convection`). Tests check all of them against scikit-fem's own 2D/3D assembly.
 
-The velocity stiffness and the convection operators are built on first use, so an inviscid or a
-Stokes flow never builds them.
-
-All vectors are in scikit-fem's DoF order; :attr:`velocity_map` / :attr:`pressure_map` convert.
+What a flow does not use is not built: the stiffness product for inviscid flow (and for fast
+diagonalization, which needs none), the 2D/3D scikit-fem bases (point evaluation, output) until
+asked for.
 """
 
 from __future__ import annotations
@@ -50,6 +53,12 @@ def laplace_form(u, v, w):
     return dot(grad(u), grad(v))
 
 
+@skfem.BilinearForm
+def _derivative_form(u, v, w):
+    """``(u', v)`` in 1D."""
+    return grad(u)[0] * v
+
+
 def box_mesh(lower: Sequence[float], upper: Sequence[float], cells: Sequence[int]) -> skfem.Mesh:
     """The structured mesh of the box: quadrilaterals in 2D, hexahedra in 3D."""
     axes = [np.linspace(lo, hi, n + 1) for lo, hi, n in zip(lower, upper, cells)]
@@ -61,27 +70,43 @@ def lagrange_element(dim: int, order: int) -> skfem.Element:
     return {(2, 1): skfem.ElementQuad1, (2, 2): skfem.ElementQuad2, (3, 1): skfem.ElementHex1, (3, 2): skfem.ElementHex2}[(dim, order)]()
 
 
-def _quadrature_operator(basis: skfem.Basis, derivative: int | None) -> sp.csr_matrix:
-    """Sparse ``(nelems * nqp, N)`` matrix: nodal values to values (or one derivative) at the
-    quadrature points, rows element-major."""
-    nel = basis.nelems
-    nqp = basis.X.shape[1]
-    rows = np.arange(nel * nqp).reshape(nel, nqp)
-    data, ri, ci = [], [], []
-    for j, phi in enumerate(basis.basis):
-        f = phi[0]
-        vals = np.asarray(f) if derivative is None else f.grad[derivative]
-        data.append(vals.ravel())
-        ri.append(rows.ravel())
-        ci.append(np.repeat(basis.element_dofs[j], nqp))
-    return sp.csr_matrix((np.concatenate(data), (np.concatenate(ri), np.concatenate(ci))), shape=(nel * nqp, basis.N))
+class _Axis:
+    """The 1D matrices of one axis, assembled by scikit-fem, rows and columns in lattice order.
+
+    ``Mv``, ``Kv`` (velocity, Q_k), ``Mp``, ``Kp`` (pressure, Q1), ``N`` and ``D`` (Q1 test, Q_k
+    trial: ``(phi_j, psi_i)`` and ``(phi_j', psi_i)``).
+    """
+
+    def __init__(self, lo: float, hi: float, cells: int, order: int) -> None:
+        mesh = skfem.MeshLine(np.linspace(lo, hi, cells + 1))
+        vb = skfem.Basis(mesh, skfem.ElementLineP2() if order == 2 else skfem.ElementLineP1(), intorder=2 * order)
+        pb = skfem.Basis(mesh, skfem.ElementLineP1(), intorder=2 * order)
+        h = (hi - lo) / cells
+
+        def perm(basis, k):  # lattice index of each scikit-fem DoF -> permutation to lattice order
+            lat = np.rint((basis.doflocs[0] - lo) / (h / k)).astype(np.int64)
+            assert np.array_equal(np.sort(lat), np.arange(basis.N))
+            return np.argsort(lat)
+
+        iv, ip = perm(vb, order), perm(pb, 1)
+        self.Mv = mass_form.assemble(vb).tocsr()[iv][:, iv]
+        self.Kv = laplace_form.assemble(vb).tocsr()[iv][:, iv]
+        self.Mp = mass_form.assemble(pb).tocsr()[ip][:, ip]
+        self.Kp = laplace_form.assemble(pb).tocsr()[ip][:, ip]
+        self.N = mass_form.assemble(vb, pb).tocsr()[ip][:, iv]
+        self.D = _derivative_form.assemble(vb, pb).tocsr()[ip][:, iv]
+
+
+def _kron_all(factors: Sequence[sp.spmatrix]) -> sp.csr_matrix:
+    return functools.reduce(lambda a, b: sp.kron(a, b, format="csr"), factors).tocsr()
 
 
 class BoxFluidSpaces:
-    """Spaces, matrices and operators of the fluid on the box ``[lower, upper]``.
+    """Spaces and operators of the fluid on the box ``[lower, upper]`` with ``cells`` cells per axis.
 
     ``order`` is the velocity order (2 for the paper's Q2/Q1 pair; 1 gives an unstable equal-order
-    pair and is for tests of the machinery only).
+    pair and is for tests of the machinery only). Vectors are in lattice order (module notes);
+    velocity fields are arrays ``(dim, n_velocity)``, one row per component.
     """
 
     def __init__(self, lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], order: int = 2) -> None:
@@ -92,68 +117,164 @@ class BoxFluidSpaces:
             raise ValueError(f"fluid box: velocity order must be 1 or 2, got {order}")
         self.dim = dim
         self.order = order
+        self.lower = tuple(float(v) for v in lower)
+        self.upper = tuple(float(v) for v in upper)
+        self.cells = tuple(int(n) for n in cells)
         self.velocity_grid = core.Grid(lower, upper, cells, order)
         self.pressure_grid = core.Grid(lower, upper, cells, 1)
-        self.mesh = box_mesh(lower, upper, cells)
-        ev, ep = lagrange_element(dim, order), lagrange_element(dim, 1)
-        # One quadrature for both spaces (exact for all products of Q2 and Q1 functions).
-        intorder = 2 * order + 2
-        self.vbasis = skfem.Basis(self.mesh, ev, intorder=intorder)
-        self.pbasis = skfem.Basis(self.mesh, ep, intorder=intorder)
-        zeros_v = np.zeros(self.vbasis.N, dtype=np.int64)
-        zeros_p = np.zeros(self.pbasis.N, dtype=np.int64)
-        self.velocity_map = core.DofMap.from_dofs(self.velocity_grid, self.vbasis.doflocs.T, zeros_v, 1)
-        self.pressure_map = core.DofMap.from_dofs(self.pressure_grid, self.pbasis.doflocs.T, zeros_p, 1)
-
-        self.Mv = mass_form.assemble(self.vbasis).tocsr()
-        self.Mp = mass_form.assemble(self.pbasis).tocsr()
-        self.Kp = laplace_form.assemble(self.pbasis).tocsr()
-        self.B: List[sp.csr_matrix] = []
-        for c in range(dim):
-            form = skfem.BilinearForm(lambda u, q, w, c=c: grad(u)[c] * q)
-            self.B.append(form.assemble(self.vbasis, self.pbasis).tocsr())
-
-        self._lower = tuple(float(v) for v in lower)
-        self._upper = tuple(float(v) for v in upper)
+        self.axes = [_Axis(lo, hi, n, order) for lo, hi, n in zip(self.lower, self.upper, self.cells)]
+        self.n_velocity = self.velocity_grid.num_nodes
+        self.n_pressure = self.pressure_grid.num_nodes
         self._face_dofs: Dict[Tuple[str, str], npt.NDArray[np.int64]] = {}
+        self._basis_of_lattice: Dict[str, npt.NDArray[np.int64]] = {}
 
-    @functools.cached_property
-    def Kv(self) -> sp.csr_matrix:
-        """Velocity stiffness ``(grad u, grad v)``, assembled on first use (not for inviscid flow)."""
-        return laplace_form.assemble(self.vbasis).tocsr()
+        ax = self.axes
+        K = core.KronOperator
+        self._mass_v = K([a.Mv for a in ax])
+        self._mass_p = K([a.Mp for a in ax])
+        self._div = [K([a.D if b == c else a.N for b, a in enumerate(ax)]) for c in range(dim)]
+        self._grad = [K([-a.D.T if b == c else a.N.T for b, a in enumerate(ax)]) for c in range(dim)]
 
-    @functools.cached_property
-    def _convection_operators(self) -> Tuple[sp.csr_matrix, List[sp.csr_matrix], sp.csr_matrix]:
-        """Quadrature operators (values, derivatives, weighted transpose), built on first use (not for Stokes)."""
-        P = _quadrature_operator(self.vbasis, None)
-        D = [_quadrature_operator(self.vbasis, c) for c in range(self.dim)]
-        return P, D, (P.T @ sp.diags(self.vbasis.dx.ravel())).tocsr()
+    # -- points and orders ------------------------------------------------------------------
+
+    @property
+    def velocity_points(self) -> FloatArray:
+        """Coordinates ``(dim, n_velocity)`` of the velocity DoFs, lattice order."""
+        return self.velocity_grid.node_coordinates().T
+
+    @property
+    def pressure_points(self) -> FloatArray:
+        """Coordinates ``(dim, n_pressure)`` of the pressure DoFs, lattice order."""
+        return self.pressure_grid.node_coordinates().T
 
     @property
     def faces(self) -> Tuple[str, ...]:
         return FACES[: 2 * self.dim]
 
     def face_dofs(self, face: str, space: str = "velocity") -> npt.NDArray[np.int64]:
-        """DoFs of the velocity (or ``"pressure"``) space on one face of the box."""
+        """Lattice indices of the velocity (or ``"pressure"``) DoFs on one face of the box."""
         if face not in self.faces:
             raise ValueError(f"unknown face {face!r}; valid faces: {', '.join(self.faces)}")
         key = (face, space)
         if key not in self._face_dofs:
-            basis = {"velocity": self.vbasis, "pressure": self.pbasis}[space]
+            g = {"velocity": self.velocity_grid, "pressure": self.pressure_grid}[space]
             a = "xyz".index(face[0])
-            value = self._lower[a] if face[1] == "-" else self._upper[a]
-            facets = self.mesh.facets_satisfying(lambda x: np.isclose(x[a], value))
-            dofs = basis.get_dofs(facets).all()
+            idx = np.arange(g.num_nodes).reshape(g.shape)
+            dofs = np.ascontiguousarray(np.take(idx, 0 if face[1] == "-" else g.shape[a] - 1, axis=a).ravel())
             dofs.flags.writeable = False
             self._face_dofs[key] = dofs
         return self._face_dofs[key]
 
-    def convection(self, w: Sequence[FloatArray], u: Sequence[FloatArray]) -> List[FloatArray]:
-        """Load vectors ``((w . grad) u_c, v)`` for each component c, velocities as component lists."""
-        P, D, PT_dx = self._convection_operators
-        wq = [P @ wc for wc in w]
-        out = []
-        for uc in u:
-            adv = sum(wq[d] * (D[d] @ uc) for d in range(self.dim))
-            out.append(PT_dx @ adv)
+    # -- matrix-free operators (lattice vectors; velocity fields (dim, n)) ---------------------
+
+    def mass(self, u: FloatArray) -> FloatArray:
+        """Velocity mass ``(u, v)`` of one component ``(n,)`` or of each row of ``(m, n)``."""
+        return self._mass_v.apply(u)
+
+    def pressure_mass(self, p: FloatArray) -> FloatArray:
+        """Pressure mass ``(p, q)``."""
+        return self._mass_p.apply(p)
+
+    @functools.cached_property
+    def _stiffness_v(self) -> List[core.KronOperator]:
+        return [core.KronOperator([a.Kv if b == c else a.Mv for b, a in enumerate(self.axes)]) for c in range(self.dim)]
+
+    def stiffness(self, u: FloatArray) -> FloatArray:
+        """Velocity stiffness ``(grad u, grad v)`` of ``(n,)`` or each row of ``(m, n)`` (built on first use)."""
+        return sum(op.apply(u) for op in self._stiffness_v)
+
+    def divergence(self, u: FloatArray) -> FloatArray:
+        """``(div u, q_i)`` for a velocity field ``(dim, n_velocity)``: ``(n_pressure,)``."""
+        return sum(op.apply(u[c]) for c, op in enumerate(self._div))
+
+    def gradient(self, p: FloatArray) -> FloatArray:
+        """``-(p, d v / d x_c)`` per component: ``(dim, n_velocity)``; equals ``(grad p, v)`` when the
+        boundary term vanishes (p = 0 on traction faces, v = 0 on Dirichlet faces)."""
+        return np.stack([op.apply(p) for op in self._grad])
+
+    def convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
+        """Load vectors ``((w . grad) u_c, v)`` for each component c, velocity fields ``(dim, n)``:
+        matrix-free in the core (sum factorization, exact Gauss quadrature)."""
+        return core.convection(self.velocity_grid, w, u)
+
+    # -- assembled matrices (lattice order), for sparse solvers and tests ------------------------
+
+    def assembled(self, alpha: float, beta: float, space: str = "velocity") -> sp.csr_matrix:
+        """``alpha M + beta K`` of the velocity (Q_k) or ``"pressure"`` (Q1) space, sparse, lattice order."""
+        v = space == "velocity"
+        M = [a.Mv if v else a.Mp for a in self.axes]
+        K = [a.Kv if v else a.Kp for a in self.axes]
+        out = alpha * _kron_all(M) if alpha else None
+        if beta:
+            for c in range(self.dim):
+                term = beta * _kron_all([K[b] if b == c else M[b] for b in range(self.dim)])
+                out = term if out is None else out + term
+        return out.tocsr()
+
+    def assembled_columns(self, alpha: float, beta: float, dofs_of_faces: Sequence[str], space: str = "velocity") -> Tuple[npt.NDArray[np.int64], sp.csr_matrix]:
+        """The DoFs ``D`` of the given faces (sorted) and the columns ``(alpha M + beta K)[:, D]``,
+        built face by face from the 1D matrices (never the whole matrix): for lifting Dirichlet data."""
+        v = space == "velocity"
+        grid = self.velocity_grid if v else self.pressure_grid
+        M = [a.Mv if v else a.Mp for a in self.axes]
+        K = [a.Kv if v else a.Kp for a in self.axes]
+        blocks, ids = [], []
+        for face in dofs_of_faces:
+            a = "xyz".index(face[0])
+            j = 0 if face[1] == "-" else grid.shape[a] - 1
+            cols = [m[:, [j]] if b == a else m for b, m in enumerate(M)]
+            kcols = [k[:, [j]] if b == a else k for b, k in enumerate(K)]
+            blk = alpha * _kron_all(cols) if alpha else sp.csr_matrix((grid.num_nodes, int(np.prod([c.shape[1] for c in cols]))))
+            if beta:
+                for c in range(self.dim):
+                    blk = blk + beta * _kron_all([kcols[b] if b == c else cols[b] for b in range(self.dim)])
+            blocks.append(blk.tocsc())
+            ids.append(self.face_dofs(face, space))
+        if not blocks:
+            return np.zeros(0, np.int64), sp.csr_matrix((grid.num_nodes, 0))
+        D, first = np.unique(np.concatenate(ids), return_index=True)
+        return D, sp.hstack(blocks, format="csc")[:, first].tocsr()
+
+    @property
+    def divergence_matrices(self) -> List[sp.csr_matrix]:
+        """The sparse ``B_c`` (``n_pressure x n_velocity``), lattice order."""
+        return [_kron_all([a.D if b == c else a.N for b, a in enumerate(self.axes)]) for c in range(self.dim)]
+
+    # -- scikit-fem's own 2D/3D spaces (point evaluation, output, tests), built on first use ----
+
+    @functools.cached_property
+    def mesh(self) -> skfem.Mesh:
+        return box_mesh(self.lower, self.upper, self.cells)
+
+    @functools.cached_property
+    def vbasis(self) -> skfem.Basis:
+        """scikit-fem's Q_k basis on the box (its own DoF order: see :meth:`to_basis_order`)."""
+        return skfem.Basis(self.mesh, lagrange_element(self.dim, self.order), intorder=2 * self.order + 2)
+
+    @functools.cached_property
+    def pbasis(self) -> skfem.Basis:
+        return skfem.Basis(self.mesh, lagrange_element(self.dim, 1), intorder=2 * self.order + 2)
+
+    def _perm(self, space: str) -> npt.NDArray[np.int64]:
+        """``i`` such that lattice node ``l`` is the scikit-fem basis DoF ``i[l]``."""
+        if space not in self._basis_of_lattice:
+            basis, grid = (self.vbasis, self.velocity_grid) if space == "velocity" else (self.pbasis, self.pressure_grid)
+            self._basis_of_lattice[space] = np.argsort(grid.locate(basis.doflocs.T))
+        return self._basis_of_lattice[space]
+
+    def to_basis_order(self, x: FloatArray, space: str = "velocity") -> FloatArray:
+        """Lattice vectors ``(..., n)`` in :attr:`vbasis` (or ``"pressure"``: :attr:`pbasis`) DoF order."""
+        x = np.asarray(x, dtype=float)
+        out = np.empty_like(x)
+        out[..., self._perm(space)] = x
         return out
+
+    def from_basis_order(self, x: FloatArray, space: str = "velocity") -> FloatArray:
+        """The inverse of :meth:`to_basis_order`."""
+        return np.asarray(x, dtype=float)[..., self._perm(space)]
+
+    def probes(self, points: FloatArray) -> sp.csr_matrix:
+        """Sparse ``(n_points, n_velocity)`` point evaluation of lattice-ordered velocity components
+        at ``points`` ``(n, dim)``."""
+        P = self.vbasis.probes(np.asarray(points, dtype=float).T).tocsc()
+        return P[:, self._perm("velocity")].tocsr()
