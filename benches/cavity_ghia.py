@@ -2,7 +2,7 @@
 """Lid-driven cavity against Ghia, Ghia & Shin (1982): centreline deviation, steadiness, cost.
 
 Usage: ``python benches/cavity_ghia.py --re 1000 --cells 48 --dt 0.005 --end 40 [--scheme ipcs]``.
-Re 100 runs in the test suite (tests/test_cavity.py); higher Re are too long for CI.
+Re 100 and Re 1000 (48^2, dt 0.005, t = 40) run in the test suite (tests/test_cavity.py).
 """
 
 from __future__ import annotations
