@@ -51,6 +51,6 @@ def test_fastdiag_batches_rows():
     b = np.random.default_rng(0).standard_normal((3, g.num_nodes))
     x = fd.solve(b)
     for i in range(3):
-        np.testing.assert_array_equal(x[i], fd.solve(b[i]))
+        np.testing.assert_allclose(x[i], fd.solve(b[i]), rtol=0, atol=1e-13 * np.abs(x[i]).max())
     with pytest.raises(ValueError, match="b must have shape"):
         fd.solve(np.zeros((2, g.num_nodes + 1)))

@@ -308,57 +308,68 @@ impl FastDiag {
 
     /// Solves `(alpha M + beta K) x = b`; `b` and `x` are full lattice arrays.
     pub fn solve(&self, b: &[f64], x: &mut [f64]) -> Result<(), CoreError> {
+        self.solve_many(b, x, 1)
+    }
+
+    /// Solves for `m` right-hand sides at once (`b`, `x`: `m` lattice arrays one after the other):
+    /// the contractions then work on `m` times larger blocks, which uses the cores better.
+    pub fn solve_many(&self, b: &[f64], x: &mut [f64], m: usize) -> Result<(), CoreError> {
         let n = self.grid.num_nodes();
-        if b.len() != n || x.len() != n {
+        if b.len() != m * n || x.len() != m * n {
             return Err(CoreError::Shape(format!(
-                "fast diagonalization: b and x must have {n} lattice values, got {} and {}",
+                "fast diagonalization: b and x must have {m} x {n} lattice values, got {} and {}",
                 b.len(),
                 x.len()
             )));
         }
         let d = self.grid.dim();
-        let nf: Vec<usize> = self.axes.iter().map(|ax| ax.free.len()).collect();
+        let nf: Vec<usize> = std::iter::once(m).chain(self.axes.iter().map(|ax| ax.free.len())).collect();
+        let nu = self.unknowns.len();
         let bax = self.banded.axis;
-        // Gather the unknowns (free nodes) into a dense tensor.
-        let mut t: Vec<f64> = self.unknowns.par_iter().map(|&l| b[l]).collect();
+        // Gather the unknowns (free nodes) into a dense tensor (rhs, free nodes...).
+        let mut t: Vec<f64> = (0..m * nu).into_par_iter().map(|j| b[(j / nu) * n + self.unknowns[j % nu]]).collect();
         let mut u = vec![0.0; t.len()];
         // Forward: V^T along every diagonalized axis; banded solves; backward: V along them.
         for a in (0..d).filter(|&a| a != bax) {
-            contract(&t, &mut u, &nf, a, self.axes[a].v.transpose());
+            contract(&t, &mut u, &nf, a + 1, self.axes[a].v.transpose());
             std::mem::swap(&mut t, &mut u);
         }
-        self.banded_solve(&t, &mut u, &nf);
+        self.banded_solve(&t, &mut u, &nf[1..], m);
         std::mem::swap(&mut t, &mut u);
         for a in (0..d).filter(|&a| a != bax) {
-            contract(&t, &mut u, &nf, a, self.axes[a].v.as_ref());
+            contract(&t, &mut u, &nf, a + 1, self.axes[a].v.as_ref());
             std::mem::swap(&mut t, &mut u);
         }
         x.fill(0.0);
-        for (&l, &v) in self.unknowns.iter().zip(&t) {
-            x[l] = v;
+        for (xr, tr) in x.chunks_mut(n).zip(t.chunks(nu)) {
+            for (&l, &v) in self.unknowns.iter().zip(tr) {
+                xr[l] = v;
+            }
         }
         Ok(())
     }
 
     /// `output = A_m^-1 input` along the banded axis, for every transverse mode m.
-    fn banded_solve(&self, input: &[f64], output: &mut [f64], nf: &[usize]) {
+    fn banded_solve(&self, input: &[f64], output: &mut [f64], nf: &[usize], batch: usize) {
         const BLOCK: usize = 64;
         let bd = &self.banded;
         let (pre, n, post) = split_dims(nf, bd.axis);
         let p = bd.p;
         let nblk = post.div_ceil(BLOCK);
-        // Each task: one pre index and a block of columns, solved in a contiguous buffer.
-        let blocks: Vec<(usize, usize, usize, Vec<f64>)> = (0..pre * nblk)
+        // Each task: one (rhs, pre) index and a block of columns, solved in a contiguous buffer;
+        // `at` indexes the factors (per mode), `off` the batch.
+        let blocks: Vec<(usize, usize, usize, Vec<f64>)> = (0..batch * pre * nblk)
             .into_par_iter()
             .map(|task| {
-                let (pi, q0) = (task / nblk, (task % nblk) * BLOCK);
+                let (bp, q0) = (task / nblk, (task % nblk) * BLOCK);
+                let (pi, off) = (bp % pre, (bp / pre) * pre * n * post);
                 let w = BLOCK.min(post - q0);
                 let at = |i: usize| (pi * n + i) * post + q0;
                 let mut y = vec![0.0; n * w];
                 for i in 0..n {
                     let (done, row) = y.split_at_mut(i * w);
                     let row = &mut row[..w];
-                    row.copy_from_slice(&input[at(i)..at(i) + w]);
+                    row.copy_from_slice(&input[off + at(i)..off + at(i) + w]);
                     for k in 1..=p.min(i) {
                         let lk = &bd.l[k - 1][at(i)..at(i) + w];
                         let prev = &done[(i - k) * w..(i - k + 1) * w];
@@ -381,22 +392,24 @@ impl FastDiag {
                         }
                     }
                 }
-                (pi, q0, w, y)
+                (bp, q0, w, y)
             })
             .collect();
-        for (pi, q0, w, y) in blocks {
+        for (bp, q0, w, y) in blocks {
             for i in 0..n {
-                let at = (pi * n + i) * post + q0;
+                let at = (bp * n + i) * post + q0;
                 output[at..at + w].copy_from_slice(&y[i * w..(i + 1) * w]);
             }
         }
         // Singular modes: the pseudo-inverse in the axis' eigenbasis.
         let v = &self.axes[bd.axis].v;
-        for (pi, q, inv) in &bd.eig_lines {
-            let line: Vec<f64> = (0..n).map(|i| input[(pi * n + i) * post + q]).collect();
-            let coef: Vec<f64> = (0..n).map(|j| inv[j] * (0..n).map(|i| v[(i, j)] * line[i]).sum::<f64>()).collect();
-            for i in 0..n {
-                output[(pi * n + i) * post + q] = (0..n).map(|j| v[(i, j)] * coef[j]).sum();
+        for r in 0..batch {
+            for (pi, q, inv) in &bd.eig_lines {
+                let at = |i: usize| ((r * pre + pi) * n + i) * post + q;
+                let coef: Vec<f64> = (0..n).map(|j| inv[j] * (0..n).map(|i| v[(i, j)] * input[at(i)]).sum::<f64>()).collect();
+                for i in 0..n {
+                    output[at(i)] = (0..n).map(|j| v[(i, j)] * coef[j]).sum();
+                }
             }
         }
     }
@@ -560,6 +573,27 @@ mod tests {
             }
             let mean_m: f64 = (0..n).map(|i| (0..n).map(|j| m[(i, j)] * x[j]).sum::<f64>()).sum();
             assert!(mean_m.abs() < 1e-10, "solution mean {mean_m}");
+        }
+    }
+
+    #[test]
+    fn batched_solves_equal_single_solves() {
+        for (g, bcs, alpha) in [
+            (Grid::new(&[0.0, 0.0], &[2.0, 1.0], &[6, 3], 2).unwrap(), vec![[D, N], [D, D]], 1.0),
+            (Grid::new(&[0.0; 3], &[1.0, 2.0, 1.0], &[2, 4, 3], 1).unwrap(), vec![[N, N]; 3], 0.0),
+        ] {
+            let fd = FastDiag::new(&g, &bcs, alpha, 1.0).unwrap();
+            let n = g.num_nodes();
+            let b: Vec<f64> = (0..3 * n).map(|i| ((i * 31) % 17) as f64 - 8.0).collect();
+            let mut x = vec![0.0; 3 * n];
+            fd.solve_many(&b, &mut x, 3).unwrap();
+            for r in 0..3 {
+                let mut xr = vec![0.0; n];
+                fd.solve(&b[r * n..(r + 1) * n], &mut xr).unwrap();
+                let scale = xr.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                assert!(xr.iter().zip(&x[r * n..]).all(|(a, b)| (a - b).abs() <= 1e-13 * scale), "rhs {r}");
+            }
+            assert!(fd.solve_many(&b, &mut x, 2).is_err());
         }
     }
 

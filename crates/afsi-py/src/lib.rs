@@ -450,12 +450,7 @@ impl PyFastDiag {
         if b.shape()[1] != n {
             return Err(PyValueError::new_err(format!("b must have shape (m, {n}), got {:?}", b.shape())));
         }
-        into_out(py, out, [m, n], None, |dst, _| {
-            for (x, r) in dst.chunks_mut(n).zip(bb.chunks(n)) {
-                self.inner.solve(r, x)?;
-            }
-            Ok(())
-        })
+        into_out(py, out, [m, n], None, |dst, _| self.inner.solve_many(&bb, dst, m))
     }
 }
 
