@@ -15,7 +15,7 @@ all: develop
 $(DEPS): pyproject.toml Makefile
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "pyamg>=5" "cholespy>=2"
+	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3"
 	touch $@
 
 # Builds the extension (release, abi3) and installs afsi into .venv in editable form.

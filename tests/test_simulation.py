@@ -93,7 +93,9 @@ def test_cli_errors_are_one_line_and_exit_2():
 
 def test_cli_lists_scenes(capsys):
     assert main(["scenes"]) == 0
-    assert capsys.readouterr().out.startswith("lid_driven_cavity: unit square")
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split(":")[0] for ln in lines] == sorted(afsi.scene.BUILTIN)
+    assert any(ln.startswith("lid_driven_cavity: unit square") for ln in lines)
 
 
 def test_console_script_is_installed():

@@ -37,12 +37,14 @@ def _run(args: argparse.Namespace) -> int:
     sim = Simulation.from_scene(args.scene, _overrides(args.set or []))
     if args.out and os.path.isdir(args.out) and os.listdir(args.out) and not args.force:
         raise SceneError(f"output folder {args.out} exists and is not empty; use --force to overwrite it")
-    steps = int(round(sim.scene["time"]["end"] / sim.fluid.dt))
+    end, dt = sim.scene["time"]["end"], sim.scene["time"]["dt"]
+    steps = max(int(round(end / dt)), 1)
     every = max(steps // 20, 1)
 
     def progress(s: Simulation) -> None:
         if s.step_count % every == 0 or s.step_count == steps:
-            print(f"\r  t = {s.fluid.t:.4g} / {s.scene['time']['end']:.4g}  step {s.step_count}/{steps}", end="", file=sys.stderr, flush=True)
+            label = "load step" if s.fluid is None else "step"
+            print(f"\r  t = {s.step_count * dt:.4g} / {end:.4g}  {label} {s.step_count}/{steps}", end="", file=sys.stderr, flush=True)
 
     summary = sim.run(progress=progress)
     print(file=sys.stderr)
@@ -51,9 +53,13 @@ def _run(args: argparse.Namespace) -> int:
         os.makedirs(args.out, exist_ok=True)
         with open(os.path.join(args.out, "summary.json"), "w") as fh:
             json.dump({"scene": sim.scene, "summary": summary}, fh, indent=2)
-        s = sim.fluid.spaces
-        np.savez(os.path.join(args.out, "velocity.npz"), nodes=s.velocity_grid.node_coordinates(), velocity=sim.fluid.u.T,
-                 shape=np.array(s.velocity_grid.shape), time=sim.fluid.t)
+        if sim.fluid is not None:
+            s = sim.fluid.spaces
+            np.savez(os.path.join(args.out, "velocity.npz"), nodes=s.velocity_grid.node_coordinates(), velocity=sim.fluid.u.T,
+                     shape=np.array(s.velocity_grid.shape), time=sim.fluid.t)
+        if sim.solid is not None:
+            sol = sim.solid
+            np.savez(os.path.join(args.out, "solid.npz"), reference=sol.X, positions=sol.positions())
     return 0
 
 

@@ -44,6 +44,34 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         },
         "time": {"dt": 0.01, "end": 20.0},
     },
+    "land_beam": {
+        "description": "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)",
+        "effects": ["solid", "elasticity", "pressure"],
+        "solid": {
+            "mesh": {"kind": "land_beam", "cells": [20, 2, 2], "element": "P2"},
+            "material": {"name": "guccione", "C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0, "kappa": 0.0},
+            # Near incompressibility: kappa/2 (ln Jbar)^2 of the element-mean Jacobian (no locking).
+            "volumetric": {"kappa": 1000.0, "penalty": "log"},
+            "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
+            "clamped": ["x-"],
+            "pressure": {"z-": 0.004},
+        },
+        # Quasi-static: the loads ramp with t / end; dt is the load increment.
+        "time": {"dt": 0.1, "end": 1.0},
+    },
+    "land_ventricle": {
+        "description": "Land et al. 2015 problem 2: truncated-ellipsoid left ventricle, Guccione C = 10 kPa, base fixed, 10 kPa endocardial pressure (quasi-static)",
+        "effects": ["solid", "elasticity", "pressure"],
+        "solid": {
+            "mesh": {"kind": "ventricle", "h": 2.0, "element": "P2"},
+            "material": {"name": "guccione", "C": 10.0, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
+            "volumetric": {"kappa": 1000.0, "penalty": "log"},
+            "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
+            "clamped": ["base"],
+            "pressure": {"endocardium": 10.0},
+        },
+        "time": {"dt": 0.1, "end": 1.0},
+    },
 }
 
 _EXPR_NAMES = {name: getattr(np, name) for name in ("sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "sinh", "cosh", "arctan", "minimum", "maximum")}
@@ -97,7 +125,7 @@ def _keys(d: Mapping[str, Any], prefix: str = "") -> list:
     for k, v in d.items():
         path = f"{prefix}{k}"
         out.append(path)
-        if isinstance(v, dict) and k != "boundary":
+        if isinstance(v, dict) and k not in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric"):
             out.extend(_keys(v, path + "."))
     return out
 
@@ -107,7 +135,7 @@ def _set(scene: Dict[str, Any], key: str, value: Any, template: Dict[str, Any]) 
     node, tnode = scene, template
     for i, p in enumerate(parts):
         last = i == len(parts) - 1
-        inside_boundary = i > 0 and parts[i - 1] == "boundary"
+        inside_boundary = i > 0 and parts[i - 1] in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric")
         if not inside_boundary and (not isinstance(tnode, dict) or p not in tnode):
             valid = _keys(template)
             near = difflib.get_close_matches(key, valid, n=1)
@@ -135,6 +163,18 @@ def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) ->
     template = copy.deepcopy(scene)
     for key, value in (overrides or {}).items():
         _set(scene, key, value, template)
+    effects = scene.get("effects", ["fluid", "viscosity", "convection"])
+    if "fluid" in effects:
+        _check_fluid(scene)
+    if "solid" in effects:
+        _check_solid(scene)
+    _number(scene, "time.dt")
+    if _number(scene, "time.end", strict=False) < scene["time"]["dt"]:
+        raise SceneError(f"time.end ({scene['time']['end']}) must be at least time.dt ({scene['time']['dt']})")
+    return scene
+
+
+def _check_fluid(scene: Dict[str, Any]) -> None:
     fluid = scene.get("fluid")
     if not isinstance(fluid, dict):
         raise SceneError("scene needs a [fluid] table")
@@ -149,7 +189,20 @@ def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) ->
         raise SceneError(f"fluid.upper must exceed fluid.lower on every axis, got {lower} and {upper}")
     _number(scene, "fluid.density")
     _number(scene, "fluid.viscosity", strict=False)
-    _number(scene, "time.dt")
-    if _number(scene, "time.end", strict=False) < scene["time"]["dt"]:
-        raise SceneError(f"time.end ({scene['time']['end']}) must be at least time.dt ({scene['time']['dt']})")
-    return scene
+
+
+def _check_solid(scene: Dict[str, Any]) -> None:
+    solid = scene.get("solid")
+    if not isinstance(solid, dict):
+        raise SceneError("scene needs a [solid] table")
+    for key, kind in (("mesh", dict), ("material", dict)):
+        if not isinstance(solid.get(key), kind):
+            raise SceneError(f"solid.{key} must be a table, got {solid.get(key)!r}")
+    if "name" not in solid["material"]:
+        raise SceneError("solid.material.name is missing (the material's name)")
+    for key in ("pressure", "tethers"):
+        for part, v in solid.get(key, {}).items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise SceneError(f"solid.{key}.{part} must be a finite number, got {v!r}")
+    if not isinstance(solid.get("clamped", []), list):
+        raise SceneError(f"solid.clamped must be a list of boundary parts, got {solid.get('clamped')!r}")

@@ -13,7 +13,7 @@ from afsi.scene import SceneError
 
 __all__ = ["Simulation", "SimulationError"]
 
-KNOWN_EFFECTS = ("fluid", "viscosity", "convection")
+KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "solid", "elasticity", "pressure", "tethers")
 
 
 class SimulationError(RuntimeError):
@@ -29,10 +29,14 @@ class Simulation:
         unknown = [e for e in effects if e not in KNOWN_EFFECTS]
         if unknown:
             raise SceneError(f"effects: unknown effect(s) {', '.join(map(repr, unknown))}; known: {', '.join(KNOWN_EFFECTS)}")
-        if "fluid" not in effects:
-            raise SceneError("effects: this version simulates fluid scenes only; add 'fluid'")
+        if "fluid" in effects and "solid" in effects:
+            raise SceneError("effects: fluid-structure interaction ('fluid' with 'solid') is not available yet; "
+                             "use 'fluid' or 'solid' (quasi-static) alone")
+        if "fluid" not in effects and "solid" not in effects:
+            raise SceneError("effects: name 'fluid' (a flow) or 'solid' (a quasi-static solid)")
         self.effects = tuple(effects)
-        self.fluid = self._build_fluid(scene["fluid"], scene["time"]["dt"])
+        self.fluid = self._build_fluid(scene["fluid"], scene["time"]["dt"]) if "fluid" in effects else None
+        self.solid = self._build_solid(scene["solid"]) if "solid" in effects else None
         self.step_count = 0
         self.wall_time = 0.0
 
@@ -70,8 +74,43 @@ class Simulation:
         except ValueError as e:
             raise SceneError(str(e)) from None
 
+    def _build_solid(self, sd: Dict[str, Any]):
+        from afsi import materials, meshes
+        from afsi.solid import Solid
+
+        m = dict(sd["mesh"])
+        kind = m.pop("kind", None)
+        builders = {"land_beam": meshes.land_beam, "ventricle": meshes.ventricle, "box": meshes.box, "rectangle": meshes.rectangle,
+                    "valve_leaflets": meshes.valve_leaflets, "file": meshes.read}
+        if kind not in builders:
+            raise SceneError(f"solid.mesh.kind: unknown mesh {kind!r}; valid: {', '.join(builders)}")
+        try:
+            mesh = builders[kind](**m)
+        except TypeError as e:
+            raise SceneError(f"solid.mesh: {e}") from None
+        except ValueError as e:
+            raise SceneError(f"solid.mesh: {e}") from None
+        params = dict(sd["material"])
+        name = params.pop("name")
+        try:
+            material = materials.make(name, mesh.dim, **params)
+        except ValueError as e:
+            raise SceneError(f"solid.material: {e}") from None
+        fibres = sd.get("fibres") if material.fibre_names else None
+        try:
+            return Solid(mesh, material, fibres=fibres,
+                         tethers=sd.get("tethers") if "tethers" in self.effects else None,
+                         pressures=sd.get("pressure") if "pressure" in self.effects else None,
+                         clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"))
+        except ValueError as e:
+            raise SceneError(f"solid: {e}") from None
+
     def run(self, progress: Optional[Any] = None) -> Dict[str, Any]:
-        """Steps to ``time.end``; returns the run summary. ``progress(sim)`` is called every step."""
+        """Steps to ``time.end``; returns the run summary. ``progress(sim)`` is called every step.
+
+        A solid-only scene is quasi-static: its loads ramp over ``time.end / time.dt`` load steps."""
+        if self.fluid is None:
+            return self._run_static(progress)
         f = self.fluid
         steps = int(round(self.scene["time"]["end"] / f.dt))
         t0 = time.perf_counter()
@@ -86,7 +125,33 @@ class Simulation:
         self.wall_time += time.perf_counter() - t0
         return self.summary()
 
+    def _run_static(self, progress: Optional[Any]) -> Dict[str, Any]:
+        steps = max(int(round(self.scene["time"]["end"] / self.scene["time"]["dt"])), 1)
+        t0 = time.perf_counter()
+        self.newton_iterations = []
+
+        def report(step: int, iterations: int, residual: float) -> None:
+            self.step_count = step
+            self.newton_iterations.append(iterations)
+            if progress is not None:
+                progress(self)
+
+        self.solid.solve_static(load_steps=steps, progress=report)
+        self.wall_time += time.perf_counter() - t0
+        return self.summary()
+
     def summary(self) -> Dict[str, Any]:
+        if self.fluid is None:
+            s = self.solid
+            return {
+                "load_steps": self.step_count,
+                "newton_iterations": list(getattr(self, "newton_iterations", [])),
+                "wall_time_s": self.wall_time,
+                "nodes": int(s.n_nodes),
+                "elements": int(s.mesh.mesh.nelements),
+                "element": s.mesh.element.__class__.__name__,
+                "max_displacement": float(np.abs(s.u).max()),
+            }
         f = self.fluid
         return {
             "time": f.t,
@@ -97,8 +162,16 @@ class Simulation:
             "divergence": f.divergence(),
         }
 
+    def position_at(self, reference_points: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Current positions ``(n, d)`` of solid material points given in reference coordinates."""
+        if self.solid is None:
+            raise SimulationError("position_at: this scene has no solid")
+        return self.solid.position_at(reference_points)
+
     def velocity_at(self, points: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """The fluid velocity at points ``(n, d)``: ``(n, d)``."""
+        if self.fluid is None:
+            raise SimulationError("velocity_at: this scene has no fluid")
         pts = np.asarray(points, dtype=float)
         d = self.fluid.spaces.dim
         if pts.ndim != 2 or pts.shape[1] != d:
