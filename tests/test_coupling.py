@@ -1,0 +1,62 @@
+"""The immersed-boundary coupling adapter: fluid lattice <-> solid nodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from afsi import materials, meshes
+from afsi.backends.skfem import BoxFluidSpaces
+from afsi.coupling import IBInterpolation
+from afsi.solid import Solid
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_interpolation_and_spreading_are_adjoint_and_exact_on_linear_fields(dim):
+    s = BoxFluidSpaces((0.0,) * dim, (1.0,) * dim, (8,) * dim, 2)
+    ib = IBInterpolation(s, "ib4")
+    rng = np.random.default_rng(dim)
+    X = 0.2 + 0.6 * rng.random((50, dim))  # away from the walls: full stencils
+    x = s.velocity_points
+    u = np.stack([1.0 + 2 * x[0] - x[1], 0.5 * x[dim - 1] + 3 * x[0]] + ([x[1]] if dim == 3 else []))
+    U = ib.fluid_to_solid(u, X)
+    want = np.column_stack([1.0 + 2 * X[:, 0] - X[:, 1], 0.5 * X[:, dim - 1] + 3 * X[:, 0]] + ([X[:, 1]] if dim == 3 else []))
+    np.testing.assert_allclose(U, want, atol=1e-12)
+    F = rng.standard_normal((50, dim))
+    f = ib.force_density(F)  # reuses the sort of X
+    cell = np.prod(s.velocity_grid.spacing)
+    v = rng.standard_normal(u.shape)
+    assert abs((f * v).sum() * cell - (F * ib.fluid_to_solid(v)).sum()) < 1e-12 * np.abs(F).sum()
+    # Total force is kept (partition of unity away from the walls).
+    np.testing.assert_allclose(f.sum(axis=1) * cell, F.sum(axis=0), rtol=1e-12)
+    # The load vector integrates the density: its sum is the total force too.
+    np.testing.assert_allclose(ib.solid_to_fluid(F).sum(axis=1), F.sum(axis=0), rtol=1e-12)
+
+
+def test_solid_forces_reach_the_fluid():
+    fluid = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (16, 16), 2)
+    disc = meshes.rectangle((0.3, 0.4), (0.7, 0.6), (8, 4))
+    solid = Solid(disc, materials.make("neo_hookean", 2, mu=1.0, lmbda=5.0))
+    ib = IBInterpolation(fluid)
+    X = solid.positions()
+    stretched = X.copy()
+    stretched[:, 0] = 0.5 + 1.1 * (X[:, 0] - 0.5)
+    F = solid.force(stretched)
+    load = ib.solid_to_fluid(F, stretched)
+    # An elastic body's internal forces have zero resultant; so does their load on the fluid,
+    # and the stretched body pulls its ends inwards (left end to +x).
+    assert np.abs(load.sum(axis=1)).max() < 1e-10 * np.abs(load).max()
+    left = fluid.velocity_points[0] < 0.5
+    assert load[0, left].sum() > 0.1 * np.abs(load[0]).sum() / 2
+    U = ib.fluid_to_solid(np.zeros((2, fluid.n_velocity)))
+    assert U.shape == X.shape and not U.any()
+
+
+def test_errors():
+    s = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (4, 4), 2)
+    with pytest.raises(ValueError, match="unknown kernel 'ib5'; valid: .*ib4"):
+        IBInterpolation(s, "ib5")
+    with pytest.raises(ValueError, match="no points yet"):
+        IBInterpolation(s).fluid_to_solid(np.zeros((2, s.n_velocity)))
+    with pytest.raises(ValueError, match="outside"):
+        IBInterpolation(s).set_points(np.array([[0.5, 1.5]]))
