@@ -990,3 +990,16 @@ def read(
         raise ValueError(f"no mesh file {os.fspath(path)!r}")
     m = meshio.read(path, file_format=file_format)
     return from_meshio(m, element, tags=tags, names=names)
+
+
+def disc(center: Sequence[float] = (0.0, 0.0), radius: float = 1.0, refinements: int = 4, element: str = "P2") -> SolidMesh:
+    """A disc of triangles (scikit-fem's ``MeshTri.init_circle``: 4**refinements * 4 triangles,
+    boundary vertices on the circle), boundary ``"boundary"``."""
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"disc: radius must be a positive number, got {radius!r}")
+    if int(refinements) != refinements or not 0 <= refinements <= 7:
+        raise ValueError(f"disc: refinements must be an integer from 0 to 7, got {refinements!r}")
+    m = skfem.MeshTri.init_circle(int(refinements))
+    c = np.asarray(center, dtype=float).reshape(2, 1)
+    m = skfem.MeshTri(c + radius * m.p, m.t)
+    return SolidMesh(m, element, {"boundary": m.boundary_facets()})

@@ -44,6 +44,28 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         },
         "time": {"dt": 0.01, "end": 20.0},
     },
+    "ellipse_relaxation": {
+        "description": "unit box of fluid, no slip; a neo-Hookean disc (radius 0.2) started stretched to the ellipse 0.25 x 0.16 relaxes back to the circle",
+        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity"],
+        "fluid": {
+            "lower": [0.0, 0.0],
+            "upper": [1.0, 1.0],
+            "cells": [32, 32],
+            "order": 2,
+            "density": 1.0,
+            "viscosity": 0.1,
+            "scheme": "chorin",
+            "solver": "auto",
+            "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": "noslip"},
+        },
+        "solid": {
+            "mesh": {"kind": "disc", "center": [0.5, 0.5], "radius": 0.2, "refinements": 4, "element": "P2"},
+            "material": {"name": "neo_hookean", "mu": 1.0, "lmbda": 1.0},
+            "initial": {"center": [0.5, 0.5], "stretch": [1.25, 0.8]},
+        },
+        "coupling": {"kernel": "ib4", "integrator": "euler"},
+        "time": {"dt": 0.001, "end": 1.0},
+    },
     "land_beam": {
         "description": "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)",
         "effects": ["solid", "elasticity", "pressure"],
@@ -125,7 +147,7 @@ def _keys(d: Mapping[str, Any], prefix: str = "") -> list:
     for k, v in d.items():
         path = f"{prefix}{k}"
         out.append(path)
-        if isinstance(v, dict) and k not in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric"):
+        if isinstance(v, dict) and k not in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric", "initial"):
             out.extend(_keys(v, path + "."))
     return out
 
@@ -135,7 +157,7 @@ def _set(scene: Dict[str, Any], key: str, value: Any, template: Dict[str, Any]) 
     node, tnode = scene, template
     for i, p in enumerate(parts):
         last = i == len(parts) - 1
-        inside_boundary = i > 0 and parts[i - 1] in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric")
+        inside_boundary = i > 0 and parts[i - 1] in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric", "initial")
         if not inside_boundary and (not isinstance(tnode, dict) or p not in tnode):
             valid = _keys(template)
             near = difflib.get_close_matches(key, valid, n=1)

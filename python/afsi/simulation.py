@@ -14,6 +14,7 @@ from afsi.scene import SceneError
 __all__ = ["Simulation", "SimulationError"]
 
 KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "solid", "elasticity", "pressure", "tethers")
+# "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
 
 
 class SimulationError(RuntimeError):
@@ -29,14 +30,12 @@ class Simulation:
         unknown = [e for e in effects if e not in KNOWN_EFFECTS]
         if unknown:
             raise SceneError(f"effects: unknown effect(s) {', '.join(map(repr, unknown))}; known: {', '.join(KNOWN_EFFECTS)}")
-        if "fluid" in effects and "solid" in effects:
-            raise SceneError("effects: fluid-structure interaction ('fluid' with 'solid') is not available yet; "
-                             "use 'fluid' or 'solid' (quasi-static) alone")
         if "fluid" not in effects and "solid" not in effects:
-            raise SceneError("effects: name 'fluid' (a flow) or 'solid' (a quasi-static solid)")
+            raise SceneError("effects: name 'fluid' (a flow), 'solid' (a quasi-static solid) or both (FSI)")
         self.effects = tuple(effects)
         self.fluid = self._build_fluid(scene["fluid"], scene["time"]["dt"]) if "fluid" in effects else None
         self.solid = self._build_solid(scene["solid"]) if "solid" in effects else None
+        self.fsi = self._build_fsi(scene) if self.fluid is not None and self.solid is not None else None
         self.step_count = 0
         self.wall_time = 0.0
 
@@ -81,7 +80,7 @@ class Simulation:
         m = dict(sd["mesh"])
         kind = m.pop("kind", None)
         builders = {"land_beam": meshes.land_beam, "ventricle": meshes.ventricle, "box": meshes.box, "rectangle": meshes.rectangle,
-                    "valve_leaflets": meshes.valve_leaflets, "file": meshes.read}
+                    "disc": meshes.disc, "valve_leaflets": meshes.valve_leaflets, "file": meshes.read}
         if kind not in builders:
             raise SceneError(f"solid.mesh.kind: unknown mesh {kind!r}; valid: {', '.join(builders)}")
         try:
@@ -105,6 +104,27 @@ class Simulation:
         except ValueError as e:
             raise SceneError(f"solid: {e}") from None
 
+    def _build_fsi(self, scene: Dict[str, Any]):
+        from afsi.fsi import ImmersedSolid
+
+        c = scene.get("coupling", {})
+        try:
+            fsi = ImmersedSolid(self.fluid, self.solid, kernel=c.get("kernel", "ib4"), integrator=c.get("integrator", "euler"))
+        except ValueError as e:
+            raise SceneError(f"coupling: {e}") from None
+        init = scene["solid"].get("initial")
+        if init is not None:
+            # An affine start about a centre: x = c + diag(stretch) (X - c).
+            try:
+                centre = np.asarray(init["center"], dtype=float)
+                stretch = np.asarray(init["stretch"], dtype=float)
+            except (KeyError, TypeError, ValueError):
+                raise SceneError(f"solid.initial: expected {{center = [...], stretch = [...]}}, got {init!r}") from None
+            if centre.shape != (self.solid.dim,) or stretch.shape != (self.solid.dim,) or not np.all(stretch > 0):
+                raise SceneError(f"solid.initial: center and stretch need {self.solid.dim} numbers (stretch > 0), got {init!r}")
+            fsi.set_positions(centre + (self.solid.X - centre) * stretch)
+        return fsi
+
     def run(self, progress: Optional[Any] = None) -> Dict[str, Any]:
         """Steps to ``time.end``; returns the run summary. ``progress(sim)`` is called every step.
 
@@ -114,8 +134,9 @@ class Simulation:
         f = self.fluid
         steps = int(round(self.scene["time"]["end"] / f.dt))
         t0 = time.perf_counter()
+        stepper = self.fsi if self.fsi is not None else f
         while self.step_count < steps:
-            f.step()
+            stepper.step()
             self.step_count += 1
             if not (np.isfinite(f.u).all() and np.isfinite(f.p).all()):
                 raise SimulationError(f"non-finite fluid velocity or pressure at t = {f.t:.6g} (step {self.step_count}); "

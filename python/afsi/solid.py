@@ -361,6 +361,10 @@ class Solid:
 
     # -- evaluation -------------------------------------------------------------------------
 
+    def volume(self, u: Optional[FloatArray] = None) -> float:
+        """The current volume (area in 2D), ``int J dX``."""
+        return float((np.linalg.det(self.deformation_gradient(u)) * self._dx).sum())
+
     def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
         """Current positions ``(n, dim)`` of material points given in reference coordinates."""
         pts = np.asarray(reference_points, dtype=float)

@@ -1,0 +1,38 @@
+"""Fluid-structure interaction: an elastic ellipse relaxing to a circle in a closed box of fluid."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import afsi
+from afsi.scene import SceneError
+
+
+def boundary_radii(sim):
+    m = sim.solid.mesh
+    nodes = np.unique(m.mesh.facets[:, m.boundaries["boundary"]])  # vertices: their own node numbers
+    X = sim.fsi.X[nodes]
+    return np.linalg.norm(X - X.mean(axis=0), axis=1)
+
+
+@pytest.mark.parametrize("integrator", ["euler", "midpoint"])
+def test_ellipse_relaxes_to_the_circle_of_equal_area(integrator):
+    sim = afsi.Simulation.from_scene("ellipse_relaxation", overrides={"coupling.integrator": integrator})
+    r0 = boundary_radii(sim)
+    assert r0.min() < 0.161 and r0.max() > 0.249  # started as the 0.25 x 0.16 ellipse
+    area0 = sim.solid.volume()
+    sim.run()  # to t = 1
+    r = boundary_radii(sim)
+    # Measured (euler): radius 0.1983 to 0.2014 at t = 1.
+    assert np.abs(r - 0.2).max() < 0.02 * 0.2, (r.min(), r.max())
+    assert abs(sim.solid.volume() / area0 - 1) < 0.01
+    # The centre stays put (the net force on the fluid is zero).
+    np.testing.assert_allclose(sim.position_at(np.array([[0.5, 0.5]]))[0], [0.5, 0.5], atol=1e-3)
+
+
+def test_fsi_scene_errors():
+    with pytest.raises(SceneError, match="coupling: fsi: unknown integrator 'rk4'; valid: euler, midpoint"):
+        afsi.Simulation.from_scene("ellipse_relaxation", overrides={"coupling.integrator": "rk4", "time.end": 0.01})
+    with pytest.raises(SceneError, match="solid.initial: center and stretch need 2 numbers"):
+        afsi.Simulation.from_scene("ellipse_relaxation", overrides={"solid.initial.stretch": [1.0, 1.0, 1.0]})
