@@ -60,3 +60,14 @@ def test_errors():
         IBInterpolation(s).fluid_to_solid(np.zeros((2, s.n_velocity)))
     with pytest.raises(ValueError, match="outside"):
         IBInterpolation(s).set_points(np.array([[0.5, 1.5]]))
+
+
+def test_nodes_just_outside_the_wall_are_taken_on_it():
+    s = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (4, 4), 2)
+    ib = IBInterpolation(s)
+    h = s.velocity_grid.spacing[1]
+    u = np.stack([s.velocity_points[1], 0 * s.velocity_points[1]])
+    U = ib.fluid_to_solid(u, np.array([[0.5, -0.05 * h], [0.5, 1.0 + 0.05 * h]]))
+    np.testing.assert_array_equal(U, ib.fluid_to_solid(u, np.array([[0.5, 0.0], [0.5, 1.0]])))
+    with pytest.raises(ValueError, match="outside"):
+        ib.set_points(np.array([[0.5, -0.2 * h]]))

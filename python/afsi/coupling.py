@@ -33,6 +33,8 @@ class IBInterpolation:
     """Coupling of a fluid on :class:`afsi.backends.skfem.BoxFluidSpaces` (lattice-ordered velocity
     fields ``(dim, n)``) with Lagrangian points (solid nodes) ``(m, dim)``, by ``kernel``."""
 
+    WALL_TOLERANCE = 0.1
+
     def __init__(self, spaces, kernel: str = "ib4") -> None:
         if kernel not in core.KERNELS:
             raise ValueError(f"coupling: unknown kernel {kernel!r}; valid: {', '.join(core.KERNELS)}")
@@ -42,8 +44,17 @@ class IBInterpolation:
         self._plan: Optional[core.Plan] = None
 
     def set_points(self, X: FloatArray) -> None:
-        """The current positions of the solid's nodes ``(m, dim)``; sorts them (once per move)."""
-        X = np.ascontiguousarray(X, dtype=float)
+        """The current positions of the solid's nodes ``(m, dim)``; sorts them (once per move).
+
+        Nodes held at a wall by penalty tethers (a leaflet's attached edge) drift off it by the
+        tether's compliance: a node at most ``WALL_TOLERANCE`` (0.1) lattice spacings outside the
+        box is taken on the wall; farther out it is the core's error naming the node.
+        """
+        X = np.array(X, dtype=float)
+        lo, hi = np.asarray(self.grid.lower), np.asarray(self.grid.upper)
+        tol = self.WALL_TOLERANCE * np.asarray(self.grid.spacing)
+        near = (X >= lo - tol) & (X <= hi + tol)
+        X = np.where(near, np.clip(X, lo, hi), X)
         if self._plan is None:
             self._plan = core.Plan(self.grid, self.kernel, X)
         else:

@@ -50,6 +50,14 @@ def _vector_mass(u, v, w):
     return dot(u, v)
 
 
+def _nearest(X: FloatArray, pts: FloatArray):
+    """Squared distance to, and index of, the nearest of the points ``X`` for each of ``pts``."""
+    from scipy.spatial import cKDTree
+
+    d, i = cKDTree(X).query(pts)
+    return d**2, i
+
+
 class Solid:
     """A hyperelastic solid on ``mesh`` with ``material`` (an :class:`afsi.materials.Material`).
 
@@ -370,5 +378,18 @@ class Solid:
         pts = np.asarray(reference_points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != self.dim:
             raise ValueError(f"reference points must have shape (n, {self.dim}), got {pts.shape}")
-        P = self.scalar.probes(pts.T)
-        return pts + (P @ self.u.reshape(-1, self.dim))
+        u = self.u.reshape(-1, self.dim)
+        out = np.empty_like(pts)
+        # Points that are nodes (probe points usually are) take the nodal value: skfem's element
+        # search can miss points on the boundary by round-off.
+        scale = 1e-9 * np.abs(self.X).max()
+        d2, idx = _nearest(self.X, pts)
+        on_node = d2 <= scale**2
+        out[on_node] = pts[on_node] + u[idx[on_node]]
+        if (~on_node).any():
+            try:
+                P = self.scalar.probes(pts[~on_node].T)
+            except ValueError:
+                raise ValueError(f"position_at: some of the points are outside the solid's reference mesh: {pts[~on_node].tolist()}") from None
+            out[~on_node] = pts[~on_node] + P @ u
+        return out
