@@ -79,6 +79,8 @@ class _Helmholtz:
                 free = free[1:]
             A = spaces.assembled(alpha, beta, space)
             self._sparse = solvers.SparseDirect(A, free) if strategy == "direct" else solvers.AMGCG(A, free)
+            if pin:  # (1, phi_i): the zero-mean shift after the pinned solve
+                self._mean_weights = (spaces.pressure_mass if space == "pressure" else spaces.mass)(np.ones(n))
 
     def solve(self, b: FloatArray, g: Optional[FloatArray] = None) -> FloatArray:
         """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
@@ -86,8 +88,7 @@ class _Helmholtz:
         rhs = b - (self.A_D @ g[..., self.D].T).T if lifted else b
         x = self._fd.solve(rhs) if self._fd is not None else self._sparse.solve(rhs)
         if self.pin and self._fd is None:
-            mass = self.spaces.pressure_mass if self.space == "pressure" else self.spaces.mass
-            w = mass(np.ones(x.shape[-1]))
+            w = self._mean_weights
             x = x - (x @ w / w.sum())[..., None] if x.ndim == 2 else x - (x @ w) / w.sum()
         if g is not None:
             x[..., self.D] = g[..., self.D]
