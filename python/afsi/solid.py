@@ -325,7 +325,7 @@ class Solid:
             pass
         return spla.spsolve(K, r)
 
-    def solve_static(self, load_steps: int = 10, rtol: float = 1e-9, max_iter: int = 25, max_halvings: int = 6,
+    def solve_static(self, load_steps: int = 10, rtol: float = 1e-9, max_iter: int = 12, max_halvings: int = 6,
                      progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
         """Equilibrium ``b(u) = 0`` with clamped parts fixed, loads ramped linearly over
         ``load_steps`` steps. Each step is solved by Newton's method with the automatic tangent;
@@ -342,8 +342,8 @@ class Solid:
             lo, hi = (step - 1) / load_steps, step / load_steps
             where = f"at load step {step}/{load_steps} (load factor {hi:.3g})"
             total, halvings, reached = 0, 0, lo
-            while reached < hi:
-                target = min(hi, reached + (hi - lo) / 2**halvings)
+            while reached < hi - 1e-12:
+                target = hi if reached + (hi - lo) / 2**halvings > hi - 1e-12 else reached + (hi - lo) / 2**halvings
                 start = u
                 if len(history) == 2:
                     (l0, u0), (l1, u1) = history
