@@ -85,7 +85,7 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "description": "Land et al. 2015 problem 2: truncated-ellipsoid left ventricle, Guccione C = 10 kPa, base fixed, 10 kPa endocardial pressure (quasi-static)",
         "effects": ["solid", "elasticity", "pressure"],
         "solid": {
-            "mesh": {"kind": "ventricle", "h": 2.0, "element": "P2"},
+            "mesh": {"kind": "ventricle", "h": 1.5, "element": "P2"},
             "material": {"name": "guccione", "C": 10.0, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
             "volumetric": {"kappa": 1000.0, "penalty": "log"},
             "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
