@@ -111,6 +111,7 @@ def test_position_at_and_unknown_parts():
         ({"solid.mesh.kind": "sphere"}, "solid.mesh.kind: unknown mesh 'sphere'; valid: land_beam, ventricle"),
         ({"solid.pressure.z-": "high"}, "solid.pressure.z- must be a finite number"),
         ({"solid.clamped": ["x_minus"]}, "unknown boundary part\\(s\\) x_minus"),
+        ({"effects": ["solid", "pressure"]}, "a 'solid' needs 'elasticity'"),
     ],
 )
 def test_solid_scene_errors_name_the_key(overrides, message):

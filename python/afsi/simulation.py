@@ -32,12 +32,15 @@ class Simulation:
             raise SceneError(f"effects: unknown effect(s) {', '.join(map(repr, unknown))}; known: {', '.join(KNOWN_EFFECTS)}")
         if "fluid" not in effects and "solid" not in effects:
             raise SceneError("effects: name 'fluid' (a flow), 'solid' (a quasi-static solid) or both (FSI)")
+        if "solid" in effects and "elasticity" not in effects:
+            raise SceneError("effects: a 'solid' needs 'elasticity' (its material's stress); add it")
         self.effects = tuple(effects)
         self.fluid = self._build_fluid(scene["fluid"], scene["time"]["dt"]) if "fluid" in effects else None
         self.solid = self._build_solid(scene["solid"]) if "solid" in effects else None
         self.fsi = self._build_fsi(scene) if self.fluid is not None and self.solid is not None else None
         self.step_count = 0
         self.wall_time = 0.0
+        self.newton_iterations: list = []  # per load step, quasi-static runs
 
     @classmethod
     def from_scene(cls, name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> "Simulation":
@@ -149,7 +152,6 @@ class Simulation:
     def _run_static(self, progress: Optional[Any]) -> Dict[str, Any]:
         steps = max(int(round(self.scene["time"]["end"] / self.scene["time"]["dt"])), 1)
         t0 = time.perf_counter()
-        self.newton_iterations = []
 
         def report(step: int, iterations: int, residual: float) -> None:
             self.step_count = step
@@ -166,7 +168,7 @@ class Simulation:
             s = self.solid
             return {
                 "load_steps": self.step_count,
-                "newton_iterations": list(getattr(self, "newton_iterations", [])),
+                "newton_iterations": list(self.newton_iterations),
                 "wall_time_s": self.wall_time,
                 "nodes": int(s.n_nodes),
                 "elements": int(s.mesh.mesh.nelements),
