@@ -36,3 +36,19 @@ def test_fsi_scene_errors():
         afsi.Simulation.from_scene("ellipse_relaxation", overrides={"coupling.integrator": "rk4", "time.end": 0.01})
     with pytest.raises(SceneError, match="solid.initial: center and stretch need 2 numbers"):
         afsi.Simulation.from_scene("ellipse_relaxation", overrides={"solid.initial.stretch": [1.0, 1.0, 1.0]})
+
+
+def test_disc_in_cavity_is_carried_round_keeping_its_area():
+    sim = afsi.Simulation.from_scene("disc_in_cavity", {"time.end": 4.0})
+    a0 = sim.solid.volume()
+    start = sim.position_at(np.array([[0.6, 0.5]]))[0]
+    path = []
+    sim.run(progress=lambda s: path.append(s.position_at(np.array([[0.6, 0.5]]))[0]) if s.step_count % 50 == 0 else None)
+    path = np.array(path)
+    assert abs(sim.solid.volume() / a0 - 1) < 0.01
+    # The lid-driven vortex turns clockwise about a centre above the disc: the disc goes left
+    # first, then down, and it stays inside the box.
+    assert path[:, 0].min() < start[0] - 0.1
+    assert (sim.solid.positions() > 0).all() and (sim.solid.positions() < 1).all()
+    J = np.linalg.det(sim.solid.deformation_gradient())
+    assert J.min() > 0.5

@@ -72,16 +72,63 @@ def test_unknown_scene_and_toml_files(tmp_path):
 
 
 def test_cli_run_writes_outputs_and_refuses_to_overwrite(tmp_path, capsys):
+    import meshio
+
     out = tmp_path / "run"
     args = ["run", "lid_driven_cavity", "--set", "fluid.viscosity=0.01", "--set", "fluid.cells=[8,8]", "--set", "time.end=0.1", "--out", str(out)]
     assert main(args) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["scene"]["fluid"]["viscosity"] == 0.01 and summary["summary"]["steps"] == 10
-    data = np.load(out / "velocity.npz")
-    assert data["velocity"].shape == (17 * 17, 2)
+    assert set(summary["summary"]["cost"]) >= {"fluid solve", "output"}
+    assert "fluid solve" in capsys.readouterr().err  # the cost table
+    with meshio.xdmf.TimeSeriesReader(str(out / "fluid.xdmf")) as r:
+        points, _ = r.read_points_cells()
+        assert points.shape[0] == 17 * 17 and r.num_steps >= 2
+        t, pd, _ = r.read_data(r.num_steps - 1)
+        assert t == pytest.approx(0.1) and pd["velocity"].shape == (17 * 17, 3)
+    assert resolve(str(out / "scene.toml")) == summary["scene"]
     assert main(args) == 2
     assert "exists and is not empty; use --force" in capsys.readouterr().err
     assert main(args + ["--force"]) == 0
+
+
+def test_cli_plan_prints_the_operators_and_runs_nothing(tmp_path, capsys):
+    assert main(["run", "valve2d", "--plan", "--set", "effects=[\"fluid\",\"viscosity\"]", "--out", str(tmp_path / "p")]) == 0
+    text = capsys.readouterr().out
+    assert "fluid: Q2/Q1 on 256 x 64 cells" in text and "convection" not in text.split("not built")[0]
+    assert "not built (effect not listed): solid.tethers, convection, probes.tip" in text
+    assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.parametrize("name", sorted(afsi.scene.BUILTIN))
+def test_scenes_show_prints_a_complete_toml_file(tmp_path, capsys, name):
+    assert main(["scenes", "--show", name]) == 0
+    path = tmp_path / f"{name}.toml"
+    path.write_text(capsys.readouterr().out)
+    assert resolve(str(path)) == resolve(name)
+
+
+def test_resume_continues_exactly_where_the_run_stopped(tmp_path):
+    base = ["--set", "fluid.cells=[16,16]", "--set", "solid.mesh.refinements=2", "--set", "output.checkpoint_every=5"]
+    assert main(["run", "ellipse_relaxation", *base, "--set", "time.end=0.01", "--out", str(tmp_path / "a")]) == 0
+    assert main(["run", "--resume", str(tmp_path / "a"), "--set", "time.end=0.02"]) == 0
+    assert main(["run", "ellipse_relaxation", *base, "--set", "time.end=0.02", "--out", str(tmp_path / "b")]) == 0
+    a, b = np.load(tmp_path / "a" / "checkpoint.npz"), np.load(tmp_path / "b" / "checkpoint.npz")
+    assert int(a["step"]) == int(b["step"]) == 20
+    np.testing.assert_array_equal(a["u"], b["u"])
+    np.testing.assert_array_equal(a["X"], b["X"])
+    assert main(["run", "--resume", str(tmp_path / "nowhere")]) == 2
+
+
+def test_a_run_that_cannot_go_on_stops_with_its_last_good_state(tmp_path, capsys):
+    # dt 1e-4 on 256 x 64 cells is past the explicit coupling's stability limit (README, FSI):
+    # the leaflets invert within a few steps.
+    out = tmp_path / "v"
+    assert main(["run", "valve2d", "--set", "time.dt=1e-4", "--set", "time.end=0.003", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "inverted element" in err and "The last good state (step" in err and "--resume" in err
+    ck = np.load(out / "checkpoint.npz")
+    assert np.isfinite(ck["u"]).all() and np.isfinite(ck["X"]).all() and 0 < int(ck["step"]) < 30
 
 
 def test_cli_errors_are_one_line_and_exit_2():

@@ -14,6 +14,9 @@ fluid, and it moves with the fluid's velocity.
 
 from __future__ import annotations
 
+import time
+from typing import Optional
+
 import numpy as np
 import numpy.typing as npt
 
@@ -36,25 +39,52 @@ class ImmersedSolid:
         self.fluid, self.solid, self.integrator = fluid, solid, integrator
         self.ib = IBInterpolation(fluid.spaces, kernel)
         self.X: FloatArray = solid.positions()
+        self.timers = {"fluid solve": 0.0, "force": 0.0, "spreading": 0.0, "interpolation": 0.0}
 
     def set_positions(self, X: FloatArray) -> None:
         """Moves the solid's nodes to ``X`` ``(n, dim)`` (e.g. a pre-stretched start)."""
         self.X = np.array(X, dtype=float)
         self.solid.u = (self.X - self.solid.X).ravel()
 
-    def step(self) -> None:
-        f, dt = self.fluid, self.fluid.dt
+    def step(self, external: Optional[FloatArray] = None) -> None:
+        """One coupled step; ``external``: a further fluid load vector ``(dim, n)`` (body forces).
+
+        The time of each phase accumulates in :attr:`timers` (seconds): ``"force"`` (the solid's
+        nodal forces), ``"spreading"`` (forces to the fluid's load), ``"fluid solve"``,
+        ``"interpolation"`` (the fluid's velocity at the nodes, and the move)."""
+        f, dt, tm = self.fluid, self.fluid.dt, self.timers
         where = f"at t = {f.t + dt:.6g}"
+        clock = time.perf_counter
         if self.integrator == "euler":
-            load = self.ib.solid_to_fluid(self.solid.force(self.X, where=where), self.X)
-            f.step(body_force=load)
+            t0 = clock()
+            F = self.solid.force(self.X, where=where)
+            t1 = clock()
+            load = self.ib.solid_to_fluid(F, self.X)
+            t2 = clock()
+            f.step(body_force=load if external is None else load + external)
+            t3 = clock()
             self.X = self.X + dt * self.ib.fluid_to_solid(f.u)  # the sort of X^n is reused
+            t4 = clock()
+            interp = t4 - t3
         else:
             u0 = f.u
+            t0 = clock()
             Xh = self.X + 0.5 * dt * self.ib.fluid_to_solid(u0, self.X)
-            load = self.ib.solid_to_fluid(self.solid.force(Xh, where=where), Xh)
-            f.step(body_force=load)
+            ta = clock()
+            F = self.solid.force(Xh, where=where)
+            t1 = clock()
+            load = self.ib.solid_to_fluid(F, Xh)
+            t2 = clock()
+            f.step(body_force=load if external is None else load + external)
+            t3 = clock()
             self.X = self.X + dt * self.ib.fluid_to_solid(0.5 * (u0 + f.u))
+            t4 = clock()
+            interp = (ta - t0) + (t4 - t3)
+            t0 = ta
+        tm["force"] += t1 - t0
+        tm["spreading"] += t2 - t1
+        tm["fluid solve"] += t3 - t2
+        tm["interpolation"] += interp
         self.solid.u = (self.X - self.solid.X).ravel()
 
     def position_at(self, reference_points: FloatArray) -> FloatArray:

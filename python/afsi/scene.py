@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import difflib
 import os
+import re
 import tomllib
 from typing import Any, Callable, Dict, Mapping, Optional
 
@@ -66,9 +67,83 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "coupling": {"kernel": "ib4", "integrator": "euler"},
         "time": {"dt": 0.001, "end": 1.0},
     },
+    "valve2d": {
+        "description": "idealized 2D heart valve (Kamensky et al. 2015, AFSI paper): two neo-Hookean leaflets tethered to the walls of a channel with pulsatile inflow; top-leaflet tip probe",
+        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "tethers"],
+        # Units cm, g, s with rho, mu and E divided by 100 (the same dynamics as rho = 100,
+        # mu = 10, E = 5.6e7; ../shared/reference/valve2d/README.md).
+        "fluid": {
+            "lower": [0.0, 0.0],
+            "upper": [8.0, 1.61],
+            "cells": [256, 64],
+            "order": 2,
+            "density": 1.0,
+            "viscosity": 0.1,
+            "scheme": "chorin",
+            "solver": "auto",
+            "boundary": {
+                "x-": {"velocity": ["5 * (sin(2 * pi * t) + 1.1) * y * (1.61 - y)", "0"]},
+                "x+": "traction",
+                "y-": "noslip",
+                "y+": "noslip",
+            },
+        },
+        "solid": {
+            "mesh": {"kind": "valve_leaflets", "cells_through": 2, "cells_along": 40, "element": "P2"},
+            "material": {"name": "neo_hookean", "E": 5.6e5, "nu": 0.4},
+            "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8},
+        },
+        "coupling": {"kernel": "ib4", "integrator": "euler"},
+        # The top-leaflet tip (reference point); columns tip_dx, tip_dy of probes.csv.
+        "probes": {"tip": {"point": [1.9894, 0.91]}},
+        "reference": {
+            "tip_dx": ["valve2d/tip_x_kamensky2015_ale", "valve2d/tip_x_black2025_m3", "valve2d/tip_x_black2025_m2"],
+            "tip_dy": ["valve2d/tip_y_kamensky2015_ale", "valve2d/tip_y_black2025_m3", "valve2d/tip_y_black2025_m2"],
+        },
+        # dt: the paper's 1e-4 is beyond the explicit coupling's stability limit on 256 x 64
+        # cells (about 4.4e-5 with P2 leaflets; see README, FSI).
+        "time": {"dt": 4.0e-5, "end": 3.0},
+        "output": {"frames": 30, "probe_every": 10},
+    },
+    "disc_in_cavity": {
+        "description": "an elastic neo-Hookean disc (radius 0.2, centre (0.6, 0.5)) carried round the lid-driven cavity (lid velocity 1, Re 100)",
+        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity"],
+        "fluid": {
+            "lower": [0.0, 0.0],
+            "upper": [1.0, 1.0],
+            "cells": [32, 32],
+            "order": 2,
+            "density": 1.0,
+            "viscosity": 0.01,
+            "scheme": "chorin",
+            "solver": "auto",
+            "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": {"velocity": ["1", "0"]}},
+        },
+        "solid": {
+            "mesh": {"kind": "disc", "center": [0.6, 0.5], "radius": 0.2, "refinements": 3, "element": "P2"},
+            # mu (F - F^-T): the AFSI demo's disc
+            "material": {"name": "neo_hookean", "mu": 0.1, "lmbda": 0.0},
+        },
+        "coupling": {"kernel": "ib4", "integrator": "euler"},
+        "probes": {"centre": {"point": [0.6, 0.5]}},
+        "time": {"dt": 0.005, "end": 10.0},
+        "output": {"frames": 50, "probe_every": 2},
+    },
+    "valve2d_fibres": {
+        "description": "the 2D valve with fibre-reinforced leaflets (AFSI paper): fibres at solid.fibres.f.angle degrees (45, 60, 75), mirrored in the upper leaflet",
+        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "tethers"],
+        "__base__": "valve2d",
+        "solid": {
+            "mesh": {"kind": "valve_leaflets", "cells_through": 2, "cells_along": 40, "element": "P2"},
+            # C0 = 2e7, C1 = 5 C0, kappa_s = 1e7 divided by 100 like rho, mu and E of valve2d.
+            "material": {"name": "valve_fibre", "C0": 2.0e5, "C1": 1.0e6, "kappa_s": 1.0e5},
+            "fibres": {"f": {"angle": 45.0, "mirrored": ["upper"]}},
+            "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8},
+        },
+    },
     "land_beam": {
         "description": "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)",
-        "effects": ["solid", "elasticity", "pressure"],
+        "effects": ["solid", "elasticity", "fibres", "pressure"],
         "solid": {
             "mesh": {"kind": "land_beam", "cells": [20, 2, 2], "element": "P2"},
             "material": {"name": "guccione", "C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0, "kappa": 0.0},
@@ -83,7 +158,7 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
     },
     "land_ventricle": {
         "description": "Land et al. 2015 problem 2: truncated-ellipsoid left ventricle, Guccione C = 10 kPa, base fixed, 10 kPa endocardial pressure (quasi-static)",
-        "effects": ["solid", "elasticity", "pressure"],
+        "effects": ["solid", "elasticity", "fibres", "pressure"],
         "solid": {
             "mesh": {"kind": "ventricle", "h": 1.5, "element": "P2"},
             "material": {"name": "guccione", "C": 10.0, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
@@ -95,6 +170,34 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "time": {"dt": 0.1, "end": 1.0},
     },
 }
+
+FREE = "free"  # a table whose keys the scene chooses (boundary faces, material parameters, ...)
+
+SCHEMA: Dict[str, Any] = {
+    "description": None,
+    "effects": None,
+    "fluid": {k: None for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "solver")}
+    | {"boundary": FREE, "body_force": None},
+    "solid": {"mesh": FREE, "material": FREE, "fibres": FREE, "tethers": FREE, "pressure": FREE, "volumetric": FREE,
+              "initial": FREE, "clamped": None, "intorder": None},
+    "coupling": {"kernel": None, "integrator": None},
+    "probes": FREE,
+    "reference": FREE,
+    "time": {"dt": None, "end": None},
+    "output": {"frames": None, "every": None, "probe_every": None, "checkpoint_every": None},
+}
+"""Every key a scene may have (``None``: a value; ``FREE``: a table of the scene's own keys).
+Overrides may set any of them, also ones the built-in scene leaves out."""
+
+def _inherit() -> None:
+    """A built-in with ``"__base__"`` is its base with the listed top-level tables replaced."""
+    for name, sc in BUILTIN.items():
+        base = sc.pop("__base__", None)
+        if base is not None:
+            BUILTIN[name] = copy.deepcopy(BUILTIN[base]) | sc
+
+
+_inherit()
 
 _EXPR_NAMES = {name: getattr(np, name) for name in ("sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "sinh", "cosh", "arctan", "minimum", "maximum")}
 _EXPR_NAMES["pi"] = np.pi
@@ -147,27 +250,41 @@ def _keys(d: Mapping[str, Any], prefix: str = "") -> list:
     for k, v in d.items():
         path = f"{prefix}{k}"
         out.append(path)
-        if isinstance(v, dict) and k not in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric", "initial"):
+        if isinstance(v, dict):
             out.extend(_keys(v, path + "."))
     return out
 
 
-def _set(scene: Dict[str, Any], key: str, value: Any, template: Dict[str, Any]) -> None:
+def _set(scene: Dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
-    node, tnode = scene, template
+    node, schema = scene, SCHEMA
     for i, p in enumerate(parts):
-        last = i == len(parts) - 1
-        inside_boundary = i > 0 and parts[i - 1] in ("boundary", "material", "pressure", "tethers", "fibres", "volumetric", "initial")
-        if not inside_boundary and (not isinstance(tnode, dict) or p not in tnode):
-            valid = _keys(template)
-            near = difflib.get_close_matches(key, valid, n=1)
+        if schema is not FREE and (not isinstance(schema, dict) or p not in schema):
+            near = difflib.get_close_matches(key, _keys(SCHEMA) + _keys(scene), n=1)
             hint = f"; did you mean {near[0]!r}?" if near else ""
             raise SceneError(f"unknown scene key {key!r}{hint}")
-        if last:
+        if i == len(parts) - 1:
             node[p] = value
         else:
-            node = node.setdefault(p, {})
-            tnode = tnode.get(p, {}) if isinstance(tnode, dict) else {}
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise SceneError(f"scene key {'.'.join(parts[: i + 1])!r} is a value, not a table; cannot set {key!r}")
+            node = nxt
+            schema = schema[p] if schema is not FREE else FREE
+
+
+def _check_keys(scene: Mapping[str, Any], schema: Any = SCHEMA, prefix: str = "") -> None:
+    """Unknown keys (a TOML file's typo) are errors naming the key and the nearest valid one."""
+    for k, v in scene.items():
+        path = f"{prefix}{k}"
+        if not isinstance(schema, dict) or k not in schema:
+            near = difflib.get_close_matches(path, _keys(SCHEMA), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise SceneError(f"unknown scene key {path!r}{hint}")
+        if isinstance(schema[k], dict):
+            if not isinstance(v, dict):
+                raise SceneError(f"scene key {path!r} must be a table, got {v!r}")
+            _check_keys(v, schema[k], path + ".")
 
 
 def _number(scene: Dict[str, Any], key: str, minimum: float = 0.0, strict: bool = True) -> float:
@@ -180,12 +297,22 @@ def _number(scene: Dict[str, Any], key: str, minimum: float = 0.0, strict: bool 
 
 
 def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
-    """The complete, checked scene."""
+    """The complete, checked scene. Errors in a TOML file name the key and its line."""
     scene = _load(name_or_path)
-    template = copy.deepcopy(scene)
-    for key, value in (overrides or {}).items():
-        _set(scene, key, value, template)
+    try:
+        _check_keys(scene)
+        for key, value in (overrides or {}).items():
+            _set(scene, key, value)
+        _check(scene)
+    except SceneError as e:
+        raise SceneError(_with_line(str(e), name_or_path)) from None
+    return scene
+
+
+def _check(scene: Dict[str, Any]) -> None:
     effects = scene.get("effects", ["fluid", "viscosity", "convection"])
+    if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
+        raise SceneError(f"effects must be a list of names, got {effects!r}")
     if "fluid" in effects:
         _check_fluid(scene)
     if "solid" in effects:
@@ -193,7 +320,43 @@ def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) ->
     _number(scene, "time.dt")
     if _number(scene, "time.end", strict=False) < scene["time"]["dt"]:
         raise SceneError(f"time.end ({scene['time']['end']}) must be at least time.dt ({scene['time']['dt']})")
-    return scene
+    for key in ("frames", "every", "probe_every", "checkpoint_every"):
+        v = scene.get("output", {}).get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            raise SceneError(f"output.{key} must be a whole number >= 0, got {v!r}")
+
+
+def _with_line(message: str, name_or_path: str) -> str:
+    """``message`` with the scene file's line of the key it names (for scene files)."""
+    if name_or_path in BUILTIN or not os.path.exists(name_or_path) or "line " in message:
+        return message
+    m = re.search(r"'?\b((?:" + "|".join(SCHEMA) + r")(?:\.[\w+-]+)*)", message)
+    if not m:
+        return f"{name_or_path}: {message}"
+    parts = m.group(1).split(".")
+    try:
+        with open(name_or_path, encoding="utf-8") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return message
+    # The key's line: the longest prefix of the key that a line defines ("name =" under its
+    # table header, a dotted key, or the header "[a.b]" itself).
+    table, best, best_len = [], None, 0
+    for no, text in enumerate(lines, start=1):
+        t = text.strip()
+        h = re.match(r"^\[\s*([^\]]+?)\s*\]$", t)
+        if h:
+            table = [x.strip().strip('"') for x in h.group(1).split(".")]
+            defined = table
+        else:
+            kv = re.match(r'^("?[\w+-]+"?(?:\s*\.\s*"?[\w+-]+"?)*)\s*=', t)
+            if not kv:
+                continue
+            defined = table + [x.strip().strip('"') for x in kv.group(1).split(".")]
+        n = len(defined)
+        if defined == parts[:n] and n > best_len:
+            best, best_len = no, n
+    return f"{name_or_path}, line {best}: {message}" if best else f"{name_or_path}: {message}"
 
 
 def _check_fluid(scene: Dict[str, Any]) -> None:

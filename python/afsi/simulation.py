@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any, Dict, Mapping, Optional
 
@@ -13,8 +14,10 @@ from afsi.scene import SceneError
 
 __all__ = ["Simulation", "SimulationError"]
 
-KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "solid", "elasticity", "pressure", "tethers")
+KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "body_force", "solid", "elasticity", "fibres", "pressure", "tethers")
 # "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
+EFFECT_KEYS = {"body_force": "fluid.body_force", "fibres": "solid.fibres", "pressure": "solid.pressure", "tethers": "solid.tethers"}
+PHASES = ("fluid solve", "force", "spreading", "interpolation", "solid solve", "output")
 
 
 class SimulationError(RuntimeError):
@@ -35,12 +38,23 @@ class Simulation:
         if "solid" in effects and "elasticity" not in effects:
             raise SceneError("effects: a 'solid' needs 'elasticity' (its material's stress); add it")
         self.effects = tuple(effects)
+        for effect, key in EFFECT_KEYS.items():
+            sect, name = key.split(".")
+            if effect in effects and sect in effects and not scene.get(sect, {}).get(name):
+                raise SceneError(f"effects: {effect!r} is listed but {key} is missing or empty")
+        self.built: Dict[str, str] = {}  # what was built, for the plan
         self.fluid = self._build_fluid(scene["fluid"], scene["time"]["dt"]) if "fluid" in effects else None
+        self._body_force = self._build_body_force(scene["fluid"]) if self.fluid is not None and "body_force" in effects else None
         self.solid = self._build_solid(scene["solid"]) if "solid" in effects else None
         self.fsi = self._build_fsi(scene) if self.fluid is not None and self.solid is not None else None
+        self.probes = self._build_probes(scene.get("probes", {}))
         self.step_count = 0
         self.wall_time = 0.0
+        self.timers: Dict[str, float] = self.fsi.timers if self.fsi is not None else {}
+        for phase in PHASES:
+            self.timers.setdefault(phase, 0.0)
         self.newton_iterations: list = []  # per load step, quasi-static runs
+        self.last_good: Optional[Dict[str, Any]] = None  # the state before a step that failed
 
     @classmethod
     def from_scene(cls, name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> "Simulation":
@@ -62,7 +76,7 @@ class Simulation:
             else:
                 raise SceneError(f"{key}: expected \"noslip\", \"traction\" or {{velocity = [...]}}, got {spec!r}")
         try:
-            return ProjectionFluid(
+            fluid = ProjectionFluid(
                 spaces,
                 rho=fl["density"],
                 mu=fl["viscosity"],
@@ -75,6 +89,29 @@ class Simulation:
             )
         except ValueError as e:
             raise SceneError(str(e)) from None
+        cells = " x ".join(map(str, fl["cells"]))
+        ext = " x ".join(f"{hi - lo:g}" for lo, hi in zip(fl["lower"], fl["upper"]))
+        k = fl.get("order", 2)
+        self.built["fluid"] = (f"Q{k}/Q1 on {cells} cells ({ext}), {spaces.n_velocity} velocity points per component, "
+                               f"{fluid.scheme} projection, {fluid.solver} solver, density {fluid.rho:g}, dt {dt:g}")
+        terms = ["mass"] + (["convection (explicit, sum-factorized)"] if fluid.convection else []) \
+            + ([f"viscosity {fluid.mu:g} (implicit)"] if "viscosity" in self.effects else []) + ["pressure Poisson", "velocity correction"]
+        self.built["fluid step"] = ", ".join(terms)
+        self.built["fluid boundary"] = ", ".join(f"{f} {bc[0]}" for f, bc in fluid.bcs.items())
+        return fluid
+
+    def _build_body_force(self, fl: Dict[str, Any]):
+        """The load vector of ``fluid.body_force`` (a force density, one expression per
+        component in x, y, z, t), evaluated once if it does not depend on t."""
+        f = self.fluid
+        g = scenes.velocity_expression(fl["body_force"], f.spaces.dim, "fluid.body_force")
+        X = f.spaces.velocity_points
+        steady = not any("t" in str(c).replace("sqrt", "").replace("tan", "").replace("exp", "") for c in fl["body_force"])
+        self.built["body force"] = f"{fl['body_force']}" + (" (constant)" if steady else " (per step)")
+        if steady:
+            load = f.spaces.mass(g(X, 0.0))
+            return lambda t: load
+        return lambda t: f.spaces.mass(g(X, t))
 
     def _build_solid(self, sd: Dict[str, Any]):
         from afsi import materials, meshes
@@ -98,14 +135,62 @@ class Simulation:
             material = materials.make(name, mesh.dim, **params)
         except ValueError as e:
             raise SceneError(f"solid.material: {e}") from None
-        fibres = sd.get("fibres") if material.fibre_names else None
+        needs = tuple(getattr(material, "fibre_names", ()))
+        if needs and "fibres" not in self.effects:
+            raise SceneError(f"solid.material: {name} needs fibre direction(s) {', '.join(needs)}: add the 'fibres' effect and solid.fibres")
+        if "fibres" in self.effects and not needs:
+            raise SceneError(f"effects: 'fibres' is listed but the material {name} uses no fibre directions")
+        fibres = self._fibres(mesh, sd.get("fibres", {})) if needs else None
         try:
-            return Solid(mesh, material, fibres=fibres,
+            solid = Solid(mesh, material, fibres=fibres,
                          tethers=sd.get("tethers") if "tethers" in self.effects else None,
                          pressures=sd.get("pressure") if "pressure" in self.effects else None,
                          clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"))
         except ValueError as e:
             raise SceneError(f"solid: {e}") from None
+        self.built["solid"] = (f"{kind} mesh, {mesh.element_name}, {solid.n_nodes} nodes, {mesh.nelements} elements; "
+                               f"material {name} ({', '.join(f'{k} {v:g}' for k, v in params.items() if isinstance(v, (int, float)))})")
+        forces = ["elastic stress from the strain energy"] + ([f"fibres {', '.join(needs)}"] if needs else [])
+        if solid.volumetric:
+            forces.append(f"mean-dilatation volumetric penalty ({solid.volumetric['penalty']}, kappa {solid.volumetric['kappa']:g})")
+        if "tethers" in self.effects:
+            forces.append("tethers " + ", ".join(f"{k} (beta {v:g})" for k, v in sd["tethers"].items()))
+        if "pressure" in self.effects:
+            forces.append("follower pressure " + ", ".join(f"{k} ({v:g})" for k, v in sd["pressure"].items()))
+        self.built["solid forces"] = "; ".join(forces)
+        return solid
+
+    def _fibres(self, mesh, spec: Mapping[str, Any]) -> Dict[str, Any]:
+        """Fibre fields from the scene: a vector, ``{subdomain = vector, ...}``, or (2D)
+        ``{angle = degrees from the x axis, mirrored = [subdomains with -angle]}``."""
+        out: Dict[str, Any] = {}
+        nel = mesh.nelements
+        for fname, v in spec.items():
+            key = f"solid.fibres.{fname}"
+            if isinstance(v, dict) and "angle" in v:
+                if mesh.dim != 2:
+                    raise SceneError(f"{key}: an angle gives fibres in 2D only; give a vector")
+                extra = set(v) - {"angle", "mirrored"}
+                if extra:
+                    raise SceneError(f"{key}: unknown key(s) {', '.join(sorted(extra))} (angle, mirrored)")
+                a = np.full(nel, np.deg2rad(float(v["angle"])))
+                for part in v.get("mirrored", []):
+                    if part not in mesh.subdomains:
+                        raise SceneError(f"{key}.mirrored: unknown subdomain {part!r}; the mesh has {', '.join(sorted(mesh.subdomains))}")
+                    a[mesh.subdomains[part]] *= -1.0
+                out[fname] = np.stack([np.cos(a), np.sin(a)], axis=1)
+            elif isinstance(v, dict):
+                field = np.full((nel, mesh.dim), np.nan)
+                for part, vec in v.items():
+                    if part not in mesh.subdomains:
+                        raise SceneError(f"{key}: unknown subdomain {part!r}; the mesh has {', '.join(sorted(mesh.subdomains))}")
+                    field[mesh.subdomains[part]] = np.asarray(vec, dtype=float)
+                if np.isnan(field).any():
+                    raise SceneError(f"{key}: the subdomains {', '.join(v)} do not cover every cell")
+                out[fname] = field
+            else:
+                out[fname] = v
+        return out
 
     def _build_fsi(self, scene: Dict[str, Any]):
         from afsi.fsi import ImmersedSolid
@@ -126,31 +211,160 @@ class Simulation:
             if centre.shape != (self.solid.dim,) or stretch.shape != (self.solid.dim,) or not np.all(stretch > 0):
                 raise SceneError(f"solid.initial: center and stretch need {self.solid.dim} numbers (stretch > 0), got {init!r}")
             fsi.set_positions(centre + (self.solid.X - centre) * stretch)
+            self.built["solid start"] = f"stretched by {stretch.tolist()} about {centre.tolist()}"
+        self.built["coupling"] = (f"kernel {fsi.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
+                                  f"every step, {'forward Euler' if fsi.integrator == 'euler' else 'explicit midpoint'}")
         return fsi
+
+    def _build_probes(self, spec: Mapping[str, Any]) -> Dict[str, Any]:
+        """``probes``: ``name = {point = [...]}`` (a solid material point, reference coordinates:
+        its displacement) or ``name = {velocity = [...]}`` (the fluid velocity at a point)."""
+        out: Dict[str, Any] = {}
+        self._unbuilt_probes: list = []
+        for name, p in spec.items():
+            key = f"probes.{name}"
+            if not isinstance(p, dict) or len(p) != 1 or next(iter(p)) not in ("point", "velocity"):
+                raise SceneError(f"{key}: expected {{point = [...]}} (solid) or {{velocity = [...]}} (fluid), got {p!r}")
+            kind, where = next(iter(p.items()))
+            owner = self.solid if kind == "point" else self.fluid
+            if owner is None:  # the scene leaves out what it probes
+                self._unbuilt_probes.append(key)
+                continue
+            dim = owner.dim if kind == "point" else owner.spaces.dim
+            pt = np.asarray(where, dtype=float).reshape(1, -1)
+            if pt.shape != (1, dim) or not np.isfinite(pt).all():
+                raise SceneError(f"{key}.{kind}: give {dim} coordinates, got {where!r}")
+            try:
+                (self.solid.position_at if kind == "point" else self.fluid.velocity_at)(pt)
+            except ValueError as e:
+                raise SceneError(f"{key}: {e}") from None
+            out[name] = (kind, pt)
+        return out
+
+    @property
+    def probe_columns(self) -> list:
+        names = []
+        for name, (kind, pt) in self.probes.items():
+            names += [f"{name}_{c}" for c in (("dx", "dy", "dz") if kind == "point" else ("u", "v", "w"))[: pt.shape[1]]]
+        return names
+
+    def probe_values(self) -> list:
+        """The probes now, in the order of :attr:`probe_columns`."""
+        vals: list = []
+        for kind, pt in self.probes.values():
+            vals += list(self.solid.position_at(pt)[0] - pt[0]) if kind == "point" else list(self.fluid.velocity_at(pt)[0])
+        return [float(v) for v in vals]
+
+    @property
+    def time(self) -> float:
+        return self.fluid.t if self.fluid is not None else self.step_count * self.scene["time"]["dt"]
+
+    @property
+    def total_steps(self) -> int:
+        """The step count at ``time.end`` (for a resumed run: its steps so far plus those from
+        its time to the end with the scene's dt)."""
+        end, dt = self.scene["time"]["end"], self.scene["time"]["dt"]
+        if self.fluid is None:
+            return max(int(round(end / dt)), 1)
+        return self.step_count + max(int(round((end - self.fluid.t) / dt)), 0)
+
+    def plan(self) -> list:
+        """What will run, one line each: the operators built from the scene's effects (and what
+        the scene's tables hold that its effects leave unbuilt)."""
+        lines = [f"scene: {self.scene.get('description', '(no description)')}", f"effects: {', '.join(self.effects)}"]
+        mode = "FSI (immersed solid)" if self.fsi else ("fluid only" if self.fluid else "solid only, quasi-static (loads ramp over the steps)")
+        lines.append(f"kind: {mode}; {self.total_steps} steps of dt {self.scene['time']['dt']:g} to t = {self.scene['time']['end']:g}")
+        lines += [f"{k}: {v}" for k, v in self.built.items()]
+        if self.probes:
+            lines.append(f"probes: {', '.join(self.probe_columns)}")
+        unbuilt = [key for effect, key in EFFECT_KEYS.items() if effect not in self.effects and self.scene.get(key.split('.')[0], {}).get(key.split('.')[1])]
+        if self.fluid is not None and "convection" not in self.effects:
+            unbuilt.append("convection")
+        if self.fluid is not None and "viscosity" not in self.effects:
+            unbuilt.append("viscosity")
+        unbuilt += self._unbuilt_probes
+        if unbuilt:
+            lines.append(f"not built (effect not listed): {', '.join(unbuilt)}")
+        return lines
+
+    def state(self) -> Dict[str, Any]:
+        """The state a run resumes from (arrays are not copied: steps replace them)."""
+        st: Dict[str, Any] = {"step": self.step_count}
+        if self.fluid is not None:
+            st.update(t=self.fluid.t, u=self.fluid.u, p=self.fluid.p)
+        if self.fsi is not None:
+            st["X"] = self.fsi.X
+        elif self.solid is not None:
+            st["solid_u"] = self.solid.u
+        return st
+
+    def restore(self, st: Mapping[str, Any]) -> None:
+        self.step_count = int(st["step"])
+        if self.fluid is not None:
+            self.fluid.t = float(st["t"])
+            self.fluid.u = np.array(st["u"], dtype=float)
+            self.fluid.p = np.array(st["p"], dtype=float)
+            if self.fluid.u.shape != (self.fluid.spaces.dim, self.fluid.spaces.n_velocity):
+                raise SimulationError(f"checkpoint: its velocity has shape {self.fluid.u.shape}, this scene's fluid "
+                                      f"{(self.fluid.spaces.dim, self.fluid.spaces.n_velocity)}; resume with the same fluid.cells")
+        if self.fsi is not None:
+            self.fsi.set_positions(np.array(st["X"], dtype=float))
+        elif self.solid is not None and "solid_u" in st:
+            self.solid.u = np.array(st["solid_u"], dtype=float)
+
+    def save(self, path: str, st: Optional[Mapping[str, Any]] = None) -> None:
+        """Writes a checkpoint (``.npz``) of ``st`` (default: the current state)."""
+        st = dict(self.state() if st is None else st)
+        tmp = path + ".tmp.npz"
+        np.savez(tmp, **st)
+        os.replace(tmp, path)
 
     def run(self, progress: Optional[Any] = None) -> Dict[str, Any]:
         """Steps to ``time.end``; returns the run summary. ``progress(sim)`` is called every step.
 
-        A solid-only scene is quasi-static: its loads ramp over ``time.end / time.dt`` load steps."""
+        A solid-only scene is quasi-static: its loads ramp over ``time.end / time.dt`` load steps.
+        A step that cannot go on (non-finite velocity, an inverted element) raises
+        :class:`SimulationError` and leaves the state before it in :attr:`last_good`."""
         if self.fluid is None:
             return self._run_static(progress)
+        from afsi.solid import SolidError
+
         f = self.fluid
-        steps = int(round(self.scene["time"]["end"] / f.dt))
+        steps = self.total_steps
         t0 = time.perf_counter()
         stepper = self.fsi if self.fsi is not None else f
-        while self.step_count < steps:
-            stepper.step()
-            self.step_count += 1
-            if not (np.isfinite(f.u).all() and np.isfinite(f.p).all()):
-                raise SimulationError(f"non-finite fluid velocity or pressure at t = {f.t:.6g} (step {self.step_count}); "
-                                      f"reduce time.dt (now {f.dt}) or refine fluid.cells")
-            if progress is not None:
-                progress(self)
-        self.wall_time += time.perf_counter() - t0
+        try:
+            while self.step_count < steps:
+                good = self.state()
+                ts = time.perf_counter()
+                external = self._body_force(f.t + f.dt) if self._body_force is not None else None
+                try:
+                    if self.fsi is not None:
+                        self.fsi.step(external)
+                    else:
+                        f.step(body_force=external)
+                except SolidError as e:
+                    self.last_good = good
+                    raise SimulationError(f"{e} (step {self.step_count + 1}); reduce time.dt (now {f.dt:g}) or check the solid's material") from None
+                if self.fsi is None:
+                    self.timers["fluid solve"] += time.perf_counter() - ts
+                self.step_count += 1
+                if not (np.isfinite(f.u).all() and np.isfinite(f.p).all()):
+                    self.last_good = good
+                    self.restore(good)
+                    raise SimulationError(f"non-finite fluid velocity or pressure at t = {f.t + f.dt:.6g} (step {self.step_count + 1}); "
+                                          f"reduce time.dt (now {f.dt:g}) or refine fluid.cells")
+                if progress is not None:
+                    progress(self)
+        finally:
+            self.wall_time += time.perf_counter() - t0
+        del stepper
         return self.summary()
 
     def _run_static(self, progress: Optional[Any]) -> Dict[str, Any]:
-        steps = max(int(round(self.scene["time"]["end"] / self.scene["time"]["dt"])), 1)
+        from afsi.solid import SolidError
+
+        steps = self.total_steps
         t0 = time.perf_counter()
 
         def report(step: int, iterations: int, residual: float) -> None:
@@ -159,9 +373,27 @@ class Simulation:
             if progress is not None:
                 progress(self)
 
-        self.solid.solve_static(load_steps=steps, progress=report)
-        self.wall_time += time.perf_counter() - t0
+        good = self.state()
+        try:
+            self.solid.solve_static(load_steps=steps, progress=report)
+        except SolidError as e:
+            self.last_good = good
+            raise SimulationError(str(e)) from None
+        finally:
+            dt = time.perf_counter() - t0
+            self.wall_time += dt
+            self.timers["solid solve"] += dt
         return self.summary()
+
+    def cost(self) -> Dict[str, Dict[str, float]]:
+        """Seconds, milliseconds per step and share of the wall time of each phase that ran."""
+        n = max(self.step_count, 1)
+        total = max(self.wall_time + self.timers.get("output", 0.0), 1e-12)
+        out = {k: {"s": v, "ms_per_step": 1e3 * v / n, "share": v / total} for k, v in self.timers.items() if v > 0}
+        rest = total - sum(self.timers.values())
+        if rest > 0:
+            out["other"] = {"s": rest, "ms_per_step": 1e3 * rest / n, "share": rest / total}
+        return out
 
     def summary(self) -> Dict[str, Any]:
         if self.fluid is None:
@@ -174,9 +406,10 @@ class Simulation:
                 "elements": int(s.mesh.mesh.nelements),
                 "element": s.mesh.element.__class__.__name__,
                 "max_displacement": float(np.abs(s.u).max()),
+                "cost": self.cost(),
             }
         f = self.fluid
-        return {
+        out = {
             "time": f.t,
             "steps": self.step_count,
             "wall_time_s": self.wall_time,
@@ -184,6 +417,17 @@ class Simulation:
             "max_velocity": float(np.abs(f.u).max()),
             "divergence": f.divergence(),
         }
+        if self.solid is not None:
+            out["solid_area" if self.solid.dim == 2 else "solid_volume"] = self.solid.volume()
+        if self.probes:
+            out["probes"] = dict(zip(self.probe_columns, self.probe_values()))
+        out["cost"] = self.cost()
+        return out
+
+    def cfl(self) -> float:
+        """``max |u| dt / h`` with ``h`` the smallest velocity-lattice spacing."""
+        f = self.fluid
+        return float(np.abs(f.u).max() * f.dt / min(f.spaces.velocity_grid.spacing))
 
     def position_at(self, reference_points: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Current positions ``(n, d)`` of solid material points given in reference coordinates."""
