@@ -52,3 +52,15 @@ def test_disc_in_cavity_is_carried_round_keeping_its_area():
     assert (sim.solid.positions() > 0).all() and (sim.solid.positions() < 1).all()
     J = np.linalg.det(sim.solid.deformation_gradient())
     assert J.min() > 0.5
+
+
+def test_pressure_given_in_t_ramps_with_time_in_fsi():
+    sim = afsi.Simulation.from_scene("ventricle3d", {"fluid.cells": [6, 6, 6], "solid.mesh.h": 0.6})
+    X = sim.fsi.X
+    at = lambda t: sim.solid.force(X, load=sim.fsi.load_of_time(t))  # noqa: E731
+    np.testing.assert_allclose(at(0.0), 0.0, atol=1e-6)  # reference state, no pressure yet
+    half, full, later = at(0.05), at(0.1), at(0.2)
+    np.testing.assert_allclose(half, 0.5 * full, rtol=1e-12, atol=1e-9 * abs(full).max())
+    np.testing.assert_allclose(later, full)  # the ramp holds at 1e5
+    total = full.sum(axis=0)  # the net force of the endocardial pressure: downward (the base is open)
+    assert total[2] < 0 and abs(total[:2]).max() < 1e-6 * abs(total[2])

@@ -129,6 +129,10 @@ def test_a_run_that_cannot_go_on_stops_with_its_last_good_state(tmp_path, capsys
     assert "inverted element" in err and "The last good state (step" in err and "--resume" in err
     ck = np.load(out / "checkpoint.npz")
     assert np.isfinite(ck["u"]).all() and np.isfinite(ck["X"]).all() and 0 < int(ck["step"]) < 30
+    sim = afsi.Simulation.from_scene(str(out / "scene.toml"))
+    sim.restore({k: ck[k] for k in ck.files})
+    assert sim.solid.volume() > 0  # no inverted element in the saved state
+    sim.fsi.step()  # and it can be stepped (with a smaller dt it would go on)
 
 
 def test_cli_errors_are_one_line_and_exit_2():

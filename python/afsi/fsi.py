@@ -39,6 +39,7 @@ class ImmersedSolid:
         self.fluid, self.solid, self.integrator = fluid, solid, integrator
         self.ib = IBInterpolation(fluid.spaces, kernel)
         self.X: FloatArray = solid.positions()
+        self.load_of_time = lambda t: 1.0  # the solid's load factor at time t (time-dependent loads: t)
         self.timers = {"fluid solve": 0.0, "force": 0.0, "spreading": 0.0, "interpolation": 0.0}
 
     def set_positions(self, X: FloatArray) -> None:
@@ -57,7 +58,7 @@ class ImmersedSolid:
         clock = time.perf_counter
         if self.integrator == "euler":
             t0 = clock()
-            F = self.solid.force(self.X, where=where)
+            F = self.solid.force(self.X, load=self.load_of_time(f.t), where=where)
             t1 = clock()
             load = self.ib.solid_to_fluid(F, self.X)
             t2 = clock()
@@ -71,7 +72,7 @@ class ImmersedSolid:
             t0 = clock()
             Xh = self.X + 0.5 * dt * self.ib.fluid_to_solid(u0, self.X)
             ta = clock()
-            F = self.solid.force(Xh, where=where)
+            F = self.solid.force(Xh, load=self.load_of_time(f.t + 0.5 * dt), where=where)
             t1 = clock()
             load = self.ib.solid_to_fluid(F, Xh)
             t2 = clock()

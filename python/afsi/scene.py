@@ -21,7 +21,7 @@ from typing import Any, Callable, Dict, Mapping, Optional
 
 import numpy as np
 
-__all__ = ["BUILTIN", "SceneError", "resolve", "velocity_expression"]
+__all__ = ["BUILTIN", "SceneError", "resolve", "scalar_expression", "velocity_expression"]
 
 
 class SceneError(ValueError):
@@ -141,6 +141,38 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
             "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8},
         },
     },
+    "ventricle3d": {
+        "description": "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid: Guccione C = 10 kPa, base tethered, endocardial pressure ramped to 10 kPa over 0.1 s",
+        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "pressure", "tethers"],
+        # Units cm, g, s (1 kPa = 1e4 dyn/cm^2). Coarse default; the paper's resolution:
+        # --set fluid.cells=[64,64,64] --set solid.mesh.h=0.15 (about 18,000 tetrahedra).
+        "fluid": {
+            "lower": [-2.0, -2.0, -3.6],
+            "upper": [2.0, 2.0, 0.8],
+            "cells": [16, 16, 16],
+            "order": 2,
+            "density": 1.0,
+            "viscosity": 1.0,
+            "scheme": "chorin",
+            "solver": "auto",
+            # A closed box: the cavity fills from the fluid around the ventricle through the base
+            # opening. (A traction-free face takes in fluid as the ventricle inflates, and with
+            # explicit convection that backflow diverges within 0.02 s.)
+            "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": "noslip", "z-": "noslip", "z+": "noslip"},
+        },
+        "solid": {
+            "mesh": {"kind": "ventricle", "h": 0.3, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
+            "material": {"name": "guccione", "C": 1.0e5, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
+            "volumetric": {"kappa": 1.0e6, "penalty": "log"},
+            "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
+            "tethers": {"base": 1.0e7},
+            "pressure": {"endocardium": "1e5 * minimum(t / 0.1, 1)"},
+        },
+        "coupling": {"kernel": "ib4", "integrator": "euler"},
+        "probes": {"endocardial_apex": {"point": [0.0, 0.0, -1.7]}, "epicardial_apex": {"point": [0.0, 0.0, -2.0]}},
+        "time": {"dt": 1.0e-4, "end": 0.3},
+        "output": {"frames": 30, "probe_every": 10},
+    },
     "land_beam": {
         "description": "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)",
         "effects": ["solid", "elasticity", "fibres", "pressure"],
@@ -227,6 +259,23 @@ def velocity_expression(components, dim: int, key: str) -> Callable[[np.ndarray,
 
     g(np.zeros((dim, 1)), 0.0)  # evaluate once so that unknown names fail at set-up
     return g
+
+
+def scalar_expression(text: str, key: str) -> Callable[[float], float]:
+    """``p(t)`` from an expression in ``t`` (e.g. a ramp ``"1e5 * minimum(t / 0.05, 1)"``)."""
+    try:
+        code = compile(str(text), key, "eval")
+    except SyntaxError as e:
+        raise SceneError(f"{key}: cannot parse expression {text!r}: {e.msg}") from None
+
+    def p(t: float) -> float:
+        try:
+            return float(eval(code, {"__builtins__": {}}, dict(_EXPR_NAMES, t=float(t))))  # noqa: S307
+        except Exception as e:  # noqa: BLE001 - reported with the key
+            raise SceneError(f"{key}: cannot evaluate expression {text!r}: {e}") from None
+
+    p(0.0)
+    return p
 
 
 def _load(name_or_path: str) -> Dict[str, Any]:
@@ -387,7 +436,10 @@ def _check_solid(scene: Dict[str, Any]) -> None:
         raise SceneError("solid.material.name is missing (the material's name)")
     for key in ("pressure", "tethers"):
         for part, v in solid.get(key, {}).items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                raise SceneError(f"solid.{key}.{part} must be a finite number, got {v!r}")
+            if key == "pressure" and isinstance(v, str):
+                scalar_expression(v, f"solid.pressure.{part}")
+            elif isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                what = "a finite number or an expression in t" if key == "pressure" else "a finite number"
+                raise SceneError(f"solid.{key}.{part} must be {what}, got {v!r}")
     if not isinstance(solid.get("clamped", []), list):
         raise SceneError(f"solid.clamped must be a list of boundary parts, got {solid.get('clamped')!r}")

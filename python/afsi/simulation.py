@@ -141,10 +141,18 @@ class Simulation:
         if "fibres" in self.effects and not needs:
             raise SceneError(f"effects: 'fibres' is listed but the material {name} uses no fibre directions")
         fibres = self._fibres(mesh, sd.get("fibres", {})) if needs else None
+        pressures = dict(sd["pressure"]) if "pressure" in self.effects else None
+        # Pressures in t: of time in FSI, of the load factor (0 to 1) in quasi-static scenes.
+        self._load_in_time = bool(pressures) and any(isinstance(v, str) for v in pressures.values()) and "fluid" in self.effects
+        for part, v in (pressures or {}).items():
+            if isinstance(v, str):
+                pressures[part] = scenes.scalar_expression(v, f"solid.pressure.{part}")
+            elif self._load_in_time:
+                pressures[part] = (lambda t, v=float(v): v)
         try:
             solid = Solid(mesh, material, fibres=fibres,
                          tethers=sd.get("tethers") if "tethers" in self.effects else None,
-                         pressures=sd.get("pressure") if "pressure" in self.effects else None,
+                         pressures=pressures,
                          clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"))
         except ValueError as e:
             raise SceneError(f"solid: {e}") from None
@@ -156,7 +164,7 @@ class Simulation:
         if "tethers" in self.effects:
             forces.append("tethers " + ", ".join(f"{k} (beta {v:g})" for k, v in sd["tethers"].items()))
         if "pressure" in self.effects:
-            forces.append("follower pressure " + ", ".join(f"{k} ({v:g})" for k, v in sd["pressure"].items()))
+            forces.append("follower pressure " + ", ".join(f"{k} ({v:g})" if not isinstance(v, str) else f"{k} ({v})" for k, v in sd["pressure"].items()))
         self.built["solid forces"] = "; ".join(forces)
         return solid
 
@@ -200,6 +208,8 @@ class Simulation:
             fsi = ImmersedSolid(self.fluid, self.solid, kernel=c.get("kernel", "ib4"), integrator=c.get("integrator", "euler"))
         except ValueError as e:
             raise SceneError(f"coupling: {e}") from None
+        if self._load_in_time:
+            fsi.load_of_time = lambda t: t
         init = scene["solid"].get("initial")
         if init is not None:
             # An affine start about a centre: x = c + diag(stretch) (X - c).
@@ -333,9 +343,12 @@ class Simulation:
         steps = self.total_steps
         t0 = time.perf_counter()
         stepper = self.fsi if self.fsi is not None else f
+        # The state before the previous step, too: an inverted element shows when the forces of
+        # the configuration the previous step made are computed, so that state is the last good one.
+        previous = good = self.state()
         try:
             while self.step_count < steps:
-                good = self.state()
+                previous, good = good, self.state()
                 ts = time.perf_counter()
                 external = self._body_force(f.t + f.dt) if self._body_force is not None else None
                 try:
@@ -344,7 +357,8 @@ class Simulation:
                     else:
                         f.step(body_force=external)
                 except SolidError as e:
-                    self.last_good = good
+                    self.last_good = previous
+                    self.restore(previous)
                     raise SimulationError(f"{e} (step {self.step_count + 1}); reduce time.dt (now {f.dt:g}) or check the solid's material") from None
                 if self.fsi is None:
                     self.timers["fluid solve"] += time.perf_counter() - ts
@@ -396,6 +410,8 @@ class Simulation:
         return out
 
     def summary(self) -> Dict[str, Any]:
+        from afsi.solid import SolidError
+
         if self.fluid is None:
             s = self.solid
             return {
@@ -418,7 +434,10 @@ class Simulation:
             "divergence": f.divergence(),
         }
         if self.solid is not None:
-            out["solid_area" if self.solid.dim == 2 else "solid_volume"] = self.solid.volume()
+            try:
+                out["solid_area" if self.solid.dim == 2 else "solid_volume"] = self.solid.volume()
+            except SolidError:
+                out["solid_area" if self.solid.dim == 2 else "solid_volume"] = None
         if self.probes:
             out["probes"] = dict(zip(self.probe_columns, self.probe_values()))
         out["cost"] = self.cost()
