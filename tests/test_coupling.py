@@ -71,3 +71,25 @@ def test_nodes_just_outside_the_wall_are_taken_on_it():
     np.testing.assert_array_equal(U, ib.fluid_to_solid(u, np.array([[0.5, 0.0], [0.5, 1.0]])))
     with pytest.raises(ValueError, match="outside"):
         ib.set_points(np.array([[0.5, -0.2 * h]]))
+
+
+def test_ibmesh_maps_a_back_ends_own_dof_order():
+    # scikit-fem's own Q2 DoF order (not the lattice's), interleaved components: the paper's API.
+    from afsi.coupling import IBMesh
+
+    spaces = BoxFluidSpaces((0.0, 0.0), (2.0, 1.0), (8, 4), 2)
+    xy = spaces.vbasis.doflocs.T  # (n, 2) in scikit-fem order
+    mesh = IBMesh((0.0, 0.0), (2.0, 1.0), (8, 4), 2)
+    mesh.build_map(np.repeat(xy, 2, axis=0))
+    ib = IBInterpolation(mesh, "ib4")
+    lattice = IBInterpolation(spaces, "ib4")
+    X = np.random.default_rng(3).uniform([0.3, 0.2], [1.7, 0.8], (40, 2))
+    u = np.stack([1 + 2 * xy[:, 0] - xy[:, 1], 3 * xy[:, 1]], axis=1)  # linear: interpolated exactly
+    U = ib.fluid_to_solid(u.ravel(), X)
+    np.testing.assert_allclose(U, np.stack([1 + 2 * X[:, 0] - X[:, 1], 3 * X[:, 1]], axis=1), atol=1e-12)
+    F = np.random.default_rng(4).normal(size=(40, 2))
+    f_native = ib.solid_to_fluid(F, X).reshape(-1, 2)  # back-end order
+    f_lattice = lattice.force_density(F, X)  # (2, n) lattice order
+    np.testing.assert_allclose(f_native, spaces.to_basis_order(f_lattice).T, atol=1e-12)
+    with pytest.raises(ValueError, match="do not cover every velocity lattice point"):
+        IBMesh((0.0, 0.0), (2.0, 1.0), (8, 4), 2).build_map(np.repeat(xy[:-1], 2, axis=0))
