@@ -30,6 +30,16 @@ def last_cycle_extrema(t: np.ndarray, v: np.ndarray, end: float) -> tuple:
     return float(v[sel].max()), float(v[sel].min())
 
 
+def plot(out: str, scene: dict) -> str:
+    """``tip.png``: our tip curves over the scene's reference curves."""
+    from afsi import output
+
+    refs = {col: [(os.path.basename(src), np.loadtxt(os.path.join(reference.DATA, src + ".csv"), delimiter=",", skiprows=1, ndmin=2))
+                  for src in srcs] for col, srcs in scene.get("reference", {}).items()}
+    title = f"{scene['fluid']['cells'][0]} x {scene['fluid']['cells'][1]} cells, dt {scene['time']['dt']:g}"
+    return output.plot_probes(os.path.join(out, "tip.csv"), os.path.join(out, "tip.png"), references=refs, title=title)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="valve2d")
@@ -59,7 +69,8 @@ def main(argv=None) -> int:
         summary, failed = sim.summary(), f"{type(e).__name__}: {e}"
     wall = time.perf_counter() - t0
     data = np.array(rows)
-    np.savetxt(os.path.join(args.out, "tip.csv"), data, delimiter=",", header="time_s,tip_dx_cm,tip_dy_cm", comments="")
+    np.savetxt(os.path.join(args.out, "tip.csv"), data, delimiter=",", header="time,tip_dx,tip_dy", comments="")
+    plot(args.out, sim.scene)
     result = {"scene": sim.scene, "wall_time_s": wall, "steps": sim.step_count, "failed": failed, "summary": summary}
     if failed is None and end >= 1.0:
         ours = {"x": last_cycle_extrema(data[:, 0], data[:, 1], end), "y": last_cycle_extrema(data[:, 0], data[:, 2], end)}
