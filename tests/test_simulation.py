@@ -152,3 +152,17 @@ def test_cli_lists_scenes(capsys):
 def test_console_script_is_installed():
     exe = os.path.join(os.path.dirname(sys.executable), "afsi")
     assert os.path.exists(exe)
+
+
+def test_scene_file_errors_name_the_key_and_its_line(tmp_path):
+    from afsi.cli import scene_toml
+
+    path = tmp_path / "cavity.toml"
+    text = scene_toml(afsi.scene.BUILTIN["lid_driven_cavity"]).replace("density = 1.0", 'density = "heavy"')
+    path.write_text(text)
+    line = text.splitlines().index('density = "heavy"') + 1
+    with pytest.raises(SceneError, match=rf"cavity.toml, line {line}: fluid.density must be a finite number > 0"):
+        resolve(str(path))
+    path.write_text(text.replace('density = "heavy"', "densty = 1.0"))
+    with pytest.raises(SceneError, match=rf"line {line}: unknown scene key 'fluid.densty'; did you mean 'fluid.density'"):
+        resolve(str(path))

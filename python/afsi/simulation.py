@@ -106,7 +106,7 @@ class Simulation:
         f = self.fluid
         g = scenes.velocity_expression(fl["body_force"], f.spaces.dim, "fluid.body_force")
         X = f.spaces.velocity_points
-        steady = not any("t" in str(c).replace("sqrt", "").replace("tan", "").replace("exp", "") for c in fl["body_force"])
+        steady = not any("t" in compile(str(c), "body_force", "eval").co_names for c in fl["body_force"])
         self.built["body force"] = f"{fl['body_force']}" + (" (constant)" if steady else " (per step)")
         if steady:
             load = f.spaces.mass(g(X, 0.0))
@@ -342,7 +342,6 @@ class Simulation:
         f = self.fluid
         steps = self.total_steps
         t0 = time.perf_counter()
-        stepper = self.fsi if self.fsi is not None else f
         # The state before the previous step, too: an inverted element shows when the forces of
         # the configuration the previous step made are computed, so that state is the last good one.
         previous = good = self.state()
@@ -357,9 +356,10 @@ class Simulation:
                     else:
                         f.step(body_force=external)
                 except SolidError as e:
+                    message = f"{e} (step {self.step_count + 1}); reduce time.dt (now {f.dt:g}) or check the solid's material"
                     self.last_good = previous
                     self.restore(previous)
-                    raise SimulationError(f"{e} (step {self.step_count + 1}); reduce time.dt (now {f.dt:g}) or check the solid's material") from None
+                    raise SimulationError(message) from None
                 if self.fsi is None:
                     self.timers["fluid solve"] += time.perf_counter() - ts
                 self.step_count += 1
@@ -372,7 +372,6 @@ class Simulation:
                     progress(self)
         finally:
             self.wall_time += time.perf_counter() - t0
-        del stepper
         return self.summary()
 
     def _run_static(self, progress: Optional[Any]) -> Dict[str, Any]:
