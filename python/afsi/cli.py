@@ -249,7 +249,7 @@ def _run(args: argparse.Namespace) -> int:
         bar(s)
 
     try:
-        summary = sim.run(progress=progress)
+        sim.run(progress=progress)
     except SimulationError as e:
         bar.close()
         if outputs is not None:

@@ -108,17 +108,7 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
     "disc_in_cavity": {
         "description": "an elastic neo-Hookean disc (radius 0.2, centre (0.6, 0.5)) carried round the lid-driven cavity (lid velocity 1, Re 100)",
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity"],
-        "fluid": {
-            "lower": [0.0, 0.0],
-            "upper": [1.0, 1.0],
-            "cells": [32, 32],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.01,
-            "scheme": "chorin",
-            "solver": "auto",
-            "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": {"velocity": ["1", "0"]}},
-        },
+        "__base__": "lid_driven_cavity",  # its fluid (Re 100)
         "solid": {
             "mesh": {"kind": "disc", "center": [0.6, 0.5], "radius": 0.2, "refinements": 3, "element": "P2"},
             # mu (F - F^-T): the AFSI demo's disc
