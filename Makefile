@@ -8,7 +8,7 @@ VPY    := $(VENV)/bin/python
 DEPS   := $(VENV)/.deps-installed
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all demo test test-rust test-python develop bench bench-rust bench-python clean
+.PHONY: all demo test test-rust test-python test-dolfinx develop develop-dolfinx bench bench-rust bench-python clean
 
 all: develop
 
@@ -22,19 +22,50 @@ $(DEPS): pyproject.toml Makefile
 develop: $(DEPS)
 	$(VENV)/bin/maturin develop --release --quiet
 
+# The dolfinx back end: Debian's python3-dolfinx (0.5) with Debian's /usr/bin/python3, in a venv
+# that sees the system site packages (.venv-dolfinx). apt-get installs dolfinx when it is missing
+# and we are root. numpy, scipy and h5py are pinned to Debian's builds (constraints file; a pip h5py
+# brings its own HDF5, which clashes with dolfinx's in one process), and petsc4py,
+# mpi4py and UFL are never pip-installed: they would shadow the ones dolfinx was built against.
+# afsi goes in editable, with the same abi3 extension as .venv (built once by `develop`).
+DVENV := .venv-dolfinx
+DPY   := $(DVENV)/bin/python
+DDEPS := $(DVENV)/.deps-installed
+SYSPY := /usr/bin/python3
+
+$(DDEPS): pyproject.toml Makefile
+	@if ! $(SYSPY) -c "import dolfinx, h5py" 2>/dev/null; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends python3-dolfinx-real python3-h5py-mpi python3-venv python3-pip mpi-default-bin; \
+	  else echo "dolfinx is missing: install python3-dolfinx-real with apt-get (as root)"; exit 1; fi; fi
+	test -x $(DPY) || $(SYSPY) -m venv --system-site-packages $(DVENV)
+	$(SYSPY) -c "import numpy, scipy, h5py; print(f'numpy=={numpy.__version__}\nscipy=={scipy.__version__}\nh5py=={h5py.__version__}')" > $(DVENV)/constraints.txt
+	printf 'petsc4py<0\nmpi4py<0\nfenics-ufl<0\n' >> $(DVENV)/constraints.txt
+	$(DPY) -m pip install --quiet --constraint $(DVENV)/constraints.txt "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "matplotlib>=3.6" "maturin>=1.5,<2"
+	touch $@
+
+# Debian's h5py has no pip metadata, so afsi goes in without pip's dependency resolution (they are
+# all installed above; h5py is Debian's).
+develop-dolfinx: develop $(DDEPS)
+	$(DPY) -m pip install --quiet --no-deps --no-build-isolation --editable .
+
 # The main job on the default back end: the 2D valve on a coarse fluid mesh (64 x 16 cells, dt
 # 1e-4, the full 3 s); leaves demo-output/probes.png (tip curves over the published ones),
 # ParaView files (fluid.xdmf, solid.xdmf), probes.csv and summary.json.
 demo: develop
 	$(VENV)/bin/afsi run valve2d --set fluid.cells=[64,16] --set time.dt=1e-4 --out demo-output --force
 
-test: test-rust test-python
+test: test-rust test-python test-dolfinx
 
 test-rust:
 	cargo test -p afsi-core --release
 
 test-python: develop
-	$(VPY) -m pytest -q
+	$(VPY) -m pytest -q --ignore=tests/dolfinx
+
+# The dolfinx tests (tests/dolfinx), in .venv-dolfinx, including a 2-rank MPI run.
+test-dolfinx: develop-dolfinx
+	$(DPY) -m pytest -q tests/dolfinx
 
 # Benchmarks: not part of `make test`.
 bench: bench-rust bench-python
@@ -48,4 +79,4 @@ bench-python: develop
 
 clean:
 	cargo clean
-	rm -rf $(VENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) $(DVENV) .pytest_cache .hypothesis

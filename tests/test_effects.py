@@ -34,17 +34,17 @@ def test_convection_left_out_is_never_evaluated(monkeypatch):
 def test_viscosity_left_out_is_not_in_the_momentum_operator(monkeypatch):
     # The viscous term lives inside the implicit momentum solve (alpha M + mu K): record the mu
     # each velocity solver is built with.
-    import afsi.fluid
+    import afsi.backends.skfem as skfem_backend
 
     betas = []
-    real = afsi.fluid._Helmholtz.__init__
+    real = skfem_backend._Helmholtz.__init__
 
     def spy(self, spaces, space, alpha, beta, *a, **kw):
         if space == "velocity":
             betas.append(beta)
         real(self, spaces, space, alpha, beta, *a, **kw)
 
-    monkeypatch.setattr(afsi.fluid._Helmholtz, "__init__", spy)
+    monkeypatch.setattr(skfem_backend._Helmholtz, "__init__", spy)
     sim = afsi.Simulation.from_scene("lid_driven_cavity", {"fluid.cells": [8, 8], "time.end": 0.05, "effects": ["fluid", "convection"]})
     sim.run()
     assert sim.fluid.mu == 0.0 and betas and all(b == 0.0 for b in betas)

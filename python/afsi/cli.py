@@ -1,7 +1,10 @@
 """The ``afsi`` command.
 
-``afsi run SCENE [--set key=value ...] [--out DIR] [--plan] [--force]``
+``afsi run SCENE [--set key=value ...] [--backend skfem|dolfinx] [--out DIR] [--plan] [--force]``
     runs a built-in scene or a TOML file; ``--plan`` prints the operators that will run and stops.
+    ``--backend`` picks the finite-element back end (the scene's ``backend`` key; default skfem).
+    On dolfinx the run may be distributed: ``mpirun -n 2 afsi run SCENE --backend dolfinx``
+    (rank 0 prints and writes the files; the outputs are the same as a serial run's).
 ``afsi run --resume DIR [--set key=value ...]``
     continues the run in DIR from its last checkpoint (``--set`` may change e.g. ``time.end`` or,
     after a failure, ``time.dt``).
@@ -101,9 +104,12 @@ def _duration(s: float) -> str:
 
 class Progress:
     """One status line on stderr, redrawn at most every ``interval`` seconds: simulated time,
-    step, ETA, cost per step, maximum velocity and CFL number (fluid runs)."""
+    step, ETA, cost per step, maximum velocity and CFL number (fluid runs). Silent on MPI ranks
+    other than 0."""
 
     def __init__(self, sim: Simulation, stream=sys.stderr, interval: float = 0.5) -> None:
+        if sim.rank != 0:
+            stream = None
         self.sim, self.stream, self.interval = sim, stream, interval
         self.t0 = time.perf_counter()
         self.step0 = sim.step_count
@@ -111,6 +117,8 @@ class Progress:
         self.tty = hasattr(stream, "isatty") and stream.isatty()
 
     def __call__(self, sim: Simulation, force: bool = False) -> None:
+        if self.stream is None:
+            return
         now = time.perf_counter()
         if not force and now - self.last < (self.interval if self.tty else 30.0):
             return
@@ -123,7 +131,7 @@ class Progress:
         bar = "#" * int(20 * frac) + "-" * (20 - int(20 * frac))
         end = sim.scene["time"]["end"]
         if sim.fluid is not None:
-            umax = float(np.abs(sim.fluid.u).max())
+            umax = sim.max_velocity
             line = (f"t {sim.time:.5g}/{end:g}  step {n}/{total} [{bar}] {100 * frac:5.1f}%  ETA {_duration(eta)}  "
                     f"{1e3 * per:.1f} ms/step  max|u| {umax:.3g}  CFL {sim.cfl():.3f}")
         else:
@@ -132,17 +140,21 @@ class Progress:
 
     def close(self) -> None:
         self(self.sim, force=True)
-        if self.tty:
+        if self.tty and self.stream is not None:
             print(file=self.stream)
 
 
 class Outputs:
-    """The files of a run in ``out``: time series, probes, checkpoints; costs go to ``output``."""
+    """The files of a run in ``out``: time series, probes, checkpoints; costs go to ``output``.
+
+    Every MPI rank calls it alike (the fluid fields and fluid probes are gathered for the files);
+    rank 0 writes."""
 
     def __init__(self, sim: Simulation, out: str, resumed_from: Optional[int] = None, title: Optional[str] = None) -> None:
         from afsi import output  # noqa: PLC0415
 
         self.sim, self.out, self.title = sim, out, title
+        root = sim.rank == 0
         o = sim.scene.get("output", {})
         total = sim.total_steps
         frames = o.get("frames", 20)
@@ -150,10 +162,10 @@ class Outputs:
         self.probe_every = o.get("probe_every", 1) if sim.probes else 0
         self.checkpoint_every = o.get("checkpoint_every") or max(total // 10, 1)
         suffix = "" if resumed_from is None else f"_from_{resumed_from}"
-        self.fluid = output.FluidWriter(os.path.join(out, f"fluid{suffix}.xdmf"), sim.fluid.spaces) if sim.fluid is not None and self.every else None
-        self.solid = output.SolidWriter(os.path.join(out, f"solid{suffix}.xdmf"), sim.solid.mesh) if sim.solid is not None and self.every else None
+        self.fluid = output.FluidWriter(os.path.join(out, f"fluid{suffix}.xdmf"), sim.fluid.spaces) if root and sim.fluid is not None and self.every else None
+        self.solid = output.SolidWriter(os.path.join(out, f"solid{suffix}.xdmf"), sim.solid.mesh) if root and sim.solid is not None and self.every else None
         self.probes = None
-        if self.probe_every:
+        if self.probe_every and root:
             path = os.path.join(out, "probes.csv")
             self.probes = output.ProbeCSV(path, sim.probe_columns, append=resumed_from is not None)
             if resumed_from is not None:
@@ -166,25 +178,32 @@ class Outputs:
         n = sim.step_count
         if self.every and (n % self.every == 0 or n == sim.total_steps):
             self.write(sim, probes=False)
-        if self.probes is not None and n % self.probe_every == 0:
-            self.probes.write(sim.time, sim.probe_values())
+        if self.probe_every and n % self.probe_every == 0:
+            values = sim.probe_values()
+            if self.probes is not None:
+                self.probes.write(sim.time, values)
         if n % self.checkpoint_every == 0 or n == sim.total_steps:
             sim.save(os.path.join(self.out, CHECKPOINT))
         sim.timers["output"] += time.perf_counter() - t0
 
     def write(self, sim: Simulation, probes: bool = True) -> None:
-        if self.fluid is not None:
-            self.fluid.write(sim.time, sim.fluid.u, sim.fluid.p)
+        if sim.fluid is not None and self.every:
+            sp = sim.fluid.spaces
+            u, p = sp.to_lattice(sim.fluid.u), sp.to_lattice(sim.fluid.p, "pressure")
+            if self.fluid is not None:
+                self.fluid.write(sim.time, u, p)
         if self.solid is not None:
             self.solid.write(sim.time, sim.solid.u.reshape(-1, sim.solid.dim))
-        if probes and self.probes is not None:
-            self.probes.write(sim.time, sim.probe_values())
+        if probes and self.probe_every:
+            values = sim.probe_values()
+            if self.probes is not None:
+                self.probes.write(sim.time, values)
 
     def close(self) -> None:
         for w in (self.fluid, self.solid, self.probes):
             if w is not None:
                 w.close()
-        if self.probes is not None:
+        if self.probes is not None:  # rank 0
             self.plot()
 
     def plot(self) -> Optional[str]:
@@ -210,6 +229,8 @@ def _cost_table(summary: Dict[str, Any]) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     overrides = _overrides(args.set or [])
+    if args.backend:
+        overrides["backend"] = args.backend
     resumed_from = None
     if args.resume:
         out = args.resume
@@ -223,22 +244,30 @@ def _run(args: argparse.Namespace) -> int:
         with np.load(ckpt) as data:
             sim.restore({k: data[k] for k in data.files})
         resumed_from = sim.step_count
-        print(f"afsi: resuming {out} at step {sim.step_count} (t = {sim.time:.6g})", file=sys.stderr)
+        if sim.rank == 0:
+            print(f"afsi: resuming {out} at step {sim.step_count} (t = {sim.time:.6g})", file=sys.stderr)
     else:
         if not args.scene:
             raise SceneError("afsi run needs a SCENE (a built-in name or a TOML file) or --resume DIR")
         sim = Simulation.from_scene(args.scene, overrides)
         out = args.out
+    root = sim.rank == 0
     if args.plan:
-        print("\n".join(sim.plan()))
+        if root:
+            print("\n".join(sim.plan()))
         return 0
     if out and not args.resume:
         if os.path.isdir(out) and os.listdir(out) and not args.force:
             raise SceneError(f"output folder {out} exists and is not empty; use --force to overwrite it")
-        os.makedirs(out, exist_ok=True)
-    if out:
+        if sim.comm is not None:
+            sim.comm.barrier()  # every rank has looked before rank 0 writes
+        if root:
+            os.makedirs(out, exist_ok=True)
+    if out and root:
         with open(os.path.join(out, "scene.toml"), "w") as fh:
             fh.write(scene_toml(sim.scene))
+    if out and sim.comm is not None:
+        sim.comm.barrier()
     title = os.path.basename(args.scene or out.rstrip("/")).removesuffix(".toml")
     outputs = Outputs(sim, out, resumed_from, title) if out else None
     bar = Progress(sim)
@@ -265,12 +294,20 @@ def _run(args: argparse.Namespace) -> int:
         outputs.close()
     sim.timers["output"] += time.perf_counter() - t0
     summary = sim.summary()
+    if not root:
+        return 0
     print(json.dumps({k: v for k, v in summary.items() if k != "cost"}, indent=2))
     print(_cost_table(summary), file=sys.stderr)
     if out:
         with open(os.path.join(out, "summary.json"), "w") as fh:
             json.dump({"scene": sim.scene, "summary": summary}, fh, indent=2)
     return 0
+
+
+def _rank() -> int:
+    """This process's MPI rank (0 without MPI; mpi4py only where it is already imported)."""
+    mpi = sys.modules.get("mpi4py.MPI")
+    return mpi.COMM_WORLD.rank if mpi is not None else 0
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -283,6 +320,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     r.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     r.add_argument("--plan", action="store_true", help="print the operators that will run, and stop")
     r.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
+    r.add_argument("--backend", choices=("skfem", "dolfinx"), help="finite-element back end (default: the scene's, else skfem)")
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument("--show", metavar="NAME", help="print a built-in scene as a TOML file")
     args = ap.parse_args(argv)
@@ -298,7 +336,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             return 0
         return _run(args)
     except (SceneError, SimulationError) as e:
-        print(f"afsi: error: {e}", file=sys.stderr)
+        if _rank() == 0:
+            print(f"afsi: error: {e}", file=sys.stderr)
         return 2
 
 

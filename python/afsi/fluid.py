@@ -1,7 +1,11 @@
 """Incompressible Navier-Stokes on the background box mesh by projection (Chorin or IPCS).
 
-Written against :class:`afsi.backends.skfem.BoxFluidSpaces` (Q2 velocity, Q1 pressure). One
-time step of density ``rho``, viscosity ``mu``, time step ``dt``:
+Written once against a back end's box spaces (Q2 velocity, Q1 pressure): scikit-fem's
+:class:`afsi.backends.skfem.BoxFluidSpaces` (the default) or dolfinx's
+:class:`afsi.backends.dolfinx.DolfinxFluidSpaces` (UFL assembly, PETSc solvers, MPI). The spaces
+give the operators (``mass``, ``divergence``, ``gradient``, ``convection``), the linear solvers
+(``helmholtz``), the DoF points and faces, point evaluation and global reductions; this module
+holds the scheme. One time step of density ``rho``, viscosity ``mu``, time step ``dt``:
 
 * ``chorin`` (the AFSI paper's default): tentative velocity
   ``rho/dt (u* - u^n) + rho (u^n . grad) u^n - mu lap u* = f`` (viscosity implicit, convection
@@ -19,17 +23,13 @@ stiffness term, ``convection=False`` (Stokes) never evaluates the convection ope
 force is only added when one is given.
 
 Every linear system is ``alpha M + beta K`` with each face wholly Dirichlet or wholly natural.
-Solver strategies (``solver=``):
+Solver strategies (``solver=``) are the back end's: on scikit-fem ``"fastdiag"`` (exact fast
+diagonalization in the Rust core, the ``"auto"`` choice), ``"direct"``, ``"amg"``; on dolfinx
+PETSc's ``"cg"`` (the ``"auto"`` choice), ``"amg"``, ``"direct"`` (see each back end's ``SOLVERS``).
 
-* ``"fastdiag"``: exact fast diagonalization in the Rust core (no assembled matrix at all);
-* ``"direct"``: a sparse direct factorization once per run (:class:`afsi.solvers.SparseDirect`);
-* ``"amg"``: algebraic-multigrid preconditioned CG (:class:`afsi.solvers.AMGCG`, needs pyamg);
-* ``"auto"``: fast diagonalization, which applies to every box with whole-face conditions (the
-  only kind this solver accepts) and is the fastest in 2D and 3D (``benches/fluid_step.py``).
-
-Vectors are in the back end's order (lattice order for :class:`BoxFluidSpaces`); a velocity field
-is an array ``(dim, n)``. A step is matrix-free Kronecker products and solves: no assembly, no
-Python loop over cells or DoFs.
+Vectors are in the back end's order (lattice order for :class:`BoxFluidSpaces`; dolfinx's local
+DoF order, owned then ghost, on each rank for :class:`DolfinxFluidSpaces`); a velocity field is
+an array ``(dim, n)``.
 """
 
 from __future__ import annotations
@@ -39,64 +39,19 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import numpy.typing as npt
 
-from afsi import core
-from afsi.backends.skfem import BoxFluidSpaces
-
 __all__ = ["ProjectionFluid", "SCHEMES", "SOLVERS", "BC_KINDS"]
 
 FloatArray = npt.NDArray[np.float64]
 VelocityFn = Callable[[FloatArray, float], FloatArray]
 
 SCHEMES = ("chorin", "ipcs")
-SOLVERS = ("auto", "fastdiag", "direct", "amg")
+SOLVERS = ("auto", "fastdiag", "direct", "amg")  # the scikit-fem back end's
 BC_KINDS = ("noslip", "velocity", "traction")
 
 
-class _Helmholtz:
-    """Solves ``(alpha M + beta K) x = b`` on the DoFs off the Dirichlet faces, ``x = g`` on them.
-
-    ``pin``: the operator is singular (pure Neumann Poisson); the solution is returned with zero
-    mean (fast diagonalization does so itself; the sparse strategies fix one DoF, then shift).
-    """
-
-    def __init__(self, spaces: BoxFluidSpaces, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str],
-                 strategy: str, lift: bool, pin: bool = False) -> None:
-        grid = spaces.velocity_grid if space == "velocity" else spaces.pressure_grid
-        n = grid.num_nodes
-        self.spaces, self.space, self.pin = spaces, space, pin
-        self.D, self.A_D = spaces.assembled_columns(alpha, beta, dirichlet_faces, space) if lift else (
-            np.unique(np.concatenate([spaces.face_dofs(f, space) for f in dirichlet_faces])) if dirichlet_faces else np.zeros(0, np.int64), None)
-        if strategy == "fastdiag":
-            kinds = [tuple("dirichlet" if f"{ax}{side}" in dirichlet_faces else "neumann" for side in "-+") for ax in "xyz"[: spaces.dim]]
-            self._fd: Optional[core.FastDiagSolver] = core.FastDiagSolver(grid, kinds, alpha, beta)
-            self._sparse = None
-        else:
-            from afsi import solvers
-
-            self._fd = None
-            free = np.setdiff1d(np.arange(n), self.D)
-            if pin:
-                free = free[1:]
-            A = spaces.assembled(alpha, beta, space)
-            self._sparse = solvers.SparseDirect(A, free) if strategy == "direct" else solvers.AMGCG(A, free)
-            if pin:  # (1, phi_i): the zero-mean shift after the pinned solve
-                self._mean_weights = (spaces.pressure_mass if space == "pressure" else spaces.mass)(np.ones(n))
-
-    def solve(self, b: FloatArray, g: Optional[FloatArray] = None) -> FloatArray:
-        """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
-        lifted = g is not None and self.A_D is not None and bool(np.any(g[..., self.D]))
-        rhs = b - (self.A_D @ g[..., self.D].T).T if lifted else b
-        x = self._fd.solve(rhs) if self._fd is not None else self._sparse.solve(rhs)
-        if self.pin and self._fd is None:
-            w = self._mean_weights
-            x = x - (x @ w / w.sum())[..., None] if x.ndim == 2 else x - (x @ w) / w.sum()
-        if g is not None:
-            x[..., self.D] = g[..., self.D]
-        return x
-
-
 class ProjectionFluid:
-    """A projection-method fluid on a :class:`BoxFluidSpaces` box.
+    """A projection-method fluid on a back end's box spaces (:class:`afsi.backends.skfem.BoxFluidSpaces`
+    or :class:`afsi.backends.dolfinx.DolfinxFluidSpaces`).
 
     State: ``u`` (velocity field ``(dim, n_velocity)``, rows the components, in the back end's
     order: ``spaces.velocity_points`` are the DoF coordinates), ``p`` (pressure ``(n_pressure,)``,
@@ -105,7 +60,7 @@ class ProjectionFluid:
 
     def __init__(
         self,
-        spaces: BoxFluidSpaces,
+        spaces,
         rho: float,
         mu: float,
         dt: float,
@@ -122,12 +77,13 @@ class ProjectionFluid:
             raise ValueError(f"fluid: viscosity must be a finite number >= 0, got {mu!r}")
         if scheme not in SCHEMES:
             raise ValueError(f"fluid: unknown scheme {scheme!r}; valid: {', '.join(SCHEMES)}")
-        if solver not in SOLVERS:
-            raise ValueError(f"fluid: unknown solver {solver!r}; valid: {', '.join(SOLVERS)}")
+        valid = getattr(spaces, "SOLVERS", SOLVERS)
+        if solver not in valid:
+            raise ValueError(f"fluid: unknown solver {solver!r}; valid: {', '.join(valid)}")
         self.spaces = s = spaces
         self.rho, self.mu, self.dt = float(rho), float(mu) if viscosity else 0.0, float(dt)
         self.scheme, self.convection = scheme, bool(convection)
-        self.solver = "fastdiag" if solver == "auto" else solver
+        self.solver = spaces.AUTO_SOLVER if solver == "auto" else solver
         self.bcs = self._check_bcs(bcs)
 
         vel_faces = [f for f, bc in self.bcs.items() if bc[0] in ("noslip", "velocity")]
@@ -135,9 +91,9 @@ class ProjectionFluid:
         self.pressure_pinned = not trac_faces  # pressure defined up to a constant: zero mean
         alpha = self.rho / self.dt
         inflow = any(bc[0] == "velocity" for bc in self.bcs.values())
-        self._momentum = _Helmholtz(s, "velocity", alpha, self.mu, vel_faces, self.solver, lift=inflow)
-        self._mass = _Helmholtz(s, "velocity", 1.0, 0.0, vel_faces, self.solver, lift=False)
-        self._poisson = _Helmholtz(s, "pressure", 0.0, 1.0, trac_faces, self.solver, lift=False, pin=self.pressure_pinned)
+        self._momentum = s.helmholtz("velocity", alpha, self.mu, vel_faces, self.solver, lift=inflow)
+        self._mass = s.helmholtz("velocity", 1.0, 0.0, vel_faces, self.solver, lift=False)
+        self._poisson = s.helmholtz("pressure", 0.0, 1.0, trac_faces, self.solver, lift=False, pin=self.pressure_pinned)
         X = s.velocity_points if inflow else None
         self._velocity_dofs = {f: (s.face_dofs(f), X[:, s.face_dofs(f)]) for f, bc in self.bcs.items() if bc[0] == "velocity"}
         self._noslip_dofs = [s.face_dofs(f) for f, bc in self.bcs.items() if bc[0] == "noslip"]
@@ -204,9 +160,8 @@ class ProjectionFluid:
 
     def divergence(self) -> float:
         """``max_i |(div u, q_i)|`` over the pressure test functions: the discrete divergence."""
-        return float(np.abs(self.spaces.divergence(self.u)).max())
+        return self.spaces.max_abs(self.spaces.divergence(self.u))
 
     def velocity_at(self, points: FloatArray) -> FloatArray:
         """The velocity at points ``(n, dim)``: ``(n, dim)``."""
-        P = self.spaces.probes(np.asarray(points, dtype=float))
-        return (P @ self.u.T)
+        return self.spaces.evaluate(self.u, np.asarray(points, dtype=float))

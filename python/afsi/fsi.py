@@ -10,6 +10,11 @@ One step of :class:`ImmersedSolid`, with the solid's nodes at ``X^n``:
 
 The solid carries no mass of its own (its density is the fluid's): its elastic forces act on the
 fluid, and it moves with the fluid's velocity.
+
+The coupling is the fluid back end's (``spaces.coupling(kernel)``): on scikit-fem the whole
+lattice (:class:`afsi.coupling.IBInterpolation`); on dolfinx each MPI rank's own part of it
+(:class:`afsi.coupling.DistributedIBInterpolation`). The Lagrangian arrays (positions, forces,
+velocities at the nodes) are the same on every rank.
 """
 
 from __future__ import annotations
@@ -19,8 +24,6 @@ from typing import Optional
 
 import numpy as np
 import numpy.typing as npt
-
-from afsi.coupling import IBInterpolation
 
 __all__ = ["INTEGRATORS", "ImmersedSolid"]
 
@@ -37,7 +40,7 @@ class ImmersedSolid:
         if fluid.spaces.dim != solid.dim:
             raise ValueError(f"fsi: the fluid is {fluid.spaces.dim}D but the solid is {solid.dim}D")
         self.fluid, self.solid, self.integrator = fluid, solid, integrator
-        self.ib = IBInterpolation(fluid.spaces, kernel)
+        self.ib = fluid.spaces.coupling(kernel)  # the back end's: serial, or distributed over its ranks
         self.X: FloatArray = solid.positions()
         self.load_of_time = lambda t: 1.0  # the solid's load factor at time t (time-dependent loads: t)
         self.timers = {"fluid solve": 0.0, "force": 0.0, "spreading": 0.0, "interpolation": 0.0}

@@ -198,6 +198,7 @@ FREE = "free"  # a table whose keys the scene chooses (boundary faces, material 
 SCHEMA: Dict[str, Any] = {
     "description": None,
     "effects": None,
+    "backend": None,
     "fluid": {k: None for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "solver")}
     | {"boundary": FREE, "body_force": None},
     "solid": {"mesh": FREE, "material": FREE, "fibres": FREE, "tethers": FREE, "pressure": FREE, "volumetric": FREE,

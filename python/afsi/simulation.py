@@ -18,6 +18,16 @@ KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "body_force", "solid", "ela
 # "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
 EFFECT_KEYS = {"body_force": "fluid.body_force", "fibres": "solid.fibres", "pressure": "solid.pressure", "tethers": "solid.tethers"}
 PHASES = ("fluid solve", "force", "spreading", "interpolation", "solid solve", "output")
+BACKENDS = ("skfem", "dolfinx")
+
+
+def mpi_size_from_environment() -> int:
+    """The number of MPI processes this one was started among (1 without mpirun), read from the
+    launcher's environment, so that the scikit-fem back end needs no mpi4py."""
+    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
+        if os.environ.get(var, "").isdigit():
+            return int(os.environ[var])
+    return 1
 
 
 class SimulationError(RuntimeError):
@@ -38,6 +48,23 @@ class Simulation:
         if "solid" in effects and "elasticity" not in effects:
             raise SceneError("effects: a 'solid' needs 'elasticity' (its material's stress); add it")
         self.effects = tuple(effects)
+        self.backend = scene.get("backend", "skfem")
+        if self.backend not in BACKENDS:
+            raise SceneError(f"backend: unknown back end {self.backend!r}; valid: {', '.join(BACKENDS)}")
+        self.comm = None  # an mpi4py communicator on the dolfinx back end
+        if self.backend == "dolfinx":
+            try:
+                from mpi4py import MPI
+                import dolfinx  # noqa: F401
+            except ImportError as e:
+                raise SceneError(f"backend: dolfinx is not importable here ({e}); run with the dolfinx environment "
+                                 "(.venv-dolfinx/bin/afsi, built by `make develop-dolfinx`)") from None
+            self.comm = MPI.COMM_WORLD
+        elif mpi_size_from_environment() > 1:
+            raise SceneError(f"backend: this is one of {mpi_size_from_environment()} MPI processes, but the skfem back end "
+                             "runs on one; use --backend dolfinx (set backend = \"dolfinx\") for MPI runs")
+        self.rank = 0 if self.comm is None else self.comm.rank
+        self.size = 1 if self.comm is None else self.comm.size
         for effect, key in EFFECT_KEYS.items():
             sect, name = key.split(".")
             if effect in effects and sect in effects and not scene.get(sect, {}).get(name):
@@ -55,17 +82,24 @@ class Simulation:
             self.timers.setdefault(phase, 0.0)
         self.newton_iterations: list = []  # per load step, quasi-static runs
         self.last_good: Optional[Dict[str, Any]] = None  # the state before a step that failed
+        self.max_velocity = 0.0  # max |u| over the box after the last step (all ranks)
 
     @classmethod
     def from_scene(cls, name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> "Simulation":
         return cls(scenes.resolve(name_or_path, overrides))
 
     def _build_fluid(self, fl: Dict[str, Any], dt: float):
-        from afsi.backends.skfem import BoxFluidSpaces
         from afsi.fluid import ProjectionFluid
 
         dim = len(fl["cells"])
-        spaces = BoxFluidSpaces(fl["lower"], fl["upper"], fl["cells"], fl.get("order", 2))
+        if self.backend == "dolfinx":
+            from afsi.backends.dolfinx import DolfinxFluidSpaces
+
+            spaces = DolfinxFluidSpaces(fl["lower"], fl["upper"], fl["cells"], fl.get("order", 2), comm=self.comm)
+        else:
+            from afsi.backends.skfem import BoxFluidSpaces
+
+            spaces = BoxFluidSpaces(fl["lower"], fl["upper"], fl["cells"], fl.get("order", 2))
         bcs = {}
         for face, spec in fl.get("boundary", {}).items():
             key = f"fluid.boundary.{face}"
@@ -92,8 +126,9 @@ class Simulation:
         cells = " x ".join(map(str, fl["cells"]))
         ext = " x ".join(f"{hi - lo:g}" for lo, hi in zip(fl["lower"], fl["upper"]))
         k = fl.get("order", 2)
-        self.built["fluid"] = (f"Q{k}/Q1 on {cells} cells ({ext}), {spaces.n_velocity} velocity points per component, "
-                               f"{fluid.scheme} projection, {fluid.solver} solver, density {fluid.rho:g}, dt {dt:g}")
+        where = "scikit-fem" if self.comm is None else f"dolfinx on {self.size} MPI process{'es' if self.size > 1 else ''}"
+        self.built["fluid"] = (f"Q{k}/Q1 on {cells} cells ({ext}), {spaces.velocity_grid.num_nodes} velocity points per component, "
+                               f"{fluid.scheme} projection, {fluid.solver} solver, density {fluid.rho:g}, dt {dt:g} ({where})")
         terms = ["mass"] + (["convection (explicit, sum-factorized)"] if fluid.convection else []) \
             + ([f"viscosity {fluid.mu:g} (implicit)"] if "viscosity" in self.effects else []) + ["pressure Poisson", "velocity correction"]
         self.built["fluid step"] = ", ".join(terms)
@@ -115,7 +150,14 @@ class Simulation:
 
     def _build_solid(self, sd: Dict[str, Any]):
         from afsi import materials, meshes
-        from afsi.solid import Solid
+
+        if self.backend == "dolfinx":
+            from afsi.backends.dolfinx_solid import DolfinxSolid
+
+            def Solid(*a, **kw):  # noqa: N802
+                return DolfinxSolid(*a, comm=self.comm, **kw)
+        else:
+            from afsi.solid import Solid
 
         m = dict(sd["mesh"])
         kind = m.pop("kind", None)
@@ -151,9 +193,9 @@ class Simulation:
                 pressures[part] = (lambda t, v=float(v): v)
         try:
             solid = Solid(mesh, material, fibres=fibres,
-                         tethers=sd.get("tethers") if "tethers" in self.effects else None,
-                         pressures=pressures,
-                         clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"))
+                          tethers=sd.get("tethers") if "tethers" in self.effects else None,
+                          pressures=pressures,
+                          clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"), intorder=sd.get("intorder"))
         except ValueError as e:
             raise SceneError(f"solid: {e}") from None
         self.built["solid"] = (f"{kind} mesh, {mesh.element_name}, {solid.n_nodes} nodes, {mesh.nelements} elements; "
@@ -298,7 +340,8 @@ class Simulation:
         return lines
 
     def state(self) -> Dict[str, Any]:
-        """The state a run resumes from (arrays are not copied: steps replace them)."""
+        """The state a run resumes from, in the back end's own layout (arrays are not copied:
+        steps replace them); :meth:`save` writes it in lattice order, which both back ends read."""
         st: Dict[str, Any] = {"step": self.step_count}
         if self.fluid is not None:
             st.update(t=self.fluid.t, u=self.fluid.u, p=self.fluid.p)
@@ -309,25 +352,34 @@ class Simulation:
         return st
 
     def restore(self, st: Mapping[str, Any]) -> None:
+        """Restores :meth:`state` (or a checkpoint read from :meth:`save`'s file: lattice order)."""
         self.step_count = int(st["step"])
         if self.fluid is not None:
+            sp = self.fluid.spaces
             self.fluid.t = float(st["t"])
-            self.fluid.u = np.array(st["u"], dtype=float)
-            self.fluid.p = np.array(st["p"], dtype=float)
-            if self.fluid.u.shape != (self.fluid.spaces.dim, self.fluid.spaces.n_velocity):
-                raise SimulationError(f"checkpoint: its velocity has shape {self.fluid.u.shape}, this scene's fluid "
-                                      f"{(self.fluid.spaces.dim, self.fluid.spaces.n_velocity)}; resume with the same fluid.cells")
+            u, p = np.array(st["u"], dtype=float), np.array(st["p"], dtype=float)
+            if bool(st.get("lattice", False)):
+                if u.shape != (sp.dim, sp.velocity_grid.num_nodes) or p.shape != (sp.pressure_grid.num_nodes,):
+                    raise SimulationError(f"checkpoint: its velocity has shape {u.shape}, this scene's fluid "
+                                          f"{(sp.dim, sp.velocity_grid.num_nodes)}; resume with the same fluid.cells")
+                u, p = sp.from_lattice(u), sp.from_lattice(p, "pressure")
+            self.fluid.u, self.fluid.p = u, p
         if self.fsi is not None:
             self.fsi.set_positions(np.array(st["X"], dtype=float))
         elif self.solid is not None and "solid_u" in st:
             self.solid.u = np.array(st["solid_u"], dtype=float)
 
     def save(self, path: str, st: Optional[Mapping[str, Any]] = None) -> None:
-        """Writes a checkpoint (``.npz``) of ``st`` (default: the current state)."""
+        """Writes a checkpoint (``.npz``) of ``st`` (default: the current state), fluid fields in
+        lattice order. Every rank calls it (the fields are gathered); rank 0 writes."""
         st = dict(self.state() if st is None else st)
-        tmp = path + ".tmp.npz"
-        np.savez(tmp, **st)
-        os.replace(tmp, path)
+        if self.fluid is not None:
+            sp = self.fluid.spaces
+            st.update(u=sp.to_lattice(st["u"]), p=sp.to_lattice(st["p"], "pressure"), lattice=True)
+        if self.rank == 0:
+            tmp = path + ".tmp.npz"
+            np.savez(tmp, **st)
+            os.replace(tmp, path)
 
     def run(self, progress: Optional[Any] = None) -> Dict[str, Any]:
         """Steps to ``time.end``; returns the run summary. ``progress(sim)`` is called every step.
@@ -363,11 +415,13 @@ class Simulation:
                 if self.fsi is None:
                     self.timers["fluid solve"] += time.perf_counter() - ts
                 self.step_count += 1
-                if not (np.isfinite(f.u).all() and np.isfinite(f.p).all()):
+                sp = f.spaces
+                if not (sp.all_finite(f.u) and sp.all_finite(f.p)):
                     self.last_good = good
                     self.restore(good)
                     raise SimulationError(f"non-finite fluid velocity or pressure at t = {f.t + f.dt:.6g} (step {self.step_count + 1}); "
                                           f"reduce time.dt (now {f.dt:g}) or refine fluid.cells")
+                self.max_velocity = sp.max_abs(f.u)
                 if progress is not None:
                     progress(self)
         finally:
@@ -429,7 +483,7 @@ class Simulation:
             "steps": self.step_count,
             "wall_time_s": self.wall_time,
             "ms_per_step": 1e3 * self.wall_time / max(self.step_count, 1),
-            "max_velocity": float(np.abs(f.u).max()),
+            "max_velocity": f.spaces.max_abs(f.u),
             "divergence": f.divergence(),
         }
         if self.solid is not None:
@@ -443,9 +497,9 @@ class Simulation:
         return out
 
     def cfl(self) -> float:
-        """``max |u| dt / h`` with ``h`` the smallest velocity-lattice spacing."""
+        """``max |u| dt / h`` after the last step, ``h`` the smallest velocity-lattice spacing."""
         f = self.fluid
-        return float(np.abs(f.u).max() * f.dt / min(f.spaces.velocity_grid.spacing))
+        return float(self.max_velocity * f.dt / min(f.spaces.velocity_grid.spacing))
 
     def position_at(self, reference_points: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Current positions ``(n, d)`` of solid material points given in reference coordinates."""

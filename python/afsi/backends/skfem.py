@@ -23,7 +23,7 @@ asked for.
 from __future__ import annotations
 
 import functools
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
@@ -33,12 +33,15 @@ from skfem.helpers import dot, grad
 
 from afsi import core
 
-__all__ = ["BoxFluidSpaces", "FACES", "box_mesh", "lagrange_element", "laplace_form", "mass_form"]
+__all__ = ["BoxFluidSpaces", "FACES", "SOLVERS", "box_mesh", "lagrange_element", "laplace_form", "mass_form"]
 
 FloatArray = npt.NDArray[np.float64]
 
 FACES: Tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
 """Face names: axis letter and the side (``-`` lower, ``+`` upper)."""
+
+SOLVERS: Tuple[str, ...] = ("auto", "fastdiag", "direct", "amg")
+"""Linear-solver strategies of :meth:`BoxFluidSpaces.helmholtz` (``"auto"``: fast diagonalization)."""
 
 
 @skfem.BilinearForm
@@ -101,6 +104,49 @@ def _kron_all(factors: Sequence[sp.spmatrix]) -> sp.csr_matrix:
     return functools.reduce(lambda a, b: sp.kron(a, b, format="csr"), factors).tocsr()
 
 
+class _Helmholtz:
+    """Solves ``(alpha M + beta K) x = b`` on the DoFs off the Dirichlet faces, ``x = g`` on them.
+
+    ``pin``: the operator is singular (pure Neumann Poisson); the solution is returned with zero
+    mean (fast diagonalization does so itself; the sparse strategies fix one DoF, then shift).
+    """
+
+    def __init__(self, spaces: BoxFluidSpaces, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str],
+                 strategy: str, lift: bool, pin: bool = False) -> None:
+        grid = spaces.velocity_grid if space == "velocity" else spaces.pressure_grid
+        n = grid.num_nodes
+        self.spaces, self.space, self.pin = spaces, space, pin
+        self.D, self.A_D = spaces.assembled_columns(alpha, beta, dirichlet_faces, space) if lift else (
+            np.unique(np.concatenate([spaces.face_dofs(f, space) for f in dirichlet_faces])) if dirichlet_faces else np.zeros(0, np.int64), None)
+        if strategy == "fastdiag":
+            kinds = [tuple("dirichlet" if f"{ax}{side}" in dirichlet_faces else "neumann" for side in "-+") for ax in "xyz"[: spaces.dim]]
+            self._fd: Optional[core.FastDiagSolver] = core.FastDiagSolver(grid, kinds, alpha, beta)
+            self._sparse = None
+        else:
+            from afsi import solvers
+
+            self._fd = None
+            free = np.setdiff1d(np.arange(n), self.D)
+            if pin:
+                free = free[1:]
+            A = spaces.assembled(alpha, beta, space)
+            self._sparse = solvers.SparseDirect(A, free) if strategy == "direct" else solvers.AMGCG(A, free)
+            if pin:  # (1, phi_i): the zero-mean shift after the pinned solve
+                self._mean_weights = (spaces.pressure_mass if space == "pressure" else spaces.mass)(np.ones(n))
+
+    def solve(self, b: FloatArray, g: Optional[FloatArray] = None) -> FloatArray:
+        """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
+        lifted = g is not None and self.A_D is not None and bool(np.any(g[..., self.D]))
+        rhs = b - (self.A_D @ g[..., self.D].T).T if lifted else b
+        x = self._fd.solve(rhs) if self._fd is not None else self._sparse.solve(rhs)
+        if self.pin and self._fd is None:
+            w = self._mean_weights
+            x = x - (x @ w / w.sum())[..., None] if x.ndim == 2 else x - (x @ w) / w.sum()
+        if g is not None:
+            x[..., self.D] = g[..., self.D]
+        return x
+
+
 class BoxFluidSpaces:
     """Spaces and operators of the fluid on the box ``[lower, upper]`` with ``cells`` cells per axis.
 
@@ -108,6 +154,10 @@ class BoxFluidSpaces:
     pair and is for tests of the machinery only). Vectors are in lattice order (module notes);
     velocity fields are arrays ``(dim, n_velocity)``, one row per component.
     """
+
+    SOLVERS = SOLVERS
+    AUTO_SOLVER = "fastdiag"
+    comm = None  # serial: one process holds the whole box
 
     def __init__(self, lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], order: int = 2) -> None:
         dim = len(cells)
@@ -239,6 +289,40 @@ class BoxFluidSpaces:
     def divergence_matrices(self) -> List[sp.csr_matrix]:
         """The sparse ``B_c`` (``n_pressure x n_velocity``), lattice order."""
         return [_kron_all([a.D if b == c else a.N for b, a in enumerate(self.axes)]) for c in range(self.dim)]
+
+    # -- what the back-end-agnostic fluid and coupling use --------------------------------------
+
+    def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str,
+                  lift: bool, pin: bool = False) -> _Helmholtz:
+        """A solver of ``(alpha M + beta K) x = b`` with ``x = g`` on the ``dirichlet_faces``
+        (:class:`_Helmholtz`); ``strategy`` one of :data:`SOLVERS` but ``"auto"``."""
+        return _Helmholtz(self, space, alpha, beta, dirichlet_faces, strategy, lift, pin)
+
+    def coupling(self, kernel: str):
+        """The immersed-boundary coupling of this box with Lagrangian points, by ``kernel``."""
+        from afsi.coupling import IBInterpolation
+
+        return IBInterpolation(self, kernel)
+
+    def evaluate(self, u: FloatArray, points: FloatArray) -> FloatArray:
+        """The velocity field ``u`` ``(dim, n_velocity)`` at ``points`` ``(n, dim)``: ``(n, dim)``."""
+        return self.probes(np.asarray(points, dtype=float)) @ np.asarray(u).T
+
+    @staticmethod
+    def max_abs(x: FloatArray) -> float:
+        """``max |x|`` (the whole box is here; a distributed back end reduces over its ranks)."""
+        return float(np.abs(x).max()) if np.size(x) else 0.0
+
+    @staticmethod
+    def all_finite(x: FloatArray) -> bool:
+        return bool(np.isfinite(x).all())
+
+    def to_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
+        """Vectors in lattice order (for output and checkpoints): here they already are."""
+        return np.asarray(x, dtype=float)
+
+    def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
+        return np.array(x, dtype=float)
 
     # -- scikit-fem's own 2D/3D spaces (point evaluation, output, tests), built on first use ----
 
