@@ -61,11 +61,12 @@ test-rust:
 	cargo test -p afsi-core --release
 
 test-python: develop
-	$(VPY) -m pytest -q --ignore=tests/dolfinx
+	$(VPY) -m pytest -q --ignore=tests/on_dolfinx
 
-# The dolfinx tests (tests/dolfinx), in .venv-dolfinx, including a 2-rank MPI run.
+# The dolfinx tests (tests/on_dolfinx), in .venv-dolfinx, including 2-rank MPI runs, and the
+# materials' UFL cross-check (UFL is Debian's, here).
 test-dolfinx: develop-dolfinx
-	$(DPY) -m pytest -q tests/dolfinx
+	$(DPY) -m pytest -q tests/on_dolfinx tests/test_materials.py::test_ufl_namespace_agrees
 
 # Benchmarks: not part of `make test`.
 bench: bench-rust bench-python

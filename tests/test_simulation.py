@@ -166,3 +166,37 @@ def test_scene_file_errors_name_the_key_and_its_line(tmp_path):
     path.write_text(text.replace('density = "heavy"', "densty = 1.0"))
     with pytest.raises(SceneError, match=rf"line {line}: unknown scene key 'fluid.densty'; did you mean 'fluid.density'"):
         resolve(str(path))
+
+
+def test_backend_key_and_flag_are_checked(monkeypatch, capsys):
+    with pytest.raises(SceneError, match="backend: unknown back end 'fenics'; valid: skfem, dolfinx"):
+        afsi.Simulation.from_scene("lid_driven_cavity", {"backend": "fenics"})
+    # Started among MPI processes, the serial back end refuses instead of running the same
+    # simulation twice.
+    monkeypatch.setenv("OMPI_COMM_WORLD_SIZE", "2")
+    with pytest.raises(SceneError, match="one of 2 MPI processes.*--backend dolfinx"):
+        afsi.Simulation.from_scene("lid_driven_cavity", {"fluid.cells": [4, 4]})
+    monkeypatch.delenv("OMPI_COMM_WORLD_SIZE")
+    assert main(["run", "lid_driven_cavity", "--backend", "skfem", "--set", "fluid.cells=[4,4]", "--plan"]) == 0
+    assert "(scikit-fem)" in capsys.readouterr().out
+
+
+def test_a_skfem_checkpoint_is_in_lattice_order(tmp_path):
+    out = tmp_path / "c"
+    assert main(["run", "lid_driven_cavity", "--set", "fluid.cells=[4,4]", "--set", "time.end=0.02", "--out", str(out)]) == 0
+    ck = np.load(out / "checkpoint.npz")
+    assert bool(ck["lattice"]) and ck["u"].shape == (2, 81) and ck["p"].shape == (25,)
+
+
+def _have_dolfinx() -> bool:
+    try:
+        import dolfinx.fem  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.skipif(_have_dolfinx(), reason="dolfinx is importable here (tests/on_dolfinx cover it)")
+def test_dolfinx_backend_without_dolfinx_says_where_to_run_it():
+    with pytest.raises(SceneError, match=r"dolfinx is not importable here.*\.venv-dolfinx/bin/afsi"):
+        afsi.Simulation.from_scene("lid_driven_cavity", {"backend": "dolfinx"})

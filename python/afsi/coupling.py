@@ -26,14 +26,14 @@ Two faces, one core:
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 import numpy.typing as npt
 
 from afsi import core
 
-__all__ = ["IBInterpolation", "IBMesh"]
+__all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -127,3 +127,134 @@ class IBInterpolation:
         if self.dofmap is not None:
             return self.force_density(F, X)
         return self.spaces.mass(self.force_density(F, X))
+
+
+class DistributedIBInterpolation:
+    """:class:`IBInterpolation` for a velocity space distributed over MPI ranks (or serial).
+
+    ``grid``: the global velocity lattice; ``coords`` ``(n_local, dim)``: this rank's scalar
+    velocity DoF coordinates (owned and ghost); ``owned`` ``(n_local,)``: which of them this rank
+    owns; ``comm``: an mpi4py communicator (``None``: serial, no reduction); ``mass``: applies the
+    velocity mass matrix to rows ``(m, n_local)`` (for :meth:`solid_to_fluid`). Velocity fields are
+    local arrays ``(dim, n_local)`` with consistent ghosts; Lagrangian arrays ``(m, dim)`` are
+    replicated on every rank.
+
+    The Eulerian data never leave the rank. Each rank works on a sub-lattice: the lattice index box
+    of its DoFs widened by ``kernel_width // 2 + 1`` spacings, rounded outward to whole cells and
+    clipped to the lattice. Every stencil node among its DoFs is then inside the sub-lattice, so
+    spreading into the local DoFs (ghosts included) is exact; interpolation sums each rank's owned
+    DoFs only (each lattice node once) and reduces the ``(m, dim)`` result over the ranks. The
+    wall policy (truncation) is the global lattice's: the sub-box meets the box walls exactly.
+    """
+
+    WALL_TOLERANCE = IBInterpolation.WALL_TOLERANCE
+
+    def __init__(self, grid: core.Grid, kernel: str, coords: FloatArray, owned: npt.ArrayLike, comm=None,
+                 mass: Optional[Callable[[FloatArray], FloatArray]] = None) -> None:
+        if kernel not in core.KERNELS:
+            raise ValueError(f"coupling: unknown kernel {kernel!r}; valid: {', '.join(core.KERNELS)}")
+        coords = np.ascontiguousarray(coords, dtype=float)
+        owned = np.asarray(owned, dtype=bool)
+        dim = grid.dim
+        if coords.ndim != 2 or coords.shape[1] != dim or owned.shape != (coords.shape[0],):
+            raise ValueError(f"coupling: coords must be (n_local, {dim}) and owned (n_local,), got {coords.shape} and {owned.shape}")
+        self.grid, self.kernel, self.comm, self.mass = grid, kernel, comm, mass
+        self.dim, self.n_local = dim, coords.shape[0]
+        self.owned = owned
+        self.subgrid: Optional[core.Grid] = None
+        self.dofmap: Optional[core.DofMap] = None
+        self._plan: Optional[core.Plan] = None
+        self._mine = np.zeros(0, np.int64)  # indices of the points in this rank's sub-box
+        self._num_points: Optional[int] = None
+        if self.n_local == 0:
+            return
+        shape = np.asarray(grid.shape)
+        flat = grid.locate(coords)
+        index = np.stack(np.unravel_index(flat, tuple(shape)), axis=1)  # (n_local, dim) lattice indices
+        k = grid.order
+        pad = core.kernel_width(kernel) // 2 + 1
+        i0 = np.maximum((index.min(axis=0) - pad) // k * k, 0)
+        i1 = np.minimum(-((-(index.max(axis=0) + pad)) // k) * k, shape - 1)
+        lo, hi, sp = np.asarray(grid.lower), np.asarray(grid.upper), np.asarray(grid.spacing)
+        sub_lower = np.where(i0 == 0, lo, lo + i0 * sp)
+        sub_upper = np.where(i1 == shape - 1, hi, lo + i1 * sp)
+        self.subgrid = core.Grid(sub_lower, sub_upper, ((i1 - i0) // k).tolist(), k)
+        comps = np.repeat(np.arange(dim), self.n_local)
+        self.dofmap = core.DofMap.from_dofs(self.subgrid, np.tile(coords, (dim, 1)), comps, dim)
+
+    def evaluate_current_points(self, X: FloatArray) -> None:
+        """The AFSI name of :meth:`set_points`."""
+        self.set_points(X)
+
+    def set_points(self, X: FloatArray) -> None:
+        """The solid's node positions ``(m, dim)`` (the same on every rank); nodes within
+        ``WALL_TOLERANCE`` lattice spacings outside the box are taken on the wall, others outside
+        are a ``ValueError`` naming the node (as :meth:`IBInterpolation.set_points`)."""
+        X = np.array(X, dtype=float)
+        if X.ndim != 2 or X.shape[1] != self.dim:
+            raise ValueError(f"points must have shape (m, {self.dim}), got shape {X.shape}")
+        lo, hi = np.asarray(self.grid.lower), np.asarray(self.grid.upper)
+        tol = self.WALL_TOLERANCE * np.asarray(self.grid.spacing)
+        near = (X >= lo - tol) & (X <= hi + tol)
+        X = np.where(near, np.clip(X, lo, hi), X)
+        bad = np.flatnonzero(~np.all((X >= lo) & (X <= hi), axis=1))
+        if bad.size:  # every rank sees the same X: all raise alike
+            i = int(bad[0])
+            box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+            raise ValueError(f"Lagrangian point {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the box {box}")
+        self._num_points = X.shape[0]
+        if self.subgrid is None:
+            self._mine = np.zeros(0, np.int64)
+            return
+        slo, shi = np.asarray(self.subgrid.lower), np.asarray(self.subgrid.upper)
+        self._mine = np.flatnonzero(np.all((X >= slo) & (X <= shi), axis=1))
+        Xm = np.ascontiguousarray(X[self._mine])
+        if self._plan is None:
+            self._plan = core.Plan(self.subgrid, self.kernel, Xm)
+        else:
+            self._plan.set_points(Xm)
+
+    def _points(self, X: Optional[FloatArray]) -> int:
+        if X is not None:
+            self.set_points(X)
+        if self._num_points is None:
+            raise ValueError("coupling: no points yet; pass X or call set_points(X)")
+        return self._num_points
+
+    @property
+    def num_local_points(self) -> int:
+        """How many of the points this rank handles (those in its sub-box)."""
+        return int(self._mine.size)
+
+    def fluid_to_solid(self, u: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+        """The velocity field ``u`` (local ``(dim, n_local)``) at the solid's nodes: ``(m, dim)``, on every rank."""
+        m = self._points(X)
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.dim, self.n_local):
+            raise ValueError(f"u must have shape {(self.dim, self.n_local)}, got {u.shape}")
+        out = np.zeros((m, self.dim))
+        if self._plan is not None and self._mine.size:
+            local = np.where(self.owned, u, 0.0)  # each lattice node counted once over the ranks
+            out[self._mine] = self._plan.interpolate(self.dofmap.to_lattice(local.ravel()))
+        if self.comm is not None and self.comm.size > 1:
+            from mpi4py import MPI
+
+            self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        return out
+
+    def force_density(self, F: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+        """The Eulerian force density of nodal forces ``F`` ``(m, dim)``: local ``(dim, n_local)``, ghosts included."""
+        m = self._points(X)
+        F = np.asarray(F, dtype=float)
+        if F.shape != (m, self.dim):
+            raise ValueError(f"F must have shape {(m, self.dim)}, got {F.shape}")
+        if self._plan is None:
+            return np.zeros((self.dim, self.n_local))
+        f = self._plan.spread(np.ascontiguousarray(F[self._mine]))
+        return self.dofmap.from_lattice(f).reshape(self.dim, self.n_local)
+
+    def solid_to_fluid(self, F: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+        """The fluid's body-force load vector ``(f_h, v)`` of nodal forces ``F``: local ``(dim, n_local)``."""
+        if self.mass is None:
+            raise ValueError("coupling: solid_to_fluid needs the velocity mass matrix (pass mass=...)")
+        return self.mass(self.force_density(F, X))

@@ -1,0 +1,495 @@
+"""The hyperelastic solid of :mod:`afsi.solid` on dolfinx: assembly through UFL, PETSc and MPI.
+
+:class:`DolfinxSolid` has the interface of :class:`afsi.solid.Solid` (same arguments, attributes,
+node order and errors). The stress is ``P = ufl.diff(psi, F)`` of the material's own ``psi``
+with UFL as its namespace; the tangent of :meth:`DolfinxSolid.solve_static` is
+``ufl.derivative`` of the force form. The dolfinx mesh is built from the
+:class:`afsi.meshes.SolidMesh` and distributed over ``comm``; the Lagrangian data (positions,
+displacements, forces) are replicated numpy arrays in the SolidMesh node order on every rank.
+Quadrature is ``quadrature_degree = intorder`` (default ``2 * order``) for cells and facets; on
+triangles (and intervals, quads) basix and scikit-fem then use the same rules, on tetrahedra
+they do not (the forces differ by the quadrature error).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import basix
+import numpy as np
+import numpy.typing as npt
+import skfem
+import ufl
+from dolfinx import fem, mesh as dmesh
+from dolfinx.fem import petsc as fpetsc
+from mpi4py import MPI
+from petsc4py import PETSc
+from scipy.spatial import cKDTree
+
+from afsi.solid import InvertedElementError, Pressure, Solid, SolidError
+
+__all__ = ["DolfinxSolid"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+_UFL_CELL = {"tri": "triangle", "tet": "tetrahedron", "quad": "quadrilateral", "hex": "hexahedron"}
+_BASIX_CELL = {"tri": basix.CellType.triangle, "tet": basix.CellType.tetrahedron,
+               "quad": basix.CellType.quadrilateral, "hex": basix.CellType.hexahedron}
+
+
+def _vertex_permutation(kind: str) -> npt.NDArray[np.intp]:
+    """dolfinx local vertex ``i`` = scikit-fem local vertex ``perm[i]``: dolfinx numbers the
+    vertices of quads and hexes lexicographically (vertex ``i`` at the reference point with
+    coordinates the bits of ``i``), scikit-fem counter-clockwise per face."""
+    if kind in ("tri", "tet"):
+        return np.arange(3 if kind == "tri" else 4)
+    ref = (skfem.MeshQuad1 if kind == "quad" else skfem.MeshHex1).init_refdom().p.T  # (nv, d)
+    d = ref.shape[1]
+    lex = np.array([[(i >> k) & 1 for k in range(d)] for i in range(2**d)], dtype=float)
+    return np.array([int(np.flatnonzero(np.all(ref == row, axis=1))[0]) for row in lex])
+
+
+def _match(reference: FloatArray, points: FloatArray, tol: float) -> Tuple[IntArray, npt.NDArray[np.bool_]]:
+    """Index of the nearest reference point for each point, and whether it is within ``tol``."""
+    if len(points) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, bool)
+    d, i = cKDTree(reference).query(points)
+    return i.astype(np.int64), d <= tol
+
+
+class DolfinxSolid:
+    """A hyperelastic solid on ``mesh`` (a :class:`afsi.meshes.SolidMesh`) with ``material``,
+    assembled by dolfinx; the arguments mean what they mean for :class:`afsi.solid.Solid`.
+
+    ``comm`` (default ``MPI.COMM_WORLD``) distributes the dolfinx mesh; every rank passes the
+    same arguments and gets the same (replicated) positions, displacements and forces.
+    Boundary parts must be exterior facets. ``fibres`` holds what :attr:`Solid.fibres` holds
+    (unit directions at scikit-fem's quadrature points); the forms use the same fields as
+    dolfinx Constants / Functions (P_k per node, DG0 per cell), normalized at the points.
+    """
+
+    def __init__(
+        self,
+        mesh,
+        material,
+        fibres: Optional[Mapping[str, npt.ArrayLike]] = None,
+        tethers: Optional[Mapping[str, float]] = None,
+        pressures: Optional[Mapping[str, Pressure]] = None,
+        clamped: Sequence[str] = (),
+        intorder: Optional[int] = None,
+        volumetric: Optional[Mapping[str, object]] = None,
+        comm: Optional[MPI.Comm] = None,
+    ) -> None:
+        self.mesh, self.material = mesh, material
+        self.comm: MPI.Comm = MPI.COMM_WORLD if comm is None else comm
+        self.dim = d = mesh.dim
+        if material.dim != d:
+            raise ValueError(f"solid: the material is {material.dim}D but the mesh is {d}D")
+        for kind, parts in (("tether", tethers or {}), ("pressure", pressures or {}), ("clamped", {p: 0 for p in clamped})):
+            unknown = sorted(set(parts) - set(mesh.boundaries))
+            if unknown:
+                raise ValueError(f"solid {kind}: unknown boundary part(s) {', '.join(unknown)}; the mesh has {', '.join(sorted(mesh.boundaries)) or 'none'}")
+        self.intorder: int = mesh._intorder(intorder)
+        q = self.intorder
+        # The scikit-fem side: node order (X), fibre checks and position_at (geometry only).
+        self.scalar = mesh.scalar_basis(q)
+        self.n_nodes: int = int(self.scalar.N)
+        self.X: FloatArray = np.ascontiguousarray(self.scalar.doflocs.T)
+        self.fibres: Dict[str, FloatArray] = Solid._fibres_at_quadrature(self, fibres or {})  # type: ignore[arg-type]
+        missing = [f for f in getattr(material, "fibre_names", ()) if f not in self.fibres]
+        if missing:
+            raise ValueError(f"solid: material {type(material).__name__} needs fibre direction(s) {', '.join(missing)}")
+        self.volumetric = Solid._check_volumetric(volumetric)
+        tethers = {p: float(b) for p, b in (tethers or {}).items()}
+        for part, beta in tethers.items():
+            if not (np.isfinite(beta) and beta > 0):
+                raise ValueError(f"solid tether {part}: beta must be a positive number, got {beta!r}")
+        self.u: FloatArray = np.zeros(self.n_nodes * d)
+        tol = 1e-8 * (float(np.abs(self.X).max()) or 1.0)  # for matching points of the two meshes
+
+        # -- the dolfinx mesh (rank 0 gives the data, dolfinx distributes) --------------------
+        kind = mesh.cell_type
+        sk = mesh.mesh
+        cell = _UFL_CELL[kind]
+        nv = sk.t.shape[0]
+        if self.comm.rank == 0:
+            cells = np.ascontiguousarray(sk.t.T[:, _vertex_permutation(kind)], dtype=np.int64)
+            x = np.ascontiguousarray(sk.p.T, dtype=np.float64)
+        else:
+            cells, x = np.zeros((0, nv), np.int64), np.zeros((0, d), np.float64)
+        domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1))
+        self.dmesh = msh = dmesh.create_mesh(self.comm, cells, x, domain)
+        tdim, fdim = d, d - 1
+        topo = msh.topology
+        topo.create_connectivity(fdim, tdim)
+        cmap = topo.index_map(tdim)
+        self._n_owned_cells = cmap.size_local
+        n_cells = cmap.size_local + cmap.num_ghosts
+        # dolfinx cell -> scikit-fem element, by centroids
+        centroids = dmesh.compute_midpoints(msh, tdim, np.arange(n_cells, dtype=np.int32))[:, :d]
+        self._cell_element, ok = _match(sk.p[:, sk.t].mean(axis=1).T, centroids, tol)
+        if not ok.all():
+            raise RuntimeError("DolfinxSolid: dolfinx cells do not match the SolidMesh elements")
+
+        # -- spaces, node map ------------------------------------------------------------------
+        self.V = V = fem.VectorFunctionSpace(msh, ("Lagrange", mesh.order))
+        imap = V.dofmap.index_map
+        self._n_owned = imap.size_local
+        dofx = V.tabulate_dof_coordinates()[:, :d]
+        self._block_node, ok = _match(self.X, dofx, tol)
+        if not ok.all():
+            raise RuntimeError("DolfinxSolid: dolfinx DoF points do not match the SolidMesh nodes")
+        self._owned_node = self._block_node[: self._n_owned]
+        self._u = fem.Function(V)
+        u, v = self._u, ufl.TestFunction(V)
+
+        # -- boundary parts: one meshtags, a tag per distinct set of parts ---------------------
+        used = sorted(set(tethers) | set(pressures or {}) | set(clamped))
+        nf = topo.index_map(fdim).size_local + topo.index_map(fdim).num_ghosts
+        part_ids: Dict[str, Tuple[int, ...]] = {p: () for p in used}
+        facet_indices = np.zeros(0, np.int32)
+        facet_values = np.zeros(0, np.int32)
+        part_facets: Dict[str, np.ndarray] = {}
+        if used:
+            all_f = np.unique(np.concatenate([mesh.boundaries[p] for p in used]))
+            interior = [p for p in used if np.any(sk.f2t[1, mesh.boundaries[p]] >= 0)]
+            if interior:
+                raise ValueError(f"DolfinxSolid: boundary part(s) {', '.join(interior)} contain interior facets; only exterior facets are supported")
+            masks = np.zeros(all_f.size, np.int64)
+            for k, p in enumerate(used):
+                masks[np.isin(all_f, mesh.boundaries[p])] |= 1 << k
+            uniq, tag_of = np.unique(masks, return_inverse=True)
+            for k, p in enumerate(used):
+                part_ids[p] = tuple(int(t) + 1 for t, m in enumerate(uniq) if m & (1 << k))
+            mids = dmesh.compute_midpoints(msh, fdim, np.arange(nf, dtype=np.int32))[:, :d]
+            idx, ok = _match(sk.p[:, sk.facets[:, all_f]].mean(axis=1).T, mids, tol)
+            facet_indices = np.flatnonzero(ok).astype(np.int32)
+            facet_values = (tag_of[idx[ok]] + 1).astype(np.int32)
+            for k, p in enumerate(used):
+                part_facets[p] = facet_indices[(uniq[facet_values - 1] & (1 << k)) != 0]
+        self._facet_tags = dmesh.meshtags(msh, fdim, facet_indices, facet_values)
+
+        # -- forms -----------------------------------------------------------------------------
+        md = {"quadrature_degree": q}
+        dx = ufl.Measure("dx", domain=msh, metadata=md)
+        ds = ufl.Measure("ds", domain=msh, subdomain_data=self._facet_tags, metadata=md)
+        I = ufl.Identity(d)
+        F = ufl.variable(I + ufl.grad(u))
+        J = ufl.det(F)
+        params = {k: (fem.Constant(msh, PETSc.ScalarType(val)) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
+                  for k, val in material.params.items()}
+        fib = {name: self._fibre_field(name, np.asarray(value, dtype=float)) for name, value in (fibres or {}).items()}
+        psi = material.psi(F, params, fib, ufl)
+        P = ufl.diff(psi, F)
+        b = -ufl.inner(P, ufl.grad(v)) * dx
+        if self.volumetric is not None:
+            kappa, pen = self.volumetric["kappa"], self.volumetric["penalty"]
+            Q0 = fem.FunctionSpace(msh, ("DG", 0))
+            w = ufl.TestFunction(Q0)
+            self._Jbar = fem.Function(Q0)
+            self._Jbar.x.array[:] = 1.0
+            self._Jbar_form = fem.form(J * w * dx)
+            self._Jbar_vec = fpetsc.create_vector(self._Jbar_form)
+            vol = fpetsc.assemble_vector(fem.form(w * dx))
+            vol.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            self._cell_volume = vol.array.copy()
+            Jb = self._Jbar
+            dU = kappa * ufl.ln(Jb) / Jb if pen == "log" else kappa * (Jb - 1)
+            g = J * ufl.inner(ufl.inv(F).T, ufl.grad(v))  # V_e dJbar/du, per cell
+            b = b - dU * g * dx
+            # for the tangent: G[A, e] = int_e J F^-T : grad phi_A (a DG0 trial function)
+            self._G_ufl = ufl.TrialFunction(Q0) * g * dx
+        for part, beta in tethers.items():
+            if not part_ids[part]:  # an empty part
+                continue
+            b = b - beta * ufl.inner(u, v) * ds(part_ids[part])
+        N = ufl.FacetNormal(msh)
+        self._pressures: List[Tuple[Pressure, fem.Constant]] = []
+        for part, p in (pressures or {}).items():
+            pc = fem.Constant(msh, PETSc.ScalarType(0.0))
+            self._pressures.append((p, pc))
+            if not part_ids[part]:
+                continue
+            b = b - pc * J * ufl.inner(ufl.dot(ufl.inv(F).T, N), v) * ds(part_ids[part])
+        self._b_ufl = b
+        self._b_form = fem.form(b)
+        self._b_vec = fpetsc.create_vector(self._b_form)
+        self._J_form = fem.form(J * dx)
+        qp, _ = basix.make_quadrature(_BASIX_CELL[kind], q)
+        self._J_expr = fem.Expression(J, qp)
+        self._owned_cells = np.arange(self._n_owned_cells, dtype=np.int32)
+        self._clamped_parts = tuple(clamped)
+        self._part_facets = part_facets
+        self._newton_data: Optional[tuple] = None
+
+    # -- set-up helpers ---------------------------------------------------------------------
+
+    def _fibre_field(self, name: str, a: FloatArray):
+        """The UFL field of a fibre direction (shapes already checked): a Constant, a P_k
+        Function (per node) or a DG0 Function (per cell), of unit length at the points."""
+        d, msh = self.dim, self.dmesh
+        if a.shape == (d,):
+            return fem.Constant(msh, PETSc.ScalarType(a / np.linalg.norm(a)))
+        if a.shape == (self.n_nodes, d):
+            f = fem.Function(self.V)
+            f.x.array[:] = a[self._block_node].ravel()
+        else:
+            W = fem.VectorFunctionSpace(msh, ("DG", 0))
+            f = fem.Function(W)
+            unit = a / np.linalg.norm(a, axis=1, keepdims=True)
+            n_cells = len(self._cell_element)
+            dofs = np.asarray(W.dofmap.list.array, dtype=np.int64).reshape(-1)[:n_cells]
+            vals = f.x.array.reshape(-1, d)
+            vals[dofs] = unit[self._cell_element]
+            return f
+        return f / ufl.sqrt(ufl.dot(f, f))
+
+    # -- state ------------------------------------------------------------------------------
+
+    def _set_displacement(self, u: FloatArray) -> None:
+        """Scatter a replicated node-major displacement into the (owned + ghost) Function."""
+        self._u.x.array[:] = np.asarray(u, dtype=float).reshape(-1, self.dim)[self._block_node].ravel()
+
+    def _gather(self, vec_owned: FloatArray) -> FloatArray:
+        """Owned block values ``(n_owned * dim,)`` -> replicated ``(n_nodes, dim)`` (summed over ranks)."""
+        out = np.zeros((self.n_nodes, self.dim))
+        out[self._owned_node] = vec_owned.reshape(-1, self.dim)
+        if self.comm.size > 1:
+            self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        return out
+
+    def _check_inverted(self, where: str) -> None:
+        """``det F > 0`` at every quadrature point of every (owned) cell, on all ranks together."""
+        J = self._J_expr.eval(self._owned_cells).reshape(self._n_owned_cells, -1)
+        bad = ~(J > 0)
+        rows = np.flatnonzero(bad.any(axis=1))
+        first = None
+        if rows.size:
+            elems = self._cell_element[rows]
+            r = rows[np.argmin(elems)]
+            qi = int(np.flatnonzero(bad[r])[0])
+            first = (int(self._cell_element[r]), float(J[r, qi]), qi)
+        count = rows.size
+        if self.comm.size > 1:
+            info = self.comm.allgather((count, first))
+            count = sum(c for c, _ in info)
+            firsts = [f for _, f in info if f is not None]
+            first = min(firsts) if firsts else None
+        if count:
+            e, j, qi = first
+            raise InvertedElementError(f"solid: inverted element {e} (J = {j:.3g} at quadrature point {qi}; "
+                                       f"{count} element(s) in all){' ' + where if where else ''}")
+
+    def _update(self, load: float, where: str) -> None:
+        """After the displacement changed: the inversion check, Jbar, the pressure values."""
+        self._check_inverted(where)
+        if self.volumetric is not None:
+            vec = self._Jbar_vec
+            with vec.localForm() as loc:
+                loc.set(0.0)
+            fpetsc.assemble_vector(vec, self._Jbar_form)
+            vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            n = len(self._cell_volume)
+            self._Jbar.x.array[:n] = vec.array / self._cell_volume
+            self._Jbar.x.scatter_forward()
+        for p, pc in self._pressures:
+            pc.value = Solid._pressure_value(self, p, load)  # type: ignore[arg-type]
+
+    def _assemble_force(self) -> PETSc.Vec:
+        vec = self._b_vec
+        with vec.localForm() as loc:
+            loc.set(0.0)
+        fpetsc.assemble_vector(vec, self._b_form)
+        vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        return vec
+
+    # -- kinematics -------------------------------------------------------------------------
+
+    def positions(self, u: Optional[FloatArray] = None) -> FloatArray:
+        """Nodal positions ``chi = X + u`` ``(n, dim)``."""
+        return self.X + (self.u if u is None else u).reshape(-1, self.dim)
+
+    # -- forces -----------------------------------------------------------------------------
+
+    def force(self, positions: FloatArray, load: float = 1.0, where: str = "") -> FloatArray:
+        """The nodal forces ``(n, dim)`` at nodal positions ``(n, dim)``, replicated on every rank."""
+        self._set_displacement(np.asarray(positions, dtype=float) - self.X)
+        self._update(load, where)
+        return self._gather(self._assemble_force().array)
+
+    def residual(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = "") -> FloatArray:
+        """The nodal force ``b`` (flat, node-major) at displacement ``u``."""
+        u = self.u if u is None else u
+        return self.force(self.positions(u), load, where).ravel()
+
+    def volume(self, u: Optional[FloatArray] = None) -> float:
+        """The current volume (area in 2D), ``int J dX``, over all ranks."""
+        self._set_displacement(self.u if u is None else u)
+        self._check_inverted("")
+        return float(self.comm.allreduce(fem.assemble_scalar(self._J_form), op=MPI.SUM))
+
+    def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
+        """Current positions ``(n, dim)`` of material points given in reference coordinates
+        (as :meth:`Solid.position_at`: nodal values at nodes, scikit-fem probes elsewhere)."""
+        return Solid.position_at(self, reference_points)  # type: ignore[arg-type]
+
+    # -- quasi-static equilibrium -----------------------------------------------------------
+
+    def _newton_setup(self):
+        if self._newton_data is None:
+            V, d = self.V, self.dim
+            fdim = d - 1
+            facets = (np.unique(np.concatenate([self._part_facets[p] for p in self._clamped_parts])).astype(np.int32)
+                      if self._clamped_parts else np.zeros(0, np.int32))
+            dofs = fem.locate_dofs_topological(V, fdim, facets)
+            bc = fem.dirichletbc(np.zeros(d, dtype=PETSc.ScalarType), dofs, V)
+            du = ufl.TrialFunction(V)
+            K_form = fem.form(-ufl.derivative(self._b_ufl, self._u, du))
+            A = fpetsc.create_matrix(K_form)
+            ksp = PETSc.KSP().create(self.comm)
+            ksp.setOperators(A)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("lu")
+            if PETSc.Sys.hasExternalPackage("mumps"):
+                pc.setFactorSolverType("mumps")
+            elif self.comm.size > 1:
+                pc.setFactorSolverType("superlu_dist")
+            x = A.createVecRight()
+            G = None
+            if self.volumetric is not None:
+                G_form = fem.form(self._G_ufl)
+                G = (G_form, fpetsc.create_matrix(G_form))
+            self._G = G
+            self._newton_data = (bc, K_form, A, ksp, x)
+        return self._newton_data
+
+    def _mean_dilatation_tangent(self, bc) -> PETSc.Mat:
+        """The part of the tangent through Jbar: ``G diag(U''(Jbar_e) / V_e) G^T`` with
+        ``G[A, e] = int_e J F^-T : grad phi_A`` (clamped rows zero); ``ufl.derivative`` of the
+        force form, with Jbar a Function, gives the rest."""
+        G_form, G = self._G
+        G.zeroEntries()
+        fpetsc.assemble_matrix(G, G_form, bcs=[bc])
+        G.assemble()
+        kappa, pen = self.volumetric["kappa"], self.volumetric["penalty"]
+        n = len(self._cell_volume)
+        Jb = self._Jbar.x.array[:n]
+        d2U = kappa * (1 - np.log(Jb)) / Jb**2 if pen == "log" else np.full_like(Jb, kappa)
+        scale = G.createVecRight()
+        scale.array[:] = d2U / self._cell_volume
+        Gs = G.copy()
+        Gs.diagonalScale(None, scale)
+        return Gs.matTransposeMult(G)
+
+    def _owned_u(self) -> FloatArray:
+        return self._u.x.array[: self._n_owned * self.dim].copy()
+
+    def _set_owned_u(self, a: FloatArray) -> None:
+        self._u.x.array[: self._n_owned * self.dim] = a
+        self._u.x.scatter_forward()
+
+    def _r(self, u_own: FloatArray, load: float, where: str) -> FloatArray:
+        """The force on the free DoFs (clamped ones zero), owned entries, at ``u_own``."""
+        bc = self._newton_setup()[0]
+        self._set_owned_u(u_own)
+        self._update(load, where)
+        vec = self._assemble_force()
+        fpetsc.set_bc(vec, [bc])
+        return vec.array.copy()
+
+    def _norm(self, a: FloatArray) -> float:
+        s = float(a @ a)
+        return float(np.sqrt(self.comm.allreduce(s, op=MPI.SUM) if self.comm.size > 1 else s))
+
+    def _amax(self, a: FloatArray) -> float:
+        m = float(np.abs(a).max()) if a.size else 0.0
+        return float(self.comm.allreduce(m, op=MPI.MAX) if self.comm.size > 1 else m)
+
+    def _newton(self, u: FloatArray, load: float, where: str, rtol: float, max_iter: int):
+        """:meth:`Solid._newton` on the owned entries of the distributed displacement."""
+        bc, K_form, A, ksp, x = self._newton_setup()
+        r0 = self._r(np.zeros_like(u), load, where)
+        r = self._r(u, load, where)
+        scale = max(self._norm(r), self._norm(r0), 1e-300)
+        rvec = self._b_vec
+        for it in range(1, max_iter + 1):
+            A.zeroEntries()
+            fpetsc.assemble_matrix(A, K_form, bcs=[bc])
+            A.assemble()
+            if self._G is not None:
+                A.axpy(1.0, self._mean_dilatation_tangent(bc), structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+            rvec.array[:] = r
+            ksp.setOperators(A)
+            ksp.solve(rvec, x)
+            du = x.array.copy()
+            if ksp.getConvergedReason() < 0 or not self.comm.allreduce(bool(np.all(np.isfinite(du))), op=MPI.LAND):
+                raise SolidError(f"solid: singular tangent {where} (Newton iteration {it}); are enough parts clamped or tethered?")
+            alpha = 1.0
+            while True:
+                trial = u + alpha * du
+                try:
+                    r_trial = self._r(trial, load, where)
+                    if self.comm.allreduce(bool(np.all(np.isfinite(r_trial))), op=MPI.LAND):
+                        break
+                    if alpha < 1e-3:
+                        raise SolidError(f"solid: the force is not finite {where} (Newton iteration {it})")
+                except InvertedElementError:
+                    if alpha < 1e-3:
+                        raise
+                alpha *= 0.5
+            u, r = trial, r_trial
+            step = alpha * self._amax(du)
+            if self._norm(r) <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(self._amax(u), 1e-300)):
+                return u, it, self._norm(r)
+        raise SolidError(f"solid: Newton did not converge {where}: |b| = {self._norm(r):.3e} after {max_iter} "
+                         f"iterations (target {rtol * scale:.3e})")
+
+    def solve_static(self, load_steps: int = 10, rtol: float = 1e-9, max_iter: int = 12, max_halvings: int = 6,
+                     progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
+        """Equilibrium ``b(u) = 0`` with clamped parts fixed, as :meth:`Solid.solve_static`: load
+        stepping with a secant predictor, Newton's method with the tangent ``-d b / d u`` from
+        ``ufl.derivative`` (PETSc LU: MUMPS where available), step halving while an element
+        would invert, load increments halved up to ``max_halvings`` times. The volumetric
+        penalty's tangent is exact too: ``ufl.derivative`` with the element-mean Jacobian Jbar
+        held fixed, plus ``G diag(U''(Jbar) / V) G^T`` (a PETSc product; see
+        :meth:`_mean_dilatation_tangent`). Returns (and keeps, replicated) the displacement."""
+        bc = self._newton_setup()[0]
+        self._set_displacement(self.u)
+        u = self._owned_u()
+        free = fem.Function(self.V)  # 1 on the free DoFs, 0 on the clamped ones
+        free.x.array[:] = 1.0
+        fpetsc.set_bc(free.vector, [bc])
+        u = u * free.x.array[: u.size]
+        history = [(0.0, u.copy())]
+        res = 0.0
+        for step in range(1, load_steps + 1):
+            lo, hi = (step - 1) / load_steps, step / load_steps
+            where = f"at load step {step}/{load_steps} (load factor {hi:.3g})"
+            total, halvings, reached = 0, 0, lo
+            while reached < hi - 1e-12:
+                target = hi if reached + (hi - lo) / 2**halvings > hi - 1e-12 else reached + (hi - lo) / 2**halvings
+                start = u
+                if len(history) == 2:
+                    (l0, u0), (l1, u1) = history
+                    start = u1 + (target - l1) / (l1 - l0) * (u1 - u0)
+                try:
+                    try:
+                        u_new, its, res = self._newton(start, target, where, rtol, max_iter)
+                    except SolidError:
+                        if start is u:
+                            raise
+                        u_new, its, res = self._newton(u, target, where, rtol, max_iter)
+                except SolidError as e:
+                    halvings += 1
+                    if halvings > max_halvings:
+                        raise SolidError(f"{e}; still failing with the load increment halved {max_halvings} times") from None
+                    continue
+                u, reached, total = u_new, target, total + its
+                history = [history[-1], (target, u.copy())]
+            if progress is not None:
+                progress(step, total, res)
+        self._set_owned_u(u)
+        self.u = self._gather(u).ravel()
+        return self.u

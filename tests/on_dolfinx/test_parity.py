@@ -1,0 +1,38 @@
+"""The two back ends on the same scenes: the Lagrangian positions after 200 coupled steps agree
+to 1e-6 of the distance the solid moved (the same time step; the dolfinx linear solvers are
+converged to round-off, scikit-fem's fast diagonalization is exact)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from afsi import Simulation
+
+STEPS = 200
+CASES = {
+    # the built-in scene as it is (32 x 32 cells, dt 1e-3): 0.2 s of the relaxation
+    "ellipse_relaxation": {"time.end": STEPS * 1e-3},
+    # the valve on 64 x 16 cells with the demo's dt: the first 0.02 s of the inflow
+    "valve2d": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": STEPS * 1e-4},
+}
+
+
+def _run(scene, overrides, backend):
+    sim = Simulation.from_scene(scene, {**overrides, "backend": backend})
+    X0 = sim.fsi.X.copy()
+    sim.run()
+    assert sim.step_count == STEPS
+    return X0, sim.fsi.X.copy(), sim.fluid.spaces.to_lattice(sim.fluid.u)
+
+
+@pytest.mark.parametrize("scene", sorted(CASES))
+def test_backends_agree_on_the_lagrangian_positions_after_200_steps(scene):
+    X0, Xs, us = _run(scene, CASES[scene], "skfem")
+    _, Xd, ud = _run(scene, CASES[scene], "dolfinx")
+    moved = np.abs(Xs - X0).max()
+    assert moved > 1e-4  # the solid did move: the comparison is not of two resting solids
+    rel = np.abs(Xd - Xs).max() / moved
+    print(f"{scene}: max |X_dolfinx - X_skfem| / max |X - X0| = {rel:.3e} (moved {moved:.3e})")
+    assert rel <= 1e-6
+    assert np.abs(ud - us).max() <= 1e-6 * np.abs(us).max()
