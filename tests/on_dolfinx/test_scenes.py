@@ -1,0 +1,62 @@
+"""Every built-in scene runs on the dolfinx back end and starts as on scikit-fem: a few steps of
+each (coarsened where the scene is long), then the fluid velocity and the solid positions of the
+two back ends are compared: to round-off (1e-10 relative) in 2D. On tetrahedra the two back ends'
+quadrature rules differ (degree 4: basix 14 points, scikit-fem 11), and the difference of the
+results is their quadrature error; the 3D scenes here therefore run with degree-8 rules on both
+sides and are held to 1e-6. Measured on the coarse land_ventricle below (displacements, relative):
+2.5e-5 at degree 4, 2.7e-6 at 6, 3.6e-8 at 8 - it falls with the rules' degree, as a quadrature
+error does, and would not if the discretizations differed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from afsi import Simulation
+from afsi.scene import BUILTIN
+
+SHORT = {
+    "lid_driven_cavity": {"fluid.cells": [8, 8], "time.end": 3 * 0.01},
+    "ellipse_relaxation": {"fluid.cells": [16, 16], "solid.mesh.refinements": 2, "time.end": 3e-3},
+    "disc_in_cavity": {"fluid.cells": [16, 16], "solid.mesh.refinements": 2, "time.end": 3 * 0.005},
+    "valve2d": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": 3e-4},
+    "valve2d_fibres": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": 3e-4},
+    "ventricle3d": {"fluid.cells": [8, 8, 8], "solid.mesh.h": 0.6, "time.end": 3e-4, "solid.intorder": 8},
+    "land_beam": {"solid.mesh.cells": [10, 1, 1], "time.dt": 0.5, "solid.intorder": 8},
+    # coarse: a tenth of the pressure (at 10 kPa the coarse ventricle inverts an element)
+    "land_ventricle": {"solid.mesh.h": 4.0, "time.dt": 0.5, "solid.pressure.endocardium": 1.0, "solid.intorder": 8},
+}
+TOL = {"ventricle3d": 1e-6, "land_beam": 1e-6, "land_ventricle": 1e-6}  # tetrahedra (module notes)
+
+
+def test_every_builtin_scene_is_covered():
+    assert sorted(SHORT) == sorted(BUILTIN)
+
+
+def _state(scene, backend):
+    sim = Simulation.from_scene(scene, {**SHORT[scene], "backend": backend})
+    sim.run()
+    out = {}
+    if sim.fluid is not None:
+        out["u"] = sim.fluid.spaces.to_lattice(sim.fluid.u)
+    if sim.solid is not None:
+        out["chi"] = sim.solid.positions()
+        out["X"] = sim.solid.X
+    return sim, out
+
+
+@pytest.mark.parametrize("scene", sorted(SHORT))
+def test_scene_runs_on_dolfinx_as_on_skfem(scene):
+    sim_s, a = _state(scene, "skfem")
+    sim_d, b = _state(scene, "dolfinx")
+    assert sim_d.step_count == sim_s.step_count > 0
+    assert "dolfinx" in " ".join(sim_d.plan()) or sim_d.fluid is None
+    tol = TOL.get(scene, 1e-10)
+    for key in a:
+        if key == "chi":  # compare the displacements: positions are O(1) whatever happens
+            ref, got = a["chi"] - a["X"], b["chi"] - b["X"]
+        else:
+            ref, got = a[key], b[key]
+        scale = np.abs(ref).max()
+        assert scale > 0, key
+        assert np.abs(got - ref).max() <= tol * scale, (key, np.abs(got - ref).max() / scale)
