@@ -58,6 +58,45 @@ def _nearest(X: FloatArray, pts: FloatArray):
     return d**2, i
 
 
+def ramp_loads(newton: Callable[[FloatArray, float, str], tuple], u: FloatArray, load_steps: int, max_halvings: int,
+               progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
+    """The load stepping of a quasi-static solve (both back ends' ``solve_static``): loads ramp
+    linearly over ``load_steps`` steps from the displacement ``u``; ``newton(start, load, where)``
+    returns ``(u, iterations, |b|)`` or raises :class:`SolidError`. A failing step is retried in
+    halves, up to ``max_halvings`` times. Returns the final displacement."""
+    # (load, u) of the last two equilibria: the start of each Newton solve is their linear
+    # extrapolation (a secant predictor), which saves most iterations of a smooth load path.
+    history = [(0.0, u.copy())]
+    res = 0.0
+    for step in range(1, load_steps + 1):
+        lo, hi = (step - 1) / load_steps, step / load_steps
+        where = f"at load step {step}/{load_steps} (load factor {hi:.3g})"
+        total, halvings, reached = 0, 0, lo
+        while reached < hi - 1e-12:
+            target = hi if reached + (hi - lo) / 2**halvings > hi - 1e-12 else reached + (hi - lo) / 2**halvings
+            start = u
+            if len(history) == 2:
+                (l0, u0), (l1, u1) = history
+                start = u1 + (target - l1) / (l1 - l0) * (u1 - u0)
+            try:
+                try:
+                    u_new, its, res = newton(start, target, where)
+                except SolidError:
+                    if start is u:
+                        raise
+                    u_new, its, res = newton(u, target, where)
+            except SolidError as e:
+                halvings += 1
+                if halvings > max_halvings:
+                    raise SolidError(f"{e}; still failing with the load increment halved {max_halvings} times") from None
+                continue
+            u, reached, total = u_new, target, total + its
+            history = [history[-1], (target, u.copy())]
+        if progress is not None:
+            progress(step, total, res)
+    return u
+
+
 class Solid:
     """A hyperelastic solid on ``mesh`` with ``material`` (an :class:`afsi.materials.Material`).
 
@@ -335,35 +374,8 @@ class Solid:
         free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         u = self.u.copy()
         u[self._clamped] = 0.0
-        # (load, u) of the last two equilibria: the start of each Newton solve is their linear
-        # extrapolation (a secant predictor), which saves most iterations of a smooth load path.
-        history = [(0.0, u.copy())]
-        for step in range(1, load_steps + 1):
-            lo, hi = (step - 1) / load_steps, step / load_steps
-            where = f"at load step {step}/{load_steps} (load factor {hi:.3g})"
-            total, halvings, reached = 0, 0, lo
-            while reached < hi - 1e-12:
-                target = hi if reached + (hi - lo) / 2**halvings > hi - 1e-12 else reached + (hi - lo) / 2**halvings
-                start = u
-                if len(history) == 2:
-                    (l0, u0), (l1, u1) = history
-                    start = u1 + (target - l1) / (l1 - l0) * (u1 - u0)
-                try:
-                    try:
-                        u_new, its, res = self._newton(start, free, target, where, rtol, max_iter)
-                    except SolidError:
-                        if start is u:
-                            raise
-                        u_new, its, res = self._newton(u, free, target, where, rtol, max_iter)
-                except SolidError as e:
-                    halvings += 1
-                    if halvings > max_halvings:
-                        raise SolidError(f"{e}; still failing with the load increment halved {max_halvings} times") from None
-                    continue
-                u, reached, total = u_new, target, total + its
-                history = [history[-1], (target, u.copy())]
-            if progress is not None:
-                progress(step, total, res)
+        u = ramp_loads(lambda start, target, where: self._newton(start, free, target, where, rtol, max_iter),
+                       u, load_steps, max_halvings, progress)
         self.u = u
         return u
 

@@ -36,3 +36,18 @@ def test_backends_agree_on_the_lagrangian_positions_after_200_steps(scene):
     print(f"{scene}: max |X_dolfinx - X_skfem| / max |X - X0| = {rel:.3e} (moved {moved:.3e})")
     assert rel <= 1e-6
     assert np.abs(ud - us).max() <= 1e-6 * np.abs(us).max()
+
+
+def test_a_run_resumes_on_the_other_back_end(tmp_path):
+    # Checkpoints are in lattice order: 10 steps on scikit-fem, resumed on dolfinx to step 20,
+    # equal 20 steps on scikit-fem.
+    from afsi.cli import main
+
+    base = ["--set", "fluid.cells=[16,16]", "--set", "solid.mesh.refinements=2", "--set", "output.frames=0"]
+    assert main(["run", "ellipse_relaxation", *base, "--set", "time.end=0.01", "--out", str(tmp_path / "a")]) == 0
+    assert main(["run", "--resume", str(tmp_path / "a"), "--backend", "dolfinx", "--set", "time.end=0.02"]) == 0
+    assert main(["run", "ellipse_relaxation", *base, "--set", "time.end=0.02", "--out", str(tmp_path / "b")]) == 0
+    a, b = np.load(tmp_path / "a" / "checkpoint.npz"), np.load(tmp_path / "b" / "checkpoint.npz")
+    assert int(a["step"]) == int(b["step"]) == 20
+    assert np.abs(a["u"] - b["u"]).max() <= 1e-10 * np.abs(b["u"]).max()
+    assert np.abs(a["X"] - b["X"]).max() <= 1e-12

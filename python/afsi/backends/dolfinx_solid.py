@@ -26,7 +26,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 from scipy.spatial import cKDTree
 
-from afsi.solid import InvertedElementError, Pressure, Solid, SolidError
+from afsi.solid import InvertedElementError, Pressure, Solid, SolidError, ramp_loads
 
 __all__ = ["DolfinxSolid"]
 
@@ -462,34 +462,8 @@ class DolfinxSolid:
         free.x.array[:] = 1.0
         fpetsc.set_bc(free.vector, [bc])
         u = u * free.x.array[: u.size]
-        history = [(0.0, u.copy())]
-        res = 0.0
-        for step in range(1, load_steps + 1):
-            lo, hi = (step - 1) / load_steps, step / load_steps
-            where = f"at load step {step}/{load_steps} (load factor {hi:.3g})"
-            total, halvings, reached = 0, 0, lo
-            while reached < hi - 1e-12:
-                target = hi if reached + (hi - lo) / 2**halvings > hi - 1e-12 else reached + (hi - lo) / 2**halvings
-                start = u
-                if len(history) == 2:
-                    (l0, u0), (l1, u1) = history
-                    start = u1 + (target - l1) / (l1 - l0) * (u1 - u0)
-                try:
-                    try:
-                        u_new, its, res = self._newton(start, target, where, rtol, max_iter)
-                    except SolidError:
-                        if start is u:
-                            raise
-                        u_new, its, res = self._newton(u, target, where, rtol, max_iter)
-                except SolidError as e:
-                    halvings += 1
-                    if halvings > max_halvings:
-                        raise SolidError(f"{e}; still failing with the load increment halved {max_halvings} times") from None
-                    continue
-                u, reached, total = u_new, target, total + its
-                history = [history[-1], (target, u.copy())]
-            if progress is not None:
-                progress(step, total, res)
+        u = ramp_loads(lambda start, target, where: self._newton(start, target, where, rtol, max_iter),
+                       u, load_steps, max_halvings, progress)
         self._set_owned_u(u)
         self.u = self._gather(u).ravel()
         return self.u
