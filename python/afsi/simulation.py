@@ -358,7 +358,9 @@ class Simulation:
             sp = self.fluid.spaces
             self.fluid.t = float(st["t"])
             u, p = np.array(st["u"], dtype=float), np.array(st["p"], dtype=float)
-            if bool(st.get("lattice", False)):
+            # (scikit-fem's own layout is lattice order: its checkpoints from before the key was
+            # written are lattice order too)
+            if bool(st.get("lattice", False)) or sp.comm is None:
                 if u.shape != (sp.dim, sp.velocity_grid.num_nodes) or p.shape != (sp.pressure_grid.num_nodes,):
                     raise SimulationError(f"checkpoint: its velocity has shape {u.shape}, this scene's fluid "
                                           f"{(sp.dim, sp.velocity_grid.num_nodes)}; resume with the same fluid.cells")
