@@ -123,9 +123,12 @@ def test_resume_continues_exactly_where_the_run_stopped(tmp_path):
 def test_a_run_that_cannot_go_on_stops_with_its_last_good_state(tmp_path, capsys):
     # dt 1e-4 on 256 x 64 cells is past the explicit coupling's stability limit (README, FSI):
     # the leaflets invert within a few steps.
+    # The guard refuses this dt (test_guards.py); "warn" runs it anyway, to show the in-run guard.
     out = tmp_path / "v"
-    assert main(["run", "valve2d", "--set", "time.dt=1e-4", "--set", "time.end=0.003", "--out", str(out)]) == 2
+    assert main(["run", "valve2d", "--set", "time.dt=1e-4", "--set", "time.end=0.003", "--set", 'time.stability_check="warn"',
+                 "--out", str(out)]) == 2
     err = capsys.readouterr().err
+    assert "afsi: warning: time.dt = 0.0001 is 2.5x the estimated elastic stability limit" in err
     assert "inverted element" in err and "The last good state (step" in err and "--resume" in err
     ck = np.load(out / "checkpoint.npz")
     assert np.isfinite(ck["u"]).all() and np.isfinite(ck["X"]).all() and 0 < int(ck["step"]) < 30

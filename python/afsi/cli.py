@@ -227,6 +227,16 @@ def _cost_table(summary: Dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def _simulation(scene: str, overrides: Dict[str, Any]) -> Simulation:
+    """The simulation of a scene; what its builders refuse (a ValueError) is a scene error, one line."""
+    try:
+        return Simulation.from_scene(scene, overrides)
+    except SceneError:
+        raise
+    except ValueError as e:
+        raise SceneError(f"{scene}: {e}") from None
+
+
 def _run(args: argparse.Namespace) -> int:
     overrides = _overrides(args.set or [])
     if args.backend:
@@ -240,25 +250,34 @@ def _run(args: argparse.Namespace) -> int:
         ckpt = os.path.join(out, CHECKPOINT)
         if not (os.path.exists(scene_file) and os.path.exists(ckpt)):
             raise SceneError(f"--resume {out}: no scene.toml and {CHECKPOINT} there (is it the --out of an afsi run?)")
-        sim = Simulation.from_scene(scene_file, overrides)
-        with np.load(ckpt) as data:
-            sim.restore({k: data[k] for k in data.files})
+        sim = _simulation(scene_file, overrides)
+        try:
+            with np.load(ckpt) as data:
+                sim.restore({k: data[k] for k in data.files})
+        except (OSError, ValueError, KeyError) as e:  # not an .npz, truncated, or keys missing
+            raise SceneError(f"--resume {out}: cannot read {ckpt}: {e}") from None
         resumed_from = sim.step_count
         if sim.rank == 0:
             print(f"afsi: resuming {out} at step {sim.step_count} (t = {sim.time:.6g})", file=sys.stderr)
     else:
         if not args.scene:
             raise SceneError("afsi run needs a SCENE (a built-in name or a TOML file) or --resume DIR")
-        sim = Simulation.from_scene(args.scene, overrides)
         out = args.out
+        # before anything is built or printed: an earlier result is never overwritten unasked
+        if out and not args.plan and os.path.exists(out) and not os.path.isdir(out):
+            raise SceneError(f"--out {out} is a file, not a folder; name a new folder")
+        if out and not args.plan and os.path.isdir(out) and os.listdir(out) and not args.force:
+            raise SceneError(f"output folder {out} exists and is not empty; use --force to overwrite it")
+        sim = _simulation(args.scene, overrides)
     root = sim.rank == 0
     if args.plan:
         if root:
             print("\n".join(sim.plan()))
         return 0
+    for line in sim.check():  # the time-step guards, before anything is written (a refusal raises)
+        if root:
+            print(f"afsi: {line}", file=sys.stderr)
     if out and not args.resume:
-        if os.path.isdir(out) and os.listdir(out) and not args.force:
-            raise SceneError(f"output folder {out} exists and is not empty; use --force to overwrite it")
         if sim.comm is not None:
             sim.comm.barrier()  # every rank has looked before rank 0 writes
         if root:

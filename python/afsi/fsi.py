@@ -25,10 +25,16 @@ from typing import Optional
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["INTEGRATORS", "ImmersedSolid"]
+from afsi.solid import SolidError
+
+__all__ = ["INTEGRATORS", "ImmersedSolid", "PointOutsideError"]
 
 FloatArray = npt.NDArray[np.float64]
 INTEGRATORS = ("euler", "midpoint")
+
+
+class PointOutsideError(SolidError):
+    """A solid node left the fluid box: names the node, its position and the time."""
 
 
 class ImmersedSolid:
@@ -56,8 +62,16 @@ class ImmersedSolid:
         The time of each phase accumulates in :attr:`timers` (seconds): ``"force"`` (the solid's
         nodal forces), ``"spreading"`` (forces to the fluid's load), ``"fluid solve"``,
         ``"interpolation"`` (the fluid's velocity at the nodes, and the move)."""
+        where = f"at t = {self.fluid.t + self.fluid.dt:.6g}"
+        try:
+            self._step(external, where)
+        except ValueError as e:
+            if str(e).startswith("Lagrangian point"):  # the coupling's: a node left the fluid box
+                raise PointOutsideError(f"solid: {str(e).replace('Lagrangian point', 'node', 1)} {where}") from None
+            raise
+
+    def _step(self, external: Optional[FloatArray], where: str) -> None:
         f, dt, tm = self.fluid, self.fluid.dt, self.timers
-        where = f"at t = {f.t + dt:.6g}"
         clock = time.perf_counter
         if self.integrator == "euler":
             t0 = clock()

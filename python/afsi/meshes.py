@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import replace
 from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
@@ -172,7 +173,9 @@ def _check_cells(mesh: skfem.Mesh, kind: str) -> None:
     scale = float(np.median(size))
     bad = np.flatnonzero(size <= 1e-10 * scale) if scale > 0 else np.arange(jac.shape[0])
     if bad.size:
-        raise ValueError(f"degenerate input: {bad.size} cell(s) of zero measure, e.g. cells {bad[:5].tolist()}")
+        measure = {"tri": "area", "quad": "area"}.get(kind, "volume")
+        raise ValueError(f"degenerate input: {bad.size} of {jac.shape[0]} cell(s) of zero {measure} (zero measure), "
+                         f"e.g. cell(s) {bad[:5].tolist()}, the first with corners {np.round(mesh.p[:, mesh.t[:, bad[0]]].T, 6).tolist()}")
     if kind in ("quad", "hex"):
         twisted = np.flatnonzero(~(np.all(jac > 0, axis=1) | np.all(jac < 0, axis=1)))
         if twisted.size:
@@ -986,10 +989,44 @@ def read(
         import meshio  # noqa: PLC0415
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("afsi.meshes.read needs meshio: pip install meshio") from exc
+    name = os.fspath(path)
     if not os.path.exists(path):
-        raise ValueError(f"no mesh file {os.fspath(path)!r}")
-    m = meshio.read(path, file_format=file_format)
-    return from_meshio(m, element, tags=tags, names=names)
+        raise ValueError(f"no mesh file {name!r}")
+    if os.path.isdir(path):
+        raise ValueError(f"mesh file {name!r} is a folder, not a file")
+    m = _meshio_read(meshio, name, file_format)
+    try:
+        return from_meshio(m, element, tags=tags, names=names)
+    except ValueError as e:
+        raise ValueError(f"mesh file {name!r}: {e}") from None
+
+
+def _meshio_read(meshio, name: str, file_format: Optional[str]):
+    """``meshio.read`` with its failures as one ``ValueError`` naming the file: meshio prints the
+    reasons (to stdout and stderr) and exits when no reader can read a file; that is caught here."""
+    import contextlib  # noqa: PLC0415
+    import io  # noqa: PLC0415
+
+    printed = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+            return meshio.read(name, file_format=file_format)
+    except meshio.ReadError as e:
+        reason = str(e)
+        if reason.startswith("Could not deduce file format"):
+            ext = os.path.splitext(name)[1] or "(none)"
+            reason = f"unknown mesh format, extension {ext} (meshio reads e.g. .msh, .vtu, .vtk, .xdmf, .med, .inp; or give file_format)"
+    except OSError as e:
+        reason = e.strerror or str(e)
+    except (Exception, SystemExit) as e:  # noqa: BLE001 - a corrupt file fails anywhere in a reader
+        text = " ".join(printed.getvalue().split())  # (rich wraps meshio's lines)
+        tried = re.search(r"Error: Couldn't read file .+? as (?:either of )?(.+)$", text)
+        detail = text[: tried.start()].strip() if tried else ""
+        if isinstance(e, SystemExit) and tried:
+            reason = f"not a readable {tried.group(1).replace(', ', ' or ')} file" + (f" ({detail})" if detail else "")
+        else:
+            reason = f"corrupt or not a mesh ({type(e).__name__}: {e})"
+    raise ValueError(f"cannot read mesh file {name!r}: {reason}")
 
 
 def disc(center: Sequence[float] = (0.0, 0.0), radius: float = 1.0, refinements: int = 4, element: str = "P2") -> SolidMesh:
@@ -999,7 +1036,10 @@ def disc(center: Sequence[float] = (0.0, 0.0), radius: float = 1.0, refinements:
         raise ValueError(f"disc: radius must be a positive number, got {radius!r}")
     if int(refinements) != refinements or not 0 <= refinements <= 7:
         raise ValueError(f"disc: refinements must be an integer from 0 to 7, got {refinements!r}")
+    c = np.asarray(center, dtype=float)
+    if c.shape != (2,) or not np.all(np.isfinite(c)):
+        raise ValueError(f"disc: center must be 2 finite numbers (a disc is 2D), got {center!r}")
+    c = c.reshape(2, 1)
     m = skfem.MeshTri.init_circle(int(refinements))
-    c = np.asarray(center, dtype=float).reshape(2, 1)
     m = skfem.MeshTri(c + radius * m.p, m.t)
     return SolidMesh(m, element, {"boundary": m.boundary_facets()})

@@ -206,7 +206,7 @@ SCHEMA: Dict[str, Any] = {
     "coupling": {"kernel": None, "integrator": None},
     "probes": FREE,
     "reference": FREE,
-    "time": {"dt": None, "end": None},
+    "time": {"dt": None, "end": None, "stability_check": None},
     "output": {"frames": None, "every": None, "probe_every": None, "checkpoint_every": None},
 }
 """Every key a scene may have (``None``: a value; ``FREE``: a table of the scene's own keys).
@@ -325,6 +325,8 @@ def _check_keys(scene: Mapping[str, Any], schema: Any = SCHEMA, prefix: str = ""
             if not isinstance(v, dict):
                 raise SceneError(f"scene key {path!r} must be a table, got {v!r}")
             _check_keys(v, schema[k], path + ".")
+        elif schema[k] is FREE and not isinstance(v, dict):
+            raise SceneError(f"scene key {path!r} must be a table, got {v!r}")
 
 
 def _number(scene: Dict[str, Any], key: str, minimum: float = 0.0, strict: bool = True) -> float:
@@ -332,8 +334,128 @@ def _number(scene: Dict[str, Any], key: str, minimum: float = 0.0, strict: bool 
     v = scene.get(sect, {}).get(name)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or (v <= minimum if strict else v < minimum):
         rel = ">" if strict else ">="
-        raise SceneError(f"{key} must be a finite number {rel} {minimum}, got {v!r}")
+        raise SceneError(f"{key} must be a finite number {rel} {minimum:g}{_UNITS.get(key, '')}, got {_given(v)}")
     return float(v)
+
+
+# A number followed by a unit name ("1e-4 s", "10 kPa"): scene values are plain numbers.
+_WITH_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z\u00b5\u00b0%][\w/^*.\u00b5\u00b0%-]*(?:\s+[A-Za-z\u00b5\u00b0%][\w/^*.\u00b5\u00b0%-]*)?)\s*$")
+
+
+def _unit(v: Any) -> Optional["re.Match"]:
+    """The match of a number followed by a unit name (not of a number alone, like "1e5")."""
+    if not isinstance(v, str):
+        return None
+    try:
+        float(v)
+        return None
+    except ValueError:
+        return _WITH_UNIT.match(v)
+
+
+_UNITS = {"time.dt": " (a time step)", "time.end": " (a time)", "fluid.density": " (a mass density)",
+          "fluid.viscosity": " (a dynamic viscosity)"}
+
+
+def _given(v: Any) -> str:
+    """``v`` as a message shows it, with what was wrong with it where that is not plain."""
+    if isinstance(v, bool):
+        return f"{str(v).lower()} (a boolean, not a number)"
+    if isinstance(v, str):
+        m = _unit(v)
+        if m:
+            return (f"{v!r} (a number with a unit: values are plain numbers in the scene's unit system, "
+                    f"write {m.group(1)} without {m.group(2).strip()!r})")
+    return repr(v)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_list(test: Callable[[Any], bool]) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, list) and all(test(a) for a in v)
+
+
+# The expected kind of every scene value (SCHEMA's None keys): a test and what it expects. The
+# ranges and lengths that depend on other keys (fluid.cells against fluid.lower, time.end against
+# time.dt, ...) are checked by _check_fluid, _check_solid and _check.
+VALUE_KINDS: Dict[str, tuple] = {
+    "description": (lambda v: isinstance(v, str), "a string"),
+    "effects": (_is_list(lambda a: isinstance(a, str)), "a list of names"),
+    "backend": (lambda v: isinstance(v, str), "the name of a back end (a string: \"skfem\" or \"dolfinx\")"),
+    "fluid.lower": (_is_list(_is_number), "2 or 3 finite numbers (a list, one per axis)"),
+    "fluid.upper": (_is_list(_is_number), "2 or 3 finite numbers (a list, one per axis)"),
+    "fluid.cells": (_is_list(lambda a: _is_int(a) and a > 0), "2 or 3 positive integers (a list, one per axis)"),
+    "fluid.order": (lambda v: _is_int(v) and v in (1, 2), "the velocity order 1 or 2 (Q1 or Q2)"),
+    "fluid.density": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a mass density)"),
+    "fluid.viscosity": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a dynamic viscosity)"),
+    "fluid.scheme": (lambda v: isinstance(v, str), "the name of a projection scheme (a string: \"chorin\" or \"ipcs\")"),
+    "fluid.solver": (lambda v: isinstance(v, str), "the name of a linear solver (a string, e.g. \"auto\")"),
+    "fluid.body_force": (_is_list(lambda a: isinstance(a, str) or _is_number(a)),
+                         "a list of one expression in x, y, z, t (or finite number) per component"),
+    "solid.clamped": (_is_list(lambda a: isinstance(a, str)), "a list of boundary part names"),
+    "solid.intorder": (lambda v: _is_int(v) and v > 0, "a positive integer (a quadrature order)"),
+    "coupling.kernel": (lambda v: isinstance(v, str), "the name of a delta kernel (a string, e.g. \"ib4\")"),
+    "coupling.integrator": (lambda v: isinstance(v, str), "the name of an integrator (a string: \"euler\" or \"midpoint\")"),
+    "time.dt": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a time step)"),
+    "time.end": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a time)"),
+    "time.stability_check": (lambda v: isinstance(v, str), "the name of a time-step check (a string, e.g. \"refuse\" or \"warn\")"),
+    "output.frames": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
+    "output.every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
+    "output.probe_every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
+    "output.checkpoint_every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
+}
+
+
+def _check_values(scene: Mapping[str, Any]) -> None:
+    """Every value the scene gives has its key's kind (:data:`VALUE_KINDS`); numbers anywhere in
+    the solid's tables (material parameters, tethers, pressures, ...) are finite."""
+    for key, (test, expected) in VALUE_KINDS.items():
+        node: Any = scene
+        for p in key.split("."):
+            node = node.get(p) if isinstance(node, dict) else None
+        if node is not None and not test(node):
+            raise SceneError(f"{key} must be {expected}, got {_given(node)}")
+    solid = scene.get("solid")
+    for table in ("mesh", "tethers", "pressure", "volumetric", "initial", "fibres"):
+        sub = solid.get(table) if isinstance(solid, dict) else None
+        if isinstance(sub, dict):
+            _check_finite(sub, f"solid.{table}", numbers_only=table == "tethers")
+    material = solid.get("material") if isinstance(solid, dict) else None
+    for k, v in (material.items() if isinstance(material, dict) else ()):
+        # every parameter is a number (the options are names: strings)
+        if k != "name" and (isinstance(v, bool) or (isinstance(v, float) and not np.isfinite(v)) or _unit(v)
+                            or isinstance(v, (list, dict))):
+            raise SceneError(f"solid.material: parameter {k!r} (solid.material.{k}) must be a finite number, got {_given(v)}")
+    for name, p in (scene.get("probes") or {}).items():
+        if not isinstance(p, dict):
+            raise SceneError(f"probes.{name} must be a table {{point = [...]}} or {{velocity = [...]}}, got {_given(p)}")
+        _check_finite(p, f"probes.{name}")
+
+
+def _check_finite(node: Any, key: str, numbers_only: bool = False) -> None:
+    """No boolean where a number is wanted, no nan or inf, no number with a unit, under ``key``."""
+    what = "a finite number or an expression in t" if key.startswith("solid.pressure") else "a finite number"
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_finite(v, f"{key}.{k}", numbers_only)
+    elif isinstance(node, list):
+        for v in node:
+            if isinstance(v, (dict, list)):
+                _check_finite(v, key, numbers_only)
+            elif (isinstance(v, float) and not np.isfinite(v)) or _unit(v):
+                raise SceneError(f"{key} must hold finite numbers, got {_given(node)} ({_given(v)} in it)")
+    elif isinstance(node, float) and not np.isfinite(node):
+        raise SceneError(f"{key} must be {what}, got {node!r}")
+    elif isinstance(node, bool) and numbers_only:
+        raise SceneError(f"{key} must be {what}, got {_given(node)}")
+    elif (numbers_only or key.startswith("solid.pressure")) and _unit(node):
+        raise SceneError(f"{key} must be {what}, got {_given(node)}")
 
 
 def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
@@ -343,6 +465,8 @@ def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) ->
         _check_keys(scene)
         for key, value in (overrides or {}).items():
             _set(scene, key, value)
+        if overrides:
+            _check_keys(scene)  # an override may set a whole table
         _check(scene)
     except SceneError as e:
         raise SceneError(_with_line(str(e), name_or_path)) from None
@@ -350,6 +474,7 @@ def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) ->
 
 
 def _check(scene: Dict[str, Any]) -> None:
+    _check_values(scene)
     effects = scene.get("effects", ["fluid", "viscosity", "convection"])
     if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
         raise SceneError(f"effects must be a list of names, got {effects!r}")

@@ -83,6 +83,7 @@ class Simulation:
         self.newton_iterations: list = []  # per load step, quasi-static runs
         self.last_good: Optional[Dict[str, Any]] = None  # the state before a step that failed
         self.max_velocity = 0.0  # max |u| over the box after the last step (all ranks)
+        self._checked: Optional[list] = None  # the guards' warnings, once checked
 
     @classmethod
     def from_scene(cls, name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> "Simulation":
@@ -99,7 +100,10 @@ class Simulation:
         else:
             from afsi.backends.skfem import BoxFluidSpaces
 
-            spaces = BoxFluidSpaces(fl["lower"], fl["upper"], fl["cells"], fl.get("order", 2))
+            try:
+                spaces = BoxFluidSpaces(fl["lower"], fl["upper"], fl["cells"], fl.get("order", 2))
+            except ValueError as e:
+                raise SceneError(f"fluid: {e}") from None
         bcs = {}
         for face, spec in fl.get("boundary", {}).items():
             key = f"fluid.boundary.{face}"
@@ -197,7 +201,7 @@ class Simulation:
                           pressures=pressures,
                           clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"), intorder=sd.get("intorder"))
         except ValueError as e:
-            raise SceneError(f"solid: {e}") from None
+            raise SceneError(str(e) if str(e).startswith("solid") else f"solid: {e}") from None
         self.built["solid"] = (f"{kind} mesh, {mesh.element_name}, {solid.n_nodes} nodes, {mesh.nelements} elements; "
                                f"material {name} ({', '.join(f'{k} {v:g}' for k, v in params.items() if isinstance(v, (int, float)))})")
         forces = ["elastic stress from the strain energy"] + ([f"fibres {', '.join(needs)}"] if needs else [])
@@ -246,10 +250,14 @@ class Simulation:
         from afsi.fsi import ImmersedSolid
 
         c = scene.get("coupling", {})
+        fdim, sdim = len(scene["fluid"]["cells"]), self.solid.dim
+        if fdim != sdim:
+            raise SceneError(f"solid.mesh: a {sdim}D solid ({scene['solid']['mesh'].get('kind')} mesh) cannot be immersed in the "
+                             f"{fdim}D fluid box (fluid.cells {scene['fluid']['cells']}): give both the same dimension")
         try:
             fsi = ImmersedSolid(self.fluid, self.solid, kernel=c.get("kernel", "ib4"), integrator=c.get("integrator", "euler"))
         except ValueError as e:
-            raise SceneError(f"coupling: {e}") from None
+            raise SceneError(str(e) if str(e).startswith("coupling") else f"coupling: {e}") from None
         if self._load_in_time:
             fsi.load_of_time = lambda t: t
         init = scene["solid"].get("initial")
@@ -264,9 +272,22 @@ class Simulation:
                 raise SceneError(f"solid.initial: center and stretch need {self.solid.dim} numbers (stretch > 0), got {init!r}")
             fsi.set_positions(centre + (self.solid.X - centre) * stretch)
             self.built["solid start"] = f"stretched by {stretch.tolist()} about {centre.tolist()}"
+        self._check_inside_box(np.asarray(fsi.X), scene["fluid"], "solid.mesh" + (" (placed by solid.initial)" if init is not None else ""))
         self.built["coupling"] = (f"kernel {fsi.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
                                   f"every step, {'forward Euler' if fsi.integrator == 'euler' else 'explicit midpoint'}")
         return fsi
+
+    @staticmethod
+    def _check_inside_box(X: np.ndarray, fl: Mapping[str, Any], key: str) -> None:
+        """An immersed solid's nodes all lie in the fluid box (the first one outside is named)."""
+        lo, hi = np.asarray(fl["lower"], dtype=float), np.asarray(fl["upper"], dtype=float)
+        tol = 1e-12 * float(np.max(hi - lo))
+        outside = np.flatnonzero(np.any((X < lo - tol) | (X > hi + tol), axis=1))
+        if outside.size:
+            i = int(outside[0])
+            box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+            raise SceneError(f"{key}: the solid's node {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the fluid box {box} "
+                             f"({outside.size} of {X.shape[0]} nodes are); move the solid or enlarge fluid.lower/fluid.upper")
 
     def _build_probes(self, spec: Mapping[str, Any]) -> Dict[str, Any]:
         """``probes``: ``name = {point = [...]}`` (a solid material point, reference coordinates:
@@ -283,7 +304,10 @@ class Simulation:
                 self._unbuilt_probes.append(key)
                 continue
             dim = owner.dim if kind == "point" else owner.spaces.dim
-            pt = np.asarray(where, dtype=float).reshape(1, -1)
+            try:
+                pt = np.asarray(where, dtype=float).reshape(1, -1)
+            except (TypeError, ValueError):
+                raise SceneError(f"{key}.{kind}: give {dim} coordinates, got {where!r}") from None
             if pt.shape != (1, dim) or not np.isfinite(pt).all():
                 raise SceneError(f"{key}.{kind}: give {dim} coordinates, got {where!r}")
             try:
@@ -327,6 +351,12 @@ class Simulation:
         mode = "FSI (immersed solid)" if self.fsi else ("fluid only" if self.fluid else "solid only, quasi-static (loads ramp over the steps)")
         lines.append(f"kind: {mode}; {self.total_steps} steps of dt {self.scene['time']['dt']:g} to t = {self.scene['time']['end']:g}")
         lines += [f"{k}: {v}" for k, v in self.built.items()]
+        if self.fluid is not None:
+            from afsi import guards
+
+            limits = guards.estimated_limits(self)
+            if limits:
+                lines.append("time step: " + "; ".join(f"estimated {kind} limit {lim:.3g} ({why})" for kind, lim, why in limits))
         if self.probes:
             lines.append(f"probes: {', '.join(self.probe_columns)}")
         unbuilt = [key for effect, key in EFFECT_KEYS.items() if effect not in self.effects and self.scene.get(key.split('.')[0], {}).get(key.split('.')[1])]
@@ -393,6 +423,7 @@ class Simulation:
             return self._run_static(progress)
         from afsi.solid import SolidError
 
+        self.check()
         f = self.fluid
         steps = self.total_steps
         t0 = time.perf_counter()
@@ -418,10 +449,11 @@ class Simulation:
                     self.timers["fluid solve"] += time.perf_counter() - ts
                 self.step_count += 1
                 sp = f.spaces
-                if not (sp.all_finite(f.u) and sp.all_finite(f.p)):
+                bad = [name for name, x in (("velocity", f.u), ("pressure", f.p)) if not sp.all_finite(x)]
+                if bad:
                     self.last_good = good
                     self.restore(good)
-                    raise SimulationError(f"non-finite fluid velocity or pressure at t = {f.t + f.dt:.6g} (step {self.step_count + 1}); "
+                    raise SimulationError(f"non-finite fluid {' and '.join(bad)} at t = {f.t + f.dt:.6g} (step {self.step_count + 1}); "
                                           f"reduce time.dt (now {f.dt:g}) or refine fluid.cells")
                 self.max_velocity = sp.max_abs(f.u)
                 if progress is not None:
@@ -429,6 +461,23 @@ class Simulation:
         finally:
             self.wall_time += time.perf_counter() - t0
         return self.summary()
+
+    def check(self) -> list:
+        """The guards before a run (:func:`afsi.guards.check_time_step`): returns the warnings
+        (also kept in :attr:`warnings`), raises :class:`SimulationError` when ``time.dt`` is
+        refused. Done once; :meth:`run` calls it."""
+        if self._checked is None:
+            from afsi import guards
+
+            warnings, refusal = guards.check_time_step(self)
+            if refusal is not None:
+                raise SimulationError(refusal)
+            self._checked = warnings
+        return self._checked
+
+    @property
+    def warnings(self) -> list:
+        return list(self._checked or [])
 
     def _run_static(self, progress: Optional[Any]) -> Dict[str, Any]:
         from afsi.solid import SolidError

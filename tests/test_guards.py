@@ -1,0 +1,86 @@
+"""The guards of a run: the time-step estimate before it, and what stops it during it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import afsi
+from afsi import guards
+from afsi.cli import main
+
+
+def test_elastic_wave_speed_is_the_p_wave_speed_of_neo_hookean():
+    # At rest the neo-Hookean tangent is the linear-elastic one: c_p^2 = (lambda + 2 mu) / rho.
+    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": [64, 16], "time.dt": 1e-4})
+    mu, lmbda = sim.solid.material.params["mu"], sim.solid.material.params["lmbda"]
+    assert guards.elastic_wave_speed(sim.solid, 1.0) == pytest.approx(np.sqrt(lmbda + 2 * mu), rel=1e-12)
+    assert guards.elastic_wave_speed(sim.solid, 4.0) == pytest.approx(np.sqrt(lmbda + 2 * mu) / 2, rel=1e-12)
+
+
+def test_the_estimate_separates_the_measured_stable_and_unstable_valve_steps():
+    # Measured (README): 256 x 64 cells stable at dt 4e-5, unstable at 5e-5 and 1e-4.
+    def check(dt, cells=(256, 64)):
+        return guards.check_time_step(afsi.Simulation.from_scene("valve2d", {"fluid.cells": list(cells), "time.dt": dt}))
+
+    assert check(4e-5) == ([], None)
+    warnings, refusal = check(5e-5)
+    assert refusal is None and len(warnings) == 1 and "suggested time.dt <= 4e-05" in warnings[0]
+    assert check(1e-4)[1] is not None
+    assert check(1e-4, (64, 16)) == ([], None)
+
+
+def test_a_refused_time_step_is_one_line_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "v"
+    assert main(["run", "valve2d", "--set", "time.dt=1e-4", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("afsi: error: time.dt = 0.0001 is 2.5x the estimated elastic stability limit")
+    assert "suggested time.dt <= 4e-05" in err[0] and 'time.stability_check = "warn"' in err[0]
+    assert not out.exists()
+
+
+def test_the_plan_shows_the_estimated_limits(capsys):
+    assert main(["run", "valve2d", "--plan"]) == 0
+    assert "time step: estimated elastic limit 4.02e-05" in capsys.readouterr().out
+
+
+def test_convective_limit_from_the_boundary_data():
+    sim = afsi.Simulation.from_scene("lid_driven_cavity", {"fluid.cells": [16, 16], "time.dt": 0.1})
+    warnings, refusal = guards.check_time_step(sim)
+    # lid speed 1, lattice spacing 1/32: the limit is 0.03125, 0.1 is 3.2x it
+    assert refusal is not None and "estimated convective stability limit 0.0312" in refusal
+    sim = afsi.Simulation.from_scene("lid_driven_cavity", {"fluid.cells": [16, 16], "time.dt": 0.1, "time.stability_check": "off"})
+    assert guards.check_time_step(sim) == ([], None)
+
+
+CHANNEL = {
+    # a disc carried by a uniform inflow towards the open outlet x+
+    "fluid.cells": [16, 16],
+    "fluid.boundary": {"x-": {"velocity": ["1.0", "0.0"]}, "x+": "traction", "y-": {"velocity": ["1.0", "0.0"]},
+                       "y+": {"velocity": ["1.0", "0.0"]}},
+    "solid.mesh.refinements": 2,
+    "solid.initial": {"center": [0.5, 0.5], "stretch": [1.0, 1.0]},
+    "time.dt": 0.01,
+    "time.end": 1.0,
+}
+
+
+def test_a_node_leaving_the_box_stops_the_run_with_its_last_good_state(tmp_path, capsys):
+    out = tmp_path / "c"
+    args = ["run", "ellipse_relaxation", "--out", str(out)]
+    for k, v in CHANNEL.items():
+        args += ["--set", f"{k}={_toml(v)}"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    last = err[-1]
+    assert last.startswith("afsi: error: solid: node ") and "is outside the box [0, 1] x [0, 1] at t = " in last
+    assert "(step " in last and "The last good state (step" in last
+    ck = np.load(out / "checkpoint.npz")
+    assert (ck["X"] >= 0).all() and (ck["X"] <= 1).all()  # the saved state is inside the box
+    assert np.isfinite(ck["u"]).all()
+
+
+def _toml(v):
+    from afsi.cli import _toml_value
+
+    return _toml_value(v)
