@@ -8,7 +8,7 @@ VPY    := $(VENV)/bin/python
 DEPS   := $(VENV)/.deps-installed
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all demo test test-rust test-python test-dolfinx develop develop-dolfinx bench bench-rust bench-python clean
+.PHONY: all demo test test-rust test-python test-dolfinx develop develop-dolfinx bench bench-rust bench-python stability clean
 
 all: develop
 
@@ -67,6 +67,11 @@ test-python: develop
 # materials' UFL cross-check (UFL is Debian's, here).
 test-dolfinx: develop-dolfinx
 	$(DPY) -m pytest -q tests/on_dolfinx tests/test_materials.py::test_ufl_namespace_agrees
+
+# The stability suite, short and long forms (tests/stability; `make test` runs the short ones):
+# energy histories (CSV) land in stability-output/.
+stability: develop
+	AFSI_STABILITY_OUT=stability-output $(VPY) -m pytest -q -m "" tests/stability
 
 # Benchmarks: not part of `make test`.
 bench: bench-rust bench-python

@@ -158,6 +158,10 @@ class ProjectionFluid:
         self.p = self.p + phi if self.scheme == "ipcs" else phi
         self.t = t1
 
+    def kinetic_energy(self) -> float:
+        """``1/2 rho sum_c u_c . (M u_c)`` (``M`` the velocity mass matrix), over all ranks."""
+        return 0.5 * self.rho * self.spaces.inner(self.u, self.spaces.mass(self.u))
+
     def divergence(self) -> float:
         """``max_i |(div u, q_i)|`` over the pressure test functions: the discrete divergence."""
         return self.spaces.max_abs(self.spaces.divergence(self.u))

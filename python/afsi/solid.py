@@ -381,6 +381,25 @@ class Solid:
 
     # -- evaluation -------------------------------------------------------------------------
 
+    def energy(self, u: Optional[FloatArray] = None, load: float = 1.0) -> float:
+        """The stored energy at displacement ``u``: ``int Psi(F) dX`` of the material, plus the
+        mean-dilatation energy ``sum_e V_e U(Jbar_e)`` when :attr:`volumetric` is set, plus the
+        tethers' ``1/2 u . (T u)``. Follower pressure loads have no potential in general and are
+        left out (so is their work): ``load`` is accepted for symmetry with :meth:`residual` and
+        does not enter. Checks ``det F > 0`` like :meth:`deformation_gradient`."""
+        u = self.u if u is None else u
+        F = self.deformation_gradient(u)
+        W = self.material.energy(F, fibres=self.fibres or None)  # (e, q)
+        e = float((W * self._dx).sum())
+        if self.volumetric is not None:
+            kappa = self.volumetric["kappa"]
+            Jbar = (np.linalg.det(F) * self._dx).sum(axis=1) / self._volume
+            U = 0.5 * kappa * (np.log(Jbar) ** 2 if self.volumetric["penalty"] == "log" else (Jbar - 1) ** 2)
+            e += float((self._volume * U).sum())
+        if self._tether is not None:
+            e += 0.5 * float(u @ (self._tether @ u))
+        return e
+
     def volume(self, u: Optional[FloatArray] = None) -> float:
         """The current volume (area in 2D), ``int J dX``."""
         return float((np.linalg.det(self.deformation_gradient(u)) * self._dx).sum())

@@ -440,6 +440,11 @@ class DolfinxFluidSpaces:
         """Whether every entry of ``x`` on every rank is finite."""
         return bool(self.comm.allreduce(bool(np.isfinite(x).all()), op=MPI.LAND))
 
+    def inner(self, x: FloatArray, y: FloatArray) -> float:
+        """The global ``sum x * y`` over the owned entries of two velocity (or two pressure)
+        arrays of the same shape, e.g. ``inner(u, mass(u))``."""
+        return float(self.comm.allreduce(float(np.sum(self._owned(x) * self._owned(y))), op=MPI.SUM))
+
     # -- point evaluation -----------------------------------------------------------------------
 
     @functools.cached_property

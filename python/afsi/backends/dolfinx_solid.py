@@ -183,6 +183,7 @@ class DolfinxSolid:
         psi = material.psi(F, params, fib, ufl)
         P = ufl.diff(psi, F)
         b = -ufl.inner(P, ufl.grad(v)) * dx
+        energy = psi * dx  # the stored energy (Solid.energy): no follower-pressure part
         if self.volumetric is not None:
             kappa, pen = self.volumetric["kappa"], self.volumetric["penalty"]
             Q0 = fem.FunctionSpace(msh, ("DG", 0))
@@ -198,12 +199,14 @@ class DolfinxSolid:
             dU = kappa * ufl.ln(Jb) / Jb if pen == "log" else kappa * (Jb - 1)
             g = J * ufl.inner(ufl.inv(F).T, ufl.grad(v))  # V_e dJbar/du, per cell
             b = b - dU * g * dx
+            energy = energy + (kappa / 2 * ufl.ln(Jb) ** 2 if pen == "log" else kappa / 2 * (Jb - 1) ** 2) * dx
             # for the tangent: G[A, e] = int_e J F^-T : grad phi_A (a DG0 trial function)
             self._G_ufl = ufl.TrialFunction(Q0) * g * dx
         for part, beta in tethers.items():
             if not part_ids[part]:  # an empty part
                 continue
             b = b - beta * ufl.inner(u, v) * ds(part_ids[part])
+            energy = energy + beta / 2 * ufl.inner(u, u) * ds(part_ids[part])
         N = ufl.FacetNormal(msh)
         self._pressures: List[Tuple[Pressure, fem.Constant]] = []
         for part, p in (pressures or {}).items():
@@ -213,6 +216,7 @@ class DolfinxSolid:
                 continue
             b = b - pc * J * ufl.inner(ufl.dot(ufl.inv(F).T, N), v) * ds(part_ids[part])
         self._b_ufl = b
+        self._energy_form = fem.form(energy)
         self._b_form = fem.form(b)
         self._b_vec = fpetsc.create_vector(self._b_form)
         self._J_form = fem.form(J * dx)
@@ -328,6 +332,14 @@ class DolfinxSolid:
         self._set_displacement(self.u if u is None else u)
         self._check_inverted("")
         return float(self.comm.allreduce(fem.assemble_scalar(self._J_form), op=MPI.SUM))
+
+    def energy(self, u: Optional[FloatArray] = None, load: float = 1.0) -> float:
+        """The stored energy at ``u``, over all ranks, as :meth:`Solid.energy`: ``int Psi dX``, the
+        mean-dilatation ``sum_e V_e U(Jbar_e)`` and the tethers' ``beta/2 int |u|^2 dA``; follower
+        pressures (no potential in general) are left out, ``load`` does not enter."""
+        self._set_displacement(self.u if u is None else u)
+        self._update(load, "")
+        return float(self.comm.allreduce(fem.assemble_scalar(self._energy_form), op=MPI.SUM))
 
     def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
         """Current positions ``(n, dim)`` of material points given in reference coordinates

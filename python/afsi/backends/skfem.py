@@ -317,6 +317,12 @@ class BoxFluidSpaces:
     def all_finite(x: FloatArray) -> bool:
         return bool(np.isfinite(x).all())
 
+    @staticmethod
+    def inner(x: FloatArray, y: FloatArray) -> float:
+        """``sum x * y`` over all entries (the whole box is here; a distributed back end sums
+        its owned entries over its ranks), e.g. ``inner(u, mass(u))``."""
+        return float(np.sum(np.asarray(x) * np.asarray(y)))
+
     def to_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
         """Vectors in lattice order (for output and checkpoints): here they already are."""
         return np.asarray(x, dtype=float)
