@@ -83,6 +83,15 @@ bench-python: develop
 	$(VPY) -m pip install --quiet "finufft>=2.4"
 	$(VPY) benches/coupling_vs_finufft.py
 
+# Accuracy against cost (issue 7): the built-in studies (afsi.accuracy.STUDIES) into docs/accuracy/NAME/
+# (accuracy.csv, accuracy.json, accuracy.png), then docs/accuracy.md from their JSON. About 20-30
+# minutes on a 2-core machine; one study: `afsi accuracy --study NAME --out DIR`.
+ACCURACY_STUDIES := taylor_green land_ventricle ellipse_relaxation valve_tip
+
+accuracy: develop
+	for s in $(ACCURACY_STUDIES); do $(VENV)/bin/afsi accuracy --study $$s --out docs/accuracy/$$s --force || exit 1; done
+	$(VPY) -m afsi.accuracy docs/accuracy docs/accuracy.md
+
 clean:
 	cargo clean
 	rm -rf $(VENV) $(DVENV) .pytest_cache .hypothesis

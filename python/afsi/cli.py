@@ -8,6 +8,9 @@
 ``afsi run --resume DIR [--set key=value ...]``
     continues the run in DIR from its last checkpoint (``--set`` may change e.g. ``time.end`` or,
     after a failure, ``time.dt``).
+``afsi accuracy SCENE --sweep key=v1,v2,... [--sweep ...] [--set ...] [--out DIR] [--force]``, ``afsi accuracy --study NAME``
+    runs a grid of settings and writes the error against the scene's reference and the run time
+    (accuracy.csv, accuracy.json, accuracy.png: see afsi.accuracy and docs/accuracy.md).
 ``afsi scenes [--show NAME]``
     lists the built-in scenes, or prints one as a complete TOML file to copy and edit.
 
@@ -271,8 +274,9 @@ def _run(args: argparse.Namespace) -> int:
         sim = _simulation(args.scene, overrides)
     root = sim.rank == 0
     if args.plan:
+        lines = sim.plan()  # every rank: the time-step estimate reduces over the ranks
         if root:
-            print("\n".join(sim.plan()))
+            print("\n".join(lines))
         return 0
     for line in sim.check():  # the time-step guards, before anything is written (a refusal raises)
         if root:
@@ -323,6 +327,27 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _accuracy(args: argparse.Namespace) -> int:
+    """``afsi accuracy``: a sweep of a scene, or a built-in study (afsi.accuracy)."""
+    from afsi import accuracy  # noqa: PLC0415
+
+    overrides = _overrides(args.set or [])
+    study = args.study or (args.scene if args.scene in accuracy.STUDIES and not args.sweep else None)
+    if study is not None:
+        if args.sweep:
+            raise SceneError("--study runs the study's own sweeps: give no --sweep (or give a SCENE and --sweep)")
+        out = args.out or f"accuracy-{study}"
+        result = accuracy.run_study(study, out, force=args.force, extra_overrides=overrides)
+    else:
+        if not args.scene:
+            raise SceneError(f"afsi accuracy needs a SCENE with --sweep key=v1,v2,..., or --study NAME ({', '.join(accuracy.STUDIES)})")
+        out = args.out or f"accuracy-{os.path.basename(args.scene).removesuffix('.toml')}"
+        result = accuracy.run_sweep(args.scene, accuracy.parse_sweeps(args.sweep or []), out, overrides=overrides, force=args.force)
+    failed = sum(r["status"].startswith("failed") for r in result["runs"])
+    print(f"afsi accuracy: {len(result['runs'])} runs ({failed} failed) in {out}: accuracy.csv, accuracy.json, accuracy.png", file=sys.stderr)
+    return 0
+
+
 def _rank() -> int:
     """This process's MPI rank (0 without MPI; mpi4py only where it is already imported)."""
     mpi = sys.modules.get("mpi4py.MPI")
@@ -340,6 +365,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     r.add_argument("--plan", action="store_true", help="print the operators that will run, and stop")
     r.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     r.add_argument("--backend", choices=("skfem", "dolfinx"), help="finite-element back end (default: the scene's, else skfem)")
+    ac = sub.add_parser("accuracy", help="error against the scene's reference and run time over a grid of settings")
+    ac.add_argument("scene", nargs="?", help="built-in scene name, TOML file, or built-in study name")
+    ac.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...", help="values of a scene key to run (each as TOML; repeat for a grid)")
+    ac.add_argument("--study", metavar="NAME", help="a built-in study (taylor_green, land_ventricle, ellipse_relaxation, valve_tip)")
+    ac.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene key in every run (value as TOML)")
+    ac.add_argument("--out", metavar="DIR", help="output folder (default accuracy-SCENE)")
+    ac.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument("--show", metavar="NAME", help="print a built-in scene as a TOML file")
     args = ap.parse_args(argv)
@@ -353,6 +385,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             for name, sc_ in sorted(BUILTIN.items()):
                 print(f"{name}: {sc_.get('description', '')}")
             return 0
+        if args.command == "accuracy":
+            return _accuracy(args)
         return _run(args)
     except (SceneError, SimulationError) as e:
         if _rank() == 0:

@@ -65,7 +65,8 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
             "initial": {"center": [0.5, 0.5], "stretch": [1.25, 0.8]},
         },
         "coupling": {"kernel": "ib4", "integrator": "euler"},
-        "time": {"dt": 0.001, "end": 1.0},
+        "time": {"dt": 0.001, "end": 1.0},        # afsi accuracy: the circle of equal area (radius sqrt(0.25 * 0.16) = 0.2) is the answer.
+        "accuracy": {"measure": "circle_deviation", "reference": "exact", "radius": 0.2},
     },
     "valve2d": {
         "description": "idealized 2D heart valve (Kamensky et al. 2015, AFSI paper): two neo-Hookean leaflets tethered to the walls of a channel with pulsatile inflow; top-leaflet tip probe",
@@ -104,6 +105,9 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         # cells (about 4.4e-5 with P2 leaflets; see README, FSI).
         "time": {"dt": 4.0e-5, "end": 3.0},
         "output": {"frames": 30, "probe_every": 10},
+        # afsi accuracy: the tip curves against Kamensky et al. 2015 over the run (probes every 10 steps).
+        "accuracy": {"measure": "probe_curves", "reference": "published", "probe_every": 10,
+                     "curves": {"tip_dx": "valve2d/tip_x_kamensky2015_ale", "tip_dy": "valve2d/tip_y_kamensky2015_ale"}},
     },
     "disc_in_cavity": {
         "description": "an elastic neo-Hookean disc (radius 0.2, centre (0.6, 0.5)) carried round the lid-driven cavity (lid velocity 1, Re 100)",
@@ -189,7 +193,32 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
             "clamped": ["base"],
             "pressure": {"endocardium": 10.0},
         },
-        "time": {"dt": 0.1, "end": 1.0},
+        "time": {"dt": 0.1, "end": 1.0},        # afsi accuracy: deformed z of the apices against Land et al. 2015 (value: their reported
+        # result; band: the spread of the published codes).
+        "accuracy": {"measure": "apex_published", "reference": "published",
+                     "points": {"endocardial_apex": {"point": [0.0, 0.0, -17.0], "axis": 2, "value": -26.6, "band": [-26.9, -26.4]},
+                                "epicardial_apex": {"point": [0.0, 0.0, -20.0], "axis": 2, "value": -28.3, "band": [-28.5, -28.1]}}},
+    },
+    "taylor_green": {
+        "description": "decaying Taylor-Green vortex on the unit square (an exact Navier-Stokes solution): the exact velocity on every face and at t = 0; accuracy against it",
+        "effects": ["fluid", "viscosity", "convection"],
+        "fluid": {
+            "lower": [0.0, 0.0],
+            "upper": [1.0, 1.0],
+            "cells": [16, 16],
+            "order": 2,
+            "density": 1.0,
+            "viscosity": 0.05,
+            "scheme": "chorin",
+            "solver": "auto",
+            "boundary": {face: {"velocity": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)",
+                                             "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"]}
+                         for face in ("x-", "x+", "y-", "y+")},
+            "initial": ["-cos(pi * x) * sin(pi * y)", "sin(pi * x) * cos(pi * y)"],
+        },
+        "time": {"dt": 0.01, "end": 0.5},
+        "accuracy": {"measure": "velocity_exact", "reference": "exact",
+                     "exact": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)", "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"]},
     },
 }
 
@@ -200,7 +229,7 @@ SCHEMA: Dict[str, Any] = {
     "effects": None,
     "backend": None,
     "fluid": {k: None for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "solver")}
-    | {"boundary": FREE, "body_force": None},
+    | {"boundary": FREE, "body_force": None, "initial": None},
     "solid": {"mesh": FREE, "material": FREE, "fibres": FREE, "tethers": FREE, "pressure": FREE, "volumetric": FREE,
               "initial": FREE, "clamped": None, "intorder": None},
     "coupling": {"kernel": None, "integrator": None},
@@ -208,6 +237,7 @@ SCHEMA: Dict[str, Any] = {
     "reference": FREE,
     "time": {"dt": None, "end": None, "stability_check": None},
     "output": {"frames": None, "every": None, "probe_every": None, "checkpoint_every": None},
+    "accuracy": FREE,  # afsi accuracy: the error measure and its reference (afsi/accuracy.py)
 }
 """Every key a scene may have (``None``: a value; ``FREE``: a table of the scene's own keys).
 Overrides may set any of them, also ones the built-in scene leaves out."""

@@ -127,6 +127,10 @@ class Simulation:
             )
         except ValueError as e:
             raise SceneError(str(e)) from None
+        if fl.get("initial") is not None:  # fluid.initial: the velocity at t = 0, expressions in x, y, z
+            u0 = scenes.velocity_expression(fl["initial"], dim, "fluid.initial")
+            fluid.set_velocity(lambda x: u0(x, 0.0))
+            self.built["fluid start"] = f"velocity {fl['initial']}"
         cells = " x ".join(map(str, fl["cells"]))
         ext = " x ".join(f"{hi - lo:g}" for lo, hi in zip(fl["lower"], fl["upper"]))
         k = fl.get("order", 2)

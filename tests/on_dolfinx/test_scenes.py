@@ -17,6 +17,7 @@ from afsi.scene import BUILTIN
 
 SHORT = {
     "lid_driven_cavity": {"fluid.cells": [8, 8], "time.end": 3 * 0.01},
+    "taylor_green": {"fluid.cells": [8, 8], "time.end": 0.03},
     "ellipse_relaxation": {"fluid.cells": [16, 16], "solid.mesh.refinements": 2, "time.end": 3e-3},
     "disc_in_cavity": {"fluid.cells": [16, 16], "solid.mesh.refinements": 2, "time.end": 3 * 0.005},
     "valve2d": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": 3e-4},

@@ -1,0 +1,689 @@
+"""Accuracy studies: a scene run over a grid of settings, its error against the scene's reference
+and its cost, as a table (CSV, JSON) and a work-precision plot (PNG).
+
+A scene declares how it is judged in its ``accuracy`` table::
+
+    [accuracy]
+    measure = "velocity_exact"      # a name in MEASURES (the error measures below)
+    reference = "exact"             # "exact", "published" or "finest"
+    exact = ["expr in x, y, t", ...]  # the measure's own keys
+
+- ``exact``: the error is a function of the final state alone (an exact solution, a known answer).
+- ``published``: the error is against published numbers (the Land et al. apices, the Kamensky
+  et al. valve-tip curve).
+- ``finest``: the finest run of the sweep (its last grid point: list each key's values coarse to
+  fine) is the reference; each run's error is the largest difference of the measure's values
+  from that run's, over the largest |value| of that run; the finest run is reported with no error.
+
+``run_sweep(scene, sweeps, out)`` runs the grid; ``afsi accuracy`` (:mod:`afsi.cli`) is its
+command; ``STUDIES`` are the built-in studies (``afsi accuracy --study NAME``) and
+``write_markdown`` writes docs/accuracy.md from their JSON (``make accuracy``).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import os
+import platform
+import sys
+import time
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from afsi import scene as scenes
+from afsi.scene import SceneError
+
+__all__ = ["MEASURES", "STUDIES", "REFERENCE_KINDS", "parse_sweep", "parse_sweeps", "grid", "run_sweep", "run_study",
+           "write_markdown", "measure"]
+
+REFERENCE_KINDS = ("exact", "published", "finest")
+
+
+# --- sweeps -----------------------------------------------------------------------------------
+
+def _split_top_level(text: str) -> List[str]:
+    """``text`` split on the commas outside brackets, braces and quotes."""
+    parts, depth, quote, cur = [], 0, None, []
+    for ch in text:
+        if quote:
+            cur.append(ch)
+            if ch == quote:
+                quote = None
+            continue
+        if ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+            if depth < 0:
+                raise SceneError(f"--sweep: unbalanced brackets in {text!r}")
+        elif ch == "," and depth == 0:
+            parts.append("".join(cur).strip())
+            cur = []
+            continue
+        cur.append(ch)
+    if depth != 0 or quote:
+        raise SceneError(f"--sweep: unbalanced brackets or quotes in {text!r}")
+    parts.append("".join(cur).strip())
+    return parts
+
+
+def parse_sweep(text: str) -> Tuple[str, List[Any]]:
+    """``"key=v1,v2,..."`` as ``(key, [v1, v2, ...])``; values parse like ``--set`` values (TOML:
+    ``fluid.cells=[16,16],[32,32]``, ``coupling.kernel=ib4,"bspline3"``)."""
+    from afsi.cli import _value  # noqa: PLC0415 - the --set parser
+
+    key, sep, rest = text.partition("=")
+    key = key.strip()
+    if not sep or not key or not rest.strip():
+        raise SceneError(f"--sweep needs key=value1,value2,..., got {text!r}")
+    values = []
+    for part in _split_top_level(rest):
+        if not part:
+            raise SceneError(f"--sweep {key}: an empty value in {rest!r}")
+        values.append(_value(part))
+    return key, values
+
+
+def parse_sweeps(texts: Sequence[str]) -> Dict[str, List[Any]]:
+    out: Dict[str, List[Any]] = {}
+    for t in texts:
+        key, values = parse_sweep(t)
+        if key in out:
+            raise SceneError(f"--sweep {key} is given twice; list all its values in one --sweep")
+        out[key] = values
+    return out
+
+
+def grid(sweeps: Mapping[str, Sequence[Any]]) -> List[Dict[str, Any]]:
+    """Every combination of the swept values, the last key varying fastest (so the last grid point
+    takes every key's last value)."""
+    keys = list(sweeps)
+    return [dict(zip(keys, combo)) for combo in itertools.product(*(sweeps[k] for k in keys))]
+
+
+# --- error measures ---------------------------------------------------------------------------
+
+Measure = Callable[[Any, Dict[str, Any], Dict[str, Any]], Dict[str, Any]]
+MEASURES: Dict[str, Measure] = {}
+"""Error measures by name: ``f(sim, history, spec) -> {"error": float or None, "values": {...},
+"unit": str}``; ``sim`` the finished Simulation, ``history`` what was recorded while it ran
+(``history["probes"]``: rows ``(t, *probe values)``), ``spec`` the scene's ``accuracy`` table."""
+
+
+def measure(name: str) -> Callable[[Measure], Measure]:
+    def deco(f: Measure) -> Measure:
+        MEASURES[name] = f
+        return f
+    return deco
+
+
+@measure("velocity_exact")
+def velocity_exact(sim, history, spec):
+    """Relative L2 error of the velocity at the velocity DoF points (the Q_k lattice) at the end
+    time against ``accuracy.exact`` (expressions in x, y, z, t); also its max-norm error."""
+    f = sim.fluid
+    if f is None:
+        raise SceneError("accuracy: velocity_exact needs a fluid")
+    g = scenes.velocity_expression(spec.get("exact"), f.spaces.dim, "accuracy.exact")
+    X = f.spaces.velocity_points
+    ue = g(X, f.t)
+    u = np.asarray(f.u, dtype=float).reshape(ue.shape)
+    l2 = float(np.sqrt(np.sum((u - ue) ** 2) / np.sum(ue**2)))
+    mx = float(np.abs(u - ue).max() / np.abs(ue).max())
+    return {"error": l2, "unit": "relative L2 velocity error", "values": {"l2": l2, "max": mx, "time": float(f.t)}}
+
+
+@measure("circle_deviation")
+def circle_deviation(sim, history, spec):
+    """The immersed disc's boundary nodes against the circle it relaxes to (radius
+    ``accuracy.radius``, the radius of equal area): RMS of (r - R) / R about the boundary's centroid;
+    also the relative area change."""
+    if sim.solid is None:
+        raise SceneError("accuracy: circle_deviation needs a solid")
+    R = float(spec.get("radius", 0.2))
+    X0 = sim.solid.X
+    centre0 = np.asarray(sim.scene["solid"]["mesh"].get("center", X0.mean(axis=0)), dtype=float)
+    r0 = np.linalg.norm(X0 - centre0, axis=1)
+    boundary = np.abs(r0 - r0.max()) < 1e-9 * max(r0.max(), 1.0)
+    x = sim.fsi.X if sim.fsi is not None else X0 + sim.solid.u.reshape(X0.shape)
+    xb = x[boundary]
+    r = np.linalg.norm(xb - xb.mean(axis=0), axis=1)
+    dev = float(np.sqrt(np.mean((r - R) ** 2)) / R)
+    area0 = np.pi * r0.max() ** 2
+    try:
+        area = sim.solid.volume()
+    except Exception:  # noqa: BLE001 - an inverted element: no area
+        area = float("nan")
+    return {"error": dev, "unit": "RMS relative radius deviation",
+            "values": {"radius_rms": dev, "radius_max": float(np.abs(r - R).max() / R), "area_change": float(area / area0 - 1.0)}}
+
+
+@measure("apex_published")
+def apex_published(sim, history, spec):
+    """Deformed coordinates of material points against published values: ``accuracy.points =
+    {name = {point = [...], axis = 2, value = z, band = [lo, hi]}}``. Error: the largest
+    |z - value| relative to the published displacement |value - Z|."""
+    pts = spec.get("points")
+    if not isinstance(pts, dict) or not pts:
+        raise SceneError("accuracy.points: give {name = {point = [...], value = ..., band = [lo, hi]}}")
+    errs, values = [], {}
+    for name, p in pts.items():
+        X = np.asarray(p["point"], dtype=float).reshape(1, -1)
+        ax = int(p.get("axis", X.shape[1] - 1))
+        z = float(sim.position_at(X)[0, ax])
+        ref = float(p["value"])
+        errs.append(abs(z - ref) / abs(ref - X[0, ax]))
+        values[name] = z
+        band = p.get("band")
+        if band is not None:
+            values[f"{name}_in_band"] = bool(band[0] <= z <= band[1])
+    return {"error": max(errs), "unit": "relative apex displacement error", "values": values}
+
+
+def _curve(src: str) -> np.ndarray:
+    from afsi import reference  # noqa: PLC0415
+
+    path = src if os.path.exists(src) else os.path.join(reference.DATA, src + ".csv")
+    return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+
+
+@measure("probe_curves")
+def probe_curves(sim, history, spec):
+    """Recorded probe columns against published curves over t in ``accuracy.window`` (default
+    the whole run): ``accuracy.curves = {column = "source"}`` (a file under afsi/data without
+    .csv, or a path). Error: RMS over the reference's samples in the window of our curve minus
+    theirs, over the largest |reference| there, the largest over the columns. Values: each
+    column's max and min in the window (ours), and the error per column."""
+    rows = np.asarray(history.get("probes", []), dtype=float)
+    cols = history.get("columns", [])
+    curves = spec.get("curves")
+    if not isinstance(curves, dict) or not curves:
+        raise SceneError("accuracy.curves: give {probe column = reference source}")
+    if rows.ndim != 2 or len(rows) < 2:
+        raise SceneError("accuracy: probe_curves needs probes recorded during the run (the scene's probes)")
+    end = float(sim.time)
+    lo, hi = spec.get("window", [0.0, end])
+    errs, values = [], {}
+    for col, src in curves.items():
+        if col not in cols:
+            raise SceneError(f"accuracy.curves: {col!r} is not a probe column; the scene's: {', '.join(cols)}")
+        ref = _curve(src)
+        sel = (ref[:, 0] >= lo) & (ref[:, 0] <= min(hi, end))
+        if sel.sum() < 2:
+            raise SceneError(f"accuracy.curves.{col}: the reference {src} has no samples in t in [{lo}, {min(hi, end)}]")
+        tr, vr = ref[sel, 0], ref[sel, 1]
+        ours = np.interp(tr, rows[:, 0], rows[:, 1 + cols.index(col)])
+        e = float(np.sqrt(np.mean((ours - vr) ** 2)) / np.abs(vr).max())
+        errs.append(e)
+        mine = (rows[:, 0] >= lo) & (rows[:, 0] <= hi)
+        values[f"{col}_error"] = e
+        values[f"{col}_max"] = float(rows[mine, 1 + cols.index(col)].max())
+        values[f"{col}_min"] = float(rows[mine, 1 + cols.index(col)].min())
+        values[f"{col}_ref_max"] = float(vr.max())
+    return {"error": max(errs), "unit": "relative RMS tip-curve error", "values": values}
+
+
+@measure("probes_final")
+def probes_final(sim, history, spec):
+    """The scene's probe values at the end (for ``reference = "finest"``: compared with the
+    finest run's)."""
+    return {"error": None, "unit": "largest relative probe difference", "values": dict(zip(sim.probe_columns, sim.probe_values()))}
+
+
+def _finest_error(values: Mapping[str, Any], ref: Mapping[str, Any]) -> float:
+    diffs = []
+    for k, r in ref.items():
+        v = values.get(k)
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not isinstance(v, (int, float)):
+            continue
+        scale = max(abs(v) for v in ref.values() if isinstance(v, (int, float)) and not isinstance(v, bool)) or 1.0
+        diffs.append(abs(v - r) / scale)
+    return max(diffs) if diffs else float("nan")
+
+
+# --- running a sweep --------------------------------------------------------------------------
+
+def _label(settings: Mapping[str, Any]) -> str:
+    from afsi.cli import _toml_value  # noqa: PLC0415
+
+    return ", ".join(f"{k.split('.')[-1]}={_toml_value(v) if not isinstance(v, str) else v}" for k, v in settings.items())
+
+
+class RunProgress:
+    """One line on stderr over the runs: runs done / total, ETA, the last run's result."""
+
+    def __init__(self, total: int, stream="stderr") -> None:
+        stream = sys.stderr if stream == "stderr" else stream  # (sys.stderr now, not at import: pytest swaps it)
+        self.total, self.stream, self.t0 = total, stream, time.perf_counter()
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def __call__(self, done: int, note: str = "") -> None:
+        if self.stream is None:
+            return
+        from afsi.cli import _duration  # noqa: PLC0415
+
+        el = time.perf_counter() - self.t0
+        eta = el / done * (self.total - done) if done else float("nan")
+        frac = done / self.total
+        bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
+        line = f"runs {done}/{self.total} [{bar}] {100 * frac:5.1f}%  elapsed {_duration(el)}  ETA {_duration(eta)}  {note}"
+        print(("\r\x1b[2K" if self.tty else "") + line + ("" if self.tty else "\n"), end="", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.tty and self.stream is not None:
+            print(file=self.stream)
+
+
+def _one_run(scene: str, overrides: Dict[str, Any], spec: Dict[str, Any]) -> Dict[str, Any]:
+    from afsi.simulation import Simulation, SimulationError  # noqa: PLC0415
+
+    row: Dict[str, Any] = {"error": None, "wall_time_s": None, "setup_time_s": None, "steps": 0, "status": "ok", "values": {}}
+    t0 = time.perf_counter()
+    try:
+        sim = Simulation.from_scene(scene, overrides)
+        row["setup_time_s"] = time.perf_counter() - t0
+        history: Dict[str, Any] = {"columns": sim.probe_columns, "probes": []}
+        every = int(spec.get("probe_every", 0) or 0)
+        if every and sim.probes:
+            history["probes"].append([sim.time] + sim.probe_values())
+
+            def progress(s) -> None:
+                if s.step_count % every == 0:
+                    history["probes"].append([s.time] + s.probe_values())
+        else:
+            progress = None
+        try:
+            sim.run(progress=progress)
+        finally:
+            row["wall_time_s"] = sim.wall_time
+            row["steps"] = sim.step_count
+        name = spec.get("measure")
+        if name not in MEASURES:
+            raise SceneError(f"accuracy.measure: unknown error measure {name!r}; known: {', '.join(sorted(MEASURES))}")
+        m = MEASURES[name](sim, history, spec)
+        row.update(error=m["error"], values=m["values"], unit=m.get("unit", ""))
+        if row["error"] is not None and not math.isfinite(row["error"]):
+            row["status"] = "failed: non-finite error"
+    except (SceneError, SimulationError) as e:
+        row["status"] = f"failed: {e}"
+        if row["setup_time_s"] is None:
+            row["setup_time_s"] = time.perf_counter() - t0
+    return row
+
+
+def _warm_up(scene: str, overrides: Dict[str, Any]) -> None:
+    """Builds the first run's simulation once, untimed, so that the first row's set-up time is not
+    the imports' and caches' (the modules load on the first build)."""
+    from afsi.simulation import Simulation, SimulationError  # noqa: PLC0415
+
+    try:
+        Simulation.from_scene(scene, overrides)
+    except (SceneError, SimulationError):
+        pass  # the run reports it
+
+
+def run_sweep(scene: str, sweeps: Mapping[str, Sequence[Any]], out: Optional[str] = None,
+              overrides: Optional[Mapping[str, Any]] = None, force: bool = False, study: Optional[str] = None,
+              stream="stderr") -> Dict[str, Any]:
+    """Runs ``scene`` (with ``overrides``) at every grid point of ``sweeps``; writes
+    ``accuracy.csv``, ``accuracy.json`` and ``accuracy.png`` to ``out`` (if given) and returns the
+    JSON's content."""
+    overrides = dict(overrides or {})
+    if not sweeps:
+        raise SceneError("accuracy: give at least one --sweep key=v1,v2,...")
+    # A list of sweeps: the union of their grids (one table), e.g. a costly setting at fewer values.
+    grids = list(sweeps) if isinstance(sweeps, (list, tuple)) else [sweeps]
+    sweeps = {}
+    for g in grids:
+        for k, vs in g.items():
+            sweeps.setdefault(k, [])
+            sweeps[k] += [v for v in vs if v not in sweeps[k]]
+    if any(set(g) != set(sweeps) for g in grids):
+        raise SceneError("accuracy: every grid of a study sweeps the same keys")
+    base = scenes.resolve(scene, overrides)  # fails early on a bad scene or override
+    spec = dict(base.get("accuracy") or {})
+    if not spec:
+        raise SceneError(f"accuracy: the scene {scene!r} declares no accuracy table (measure, reference); "
+                         f"add one or --set accuracy.measure=... --set accuracy.reference=...")
+    kind = spec.get("reference")
+    if kind not in REFERENCE_KINDS:
+        raise SceneError(f"accuracy.reference: expected one of {', '.join(REFERENCE_KINDS)}, got {kind!r}")
+    if spec.get("measure") not in MEASURES:
+        raise SceneError(f"accuracy.measure: unknown error measure {spec.get('measure')!r}; known: {', '.join(sorted(MEASURES))}")
+    for key in sweeps:
+        scenes.resolve(scene, overrides | {key: sweeps[key][0]})  # an unknown key fails before any run
+    if out is not None:
+        if os.path.isdir(out) and os.listdir(out) and not force:
+            raise SceneError(f"output folder {out} exists and is not empty; use --force to overwrite it")
+        os.makedirs(out, exist_ok=True)
+    points = [p for g in grids for p in grid({k: g[k] for k in sweeps})]
+    _warm_up(scene, overrides | points[0])
+    bar = RunProgress(len(points), stream)
+    bar(0, f"{scene}: {len(points)} runs")
+    runs = []
+    for i, settings in enumerate(points):
+        row = {"settings": settings} | _one_run(scene, overrides | settings, spec)
+        row["total_time_s"] = (row["wall_time_s"] or 0.0) + (row["setup_time_s"] or 0.0)
+        runs.append(row)
+        err = f"error {row['error']:.3g}" if row["error"] is not None else row["status"][:60]
+        bar(i + 1, f"last: {_label(settings)}: {err} ({row['total_time_s']:.1f} s)")
+    bar.close()
+    if kind == "finest":
+        ref = runs[-1]
+        for row in runs[:-1]:
+            if row["status"] == "ok" and ref["status"] == "ok":
+                row["error"] = _finest_error(row["values"], ref["values"])
+        ref["error"] = None
+        ref["status"] = ref["status"] if ref["status"] != "ok" else "ok (reference)"
+    result = {
+        "scene": scene, "study": study, "overrides": overrides, "sweeps": {k: list(v) for k, v in sweeps.items()},
+        "grids": [{k: list(g[k]) for k in sweeps} for g in grids],
+        "reference": kind, "measure": spec["measure"],
+        "unit": "largest value difference from the finest run, relative" if kind == "finest" else next((r.get("unit") for r in runs if r.get("unit")), ""),
+        "accuracy": spec, "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "runs": runs,
+    }
+    if out is not None:
+        write_outputs(result, out)
+    return result
+
+
+def write_outputs(result: Dict[str, Any], out: str) -> None:
+    with open(os.path.join(out, "accuracy.json"), "w") as fh:
+        json.dump(result, fh, indent=2, default=_json_default)
+    write_csv(result, os.path.join(out, "accuracy.csv"))
+    plot(result, os.path.join(out, "accuracy.png"))
+
+
+def _json_default(v: Any) -> Any:
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, np.bool_):
+        return bool(v)
+    raise TypeError(f"cannot write {type(v).__name__} to JSON")
+
+
+def write_csv(result: Dict[str, Any], path: str) -> None:
+    keys = list(result["sweeps"])
+    value_keys = sorted({k for r in result["runs"] for k in r.get("values", {})})
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(keys + ["error", "wall_time_s", "setup_time_s", "total_time_s", "steps", "status"] + value_keys)
+        for r in result["runs"]:
+            s = r["settings"]
+            w.writerow([s[k] if isinstance(s[k], (int, float, str)) else json.dumps(s[k]) for k in keys]
+                       + [_fmt(r["error"]), _fmt(r["wall_time_s"]), _fmt(r["setup_time_s"]), _fmt(r["total_time_s"]), r["steps"], r["status"]]
+                       + [r.get("values", {}).get(k, "") for k in value_keys])
+
+
+def _fmt(v: Any) -> str:
+    return "" if v is None else f"{v:.6g}"
+
+
+def series(result: Dict[str, Any]) -> Dict[str, List[Dict[str, Any]]]:
+    """The runs grouped for the plot: one series per combination of the swept keys other than the
+    first (the points of a series go along the first key), keyed by its label."""
+    keys = list(result["sweeps"])
+    along, rest = keys[0], keys[1:]
+    out: Dict[str, List[Dict[str, Any]]] = {}
+    for r in result["runs"]:
+        label = _label({k: r["settings"][k] for k in rest}) if rest else _label({along: "..."}).replace("=...", "")
+        out.setdefault(label, []).append(r)
+    return out
+
+
+def plot(result: Dict[str, Any], path: str) -> str:
+    """Work-precision: the error against the run time (set-up plus stepping), log-log; one series
+    per combination of the swept keys other than the first, its points labelled by the first."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    keys = list(result["sweeps"])
+    fig, ax = plt.subplots(figsize=(7.5, 5.2))
+    markers = "osD^v<>pPX*h"
+    any_point = False
+    for i, (label, runs) in enumerate(series(result).items()):
+        pts = [(r["total_time_s"], r["error"], r["settings"][keys[0]]) for r in runs if r["error"] is not None and r["error"] > 0]
+        if not pts:
+            continue
+        any_point = True
+        t, e, v = zip(*pts)
+        ax.loglog(t, e, marker=markers[i % len(markers)], label=label or keys[0], linewidth=1)
+        for ti, ei, vi in zip(t, e, v):
+            ax.annotate(_label({keys[0]: vi}).split("=", 1)[1], (ti, ei), textcoords="offset points", xytext=(4, 3), fontsize=7)
+    for r in result["runs"]:
+        if r["error"] is None and r["status"].startswith("ok"):
+            ax.axvline(r["total_time_s"], color="grey", linestyle=":", linewidth=1)
+            ax.annotate("reference run", (r["total_time_s"], 0.5), xycoords=("data", "axes fraction"), rotation=90, fontsize=7, color="grey")
+    failed = sum(r["status"].startswith("failed") for r in result["runs"])
+    ax.set_xlabel("run time: set-up + stepping [s]")
+    ax.set_ylabel(f"error ({result.get('unit') or result['measure']})")
+    title = f"{result.get('study') or result['scene']}: against {result['reference']} ({result['measure']}); points along {keys[0]}"
+    if failed:
+        title += f"; {failed} failed"
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    if any_point:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --- built-in studies -------------------------------------------------------------------------
+
+KERNELS = ["ib3", "ib4", "ib6", "bspline3", "bspline4"]
+
+STUDIES: Dict[str, Dict[str, Any]] = {
+    "taylor_green": {
+        "scene": "taylor_green",
+        "about": "decaying Taylor-Green vortex (exact solution on every face and at t = 0), relative L2 velocity error at t = 0.5",
+        "note": "The error is the sum of a spatial part (Q2 velocity: it falls with the cells until the time-stepping part is reached) "
+                "and a time part (Chorin's splitting is first order in dt; IPCS's splitting error is smaller, so IPCS reaches the "
+                "spatial floor at larger steps).",
+        "sweeps": {"fluid.cells": [[4, 4], [8, 8], [16, 16], [32, 32], [64, 64]], "time.dt": [0.01, 0.0025, 0.000625], "fluid.scheme": ["chorin", "ipcs"]},
+    },
+    "land_ventricle": {
+        "scene": "land_ventricle",
+        "about": "Land et al. 2015 problem 2 (quasi-static), the two apices against the published values",
+        "note": "The error is the apex displacement's distance from the published value relative to the published displacement; "
+                "P1 tetrahedra lock (too stiff) for this nearly incompressible material, P2 do not but cost far more per mesh.",
+        # P2 costs about 10x P1 per mesh and inverts an element on the coarse meshes (h = 3, 4):
+        # P1 over four sizes, P2 at one (h = 2.5).
+        "sweeps": [{"solid.mesh.h": [4.0, 3.0, 2.0, 1.5], "solid.mesh.element": ["P1"]},
+                   {"solid.mesh.h": [2.5], "solid.mesh.element": ["P2"]}],
+    },
+    "ellipse_relaxation": {
+        "scene": "ellipse_relaxation",
+        "about": "an ellipse relaxing to its circle of equal area (radius 0.2), RMS radius deviation at t = 1",
+        "note": "The deviation left at t = 1 mixes the discretization's error (the area the immersed boundary leaks, the kernel's "
+                "smoothing of the interface) with what is left of the relaxation itself, which no knob removes.",
+        "sweeps": {"fluid.cells": [[16, 16], [32, 32], [64, 64]], "coupling.kernel": KERNELS, "coupling.integrator": ["euler", "midpoint"]},
+    },
+    "valve_tip": {
+        "scene": "valve2d",
+        "about": "the 2D valve's top-leaflet tip over the first cycle against Kamensky et al. 2015 (ALE)",
+        "note": "The reference is a digitized figure of a body-fitted ALE code (a few per cent of digitizing noise), and the "
+                "paper's resolution is 256 x 64 cells: these coarse runs show the trend, not converged agreement. The "
+                "explicit coupling's step limit depends on the fluid mesh and on the kernel.",
+        "overrides": {"time.end": 1.0},
+        # dt 1e-4 is past the explicit coupling's step limit on 128 x 32 cells for ib3 and the
+        # B-splines (they invert a leaflet element within a dozen steps): those run at 5e-5 too.
+        "sweeps": [{"fluid.cells": [[64, 16], [128, 32]], "coupling.kernel": KERNELS, "time.dt": [1.0e-4]},
+                   {"fluid.cells": [[128, 32]], "coupling.kernel": ["ib3", "bspline3", "bspline4"], "time.dt": [5.0e-5]}],
+    },
+}
+"""The built-in studies: a scene, its sweeps (coarse to fine) and fixed overrides."""
+
+
+def run_study(name: str, out: Optional[str] = None, force: bool = False, stream="stderr",
+              extra_overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
+    if name not in STUDIES:
+        raise SceneError(f"unknown accuracy study {name!r}; built-in studies: {', '.join(STUDIES)}")
+    st = STUDIES[name]
+    return run_sweep(st["scene"], st["sweeps"], out, overrides=dict(st.get("overrides", {})) | dict(extra_overrides or {}),
+                     force=force, study=name, stream=stream)
+
+
+# --- docs/accuracy.md -------------------------------------------------------------------------
+
+def _cell(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, list):
+        return "x".join(map(str, v))
+    return str(v)
+
+
+def markdown_table(result: Dict[str, Any]) -> str:
+    keys = list(result["sweeps"])
+    vkeys = [k for k in sorted({k for r in result["runs"] for k in r.get("values", {})}) if not k.endswith("_ref_max") and k != "time"]
+    head = keys + ["error", "stepping s", "set-up s", "steps"] + vkeys + ["status"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in result["runs"]:
+        vals = [_cell(r["settings"][k]) for k in keys]
+        vals += [f"{r['error']:.3g}" if r["error"] is not None else "-", _fmt2(r["wall_time_s"]), _fmt2(r["setup_time_s"]), str(r["steps"])]
+        for k in vkeys:
+            v = r.get("values", {}).get(k, "")
+            vals.append(f"{v:.4g}" if isinstance(v, float) else str(v))
+        vals.append(r["status"].replace("|", "/")[:80])
+        lines.append("| " + " | ".join(vals) + " |")
+    return "\n".join(lines)
+
+
+def _fmt2(v: Optional[float]) -> str:
+    return "-" if v is None else (f"{v:.2f}" if v < 100 else f"{v:.0f}")
+
+
+def _ok(result: Dict[str, Any]) -> List[Dict[str, Any]]:
+    return [r for r in result["runs"] if r["status"] == "ok" and r["error"] is not None and r["error"] > 0]
+
+
+def _pick(runs, **settings):
+    return [r for r in runs if all(r["settings"].get(k) == v for k, v in settings.items())]
+
+
+def reading(result: Dict[str, Any]) -> str:
+    """A short reading of what each knob buys per second, every number computed from ``result``."""
+    runs = _ok(result)
+    failed = [r for r in result["runs"] if r["status"].startswith("failed")]
+    if not runs:
+        return "No run of this study finished with an error to compare."
+    out = []
+    best = min(runs, key=lambda r: r["error"])
+    cheap = min(runs, key=lambda r: r["total_time_s"])
+    eff = min(runs, key=lambda r: r["error"] * r["total_time_s"])
+    out.append(f"The smallest error, {best['error']:.3g}, comes from {_label(best['settings'])} in {best['total_time_s']:.1f} s; "
+               f"the cheapest run ({_label(cheap['settings'])}, {cheap['total_time_s']:.1f} s) has {cheap['error']:.3g}; "
+               f"the smallest error x time is {_label(eff['settings'])} ({eff['error']:.3g} in {eff['total_time_s']:.1f} s).")
+    sweeps = result["sweeps"]
+    for key, values in sweeps.items():
+        if len(values) < 2:
+            continue
+        others = [k for k in sweeps if k != key]
+        # Each value against the first, at equal other settings: the median error and time ratios.
+        notes = []
+        for v in values[1:]:
+            ratios = []
+            for combo in grid({k: sweeps[k] for k in others}) if others else [{}]:
+                a, b = _pick(runs, **combo, **{key: values[0]}), _pick(runs, **combo, **{key: v})
+                if a and b:
+                    ratios.append((b[0]["error"] / a[0]["error"], b[0]["total_time_s"] / max(a[0]["total_time_s"], 1e-9)))
+            if ratios:
+                er, tr = np.array([r[0] for r in ratios]), np.array([r[1] for r in ratios])
+                spread = f", {np.min(er):.3g} to {np.max(er):.3g}" if len(ratios) > 1 else ""
+                notes.append(f"{_cell(v)}: error x{np.median(er):.3g} ({len(ratios)} pair{'s' if len(ratios) > 1 else ''}{spread}) "
+                             f"for x{np.median(tr):.3g} the time")
+        if notes:
+            out.append(f"`{key}` against {_cell(values[0])} at equal other settings (median ratios): " + "; ".join(notes)
+                       + _rate_note(key, values, runs, sweeps) + ".")
+    inband = [r for r in runs if any(k.endswith("_in_band") for k in r.get("values", {}))]
+    if inband:
+        both = [r for r in inband if all(v for k, v in r["values"].items() if k.endswith("_in_band"))]
+        out.append("Inside every published band: " + (", ".join(_label(r["settings"]) for r in both) if both else "no run") + ".")
+    if failed:
+        out.append(f"{len(failed)} run(s) failed: " + "; ".join(f"{_label(r['settings'])} ({r['status'][8:90]})" for r in failed) + ".")
+    return "\n\n".join(out)
+
+
+def _rate_note(key, values, runs, sweeps) -> str:
+    """For a resolution or time-step key: the fitted order of the error in h (or dt) of the
+    combination of the other keys whose error is smallest at the finest value."""
+    if key not in ("fluid.cells", "time.dt", "solid.mesh.h"):
+        return ""
+    others = [k for k in sweeps if k != key]
+    best = None
+    for combo in grid({k: sweeps[k] for k in others}) if others else [{}]:
+        pts = [(_h(key, v), r[0]["error"]) for v in values for r in [_pick(runs, **combo, **{key: v})] if r]
+        if len(pts) >= 2 and (best is None or pts[-1][1] < best[1][-1][1]):
+            best = (combo, pts)
+    if best is None:
+        return ""
+    combo, pts = best
+    what = "dt" if key == "time.dt" else "h"
+    local = [math.log(e0 / e1) / math.log(h0 / h1) for (h0, e0), (h1, e1) in zip(pts, pts[1:])]
+    return (f"; observed order in {what} between successive values {', '.join(f'{o:.2f}' for o in local)}"
+            + (f" (at {_label(combo)}, the series with the smallest error at the finest value)" if combo else ""))
+
+
+def _h(key: str, v: Any) -> float:
+    return 1.0 / v[0] if key == "fluid.cells" else float(v)
+
+
+def write_markdown(folder: str, path: str) -> str:
+    """docs/accuracy.md from the studies' accuracy.json files under ``folder``."""
+    rel = os.path.relpath(folder, os.path.dirname(os.path.abspath(path)) or ".")
+    parts = ["# Accuracy and cost", "",
+             "Generated by `make accuracy` (`afsi accuracy --study NAME` for each built-in study, then "
+             "`python -m afsi.accuracy docs/accuracy docs/accuracy.md`); every number here is read from "
+             "the studies' `accuracy.json`. Run times are wall-clock seconds on the machine named below, "
+             "which other jobs share: compare them within a table, not across machines.", "",
+             "Any scene with an `accuracy` table can be studied the same way, e.g.", "",
+             "```sh",
+             "afsi accuracy taylor_green --sweep fluid.cells=[8,8],[16,16],[32,32] --sweep time.dt=0.01,0.005 --out DIR",
+             "afsi accuracy ellipse_relaxation --sweep coupling.kernel=ib3,ib4,ib6,bspline3,bspline4 --set time.end=0.5",
+             "afsi accuracy --study valve_tip --out DIR      # a built-in study (taylor_green, land_ventricle, ellipse_relaxation, valve_tip)",
+             "```", "",
+             "Each study writes `accuracy.csv`, `accuracy.json` (settings, error, stepping and set-up time, steps, status) and "
+             "`accuracy.png` (error against run time, log-log: one series per combination of the swept keys other than the first, "
+             "its points along the first). The error measure and its reference (exact, published, or the finest run) are the "
+             "scene's `accuracy` table (`afsi scenes --show taylor_green`); the measures are `afsi.accuracy.MEASURES`. "
+             "In the readings, ratios compare runs that differ in one key only.", ""]
+    machine = None
+    for name in STUDIES:
+        jp = os.path.join(folder, name, "accuracy.json")
+        if not os.path.exists(jp):
+            parts += [f"## {name}", "", f"Not run (no {os.path.join(rel, name, 'accuracy.json')}).", ""]
+            continue
+        with open(jp) as fh:
+            res = json.load(fh)
+        machine = machine or res.get("machine")
+        total = sum(r["total_time_s"] for r in res["runs"])
+        st = STUDIES[name]
+        fixed = ", ".join(f"`{k} = {_cell(v)}`" for k, v in res.get("overrides", {}).items())
+        parts += [f"## {name}", "", f"{st['about']}. Scene `{res['scene']}`" + (f" with {fixed}" if fixed else "")
+                  + f"; reference: {res['reference']} (measure `{res['measure']}`: {res.get('unit', '')}). "
+                  f"{len(res['runs'])} runs, {total:.0f} s in all.", "",
+                  f"![work-precision]({rel}/{name}/accuracy.png)", "", markdown_table(res), "", st.get("note", ""), "", "**Reading.** " + reading(res), ""]
+    if machine:
+        parts.insert(4, f"Machine: {machine.get('cpus')} CPUs, {machine.get('platform')}, Python {machine.get('python')}.\n")
+    text = "\n".join(parts)
+    with open(path, "w") as fh:
+        fh.write(text)
+    return path
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        print("usage: python -m afsi.accuracy STUDIES_FOLDER MARKDOWN_FILE", file=sys.stderr)
+        sys.exit(2)
+    print(write_markdown(sys.argv[1], sys.argv[2]))

@@ -1,0 +1,137 @@
+"""afsi accuracy: sweep parsing, the grid, a tiny sweep end to end through the CLI, failed runs as
+rows, the output folder guard, and the Taylor-Green error falling under refinement at a fitted rate."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from afsi import accuracy
+from afsi.cli import main
+from afsi.scene import SceneError
+from afsi.simulation import Simulation
+
+
+def test_sweep_values_parse_like_set_values_split_at_top_level_commas():
+    assert accuracy.parse_sweep("fluid.cells=[32,32],[64,64]") == ("fluid.cells", [[32, 32], [64, 64]])
+    assert accuracy.parse_sweep("time.dt=1e-3, 5e-4") == ("time.dt", [1e-3, 5e-4])
+    assert accuracy.parse_sweep('coupling.kernel=ib4,"bspline3",ib6') == ("coupling.kernel", ["ib4", "bspline3", "ib6"])
+    assert accuracy.parse_sweep('fluid.initial=["1, 2", "0"],["0","1"]') == ("fluid.initial", [["1, 2", "0"], ["0", "1"]])
+    assert accuracy.parse_sweep("a.b={x = [1, 2]},{x = [3]}") == ("a.b", [{"x": [1, 2]}, {"x": [3]}])
+    for bad in ("fluid.cells", "=1,2", "fluid.cells=[1,2", "time.dt=1,,2", "time.dt="):
+        with pytest.raises(SceneError):
+            accuracy.parse_sweep(bad)
+    with pytest.raises(SceneError, match="twice"):
+        accuracy.parse_sweeps(["time.dt=1", "time.dt=2"])
+
+
+def test_grid_is_the_product_with_the_last_key_fastest():
+    g = accuracy.grid({"a": [1, 2], "b": ["x", "y", "z"]})
+    assert len(g) == 6
+    assert g[0] == {"a": 1, "b": "x"} and g[1] == {"a": 1, "b": "y"} and g[-1] == {"a": 2, "b": "z"}
+
+
+TINY = ["--set", "time.end=0.04", "--set", "time.dt=0.02"]
+
+
+def test_tiny_sweep_through_the_cli_writes_csv_json_png(tmp_path, capsys):
+    out = tmp_path / "acc"
+    rc = main(["accuracy", "taylor_green", "--sweep", "fluid.cells=[4,4],[8,8]", "--sweep", "fluid.scheme=chorin,ipcs",
+               *TINY, "--out", str(out)])
+    assert rc == 0
+    assert "runs 4/4" in capsys.readouterr().err
+    data = json.loads((out / "accuracy.json").read_text())
+    assert data["reference"] == "exact" and data["measure"] == "velocity_exact"
+    assert [r["settings"] for r in data["runs"]] == accuracy.grid({"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin", "ipcs"]})
+    for r in data["runs"]:
+        assert r["status"] == "ok" and r["steps"] == 2 and r["error"] > 0
+        assert r["wall_time_s"] > 0 and r["setup_time_s"] > 0
+    rows = list(csv.DictReader((out / "accuracy.csv").open()))
+    assert len(rows) == 4 and rows[0]["fluid.cells"] == "[4, 4]" and rows[1]["fluid.scheme"] == "ipcs"
+    assert (out / "accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the folder is not empty now: refused without --force, accepted with it
+    assert main(["accuracy", "taylor_green", "--sweep", "fluid.cells=[4,4]", *TINY, "--out", str(out)]) == 2
+    assert "exists and is not empty" in capsys.readouterr().err
+    assert main(["accuracy", "taylor_green", "--sweep", "fluid.cells=[4,4]", *TINY, "--out", str(out), "--force"]) == 0
+    assert len(json.loads((out / "accuracy.json").read_text())["runs"]) == 1
+
+
+def test_a_failed_run_is_a_row_not_a_crash(tmp_path):
+    # An unknown solver fails at set-up (SceneError): the sweep records it and goes on.
+    res = accuracy.run_sweep("taylor_green", {"fluid.solver": ["auto", "no-such-solver"]}, str(tmp_path / "f"),
+                             overrides={"time.end": 0.02, "time.dt": 0.02, "fluid.cells": [4, 4]}, stream=None)
+    ok, bad = res["runs"]
+    assert ok["status"] == "ok" and ok["error"] > 0
+    assert bad["status"].startswith("failed: ") and bad["error"] is None
+    rows = list(csv.DictReader((tmp_path / "f" / "accuracy.csv").open()))
+    assert rows[1]["status"].startswith("failed: ")
+
+
+def test_unknown_keys_and_missing_accuracy_table_fail_before_any_run(tmp_path):
+    with pytest.raises(SceneError, match="unknown scene key"):
+        accuracy.run_sweep("taylor_green", {"fluid.cels": [[4, 4]]}, stream=None)
+    with pytest.raises(SceneError, match="declares no accuracy table"):
+        accuracy.run_sweep("lid_driven_cavity", {"fluid.cells": [[4, 4]]}, stream=None)
+
+
+def test_finest_reference_reports_the_last_run_with_no_error(tmp_path):
+    res = accuracy.run_sweep("taylor_green", {"fluid.cells": [[4, 4], [8, 8], [16, 16]]}, None, stream=None,
+                             overrides={"time.end": 0.04, "time.dt": 0.02, "accuracy.reference": "finest"})
+    errors = [r["error"] for r in res["runs"]]
+    assert errors[-1] is None and res["runs"][-1]["status"] == "ok (reference)"
+    assert errors[0] > errors[1] > 0
+
+
+def tg_error(cells: int, dt: float, scheme: str) -> float:
+    sim = Simulation.from_scene("taylor_green", {"fluid.cells": [cells, cells], "time.dt": dt, "time.end": 0.1, "fluid.scheme": scheme})
+    sim.run()
+    return accuracy.MEASURES["velocity_exact"](sim, {}, sim.scene["accuracy"])["error"]
+
+
+def test_taylor_green_error_falls_under_refinement_at_a_fitted_rate():
+    # Space: IPCS with a small step (its splitting error is far below the spatial one here); Q2
+    # velocity: at least third order in h at the velocity DoF points.
+    ns = [4, 8, 16]
+    es = [tg_error(n, 0.001, "ipcs") for n in ns]
+    order_h = -np.polyfit(np.log(ns), np.log(es), 1)[0]
+    assert order_h >= 2.8, (es, order_h)
+    # Time: Chorin on a fine enough mesh is first order in dt.
+    dts = [0.02, 0.01, 0.005]
+    et = [tg_error(16, dt, "chorin") for dt in dts]
+    order_t = np.polyfit(np.log(dts), np.log(et), 1)[0]
+    assert order_t >= 0.8, (et, order_t)
+
+
+def test_builtin_studies_name_scenes_with_an_accuracy_table():
+    from afsi.scene import resolve
+
+    for name, st in accuracy.STUDIES.items():
+        sc = resolve(st["scene"], st.get("overrides"))
+        assert sc["accuracy"]["measure"] in accuracy.MEASURES, name
+        assert sc["accuracy"]["reference"] in accuracy.REFERENCE_KINDS, name
+        for g in st["sweeps"] if isinstance(st["sweeps"], list) else [st["sweeps"]]:
+            for key, values in g.items():
+                resolve(st["scene"], dict(st.get("overrides", {})) | {key: values[-1]})
+
+
+def test_markdown_is_generated_from_the_json(tmp_path):
+    folder = tmp_path / "docs" / "accuracy"
+    accuracy.run_sweep("taylor_green", {"fluid.cells": [[4, 4], [8, 8]], "time.dt": [0.02, 0.01]}, str(folder / "taylor_green"),
+                       overrides={"time.end": 0.04}, study="taylor_green", stream=None)
+    md = accuracy.write_markdown(str(folder), str(tmp_path / "docs" / "accuracy.md"))
+    text = open(md).read()
+    assert "## taylor_green" in text and "accuracy/taylor_green/accuracy.png" in text
+    assert "observed order" in text and "Not run" in text  # the other studies have no JSON here
+
+
+def test_a_list_of_sweeps_runs_the_union_of_their_grids():
+    res = accuracy.run_sweep("taylor_green", [{"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin"]},
+                                              {"fluid.cells": [[4, 4]], "fluid.scheme": ["ipcs"]}],
+                             None, overrides={"time.end": 0.02, "time.dt": 0.02}, stream=None)
+    assert [r["settings"] for r in res["runs"]] == [{"fluid.cells": [4, 4], "fluid.scheme": "chorin"},
+                                                    {"fluid.cells": [8, 8], "fluid.scheme": "chorin"},
+                                                    {"fluid.cells": [4, 4], "fluid.scheme": "ipcs"}]
+    assert res["sweeps"] == {"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin", "ipcs"]}
