@@ -428,6 +428,8 @@ VALUE_KINDS: Dict[str, tuple] = {
     "fluid.solver": (lambda v: isinstance(v, str), "the name of a linear solver (a string, e.g. \"auto\")"),
     "fluid.body_force": (_is_list(lambda a: isinstance(a, str) or _is_number(a)),
                          "a list of one expression in x, y, z, t (or finite number) per component"),
+    "fluid.initial": (_is_list(lambda a: isinstance(a, str) or _is_number(a)),
+                      "a list of one expression in x, y, z (or finite number) per velocity component"),
     "solid.clamped": (_is_list(lambda a: isinstance(a, str)), "a list of boundary part names"),
     "solid.intorder": (lambda v: _is_int(v) and v > 0, "a positive integer (a quadrature order)"),
     "coupling.kernel": (lambda v: isinstance(v, str), "the name of a delta kernel (a string, e.g. \"ib4\")"),
