@@ -33,9 +33,28 @@ import numpy.typing as npt
 
 from afsi import core
 
-__all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh"]
+__all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh", "OutsideBoxError"]
 
 FloatArray = npt.NDArray[np.float64]
+
+
+class OutsideBoxError(ValueError):
+    """A Lagrangian point outside the fluid box: names the point, its position and the box."""
+
+
+def _on_the_wall(X: FloatArray, grid: core.Grid, tolerance: float) -> FloatArray:
+    """``X`` with the points at most ``tolerance`` lattice spacings outside the box moved onto its
+    walls; a point farther out is an :class:`OutsideBoxError` naming the first one."""
+    lo, hi = np.asarray(grid.lower), np.asarray(grid.upper)
+    tol = tolerance * np.asarray(grid.spacing)
+    near = (X >= lo - tol) & (X <= hi + tol)
+    X = np.where(near, np.clip(X, lo, hi), X)
+    bad = np.flatnonzero(~np.all((X >= lo) & (X <= hi), axis=1))
+    if bad.size:
+        i = int(bad[0])
+        box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+        raise OutsideBoxError(f"Lagrangian point {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the box {box}")
+    return X
 
 
 class IBMesh:
@@ -90,11 +109,7 @@ class IBInterpolation:
         tether's compliance: a node at most ``WALL_TOLERANCE`` (0.1) lattice spacings outside the
         box is taken on the wall; farther out it is the core's error naming the node.
         """
-        X = np.array(X, dtype=float)
-        lo, hi = np.asarray(self.grid.lower), np.asarray(self.grid.upper)
-        tol = self.WALL_TOLERANCE * np.asarray(self.grid.spacing)
-        near = (X >= lo - tol) & (X <= hi + tol)
-        X = np.where(near, np.clip(X, lo, hi), X)
+        X = _on_the_wall(np.array(X, dtype=float), self.grid, self.WALL_TOLERANCE)
         if self._plan is None:
             self._plan = core.Plan(self.grid, self.kernel, X)
         else:
@@ -193,15 +208,7 @@ class DistributedIBInterpolation:
         X = np.array(X, dtype=float)
         if X.ndim != 2 or X.shape[1] != self.dim:
             raise ValueError(f"points must have shape (m, {self.dim}), got shape {X.shape}")
-        lo, hi = np.asarray(self.grid.lower), np.asarray(self.grid.upper)
-        tol = self.WALL_TOLERANCE * np.asarray(self.grid.spacing)
-        near = (X >= lo - tol) & (X <= hi + tol)
-        X = np.where(near, np.clip(X, lo, hi), X)
-        bad = np.flatnonzero(~np.all((X >= lo) & (X <= hi), axis=1))
-        if bad.size:  # every rank sees the same X: all raise alike
-            i = int(bad[0])
-            box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
-            raise ValueError(f"Lagrangian point {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the box {box}")
+        X = _on_the_wall(X, self.grid, self.WALL_TOLERANCE)  # every rank sees the same X: all raise alike
         self._num_points = X.shape[0]
         if self.subgrid is None:
             self._mine = np.zeros(0, np.int64)

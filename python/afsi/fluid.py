@@ -39,13 +39,12 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ProjectionFluid", "SCHEMES", "SOLVERS", "BC_KINDS"]
+__all__ = ["ProjectionFluid", "SCHEMES", "BC_KINDS"]
 
 FloatArray = npt.NDArray[np.float64]
 VelocityFn = Callable[[FloatArray, float], FloatArray]
 
 SCHEMES = ("chorin", "ipcs")
-SOLVERS = ("auto", "fastdiag", "direct", "amg")  # the scikit-fem back end's
 BC_KINDS = ("noslip", "velocity", "traction")
 
 
@@ -77,9 +76,8 @@ class ProjectionFluid:
             raise ValueError(f"fluid: viscosity must be a finite number >= 0, got {mu!r}")
         if scheme not in SCHEMES:
             raise ValueError(f"fluid: unknown scheme {scheme!r}; valid: {', '.join(SCHEMES)}")
-        valid = getattr(spaces, "SOLVERS", SOLVERS)
-        if solver not in valid:
-            raise ValueError(f"fluid: unknown solver {solver!r}; valid: {', '.join(valid)}")
+        if solver not in spaces.SOLVERS:
+            raise ValueError(f"fluid: unknown solver {solver!r}; valid: {', '.join(spaces.SOLVERS)}")
         self.spaces = s = spaces
         self.rho, self.mu, self.dt = float(rho), float(mu) if viscosity else 0.0, float(dt)
         self.scheme, self.convection = scheme, bool(convection)

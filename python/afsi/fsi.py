@@ -25,6 +25,7 @@ from typing import Optional
 import numpy as np
 import numpy.typing as npt
 
+from afsi.coupling import OutsideBoxError
 from afsi.solid import SolidError
 
 __all__ = ["INTEGRATORS", "ImmersedSolid", "PointOutsideError"]
@@ -65,10 +66,8 @@ class ImmersedSolid:
         where = f"at t = {self.fluid.t + self.fluid.dt:.6g}"
         try:
             self._step(external, where)
-        except ValueError as e:
-            if str(e).startswith("Lagrangian point"):  # the coupling's: a node left the fluid box
-                raise PointOutsideError(f"solid: {str(e).replace('Lagrangian point', 'node', 1)} {where}") from None
-            raise
+        except OutsideBoxError as e:  # a node left the fluid box
+            raise PointOutsideError(f"solid: {str(e).replace('Lagrangian point', 'node', 1)} {where}") from None
 
     def _step(self, external: Optional[FloatArray], where: str) -> None:
         f, dt, tm = self.fluid, self.fluid.dt, self.timers
