@@ -32,14 +32,13 @@ import numpy as np
 import numpy.typing as npt
 
 from afsi import core
+from afsi.errors import OutsideBoxError
 
 __all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh", "OutsideBoxError"]
 
 FloatArray = npt.NDArray[np.float64]
 
 
-class OutsideBoxError(ValueError):
-    """A Lagrangian point outside the fluid box: names the point, its position and the box."""
 
 
 def _on_the_wall(X: FloatArray, grid: core.Grid, tolerance: float) -> FloatArray:

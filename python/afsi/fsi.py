@@ -25,8 +25,7 @@ from typing import Optional
 import numpy as np
 import numpy.typing as npt
 
-from afsi.coupling import OutsideBoxError
-from afsi.solid import SolidError
+from afsi.errors import OutsideBoxError, PointOutsideError
 
 __all__ = ["INTEGRATORS", "ImmersedSolid", "PointOutsideError"]
 
@@ -34,8 +33,6 @@ FloatArray = npt.NDArray[np.float64]
 INTEGRATORS = ("euler", "midpoint")
 
 
-class PointOutsideError(SolidError):
-    """A solid node left the fluid box: names the node, its position and the time."""
 
 
 class ImmersedSolid:

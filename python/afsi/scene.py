@@ -21,11 +21,9 @@ from typing import Any, Callable, Dict, Mapping, Optional
 
 import numpy as np
 
+from afsi.errors import SceneError
+
 __all__ = ["BUILTIN", "SceneError", "resolve", "scalar_expression", "velocity_expression"]
-
-
-class SceneError(ValueError):
-    """A scene that cannot be simulated; the message names the key."""
 
 
 BUILTIN: Dict[str, Dict[str, Any]] = {

@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from afsi import scene as scenes
-from afsi.scene import SceneError
+from afsi.errors import SceneError, SimulationError
 
 __all__ = ["Simulation", "SimulationError"]
 
@@ -30,8 +30,6 @@ def mpi_size_from_environment() -> int:
     return 1
 
 
-class SimulationError(RuntimeError):
-    """A run that cannot go on (non-finite state); the message names the time and step."""
 
 
 class Simulation:
@@ -160,7 +158,7 @@ class Simulation:
         from afsi import materials, meshes
 
         if self.backend == "dolfinx":
-            from afsi.backends.dolfinx_solid import DolfinxSolid
+            from afsi.backends.dolfinx.solid import DolfinxSolid
 
             def Solid(*a, **kw):  # noqa: N802
                 return DolfinxSolid(*a, comm=self.comm, **kw)

@@ -31,18 +31,14 @@ import scipy.sparse.linalg as spla
 import skfem
 from skfem.helpers import dot
 
+from afsi.errors import InvertedElementError, SolidError
+
 __all__ = ["InvertedElementError", "Solid", "SolidError"]
 
 FloatArray = npt.NDArray[np.float64]
 Pressure = Union[float, Callable[[float], float]]
 
 
-class SolidError(RuntimeError):
-    """A solid computation that cannot go on; the message says where and why."""
-
-
-class InvertedElementError(SolidError):
-    """``det F <= 0`` somewhere: names the element, the quadrature point and the step."""
 
 
 @skfem.BilinearForm

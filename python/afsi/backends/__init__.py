@@ -7,7 +7,7 @@ coupling core (:mod:`afsi.core`) DoF coordinates once and DoF values every step:
   matrix-free Kronecker operators and fast diagonalization; the solid is :class:`afsi.solid.Solid`.
 * :mod:`afsi.backends.dolfinx` (Debian's python3-dolfinx 0.5, in .venv-dolfinx): UFL forms, PETSc
   solvers, MPI: :class:`~afsi.backends.dolfinx.DolfinxFluidSpaces` and
-  :class:`~afsi.backends.dolfinx_solid.DolfinxSolid`.
+  :class:`~afsi.backends.dolfinx.solid.DolfinxSolid`.
 
 A scene picks one with its ``backend`` key (``afsi run --backend``). The fluid spaces' interface
 (what :class:`afsi.fluid.ProjectionFluid`, :class:`afsi.fsi.ImmersedSolid` and
@@ -20,4 +20,4 @@ solvers; ``SOLVERS`` and ``AUTO_SOLVER``), ``coupling(kernel)``, ``evaluate`` (p
 lattice order, for outputs and checkpoints), and ``comm`` (None when serial).
 """
 
-__all__ = ["dolfinx", "dolfinx_solid", "skfem"]
+__all__ = ["dolfinx", "skfem"]

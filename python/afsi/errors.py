@@ -1,0 +1,59 @@
+"""Every exception a user of afsi can meet, in one place.
+
+Scene and input problems are :class:`SceneError` (a ``ValueError``: one line, naming the key);
+a run that cannot go on is :class:`SimulationError`; the solid's failures are
+:class:`SolidError` and its kinds. The coupling core's errors reach Python as distinct classes
+(:class:`CoreError` and its subclasses), so that Python code catches the kind it can handle
+instead of re-checking what the core has already checked.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "CoreError",
+    "DofMapError",
+    "GridError",
+    "InvertedElementError",
+    "OutsideBoxError",
+    "PointOutsideError",
+    "SceneError",
+    "SimulationError",
+    "SolidError",
+]
+
+
+class SceneError(ValueError):
+    """A scene that cannot be built: the message names the key (and, in a file, its line)."""
+
+
+class SimulationError(RuntimeError):
+    """A run that cannot go on (non-finite state, an inverted element, a refused time step);
+    the message names the time and step."""
+
+
+class SolidError(RuntimeError):
+    """A solid computation that cannot go on; the message says where and why."""
+
+
+class InvertedElementError(SolidError):
+    """``det F <= 0`` somewhere: names the element, the quadrature point and the step."""
+
+
+class PointOutsideError(SolidError):
+    """A solid node left the fluid box during a run: names the node, its position and the time."""
+
+
+class CoreError(ValueError):
+    """An error of the coupling core (bad arguments to a core routine)."""
+
+
+class GridError(CoreError):
+    """A background grid that cannot be built (bounds, cell counts, order)."""
+
+
+class DofMapError(CoreError):
+    """A DoF coordinate that is not a lattice point, or a DoF map that does not fit the grid."""
+
+
+class OutsideBoxError(CoreError):
+    """A Lagrangian point outside the fluid box: names the point, its position and the box."""
