@@ -23,7 +23,7 @@ logging.getLogger().setLevel(logging.WARNING)  # ffcx's build_ext INFO lines
 from mpi4py import MPI  # noqa: E402
 
 from afsi import materials, meshes  # noqa: E402
-from afsi.backends.dolfinx_solid import DolfinxSolid  # noqa: E402
+from afsi.backends.dolfinx.solid import DolfinxSolid  # noqa: E402
 from afsi.solid import InvertedElementError, Solid  # noqa: E402
 
 
@@ -209,7 +209,7 @@ MPI_SCRIPT = textwrap.dedent(
     logging.disable(logging.INFO)
     from mpi4py import MPI
     from afsi import materials, meshes
-    from afsi.backends.dolfinx_solid import DolfinxSolid
+    from afsi.backends.dolfinx.solid import DolfinxSolid
     from afsi.solid import InvertedElementError, Solid
 
     comm = MPI.COMM_WORLD
