@@ -218,7 +218,10 @@ def test_basis_defaults_and_vector_layout():
     s = meshes.rectangle((0, 0), (1, 1), (2, 2), "P2")
     b = s.basis()
     assert isinstance(b.elem, skfem.ElementVector) and b.N == 2 * 25
-    assert s.default_intorder == 4 and s.with_element("P1").default_intorder == 2
+    assert s.default_intorder() == 4 and s.with_element("P1").default_intorder() == 2
+    assert s.default_intorder(3) == 3
+    with pytest.raises(ValueError, match="intorder"):
+        s.default_intorder(0)
     # the mass is exact with the default rule: the integral of x^2 y^2 (degree 4) over the square
     sb = s.scalar_basis()
     x = sb.doflocs

@@ -250,13 +250,15 @@ class SolidMesh:
     def nvertices(self) -> int:
         return int(self.mesh.p.shape[1])
 
-    @property
-    def default_intorder(self) -> int:
-        """``2 * order``: the polynomial degree that the default quadrature integrates exactly
-        (per axis on quads/hexes). It makes the mass matrix exact on affine cells and integrates the
+    def default_intorder(self, intorder: Optional[int] = None) -> int:
+        """The quadrature order to use: ``intorder`` itself when given (a positive integer, else
+        :class:`ValueError`), otherwise ``2 * order``.
+
+        ``2 * order`` is the polynomial degree that the default quadrature integrates exactly (per
+        axis on quads/hexes). It makes the mass matrix exact on affine cells and integrates the
         small-strain stiffness (degree ``2 (order - 1)``) with two degrees to spare, which is what the
         nonlinear terms of hyperelastic laws use (F is not constant on P2 cells). P1: 2, P2: 4."""
-        return 2 * self.order
+        return self._intorder(intorder)
 
     def facets(self, name: Union[str, Sequence[str]]) -> IntArray:
         """The facet indices of a named boundary (or the sorted union of several)."""
@@ -282,7 +284,7 @@ class SolidMesh:
     def basis(self, intorder: Optional[int] = None, subdomain: Optional[str] = None) -> skfem.CellBasis:
         """The vector displacement basis ``Basis(mesh, ElementVector(element), intorder=...)``.
 
-        ``intorder`` defaults to :attr:`default_intorder` (``2 * order``). With ``subdomain`` the
+        ``intorder`` defaults to :meth:`default_intorder` (``2 * order``). With ``subdomain`` the
         quadrature runs over that subdomain's elements only (the DoF numbering stays global).
         """
         kw = {} if subdomain is None else {"elements": self.elements(subdomain)}
@@ -297,13 +299,13 @@ class SolidMesh:
     ) -> skfem.FacetBasis:
         """A ``FacetBasis`` on the named boundary (or union of boundaries): the vector displacement
         element by default (surface loads), the scalar one with ``vector=False``. Normals point out
-        of the solid. ``intorder`` defaults to :attr:`default_intorder`."""
+        of the solid. ``intorder`` defaults to :meth:`default_intorder`."""
         elem = self.vector_element() if vector else self.element
         return skfem.FacetBasis(self.mesh, elem, facets=self.facets(name), intorder=self._intorder(intorder))
 
     def _intorder(self, intorder: Optional[int]) -> int:
         if intorder is None:
-            return self.default_intorder
+            return 2 * self.order
         if int(intorder) < 1:
             raise ValueError(f"intorder must be a positive integer, got {intorder}")
         return int(intorder)
