@@ -1,0 +1,173 @@
+"""The truncated-ellipsoid left ventricle of Land et al. (2015), problems 2 and 3, meshed with
+tetrahedra by gmsh (pip package ``gmsh``, imported on first use), and its exact wall volume."""
+
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Tuple
+
+import numpy as np
+import skfem
+
+from .mesh import SolidMesh, _check_cells, _compact, _match_facets, _parse_element
+
+__all__ = ["VENTRICLE_PROBES", "truncated_ellipsoid_volume", "ventricle", "ventricle_volume"]
+
+VENTRICLE_PROBES: Dict[str, Tuple[float, float, float]] = {
+    "endocardial_apex": (0.0, 0.0, -17.0),
+    "epicardial_apex": (0.0, 0.0, -20.0),
+    "midwall_apex": (0.0, 0.0, -18.5),
+}
+"""Reference points of Land et al. (2015) problems 2 and 3 (mm). The two apices are mesh vertices
+of :func:`ventricle`; the apex end of the mid-wall line (u = -pi, t = 1/2) lies inside the wall."""
+
+
+def truncated_ellipsoid_volume(rs: float, rl: float, z_base: float) -> float:
+    """Volume of the spheroid (x^2 + y^2) / rs^2 + z^2 / rl^2 <= 1 below the plane z = z_base:
+    pi rs^2 integral_{-rl}^{z_base} (1 - z^2 / rl^2) dz."""
+    zb = min(max(z_base, -rl), rl)
+    return math.pi * rs**2 * ((zb + rl) - (zb**3 + rl**3) / (3.0 * rl**2))
+
+
+def ventricle_volume(
+    rs_endo: float = 7.0, rl_endo: float = 17.0, rs_epi: float = 10.0, rl_epi: float = 20.0, z_base: float = 5.0
+) -> float:
+    """The exact wall volume of the truncated-ellipsoid ventricle (epicardial minus endocardial)."""
+    return truncated_ellipsoid_volume(rs_epi, rl_epi, z_base) - truncated_ellipsoid_volume(rs_endo, rl_endo, z_base)
+
+
+def _import_gmsh():
+    try:
+        import gmsh  # noqa: PLC0415
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError("afsi.meshes.ventricle meshes with gmsh: pip install gmsh") from exc
+    return gmsh
+
+
+def ventricle(
+    h: float = 2.0,
+    element: str = "P2",
+    *,
+    rs_endo: float = 7.0,
+    rl_endo: float = 17.0,
+    rs_epi: float = 10.0,
+    rl_epi: float = 20.0,
+    z_base: float = 5.0,
+) -> SolidMesh:
+    """Land et al. (2015) truncated-ellipsoid left ventricle (mm), tetrahedra by gmsh.
+
+    The wall between the spheroids (x^2 + y^2) / rs^2 + z^2 / rl^2 = 1 with (rs, rl) = (7, 17)
+    (endocardium) and (10, 20) (epicardium), cut by the base plane z = 5; apex on the -z axis. This
+    is the region of Land et al.'s parametrization x = rs sin u cos v, y = rs sin u sin v,
+    z = rl cos u with u in [-pi, -arccos(5 / rl)], built here with OpenCASCADE (two dilated
+    spheres, cut, intersected with a half space) and meshed with gmsh's Delaunay mesher with
+    maximum size ``h`` (mm). Vertices lie on the curved surfaces; the cells are straight, so the
+    mesh volume converges to :func:`ventricle_volume` like h^2. Both apices are mesh vertices.
+
+    Sizes measured with gmsh 4.15.2 (tetrahedra / vertices / P2 nodes, relative volume error):
+    h = 4: 638 / 225 / 1310, 1.0e-2; h = 3: 1047 / 363 / 2133, 9.4e-3; h = 2 (default):
+    2262 / 776 / 4587, 2.8e-3, about 0.25 s; h = 1.5: 6001 / 1685 / 10726, 1.9e-3; h = 1:
+    17924 / 4398 / 29704, 6.9e-4, about 0.7 s (the AFSI paper's LV mesh has 17,879 tetrahedra).
+
+    Boundaries ``"endocardium"``, ``"epicardium"``, ``"base"``. gmsh runs in memory, single
+    threaded, with terminal output off and no files written; a gmsh session the caller already
+    opened is kept (a temporary model is added and removed, changed options are restored).
+    """
+    if not (math.isfinite(h) and h > 0):
+        raise ValueError(f"ventricle needs a mesh size h > 0 (mm), got {h}")
+    family, order = _parse_element(element, "tet")
+    if not (0 < rs_endo < rs_epi and 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo):
+        raise ValueError(
+            "degenerate input: ventricle needs 0 < rs_endo < rs_epi, 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo"
+        )
+    gmsh = _import_gmsh()
+    opened = not gmsh.isInitialized()
+    if opened:
+        try:
+            gmsh.initialize(readConfigFiles=False, interruptible=False)
+        except TypeError:  # older gmsh without the interruptible flag
+            gmsh.initialize(readConfigFiles=False)
+    options = {
+        "General.Terminal": 0,
+        "General.Verbosity": 0,
+        "General.NumThreads": 1,
+        "Mesh.MeshSizeMax": float(h),
+        "Mesh.MeshSizeMin": 0.0,
+        "Mesh.MeshSizeFromCurvature": 0,
+        "Mesh.MeshSizeFromPoints": 1,
+        "Mesh.MeshSizeExtendFromBoundary": 1,
+        "Mesh.ElementOrder": 1,
+        "Mesh.Algorithm3D": 1,
+        "Mesh.Optimize": 1,
+    }
+    saved = {}
+    previous_model = None
+    try:
+        for key, val in options.items():
+            saved[key] = gmsh.option.getNumber(key)
+            gmsh.option.setNumber(key, val)
+        if not opened:
+            try:
+                previous_model = gmsh.model.getCurrent()
+            except Exception:  # noqa: BLE001 - no current model
+                previous_model = None
+        gmsh.model.add("afsi_ventricle")
+        occ = gmsh.model.occ
+        outer = occ.addSphere(0.0, 0.0, 0.0, 1.0)
+        occ.dilate([(3, outer)], 0.0, 0.0, 0.0, rs_epi, rs_epi, rl_epi)
+        inner = occ.addSphere(0.0, 0.0, 0.0, 1.0)
+        occ.dilate([(3, inner)], 0.0, 0.0, 0.0, rs_endo, rs_endo, rl_endo)
+        margin = 1.0 + 0.1 * rl_epi
+        half = occ.addBox(-rs_epi - margin, -rs_epi - margin, -rl_epi - margin,
+                          2 * (rs_epi + margin), 2 * (rs_epi + margin), z_base + rl_epi + margin)
+        wall, _ = occ.cut([(3, outer)], [(3, inner)])
+        wall, _ = occ.intersect(wall, [(3, half)])
+        occ.synchronize()
+        gmsh.model.mesh.generate(3)
+
+        tags, xyz, _ = gmsh.model.mesh.getNodes()
+        points = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        index[np.asarray(tags, dtype=np.int64)] = np.arange(tags.size)
+        _, tet_nodes = gmsh.model.mesh.getElementsByType(4)  # 4-node tetrahedra
+        tets = index[np.asarray(tet_nodes, dtype=np.int64)].reshape(-1, 4)
+        surfaces = {}
+        for dim, tag in gmsh.model.getBoundary(wall, oriented=False, combined=True):
+            _, tri_nodes = gmsh.model.mesh.getElementsByType(2, tag)  # 3-node triangles
+            surfaces[tag] = index[np.asarray(tri_nodes, dtype=np.int64)].reshape(-1, 3)
+    finally:
+        try:
+            if gmsh.model.getCurrent() == "afsi_ventricle":
+                gmsh.model.remove()
+        except Exception:  # noqa: BLE001 - keep the original error
+            pass
+        if opened:
+            gmsh.finalize()
+        else:
+            for key, val in saved.items():
+                gmsh.option.setNumber(key, val)
+            if previous_model:
+                try:
+                    gmsh.model.setCurrent(previous_model)
+                except Exception:  # noqa: BLE001
+                    pass
+
+    # classify the surface entities by where their vertices lie
+    groups: Dict[str, List[np.ndarray]] = {"endocardium": [], "epicardium": [], "base": []}
+    for tris in surfaces.values():
+        q = points[np.unique(tris)]
+        if np.allclose(q[:, 2], z_base, atol=1e-6 * rl_epi):
+            groups["base"].append(tris)
+            continue
+        r2 = q[:, 0] ** 2 + q[:, 1] ** 2
+        endo = np.median(np.abs(r2 / rs_endo**2 + q[:, 2] ** 2 / rl_endo**2 - 1.0))
+        epi = np.median(np.abs(r2 / rs_epi**2 + q[:, 2] ** 2 / rl_epi**2 - 1.0))
+        groups["endocardium" if endo < epi else "epicardium"].append(tris)
+    points, tets, facet_sets = _compact(points, tets, {k: np.vstack(v) for k, v in groups.items() if v})
+    mesh = skfem.MeshTet1(np.ascontiguousarray(points.T), np.ascontiguousarray(tets.T))
+    _check_cells(mesh, "tet")
+    bnd = {name: _match_facets(mesh, f, name) for name, f in facet_sets.items()}
+    for name in ("endocardium", "epicardium", "base"):
+        if name not in bnd or bnd[name].size == 0:
+            raise RuntimeError(f"gmsh returned no {name} surface triangles")  # pragma: no cover
+    return SolidMesh(mesh, order, bnd, check=False)
