@@ -3,7 +3,7 @@
 Runs the built-in ``valve2d`` scene (or ``valve2d_fibres``) with ``--set`` overrides, records the
 top-leaflet tip displacement every ``--every`` steps, and compares the extrema over the last
 cycle (t in [end - 1, end]) with the Kamensky et al. 2015 and Black & Park 2025 curves of
-``reference/valve2d``. Writes ``tip.csv`` and ``comparison.json`` to ``--out``; prints a table.
+``afsi.references`` (``valve2d/*``). Writes ``tip.csv`` and ``comparison.json`` to ``--out``; prints a table.
 
     .venv/bin/python benches/valve2d.py --out /tmp/valve2d                  # paper resolution, 3 s
     .venv/bin/python benches/valve2d.py --set fluid.cells=[128,32] --out /tmp/v128
@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from afsi import reference
+from afsi import references
 from afsi.cli import _overrides
 from afsi.simulation import Simulation
 
@@ -34,8 +34,8 @@ def plot(out: str, scene: dict) -> str:
     """``tip.png``: our tip curves over the scene's reference curves."""
     from afsi import output
 
-    refs = {col: [(os.path.basename(src), np.loadtxt(os.path.join(reference.DATA, src + ".csv"), delimiter=",", skiprows=1, ndmin=2))
-                  for src in srcs] for col, srcs in scene.get("reference", {}).items()}
+    refs = {col: [(os.path.basename(src), references.load(src)) for src in srcs]
+            for col, srcs in scene.get("reference", {}).items()}
     title = f"{scene['fluid']['cells'][0]} x {scene['fluid']['cells'][1]} cells, dt {scene['time']['dt']:g}"
     return output.plot_probes(os.path.join(out, "tip.csv"), os.path.join(out, "tip.png"), references=refs, title=title)
 
@@ -78,8 +78,8 @@ def main(argv=None) -> int:
         print(f"\nlast cycle (t in [{end - 1:g}, {end:g}] s), wall time {wall:.0f} s ({1e3 * wall / max(sim.step_count, 1):.1f} ms/step)")
         print(f"{'curve':32s} {'x max':>8s} {'x min':>8s} {'y max':>8s} {'y min':>8s}")
         print(f"{'afsi':32s} {ours['x'][0]:8.3f} {ours['x'][1]:8.3f} {ours['y'][0]:8.3f} {ours['y'][1]:8.3f}")
-        for src in reference.VALVE2D_SOURCES:
-            ex = {c: last_cycle_extrema(*reference.valve2d_curve(c, src).T, 3.0) for c in ("x", "y")}
+        for src in references.VALVE2D_SOURCES:
+            ex = {c: last_cycle_extrema(*references.valve2d_curve(c, src).T, 3.0) for c in ("x", "y")}
             rel = [(o - r) / r for c in ("x", "y") for o, r in zip(ours[c], ex[c])]
             result["last_cycle"]["reference"][src] = {"extrema": ex, "relative_difference": rel}
             print(f"{src:32s} {ex['x'][0]:8.3f} {ex['x'][1]:8.3f} {ex['y'][0]:8.3f} {ex['y'][1]:8.3f}   "
