@@ -70,7 +70,7 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "description": "idealized 2D heart valve (Kamensky et al. 2015, AFSI paper): two neo-Hookean leaflets tethered to the walls of a channel with pulsatile inflow; top-leaflet tip probe",
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "tethers"],
         # Units cm, g, s with rho, mu and E divided by 100 (the same dynamics as rho = 100,
-        # mu = 10, E = 5.6e7; ../shared/reference/valve2d/README.md).
+        # mu = 10, E = 5.6e7 of Kamensky et al. 2015, CMAME 284; the public AFSI demo runs it so).
         "fluid": {
             "lower": [0.0, 0.0],
             "upper": [8.0, 1.61],
