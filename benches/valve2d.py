@@ -21,8 +21,8 @@ import time
 import numpy as np
 
 from afsi import references
-from afsi.cli import _overrides
-from afsi.simulation import Simulation
+from afsi.scene import parse_overrides as _overrides
+from afsi.run import Simulation
 
 
 def last_cycle_extrema(t: np.ndarray, v: np.ndarray, end: float) -> tuple:

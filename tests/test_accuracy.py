@@ -12,7 +12,7 @@ import pytest
 from afsi import accuracy
 from afsi.cli import main
 from afsi.scene import SceneError
-from afsi.simulation import Simulation
+from afsi.run import Simulation
 
 
 def test_sweep_values_parse_like_set_values_split_at_top_level_commas():

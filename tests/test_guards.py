@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import afsi
-from afsi import guards
+from afsi.run import guards
 from afsi.cli import main
 
 
@@ -81,6 +81,6 @@ def test_a_node_leaving_the_box_stops_the_run_with_its_last_good_state(tmp_path,
 
 
 def _toml(v):
-    from afsi.cli import _toml_value
+    from afsi.scene import toml_value as _toml_value
 
     return _toml_value(v)

@@ -158,7 +158,7 @@ def test_console_script_is_installed():
 
 
 def test_scene_file_errors_name_the_key_and_its_line(tmp_path):
-    from afsi.cli import scene_toml
+    from afsi.scene import scene_toml
 
     path = tmp_path / "cavity.toml"
     text = scene_toml(afsi.scene.BUILTIN["lid_driven_cavity"]).replace("density = 1.0", 'density = "heavy"')

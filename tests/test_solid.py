@@ -123,7 +123,7 @@ def test_solid_scene_errors_name_the_key(overrides, message):
 def test_a_solid_scene_builds_no_fluid():
     sim = afsi.Simulation.from_scene("land_beam", overrides={"solid.mesh.cells": [2, 1, 1]})
     assert sim.fluid is None and sim.solid is not None
-    with pytest.raises(afsi.simulation.SimulationError, match="no fluid"):
+    with pytest.raises(afsi.errors.SimulationError, match="no fluid"):
         sim.velocity_at(np.zeros((1, 3)))
 
 

@@ -5,7 +5,7 @@ is in Rust and reached through :mod:`afsi.core`.
 """
 
 from afsi import core
-from afsi.simulation import Simulation
+from afsi.run import Simulation
 
 __all__ = ["Simulation", "core", "__version__"]
 __version__ = "0.1.0"

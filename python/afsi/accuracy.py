@@ -35,7 +35,8 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from afsi import scene as scenes
-from afsi.scene import SceneError
+from afsi.errors import SceneError, SimulationError
+from afsi.run import Progress, Simulation
 
 __all__ = ["MEASURES", "STUDIES", "REFERENCE_KINDS", "parse_sweep", "parse_sweeps", "grid", "run_sweep", "run_study",
            "write_markdown", "measure"]
@@ -76,8 +77,6 @@ def _split_top_level(text: str) -> List[str]:
 def parse_sweep(text: str) -> Tuple[str, List[Any]]:
     """``"key=v1,v2,..."`` as ``(key, [v1, v2, ...])``; values parse like ``--set`` values (TOML:
     ``fluid.cells=[16,16],[32,32]``, ``coupling.kernel=ib4,"bspline3"``)."""
-    from afsi.cli import _value  # noqa: PLC0415 - the --set parser
-
     key, sep, rest = text.partition("=")
     key = key.strip()
     if not sep or not key or not rest.strip():
@@ -86,7 +85,7 @@ def parse_sweep(text: str) -> Tuple[str, List[Any]]:
     for part in _split_top_level(rest):
         if not part:
             raise SceneError(f"--sweep {key}: an empty value in {rest!r}")
-        values.append(_value(part))
+        values.append(scenes.parse_value(part))
     return key, values
 
 
@@ -250,39 +249,10 @@ def _finest_error(values: Mapping[str, Any], ref: Mapping[str, Any]) -> float:
 # --- running a sweep --------------------------------------------------------------------------
 
 def _label(settings: Mapping[str, Any]) -> str:
-    from afsi.cli import _toml_value  # noqa: PLC0415
-
-    return ", ".join(f"{k.split('.')[-1]}={_toml_value(v) if not isinstance(v, str) else v}" for k, v in settings.items())
-
-
-class RunProgress:
-    """One line on stderr over the runs: runs done / total, ETA, the last run's result."""
-
-    def __init__(self, total: int, stream="stderr") -> None:
-        stream = sys.stderr if stream == "stderr" else stream  # (sys.stderr now, not at import: pytest swaps it)
-        self.total, self.stream, self.t0 = total, stream, time.perf_counter()
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
-
-    def __call__(self, done: int, note: str = "") -> None:
-        if self.stream is None:
-            return
-        from afsi.cli import _duration  # noqa: PLC0415
-
-        el = time.perf_counter() - self.t0
-        eta = el / done * (self.total - done) if done else float("nan")
-        frac = done / self.total
-        bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
-        line = f"runs {done}/{self.total} [{bar}] {100 * frac:5.1f}%  elapsed {_duration(el)}  ETA {_duration(eta)}  {note}"
-        print(("\r\x1b[2K" if self.tty else "") + line + ("" if self.tty else "\n"), end="", file=self.stream, flush=True)
-
-    def close(self) -> None:
-        if self.tty and self.stream is not None:
-            print(file=self.stream)
+    return ", ".join(f"{k.split('.')[-1]}={scenes.toml_value(v) if not isinstance(v, str) else v}" for k, v in settings.items())
 
 
 def _one_run(scene: str, overrides: Dict[str, Any], spec: Dict[str, Any]) -> Dict[str, Any]:
-    from afsi.simulation import Simulation, SimulationError  # noqa: PLC0415
-
     row: Dict[str, Any] = {"error": None, "wall_time_s": None, "setup_time_s": None, "steps": 0, "status": "ok", "values": {}}
     t0 = time.perf_counter()
     try:
@@ -320,8 +290,6 @@ def _one_run(scene: str, overrides: Dict[str, Any], spec: Dict[str, Any]) -> Dic
 def _warm_up(scene: str, overrides: Dict[str, Any]) -> None:
     """Builds the first run's simulation once, untimed, so that the first row's set-up time is not
     the imports' and caches' (the modules load on the first build)."""
-    from afsi.simulation import Simulation, SimulationError  # noqa: PLC0415
-
     try:
         Simulation.from_scene(scene, overrides)
     except (SceneError, SimulationError):
@@ -364,15 +332,15 @@ def run_sweep(scene: str, sweeps: Mapping[str, Sequence[Any]], out: Optional[str
         os.makedirs(out, exist_ok=True)
     points = [p for g in grids for p in grid({k: g[k] for k in sweeps})]
     _warm_up(scene, overrides | points[0])
-    bar = RunProgress(len(points), stream)
-    bar(0, f"{scene}: {len(points)} runs")
+    bar = Progress(len(points), stream, interval=0.0, pipe_interval=0.0, width=24)
+    bar.update(0, f"runs 0/{len(points)}", f"{scene}: {len(points)} runs")
     runs = []
     for i, settings in enumerate(points):
         row = {"settings": settings} | _one_run(scene, overrides | settings, spec)
         row["total_time_s"] = (row["wall_time_s"] or 0.0) + (row["setup_time_s"] or 0.0)
         runs.append(row)
         err = f"error {row['error']:.3g}" if row["error"] is not None else row["status"][:60]
-        bar(i + 1, f"last: {_label(settings)}: {err} ({row['total_time_s']:.1f} s)")
+        bar.update(i + 1, f"runs {i + 1}/{len(points)}", f"last: {_label(settings)}: {err} ({row['total_time_s']:.1f} s)")
     bar.close()
     if kind == "finest":
         ref = runs[-1]

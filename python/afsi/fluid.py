@@ -121,6 +121,11 @@ class ProjectionFluid:
             out[f] = bc
         return out
 
+    @property
+    def driven(self) -> bool:
+        """Whether a face has a prescribed (possibly time-dependent) velocity."""
+        return bool(self._velocity_dofs)
+
     def boundary_velocity(self, t: float) -> FloatArray:
         """The Dirichlet data at time t as a velocity field (zero off the Dirichlet DoFs)."""
         s = self.spaces

@@ -14,16 +14,18 @@ from __future__ import annotations
 
 import copy
 import difflib
+import json
+import math
 import os
 import re
 import tomllib
-from typing import Any, Callable, Dict, Mapping, Optional
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
 from afsi.errors import SceneError
 
-__all__ = ["BUILTIN", "SceneError", "resolve", "scalar_expression", "velocity_expression"]
+__all__ = ["BUILTIN", "SceneError", "parse_overrides", "parse_value", "resolve", "scalar_expression", "scene_toml", "toml_value", "velocity_expression"]
 
 
 BUILTIN: Dict[str, Dict[str, Any]] = {
@@ -589,3 +591,67 @@ def _check_solid(scene: Dict[str, Any]) -> None:
                 raise SceneError(f"solid.{key}.{part} must be {what}, got {v!r}")
     if not isinstance(solid.get("clamped", []), list):
         raise SceneError(f"solid.clamped must be a list of boundary parts, got {solid.get('clamped')!r}")
+
+
+# -- scene text: --set values and scenes as TOML ------------------------------------------------
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value as TOML (numbers, booleans, arrays, quoted strings), else the raw string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_overrides(pairs: Sequence[str]) -> Dict[str, Any]:
+    """``["key=value", ...]`` (the ``--set`` arguments) as overrides for :func:`resolve`."""
+    out = {}
+    for p in pairs:
+        key, sep, text = p.partition("=")
+        if not sep or not key:
+            raise SceneError(f"--set needs key=value, got {p!r}")
+        out[key.strip()] = parse_value(text.strip())
+    return out
+
+
+def toml_value(v: Any) -> str:
+    """A scene value as TOML text."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if isinstance(v, float) and not math.isfinite(v):
+            return ("-" if v < 0 else "") + ("nan" if math.isnan(v) else "inf")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(a) for a in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {toml_value(a)}" for k, a in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} {v!r} to TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() and "-" not in k[-1:] else json.dumps(k)
+
+
+def scene_toml(scene: Dict[str, Any], name: Optional[str] = None) -> str:
+    """A scene as a TOML file (the input format of ``afsi run FILE``): values first, tables as
+    ``[a.b]`` sections, tables of values only one level down as inline tables."""
+    lines = [f"# afsi scene{f' {name!r}' if name else ''}: {scene.get('description', '')}", "# run: afsi run FILE.toml --out DIR", ""]
+
+    def table(d: Dict[str, Any], path: List[str]) -> None:
+        inline = {k: v for k, v in d.items() if not isinstance(v, dict) or (path and not any(isinstance(a, dict) for a in v.values()) and len(path) >= 2)}
+        if path and inline:
+            lines.append(f"[{'.'.join(_toml_key(p) for p in path)}]")
+        for k, v in inline.items():
+            lines.append(f"{_toml_key(k)} = {toml_value(v)}")
+        if inline:
+            lines.append("")
+        for k, v in d.items():
+            if k not in inline:
+                table(v, path + [k])
+
+    table(scene, [])
+    return "\n".join(lines)

@@ -6,7 +6,7 @@ stored (elastic) energy, their sum, the solid's volume (area in 2D) and ``max |u
 is written as CSV into ``$AFSI_STABILITY_OUT`` (when set; ``make stability`` sets it to
 ``stability-output``) or else the test's ``tmp_path``; its path is printed, and with
 ``$AFSI_STABILITY_OUT`` set the terminal summary lists every case with its measured margins.
-A :class:`afsi.simulation.SimulationError` (non-finite state, inverted element) fails the test
+A :class:`afsi.errors.SimulationError` (non-finite state, inverted element) fails the test
 with its message, after the history so far is written.
 """
 
@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import afsi
-from afsi.simulation import SimulationError
+from afsi.errors import SimulationError
 from afsi.solid import SolidError
 
 COLUMNS = ("t", "step", "kinetic", "elastic", "total", "volume", "max_u")

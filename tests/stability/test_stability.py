@@ -1,7 +1,7 @@
 """The stability suite: named hard cases of the explicitly coupled immersed-boundary scheme.
 
 Every case runs a built-in scene with overrides and asserts (``History.check``, conftest.py):
-no NaN or Inf (a :class:`afsi.simulation.SimulationError` fails the test), the total energy
+no NaN or Inf (a :class:`afsi.errors.SimulationError` fails the test), the total energy
 (fluid kinetic ``1/2 rho u . M u`` plus the solid's stored energy) below a stated bound, and the
 solid's volume drift ``max |V(t)/V(0) - 1|`` below a stated bound. The energy history goes to
 ``$AFSI_STABILITY_OUT`` (``make stability``: stability-output/) or the test's tmp_path.
@@ -65,7 +65,7 @@ def test_structure_touching_a_no_slip_wall(stability_run):
 def test_stiff_solid_near_the_explicit_limit(stability_run):
     """ellipse_relaxation with mu = lmbda = 1000 (1000x the scene's) at dt 9e-4. Measured limit
     (32 x 32 cells, P2 disc of 4 refinements): 9e-4 relaxes cleanly; at 9.5e-4 the energy at
-    t = 0.2 is 50x that of 9e-4 and growing; at 1e-3 elements invert within 0.05 (afsi.guards
+    t = 0.2 is 50x that of 9e-4 and growing; at 1e-3 elements invert within 0.05 (afsi.run.guards
     estimates 1.0e-3). To t = 0.2. Closed box: total <= 1.01 total(0) (measured: never above
     its start); area drift <= 3% (measured 1.2%: the fast relaxation leaks through the smeared
     interface)."""

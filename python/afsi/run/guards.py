@@ -26,6 +26,8 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
+from afsi.errors import SceneError
+
 __all__ = ["CHECKS", "C_ELASTIC", "CFL_MAX", "REFUSE", "check_time_step", "elastic_wave_speed", "estimated_limits"]
 
 C_ELASTIC = 3.5
@@ -55,7 +57,7 @@ def elastic_wave_speed(solid, rho: float) -> float:
 
 def _max_boundary_speed(fluid, end: float) -> float:
     u0 = fluid.spaces.max_abs(fluid.u)
-    if not getattr(fluid, "_velocity_dofs", None):
+    if not fluid.driven:
         return u0
     ts = np.linspace(0.0, end, 65)
     return max([u0] + [fluid.spaces.max_abs(fluid.boundary_velocity(float(t))) for t in ts])
@@ -79,12 +81,10 @@ def estimated_limits(sim) -> List[Tuple[str, float, str]]:
 
 
 def check_time_step(sim) -> Tuple[List[str], Optional[str]]:
-    """``(warnings, refusal)`` for the run of ``sim`` (a :class:`afsi.simulation.Simulation`):
+    """``(warnings, refusal)`` for the run of ``sim`` (a :class:`afsi.run.Simulation`):
     lines to print, and the message of a refusal (None: the run may go on)."""
     mode = sim.scene["time"].get("stability_check", "refuse")
     if mode not in CHECKS:
-        from afsi.scene import SceneError
-
         raise SceneError(f"time.stability_check: expected one of {', '.join(CHECKS)}, got {mode!r}")
     if mode == "off" or sim.fluid is None:
         return [], None

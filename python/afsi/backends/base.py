@@ -1,0 +1,201 @@
+"""What a finite-element back end supplies, as typed Protocols, and the registry of back ends by name.
+
+A back end supplies two things; everything else (the projection schemes, the solid model, the
+coupling, the run layer) is written once against them:
+
+* :class:`FluidSpaces`: the fluid's spaces on the structured box, its discrete operators and
+  solvers, the coupling to Lagrangian points, and the global reductions of its (possibly
+  distributed) vectors;
+* :class:`SolidAssembler`: the solid's force, tangent, energy and volume on its own spaces.
+
+:data:`BACKENDS` maps a back end's name (the scene's ``backend`` key, ``afsi run --backend``) to a
+:class:`Backend` whose factories import the back end only when it is used: the dolfinx back end
+is never imported by a scikit-fem run. This registry is the one place where back ends are told
+apart by name.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, Optional, Protocol, Sequence, Tuple, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from afsi.errors import SceneError
+
+__all__ = ["BACKENDS", "Backend", "FluidSpaces", "get", "mpi_size_from_environment", "register"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+@runtime_checkable
+class FluidSpaces(Protocol):
+    """The fluid's spaces on the box: what :class:`afsi.fluid.ProjectionFluid`,
+    :class:`afsi.fsi.ImmersedSolid` and the run layer call.
+
+    Velocity fields are arrays ``(dim, n_velocity)`` of this process's DoFs, pressures
+    ``(n_pressure,)``; on a distributed back end these are local arrays with consistent ghosts,
+    and the reductions (:meth:`max_abs`, :meth:`all_finite`, :meth:`inner`) are global.
+    """
+
+    dim: int
+    order: int
+    lower: Tuple[float, ...]
+    upper: Tuple[float, ...]
+    cells: Tuple[int, ...]
+    n_velocity: int
+    n_pressure: int
+    SOLVERS: Tuple[str, ...]
+    AUTO_SOLVER: str
+    comm: Any  # an mpi4py communicator, or None when serial
+
+    @property
+    def velocity_grid(self) -> Any: ...  # afsi.core.Grid: the global velocity lattice
+
+    @property
+    def pressure_grid(self) -> Any: ...  # afsi.core.Grid: the global pressure lattice
+
+    @property
+    def velocity_points(self) -> FloatArray: ...  # (dim, n_velocity): this process's DoF points
+
+    @property
+    def pressure_points(self) -> FloatArray: ...  # (dim, n_pressure)
+
+    @property
+    def faces(self) -> Tuple[str, ...]: ...
+
+    def face_dofs(self, face: str, space: str = "velocity") -> IntArray: ...
+
+    def mass(self, u: FloatArray) -> FloatArray: ...
+
+    def pressure_mass(self, p: FloatArray) -> FloatArray: ...
+
+    def divergence(self, u: FloatArray) -> FloatArray: ...
+
+    def gradient(self, p: FloatArray) -> FloatArray: ...
+
+    def convection(self, w: FloatArray, u: FloatArray) -> FloatArray: ...
+
+    def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str,
+                  lift: bool, pin: bool = False) -> Any:
+        """A solver of ``(alpha M + beta K) x = b`` with Dirichlet values ``g`` on ``dirichlet_faces``:
+        an object with ``solve(b, g=None)``."""
+        ...
+
+    def coupling(self, kernel: str) -> Any:
+        """The immersed-boundary coupling of this back end's velocity lattice (``fluid_to_solid``,
+        ``solid_to_fluid``, ``set_points``; :mod:`afsi.coupling`)."""
+        ...
+
+    def evaluate(self, u: FloatArray, points: FloatArray) -> FloatArray: ...
+
+    def max_abs(self, x: FloatArray) -> float: ...
+
+    def all_finite(self, x: FloatArray) -> bool: ...
+
+    def inner(self, x: FloatArray, y: FloatArray) -> float: ...
+
+    def to_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray: ...
+
+    def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray: ...
+
+
+def mpi_size_from_environment() -> int:
+    """The number of MPI processes this one was started among (1 without mpirun), read from the
+    launcher's environment, so that the scikit-fem back end needs no mpi4py."""
+    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
+        if os.environ.get(var, "").isdigit():
+            return int(os.environ[var])
+    return 1
+
+
+@dataclass(frozen=True)
+class Backend:
+    """A back end by name: ``communicator()`` (the MPI communicator it runs on, or None),
+    ``fluid_spaces(lower, upper, cells, order, comm)``, ``solid(mesh, material, comm, **options)``
+    (a :class:`afsi.solid.Solid` on this back end's assembler) and ``label(comm)`` for the plan.
+    The factories import the back end when called."""
+
+    name: str
+    communicator: Callable[[], Any]
+    fluid_spaces: Callable[..., FluidSpaces]
+    solid: Callable[..., Any]
+    label: Callable[[Any], str]
+
+
+BACKENDS: Dict[str, Backend] = {}
+
+
+def register(backend: Backend) -> Backend:
+    """Adds a back end to :data:`BACKENDS` (a new back end is one :class:`Backend` and this call)."""
+    BACKENDS[backend.name] = backend
+    return backend
+
+
+def get(name: str) -> Backend:
+    """The back end ``name``; a :class:`SceneError` naming the valid ones otherwise."""
+    if name not in BACKENDS:
+        raise SceneError(f"backend: unknown back end {name!r}; valid: {', '.join(BACKENDS)}")
+    return BACKENDS[name]
+
+
+# -- scikit-fem (the default, pure pip) ------------------------------------------------------------
+
+
+def _skfem_communicator() -> None:
+    n = mpi_size_from_environment()
+    if n > 1:
+        raise SceneError(f"backend: this is one of {n} MPI processes, but the skfem back end "
+                         "runs on one; use --backend dolfinx (set backend = \"dolfinx\") for MPI runs")
+    return None
+
+
+def _skfem_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
+    from afsi.backends.skfem import BoxFluidSpaces
+
+    return BoxFluidSpaces(lower, upper, cells, order)
+
+
+def _skfem_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
+    from afsi.solid import Solid
+
+    return Solid(mesh, material, **options)
+
+
+register(Backend("skfem", _skfem_communicator, _skfem_fluid, _skfem_solid, lambda comm: "scikit-fem"))
+
+
+# -- dolfinx (Debian's python3-dolfinx, MPI) -------------------------------------------------------
+
+
+def _dolfinx_communicator() -> Any:
+    try:
+        import dolfinx  # noqa: F401
+        from mpi4py import MPI
+    except ImportError as e:
+        raise SceneError(f"backend: dolfinx is not importable here ({e}); run with the dolfinx environment "
+                         "(.venv-dolfinx/bin/afsi, built by `make develop-dolfinx`)") from None
+    return MPI.COMM_WORLD
+
+
+def _dolfinx_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
+    from afsi.backends.dolfinx import DolfinxFluidSpaces
+
+    return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm)
+
+
+def _dolfinx_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
+    from afsi.backends.dolfinx.solid import DolfinxSolid
+
+    return DolfinxSolid(mesh, material, comm=comm, **options)
+
+
+def _dolfinx_label(comm: Any) -> str:
+    n = 1 if comm is None else comm.size
+    return f"dolfinx on {n} MPI process{'es' if n > 1 else ''}"
+
+
+register(Backend("dolfinx", _dolfinx_communicator, _dolfinx_fluid, _dolfinx_solid, _dolfinx_label))

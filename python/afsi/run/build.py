@@ -1,0 +1,319 @@
+"""Building a simulation's parts from a resolved scene, through the registries.
+
+Each builder takes what it needs and returns what it built; nothing passes between them through
+hidden state. Only what the scene's effects call for is built: :func:`effects` checks the list,
+and the caller builds the fluid only with ``"fluid"``, the solid only with ``"solid"``, the
+coupling only with both. Back ends come from :mod:`afsi.backends.base` (by the scene's
+``backend`` key), materials from :mod:`afsi.materials`, meshes from :func:`mesh_builders`, integrators
+from :mod:`afsi.integrators`. What was built is described, one line per part, in ``built`` (for
+the plan).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
+
+import numpy as np
+
+from afsi import scene as scenes
+from afsi.backends import base as backends
+from afsi.errors import SceneError
+
+__all__ = ["EFFECT_KEYS", "KNOWN_EFFECTS", "Context", "body_force", "check_inside_box", "effects", "fibres", "fluid", "fsi", "mesh_builders", "probes", "solid"]
+
+KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "body_force", "solid", "elasticity", "fibres", "pressure", "tethers")
+# "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
+EFFECT_KEYS = {"body_force": "fluid.body_force", "fibres": "solid.fibres", "pressure": "solid.pressure", "tethers": "solid.tethers"}
+
+
+def mesh_builders() -> Dict[str, Callable[..., Any]]:
+    """The solid meshes a scene names by ``solid.mesh.kind``."""
+    from afsi import meshes
+
+    return {"land_beam": meshes.land_beam, "ventricle": meshes.ventricle, "box": meshes.box, "rectangle": meshes.rectangle,
+            "disc": meshes.disc, "valve_leaflets": meshes.valve_leaflets, "file": meshes.read}
+
+
+@dataclass
+class Context:
+    """What every builder of one scene shares: the scene, its effects, the back end and its
+    communicator, and the plan's lines (``built``) that the builders add to."""
+
+    scene: Dict[str, Any]
+    effects: Tuple[str, ...]
+    backend: backends.Backend
+    comm: Any = None
+    built: Dict[str, str] = field(default_factory=dict)
+
+
+def effects(scene: Mapping[str, Any]) -> Tuple[str, ...]:
+    """The scene's effects, checked: known names, a fluid or a solid, a solid with elasticity,
+    and every listed effect's table present."""
+    effects = scene.get("effects", ["fluid", "viscosity", "convection"])
+    unknown = [e for e in effects if e not in KNOWN_EFFECTS]
+    if unknown:
+        raise SceneError(f"effects: unknown effect(s) {', '.join(map(repr, unknown))}; known: {', '.join(KNOWN_EFFECTS)}")
+    if "fluid" not in effects and "solid" not in effects:
+        raise SceneError("effects: name 'fluid' (a flow), 'solid' (a quasi-static solid) or both (FSI)")
+    if "solid" in effects and "elasticity" not in effects:
+        raise SceneError("effects: a 'solid' needs 'elasticity' (its material's stress); add it")
+    for effect, key in EFFECT_KEYS.items():
+        sect, name = key.split(".")
+        if effect in effects and sect in effects and not scene.get(sect, {}).get(name):
+            raise SceneError(f"effects: {effect!r} is listed but {key} is missing or empty")
+    return tuple(effects)
+
+
+# -- the fluid ---------------------------------------------------------------------------------
+
+
+def _boundary_conditions(fl: Mapping[str, Any], dim: int) -> Dict[str, tuple]:
+    bcs = {}
+    for face, spec in fl.get("boundary", {}).items():
+        key = f"fluid.boundary.{face}"
+        if spec in ("noslip", "traction"):
+            bcs[face] = (spec,)
+        elif isinstance(spec, dict) and set(spec) == {"velocity"}:
+            bcs[face] = ("velocity", scenes.velocity_expression(spec["velocity"], dim, key + ".velocity"))
+        else:
+            raise SceneError(f"{key}: expected \"noslip\", \"traction\" or {{velocity = [...]}}, got {spec!r}")
+    return bcs
+
+
+def fluid(ctx: Context):
+    """The :class:`afsi.fluid.ProjectionFluid` of ``scene.fluid`` on the back end's box spaces."""
+    from afsi.fluid import ProjectionFluid
+
+    fl, dt = ctx.scene["fluid"], ctx.scene["time"]["dt"]
+    dim, k = len(fl["cells"]), fl.get("order", 2)
+    try:
+        spaces = ctx.backend.fluid_spaces(fl["lower"], fl["upper"], fl["cells"], k, ctx.comm)
+    except ValueError as e:
+        raise SceneError(f"fluid: {e}") from None
+    bcs = _boundary_conditions(fl, dim)
+    try:
+        fluid = ProjectionFluid(spaces, rho=fl["density"], mu=fl["viscosity"], dt=dt, bcs=bcs, scheme=fl.get("scheme", "chorin"),
+                                convection="convection" in ctx.effects, viscosity="viscosity" in ctx.effects,
+                                solver=fl.get("solver", "auto"))
+    except ValueError as e:
+        raise SceneError(str(e)) from None
+    if fl.get("initial") is not None:  # fluid.initial: the velocity at t = 0, expressions in x, y, z
+        u0 = scenes.velocity_expression(fl["initial"], dim, "fluid.initial")
+        fluid.set_velocity(lambda x: u0(x, 0.0))
+        ctx.built["fluid start"] = f"velocity {fl['initial']}"
+    cells = " x ".join(map(str, fl["cells"]))
+    ext = " x ".join(f"{hi - lo:g}" for lo, hi in zip(fl["lower"], fl["upper"]))
+    ctx.built["fluid"] = (f"Q{k}/Q1 on {cells} cells ({ext}), {spaces.velocity_grid.num_nodes} velocity points per component, "
+                          f"{fluid.scheme} projection, {fluid.solver} solver, density {fluid.rho:g}, dt {dt:g} "
+                          f"({ctx.backend.label(ctx.comm)})")
+    terms = ["mass"] + (["convection (explicit, sum-factorized)"] if fluid.convection else []) \
+        + ([f"viscosity {fluid.mu:g} (implicit)"] if "viscosity" in ctx.effects else []) + ["pressure Poisson", "velocity correction"]
+    ctx.built["fluid step"] = ", ".join(terms)
+    ctx.built["fluid boundary"] = ", ".join(f"{f} {bc[0]}" for f, bc in fluid.bcs.items())
+    return fluid
+
+
+def body_force(ctx: Context, fluid) -> Callable[[float], Any]:
+    """The load vector of ``fluid.body_force`` (a force density, one expression per component in
+    x, y, z, t) as a function of t, evaluated once if it does not depend on t."""
+    spec = ctx.scene["fluid"]["body_force"]
+    g = scenes.velocity_expression(spec, fluid.spaces.dim, "fluid.body_force")
+    X = fluid.spaces.velocity_points
+    steady = not any("t" in compile(str(c), "body_force", "eval").co_names for c in spec)
+    ctx.built["body force"] = f"{spec}" + (" (constant)" if steady else " (per step)")
+    if steady:
+        load = fluid.spaces.mass(g(X, 0.0))
+        return lambda t: load
+    return lambda t: fluid.spaces.mass(g(X, t))
+
+
+# -- the solid ---------------------------------------------------------------------------------
+
+
+def _mesh(spec: Mapping[str, Any]):
+    m = dict(spec)
+    kind = m.pop("kind", None)
+    builders = mesh_builders()
+    if kind not in builders:
+        raise SceneError(f"solid.mesh.kind: unknown mesh {kind!r}; valid: {', '.join(builders)}")
+    try:
+        return kind, builders[kind](**m)
+    except (TypeError, ValueError) as e:
+        raise SceneError(f"solid.mesh: {e}") from None
+
+
+def fibres(mesh, spec: Mapping[str, Any]) -> Dict[str, Any]:
+    """Fibre fields from the scene: a vector, ``{subdomain = vector, ...}``, or (2D)
+    ``{angle = degrees from the x axis, mirrored = [subdomains with -angle]}``."""
+    out: Dict[str, Any] = {}
+    nel = mesh.nelements
+    for fname, v in spec.items():
+        key = f"solid.fibres.{fname}"
+        if isinstance(v, dict) and "angle" in v:
+            if mesh.dim != 2:
+                raise SceneError(f"{key}: an angle gives fibres in 2D only; give a vector")
+            extra = set(v) - {"angle", "mirrored"}
+            if extra:
+                raise SceneError(f"{key}: unknown key(s) {', '.join(sorted(extra))} (angle, mirrored)")
+            a = np.full(nel, np.deg2rad(float(v["angle"])))
+            for part in v.get("mirrored", []):
+                if part not in mesh.subdomains:
+                    raise SceneError(f"{key}.mirrored: unknown subdomain {part!r}; the mesh has {', '.join(sorted(mesh.subdomains))}")
+                a[mesh.subdomains[part]] *= -1.0
+            out[fname] = np.stack([np.cos(a), np.sin(a)], axis=1)
+        elif isinstance(v, dict):
+            fld = np.full((nel, mesh.dim), np.nan)
+            for part, vec in v.items():
+                if part not in mesh.subdomains:
+                    raise SceneError(f"{key}: unknown subdomain {part!r}; the mesh has {', '.join(sorted(mesh.subdomains))}")
+                fld[mesh.subdomains[part]] = np.asarray(vec, dtype=float)
+            if np.isnan(fld).any():
+                raise SceneError(f"{key}: the subdomains {', '.join(v)} do not cover every cell")
+            out[fname] = fld
+        else:
+            out[fname] = v
+    return out
+
+
+def _pressures(ctx: Context) -> Tuple[Optional[Dict[str, Any]], bool]:
+    """The follower pressures (numbers or functions) and whether the loads are functions of
+    time: pressures given as expressions in t are of time in FSI, of the load factor (0 to 1) in
+    quasi-static scenes."""
+    if "pressure" not in ctx.effects:
+        return None, False
+    pressures = dict(ctx.scene["solid"]["pressure"])
+    in_time = any(isinstance(v, str) for v in pressures.values()) and "fluid" in ctx.effects
+    for part, v in pressures.items():
+        if isinstance(v, str):
+            pressures[part] = scenes.scalar_expression(v, f"solid.pressure.{part}")
+        elif in_time:
+            pressures[part] = (lambda t, v=float(v): v)
+    return pressures, in_time
+
+
+def solid(ctx: Context) -> Tuple[Any, bool]:
+    """The :class:`afsi.solid.Solid` of ``scene.solid`` on the back end, and whether its loads
+    are functions of time (for :func:`fsi`)."""
+    from afsi import materials
+
+    sd = ctx.scene["solid"]
+    kind, mesh = _mesh(sd["mesh"])
+    params = dict(sd["material"])
+    name = params.pop("name")
+    try:
+        material = materials.make(name, mesh.dim, **params)
+    except ValueError as e:
+        raise SceneError(f"solid.material: {e}") from None
+    needs = tuple(getattr(material, "fibre_names", ()))
+    if needs and "fibres" not in ctx.effects:
+        raise SceneError(f"solid.material: {name} needs fibre direction(s) {', '.join(needs)}: add the 'fibres' effect and solid.fibres")
+    if "fibres" in ctx.effects and not needs:
+        raise SceneError(f"effects: 'fibres' is listed but the material {name} uses no fibre directions")
+    pressures, in_time = _pressures(ctx)
+    try:
+        s = ctx.backend.solid(mesh, material, ctx.comm, fibres=fibres(mesh, sd.get("fibres", {})) if needs else None,
+                              tethers=sd.get("tethers") if "tethers" in ctx.effects else None, pressures=pressures,
+                              clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"), intorder=sd.get("intorder"))
+    except ValueError as e:
+        raise SceneError(str(e) if str(e).startswith("solid") else f"solid: {e}") from None
+    ctx.built["solid"] = (f"{kind} mesh, {mesh.element_name}, {s.n_nodes} nodes, {mesh.nelements} elements; "
+                          f"material {name} ({', '.join(f'{k} {v:g}' for k, v in params.items() if isinstance(v, (int, float)))})")
+    forces = ["elastic stress from the strain energy"] + ([f"fibres {', '.join(needs)}"] if needs else [])
+    if s.volumetric:
+        forces.append(f"mean-dilatation volumetric penalty ({s.volumetric['penalty']}, kappa {s.volumetric['kappa']:g})")
+    if "tethers" in ctx.effects:
+        forces.append("tethers " + ", ".join(f"{k} (beta {v:g})" for k, v in sd["tethers"].items()))
+    if "pressure" in ctx.effects:
+        forces.append("follower pressure " + ", ".join(f"{k} ({v:g})" if not isinstance(v, str) else f"{k} ({v})" for k, v in sd["pressure"].items()))
+    ctx.built["solid forces"] = "; ".join(forces)
+    return s, in_time
+
+
+# -- the coupling ------------------------------------------------------------------------------
+
+
+def check_inside_box(X: np.ndarray, fl: Mapping[str, Any], key: str) -> None:
+    """An immersed solid's nodes all lie in the fluid box (the first one outside is named)."""
+    lo, hi = np.asarray(fl["lower"], dtype=float), np.asarray(fl["upper"], dtype=float)
+    tol = 1e-12 * float(np.max(hi - lo))
+    outside = np.flatnonzero(np.any((X < lo - tol) | (X > hi + tol), axis=1))
+    if outside.size:
+        i = int(outside[0])
+        box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+        raise SceneError(f"{key}: the solid's node {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the fluid box {box} "
+                         f"({outside.size} of {X.shape[0]} nodes are); move the solid or enlarge fluid.lower/fluid.upper")
+
+
+def _initial_positions(ctx: Context, s) -> Optional[np.ndarray]:
+    """``solid.initial``: an affine start about a centre, ``x = c + diag(stretch) (X - c)``."""
+    init = ctx.scene["solid"].get("initial")
+    if init is None:
+        return None
+    try:
+        centre = np.asarray(init["center"], dtype=float)
+        stretch = np.asarray(init["stretch"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        raise SceneError(f"solid.initial: expected {{center = [...], stretch = [...]}}, got {init!r}") from None
+    if centre.shape != (s.dim,) or stretch.shape != (s.dim,) or not np.all(stretch > 0):
+        raise SceneError(f"solid.initial: center and stretch need {s.dim} numbers (stretch > 0), got {init!r}")
+    ctx.built["solid start"] = f"stretched by {stretch.tolist()} about {centre.tolist()}"
+    return centre + (s.X - centre) * stretch
+
+
+def fsi(ctx: Context, fluid, s, load_in_time: bool):
+    """The :class:`afsi.fsi.ImmersedSolid` of the solid in the fluid (``scene.coupling``)."""
+    from afsi import integrators
+    from afsi.fsi import ImmersedSolid
+
+    c, scene = ctx.scene.get("coupling", {}), ctx.scene
+    fdim = len(scene["fluid"]["cells"])
+    if fdim != s.dim:
+        raise SceneError(f"solid.mesh: a {s.dim}D solid ({scene['solid']['mesh'].get('kind')} mesh) cannot be immersed in the "
+                         f"{fdim}D fluid box (fluid.cells {scene['fluid']['cells']}): give both the same dimension")
+    try:
+        coupled = ImmersedSolid(fluid, s, kernel=c.get("kernel", "ib4"), integrator=c.get("integrator", "euler"),
+                                load_of_time=(lambda t: t) if load_in_time else (lambda t: 1.0))
+    except ValueError as e:
+        raise SceneError(str(e) if str(e).startswith("coupling") else f"coupling: {e}") from None
+    start = _initial_positions(ctx, s)
+    if start is not None:
+        coupled.set_positions(start)
+    check_inside_box(np.asarray(coupled.X), scene["fluid"], "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
+    ctx.built["coupling"] = (f"kernel {coupled.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
+                             f"every step, {integrators.INTEGRATORS[coupled.integrator].description}")
+    return coupled
+
+
+# -- probes ------------------------------------------------------------------------------------
+
+
+def probes(ctx: Context, fluid, s) -> Tuple[Dict[str, Any], List[str]]:
+    """``probes``: ``name = {point = [...]}`` (a solid material point, reference coordinates:
+    its displacement) or ``name = {velocity = [...]}`` (the fluid velocity at a point). Returns
+    the probes built and the keys of those the scene leaves out what they probe."""
+    out: Dict[str, Any] = {}
+    unbuilt: List[str] = []
+    for name, p in ctx.scene.get("probes", {}).items():
+        key = f"probes.{name}"
+        if not isinstance(p, dict) or len(p) != 1 or next(iter(p)) not in ("point", "velocity"):
+            raise SceneError(f"{key}: expected {{point = [...]}} (solid) or {{velocity = [...]}} (fluid), got {p!r}")
+        kind, where = next(iter(p.items()))
+        owner = s if kind == "point" else fluid
+        if owner is None:  # the scene leaves out what it probes
+            unbuilt.append(key)
+            continue
+        dim = owner.dim if kind == "point" else owner.spaces.dim
+        try:
+            pt = np.asarray(where, dtype=float).reshape(1, -1)
+        except (TypeError, ValueError):
+            raise SceneError(f"{key}.{kind}: give {dim} coordinates, got {where!r}") from None
+        if pt.shape != (1, dim) or not np.isfinite(pt).all():
+            raise SceneError(f"{key}.{kind}: give {dim} coordinates, got {where!r}")
+        try:
+            (s.position_at if kind == "point" else fluid.velocity_at)(pt)
+        except ValueError as e:
+            raise SceneError(f"{key}: {e}") from None
+        out[name] = (kind, pt)
+    return out, unbuilt
+

@@ -1,0 +1,117 @@
+"""The files of a run in its output folder: time series, probes, checkpoints, the summary.
+
+:class:`Outputs` is called after every step (``outputs(sim)``); what it writes is in the scene's
+``output`` table (frames or every, probe_every, checkpoint_every). Every MPI rank calls it alike
+(the fluid fields and fluid probes are gathered for the files); rank 0 writes. The file formats
+are :mod:`afsi.output`'s.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from typing import Any, Dict, Optional
+
+import numpy as np
+
+__all__ = ["CHECKPOINT", "Outputs", "cost_table", "write_summary"]
+
+CHECKPOINT = "checkpoint.npz"
+
+
+class Outputs:
+    """The files of ``sim``'s run in ``out``; ``resumed_from``: the step a resumed run starts at
+    (its series go to new files, its probes append); ``title``: the probe plot's title. Their cost
+    is booked as the ``output`` phase."""
+
+    def __init__(self, sim, out: str, resumed_from: Optional[int] = None, title: Optional[str] = None) -> None:
+        from afsi import output
+
+        self.sim, self.out, self.title = sim, out, title
+        root = sim.rank == 0
+        o = sim.scene.get("output", {})
+        total = sim.total_steps
+        frames = o.get("frames", 20)
+        self.every = o.get("every") or (max(total // frames, 1) if frames else 0)
+        self.probe_every = o.get("probe_every", 1) if sim.probes else 0
+        self.checkpoint_every = o.get("checkpoint_every") or max(total // 10, 1)
+        suffix = "" if resumed_from is None else f"_from_{resumed_from}"
+        series = root and bool(self.every)
+        self.fluid = output.FluidWriter(os.path.join(out, f"fluid{suffix}.xdmf"), sim.fluid.spaces) if series and sim.fluid is not None else None
+        self.solid = output.SolidWriter(os.path.join(out, f"solid{suffix}.xdmf"), sim.solid.mesh) if series and sim.solid is not None else None
+        self.probes = None
+        if self.probe_every and root:
+            self.probes = output.ProbeCSV(os.path.join(out, "probes.csv"), sim.probe_columns, append=resumed_from is not None)
+            if resumed_from is not None:
+                self.probes.truncate_after(sim.time)
+        if resumed_from is None:
+            self.write(sim)
+
+    @property
+    def checkpoint(self) -> str:
+        return os.path.join(self.out, CHECKPOINT)
+
+    def __call__(self, sim) -> None:
+        t0 = time.perf_counter()
+        n = sim.step_count
+        if self.every and (n % self.every == 0 or n == sim.total_steps):
+            self.write(sim, probes=False)
+        if self.probe_every and n % self.probe_every == 0:
+            self._probe(sim)
+        if n % self.checkpoint_every == 0 or n == sim.total_steps:
+            sim.save(self.checkpoint)
+        sim.timers["output"] += time.perf_counter() - t0
+
+    def _probe(self, sim) -> None:
+        values = sim.probe_values()  # every rank: fluid probes reduce over the ranks
+        if self.probes is not None:
+            self.probes.write(sim.time, values)
+
+    def write(self, sim, probes: bool = True) -> None:
+        """The fields now (and the probes, unless ``probes`` is false)."""
+        if sim.fluid is not None and self.every:
+            sp = sim.fluid.spaces
+            u, p = sp.to_lattice(sim.fluid.u), sp.to_lattice(sim.fluid.p, "pressure")  # every rank: gathered
+            if self.fluid is not None:
+                self.fluid.write(sim.time, u, p)
+        if self.solid is not None:
+            self.solid.write(sim.time, sim.solid.u.reshape(-1, sim.solid.dim))
+        if probes and self.probe_every:
+            self._probe(sim)
+
+    def close(self) -> None:
+        """Closes the files and draws the probe plot (rank 0)."""
+        for w in (self.fluid, self.solid, self.probes):
+            if w is not None:
+                w.close()
+        if self.probes is not None:
+            self.plot()
+
+    def plot(self) -> Optional[str]:
+        """``probes.png``: the probe curves with the scene's reference curves."""
+        from afsi import output, reference
+
+        refs: Dict[str, list] = {}
+        for column, sources in self.sim.scene.get("reference", {}).items():
+            for src in sources:
+                path = src if os.path.exists(src) else os.path.join(reference.DATA, src + ".csv")
+                if os.path.exists(path):
+                    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+                    refs.setdefault(column, []).append((os.path.basename(src), data))
+        return output.plot_probes(os.path.join(self.out, "probes.csv"), os.path.join(self.out, "probes.png"),
+                                  references=refs, title=self.title)
+
+
+def cost_table(summary: Dict[str, Any]) -> str:
+    """The per-phase cost of a run summary as a text table."""
+    rows = [f"{'phase':16s} {'total [s]':>10s} {'ms/step':>9s} {'share':>7s}"]
+    for k, v in summary.get("cost", {}).items():
+        rows.append(f"{k:16s} {v['s']:10.2f} {v['ms_per_step']:9.3f} {100 * v['share']:6.1f}%")
+    return "\n".join(rows)
+
+
+def write_summary(out: str, scene: Dict[str, Any], summary: Dict[str, Any]) -> None:
+    """``summary.json``: the resolved scene and the run summary."""
+    with open(os.path.join(out, "summary.json"), "w") as fh:
+        json.dump({"scene": scene, "summary": summary}, fh, indent=2)

@@ -1,0 +1,303 @@
+"""A simulation of a scene: its parts (built through :mod:`afsi.run.build`), its state, the time
+loop with its guards, checkpoints (:meth:`Simulation.save`, :meth:`Simulation.restore`), the plan
+and the run summary. Only what the scene's effects call for is built and run.
+
+A library user drives it without the command line::
+
+    sim = Simulation.from_scene("valve2d", {"fluid.cells": [64, 16]})
+    summary = sim.run()
+
+and gets a run's files with :class:`afsi.run.Run` (what ``afsi run`` does).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any, Dict, Mapping, Optional
+
+import numpy as np
+import numpy.typing as npt
+
+from afsi import scene as scenes
+from afsi.backends import base as backends
+from afsi.errors import SimulationError, SolidError
+from afsi.run import build, guards
+
+__all__ = ["PHASES", "Simulation", "SimulationError"]
+
+PHASES = ("fluid solve", "force", "spreading", "interpolation", "solid solve", "output")
+
+
+class Simulation:
+    """A simulation of a resolved scene; :meth:`from_scene` is the usual way in."""
+
+    def __init__(self, scene: Dict[str, Any]) -> None:
+        self.scene = scene
+        self.effects = build.effects(scene)
+        self.backend = scene.get("backend", "skfem")
+        backend = backends.get(self.backend)
+        self.comm = backend.communicator()  # an mpi4py communicator, or None (serial)
+        self.rank = 0 if self.comm is None else self.comm.rank
+        self.size = 1 if self.comm is None else self.comm.size
+        ctx = build.Context(scene, self.effects, backend, self.comm)
+        self.built = ctx.built  # what was built, for the plan
+        self.fluid = build.fluid(ctx) if "fluid" in self.effects else None
+        self._body_force = build.body_force(ctx, self.fluid) if self.fluid is not None and "body_force" in self.effects else None
+        self.solid, load_in_time = build.solid(ctx) if "solid" in self.effects else (None, False)
+        self.fsi = build.fsi(ctx, self.fluid, self.solid, load_in_time) if self.fluid is not None and self.solid is not None else None
+        self.probes, self._unbuilt_probes = build.probes(ctx, self.fluid, self.solid)
+        self.step_count = 0
+        self.wall_time = 0.0
+        self.timers: Dict[str, float] = self.fsi.timers if self.fsi is not None else {}
+        for phase in PHASES:
+            self.timers.setdefault(phase, 0.0)
+        self.newton_iterations: list = []  # per load step, quasi-static runs
+        self.last_good: Optional[Dict[str, Any]] = None  # the state before a step that failed
+        self.max_velocity = 0.0  # max |u| over the box after the last step (all ranks)
+        self._checked: Optional[list] = None  # the guards' warnings, once checked
+
+    @classmethod
+    def from_scene(cls, name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> "Simulation":
+        return cls(scenes.resolve(name_or_path, overrides))
+
+    @property
+    def probe_columns(self) -> list:
+        names = []
+        for name, (kind, pt) in self.probes.items():
+            names += [f"{name}_{c}" for c in (("dx", "dy", "dz") if kind == "point" else ("u", "v", "w"))[: pt.shape[1]]]
+        return names
+
+    def probe_values(self) -> list:
+        """The probes now, in the order of :attr:`probe_columns`."""
+        vals: list = []
+        for kind, pt in self.probes.values():
+            vals += list(self.solid.position_at(pt)[0] - pt[0]) if kind == "point" else list(self.fluid.velocity_at(pt)[0])
+        return [float(v) for v in vals]
+
+    @property
+    def time(self) -> float:
+        return self.fluid.t if self.fluid is not None else self.step_count * self.scene["time"]["dt"]
+
+    @property
+    def total_steps(self) -> int:
+        """The step count at ``time.end`` (for a resumed run: its steps so far plus those from
+        its time to the end with the scene's dt)."""
+        end, dt = self.scene["time"]["end"], self.scene["time"]["dt"]
+        if self.fluid is None:
+            return max(int(round(end / dt)), 1)
+        return self.step_count + max(int(round((end - self.fluid.t) / dt)), 0)
+
+    def plan(self) -> list:
+        """What will run, one line each: the operators built from the scene's effects (and what
+        the scene's tables hold that its effects leave unbuilt)."""
+        lines = [f"scene: {self.scene.get('description', '(no description)')}", f"effects: {', '.join(self.effects)}"]
+        mode = "FSI (immersed solid)" if self.fsi else ("fluid only" if self.fluid else "solid only, quasi-static (loads ramp over the steps)")
+        lines.append(f"kind: {mode}; {self.total_steps} steps of dt {self.scene['time']['dt']:g} to t = {self.scene['time']['end']:g}")
+        lines += [f"{k}: {v}" for k, v in self.built.items()]
+        if self.fluid is not None:
+            limits = guards.estimated_limits(self)
+            if limits:
+                lines.append("time step: " + "; ".join(f"estimated {kind} limit {lim:.3g} ({why})" for kind, lim, why in limits))
+        if self.probes:
+            lines.append(f"probes: {', '.join(self.probe_columns)}")
+        unbuilt = [key for effect, key in build.EFFECT_KEYS.items() if effect not in self.effects and self.scene.get(key.split('.')[0], {}).get(key.split('.')[1])]
+        if self.fluid is not None and "convection" not in self.effects:
+            unbuilt.append("convection")
+        if self.fluid is not None and "viscosity" not in self.effects:
+            unbuilt.append("viscosity")
+        unbuilt += self._unbuilt_probes
+        if unbuilt:
+            lines.append(f"not built (effect not listed): {', '.join(unbuilt)}")
+        return lines
+
+    def state(self) -> Dict[str, Any]:
+        """The state a run resumes from, in the back end's own layout (arrays are not copied:
+        steps replace them); :meth:`save` writes it in lattice order, which both back ends read."""
+        st: Dict[str, Any] = {"step": self.step_count}
+        if self.fluid is not None:
+            st.update(t=self.fluid.t, u=self.fluid.u, p=self.fluid.p)
+        if self.fsi is not None:
+            st["X"] = self.fsi.X
+        elif self.solid is not None:
+            st["solid_u"] = self.solid.u
+        return st
+
+    def restore(self, st: Mapping[str, Any]) -> None:
+        """Restores :meth:`state` (or a checkpoint read from :meth:`save`'s file: lattice order)."""
+        self.step_count = int(st["step"])
+        if self.fluid is not None:
+            sp = self.fluid.spaces
+            self.fluid.t = float(st["t"])
+            u, p = np.array(st["u"], dtype=float), np.array(st["p"], dtype=float)
+            # (scikit-fem's own layout is lattice order: its checkpoints from before the key was
+            # written are lattice order too)
+            if bool(st.get("lattice", False)) or sp.comm is None:
+                if u.shape != (sp.dim, sp.velocity_grid.num_nodes) or p.shape != (sp.pressure_grid.num_nodes,):
+                    raise SimulationError(f"checkpoint: its velocity has shape {u.shape}, this scene's fluid "
+                                          f"{(sp.dim, sp.velocity_grid.num_nodes)}; resume with the same fluid.cells")
+                u, p = sp.from_lattice(u), sp.from_lattice(p, "pressure")
+            self.fluid.u, self.fluid.p = u, p
+        if self.fsi is not None:
+            self.fsi.set_positions(np.array(st["X"], dtype=float))
+        elif self.solid is not None and "solid_u" in st:
+            self.solid.u = np.array(st["solid_u"], dtype=float)
+
+    def save(self, path: str, st: Optional[Mapping[str, Any]] = None) -> None:
+        """Writes a checkpoint (``.npz``) of ``st`` (default: the current state), fluid fields in
+        lattice order. Every rank calls it (the fields are gathered); rank 0 writes."""
+        st = dict(self.state() if st is None else st)
+        if self.fluid is not None:
+            sp = self.fluid.spaces
+            st.update(u=sp.to_lattice(st["u"]), p=sp.to_lattice(st["p"], "pressure"), lattice=True)
+        if self.rank == 0:
+            tmp = path + ".tmp.npz"
+            np.savez(tmp, **st)
+            os.replace(tmp, path)
+
+    def run(self, progress: Optional[Any] = None) -> Dict[str, Any]:
+        """Steps to ``time.end``; returns the run summary. ``progress(sim)`` is called every step.
+
+        A solid-only scene is quasi-static: its loads ramp over ``time.end / time.dt`` load steps.
+        A step that cannot go on (non-finite velocity, an inverted element) raises
+        :class:`SimulationError` and leaves the state before it in :attr:`last_good`."""
+        if self.fluid is None:
+            return self._run_static(progress)
+        self.check()
+        f = self.fluid
+        steps = self.total_steps
+        t0 = time.perf_counter()
+        # The state before the previous step, too: an inverted element shows when the forces of
+        # the configuration the previous step made are computed, so that state is the last good one.
+        previous = good = self.state()
+        try:
+            while self.step_count < steps:
+                previous, good = good, self.state()
+                ts = time.perf_counter()
+                external = self._body_force(f.t + f.dt) if self._body_force is not None else None
+                try:
+                    if self.fsi is not None:
+                        self.fsi.step(external)
+                    else:
+                        f.step(body_force=external)
+                except SolidError as e:
+                    message = f"{e} (step {self.step_count + 1}); reduce time.dt (now {f.dt:g}) or check the solid's material"
+                    self.last_good = previous
+                    self.restore(previous)
+                    raise SimulationError(message) from None
+                if self.fsi is None:
+                    self.timers["fluid solve"] += time.perf_counter() - ts
+                self.step_count += 1
+                sp = f.spaces
+                bad = [name for name, x in (("velocity", f.u), ("pressure", f.p)) if not sp.all_finite(x)]
+                if bad:
+                    self.last_good = good
+                    self.restore(good)
+                    raise SimulationError(f"non-finite fluid {' and '.join(bad)} at t = {f.t + f.dt:.6g} (step {self.step_count + 1}); "
+                                          f"reduce time.dt (now {f.dt:g}) or refine fluid.cells")
+                self.max_velocity = sp.max_abs(f.u)
+                if progress is not None:
+                    progress(self)
+        finally:
+            self.wall_time += time.perf_counter() - t0
+        return self.summary()
+
+    def check(self) -> list:
+        """The guards before a run (:func:`afsi.run.guards.check_time_step`): returns the warnings
+        (also kept in :attr:`warnings`), raises :class:`SimulationError` when ``time.dt`` is
+        refused. Done once; :meth:`run` calls it."""
+        if self._checked is None:
+            warnings, refusal = guards.check_time_step(self)
+            if refusal is not None:
+                raise SimulationError(refusal)
+            self._checked = warnings
+        return self._checked
+
+    @property
+    def warnings(self) -> list:
+        return list(self._checked or [])
+
+    def _run_static(self, progress: Optional[Any]) -> Dict[str, Any]:
+        steps = self.total_steps
+        t0 = time.perf_counter()
+
+        def report(step: int, iterations: int, residual: float) -> None:
+            self.step_count = step
+            self.newton_iterations.append(iterations)
+            if progress is not None:
+                progress(self)
+
+        good = self.state()
+        try:
+            self.solid.solve_static(load_steps=steps, progress=report)
+        except SolidError as e:
+            self.last_good = good
+            raise SimulationError(str(e)) from None
+        finally:
+            dt = time.perf_counter() - t0
+            self.wall_time += dt
+            self.timers["solid solve"] += dt
+        return self.summary()
+
+    def cost(self) -> Dict[str, Dict[str, float]]:
+        """Seconds, milliseconds per step and share of the wall time of each phase that ran."""
+        n = max(self.step_count, 1)
+        total = max(self.wall_time + self.timers.get("output", 0.0), 1e-12)
+        out = {k: {"s": v, "ms_per_step": 1e3 * v / n, "share": v / total} for k, v in self.timers.items() if v > 0}
+        rest = total - sum(self.timers.values())
+        if rest > 0:
+            out["other"] = {"s": rest, "ms_per_step": 1e3 * rest / n, "share": rest / total}
+        return out
+
+    def summary(self) -> Dict[str, Any]:
+        if self.fluid is None:
+            s = self.solid
+            return {
+                "load_steps": self.step_count,
+                "newton_iterations": list(self.newton_iterations),
+                "wall_time_s": self.wall_time,
+                "nodes": int(s.n_nodes),
+                "elements": int(s.mesh.mesh.nelements),
+                "element": s.mesh.element.__class__.__name__,
+                "max_displacement": float(np.abs(s.u).max()),
+                "cost": self.cost(),
+            }
+        f = self.fluid
+        out = {
+            "time": f.t,
+            "steps": self.step_count,
+            "wall_time_s": self.wall_time,
+            "ms_per_step": 1e3 * self.wall_time / max(self.step_count, 1),
+            "max_velocity": f.spaces.max_abs(f.u),
+            "divergence": f.divergence(),
+        }
+        if self.solid is not None:
+            try:
+                out["solid_area" if self.solid.dim == 2 else "solid_volume"] = self.solid.volume()
+            except SolidError:
+                out["solid_area" if self.solid.dim == 2 else "solid_volume"] = None
+        if self.probes:
+            out["probes"] = dict(zip(self.probe_columns, self.probe_values()))
+        out["cost"] = self.cost()
+        return out
+
+    def cfl(self) -> float:
+        """``max |u| dt / h`` after the last step, ``h`` the smallest velocity-lattice spacing."""
+        f = self.fluid
+        return float(self.max_velocity * f.dt / min(f.spaces.velocity_grid.spacing))
+
+    def position_at(self, reference_points: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Current positions ``(n, d)`` of solid material points given in reference coordinates."""
+        if self.solid is None:
+            raise SimulationError("position_at: this scene has no solid")
+        return self.solid.position_at(reference_points)
+
+    def velocity_at(self, points: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """The fluid velocity at points ``(n, d)``: ``(n, d)``."""
+        if self.fluid is None:
+            raise SimulationError("velocity_at: this scene has no fluid")
+        pts = np.asarray(points, dtype=float)
+        d = self.fluid.spaces.dim
+        if pts.ndim != 2 or pts.shape[1] != d:
+            raise ValueError(f"points must have shape (n, {d}), got {pts.shape}")
+        return self.fluid.velocity_at(pts)
