@@ -64,3 +64,27 @@ def test_pressure_given_in_t_ramps_with_time_in_fsi():
     np.testing.assert_allclose(later, full)  # the ramp holds at 1e5
     total = full.sum(axis=0)  # the net force of the endocardial pressure: downward (the base is open)
     assert total[2] < 0 and abs(total[:2]).max() < 1e-6 * abs(total[2])
+
+
+def test_a_new_integrator_is_one_class_and_one_registration(monkeypatch):
+    """An integrator registered under a new name runs from a scene like the built-in ones: here
+    forward Euler that counts its steps, which must give forward Euler's states."""
+    from afsi import integrators
+
+    class Recorded(integrators.ForwardEuler):
+        name, description = "recorded", "forward Euler, counting its steps"
+        steps = 0
+
+        def step(self, fsi, external, where):
+            Recorded.steps += 1
+            super().step(fsi, external, where)
+
+    monkeypatch.setitem(integrators.INTEGRATORS, "recorded", Recorded)
+    short = {"time.end": 0.01}
+    sim = afsi.Simulation.from_scene("ellipse_relaxation", {**short, "coupling.integrator": "recorded"})
+    assert "forward Euler, counting its steps" in sim.built["coupling"]
+    sim.run()
+    ref = afsi.Simulation.from_scene("ellipse_relaxation", short)
+    ref.run()
+    assert Recorded.steps == ref.step_count > 0
+    np.testing.assert_array_equal(sim.fsi.X, ref.fsi.X)

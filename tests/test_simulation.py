@@ -203,3 +203,17 @@ def _have_dolfinx() -> bool:
 def test_dolfinx_backend_without_dolfinx_says_where_to_run_it():
     with pytest.raises(SceneError, match=r"dolfinx is not importable here.*\.venv-dolfinx/bin/afsi"):
         afsi.Simulation.from_scene("lid_driven_cavity", {"backend": "dolfinx"})
+
+
+def test_a_library_user_gets_a_runs_files_without_the_command_line(tmp_path):
+    from afsi.run import Run
+
+    out = tmp_path / "run"
+    summary = Run.start("valve2d", {"fluid.cells": [16, 4], "time.dt": 1e-4, "time.end": 0.002}, out=str(out), stream=None).execute()
+    assert summary["steps"] == 20
+    for name in ("scene.toml", "summary.json", "checkpoint.npz", "fluid.xdmf", "solid.xdmf", "probes.csv", "probes.png"):
+        assert (out / name).is_file(), name
+    resumed = Run.resume(str(out), {"time.end": 0.003}, stream=None).execute()
+    assert resumed["steps"] == 30
+    with pytest.raises(SceneError, match="exists and is not empty"):
+        Run.start("valve2d", out=str(out))

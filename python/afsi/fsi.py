@@ -22,10 +22,9 @@ import numpy.typing as npt
 from afsi import integrators
 from afsi.errors import OutsideBoxError, PointOutsideError
 
-__all__ = ["INTEGRATORS", "ImmersedSolid", "PointOutsideError"]
+__all__ = ["ImmersedSolid", "PointOutsideError"]
 
 FloatArray = npt.NDArray[np.float64]
-INTEGRATORS = tuple(integrators.INTEGRATORS)
 
 
 def _constant_load(t: float) -> float:
