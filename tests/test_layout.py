@@ -75,3 +75,10 @@ def test_back_ends_are_named_only_in_the_registry():
             if isinstance(node, ast.Compare):
                 for c in [node.left, *node.comparators]:
                     assert not (isinstance(c, ast.Constant) and c.value in ("skfem", "dolfinx")), f"{name}:{node.lineno}"
+
+
+def test_the_scikit_fem_spaces_are_the_fluid_spaces_protocol():
+    from afsi.backends.base import BACKENDS, FluidSpaces
+
+    spaces = BACKENDS["skfem"].fluid_spaces([0.0, 0.0], [1.0, 1.0], [4, 4], 2)
+    assert isinstance(spaces, FluidSpaces)

@@ -64,6 +64,12 @@ def test_layout(pair):
         d.face_dofs("w-")
 
 
+def test_both_back_ends_are_the_fluid_spaces_protocol(pair):
+    from afsi.backends.base import FluidSpaces
+
+    assert isinstance(pair.d, FluidSpaces) and isinstance(pair.s, FluidSpaces)
+
+
 def test_operators_equal_scikit_fem(pair, rng):
     d, s, pv, pp, dim = pair.d, pair.s, pair.pv, pair.pp, pair.dim
     u = rng.standard_normal((dim, s.n_velocity))

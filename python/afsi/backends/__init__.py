@@ -9,15 +9,11 @@ coupling core (:mod:`afsi.core`) DoF coordinates once and DoF values every step:
   solvers, MPI: :class:`~afsi.backends.dolfinx.DolfinxFluidSpaces` and
   :class:`~afsi.backends.dolfinx.solid.DolfinxSolid`.
 
-A scene picks one with its ``backend`` key (``afsi run --backend``). The fluid spaces' interface
-(what :class:`afsi.fluid.ProjectionFluid`, :class:`afsi.fsi.ImmersedSolid` and
-:class:`afsi.simulation.Simulation` call): ``dim``, ``order``, ``faces``, ``velocity_grid`` and
-``pressure_grid`` (the global lattices), ``n_velocity``/``n_pressure`` and
-``velocity_points``/``pressure_points`` (this process's DoFs), ``face_dofs``, ``mass``,
-``pressure_mass``, ``divergence``, ``gradient``, ``convection``, ``helmholtz`` (the linear
-solvers; ``SOLVERS`` and ``AUTO_SOLVER``), ``coupling(kernel)``, ``evaluate`` (point values),
-``max_abs`` and ``all_finite`` (global reductions), ``to_lattice``/``from_lattice`` (global
-lattice order, for outputs and checkpoints), and ``comm`` (None when serial).
+A scene picks one with its ``backend`` key (``afsi run --backend``), through the registry
+:data:`afsi.backends.base.BACKENDS`. What a back end supplies is written down as typed Protocols in
+:mod:`afsi.backends.base`: :class:`~afsi.backends.base.FluidSpaces` (what
+:class:`afsi.fluid.ProjectionFluid`, :class:`afsi.fsi.ImmersedSolid` and :class:`afsi.run.Simulation`
+call) and :class:`~afsi.backends.base.SolidAssembler` (what :class:`afsi.solid.Solid` calls).
 """
 
-__all__ = ["dolfinx", "skfem"]
+__all__ = ["base", "dolfinx", "skfem"]

@@ -88,7 +88,8 @@ class _Axis:
 
         def perm(basis, k):  # lattice index of each scikit-fem DoF -> permutation to lattice order
             lat = np.rint((basis.doflocs[0] - lo) / (h / k)).astype(np.int64)
-            assert np.array_equal(np.sort(lat), np.arange(basis.N))
+            if not np.array_equal(np.sort(lat), np.arange(basis.N)):
+                raise RuntimeError("fluid box: scikit-fem's 1D DoFs are not the lattice points (a scikit-fem change?)")
             return np.argsort(lat)
 
         iv, ip = perm(vb, order), perm(pb, 1)
