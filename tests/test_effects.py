@@ -85,11 +85,11 @@ def test_tethers_and_pressure_left_out_are_not_built(monkeypatch):
 
     monkeypatch.setattr(afsi.solid.Solid, "__init__", spy)
     sim = afsi.Simulation.from_scene("valve2d", {**VALVE, "effects": [e for e in ALL_VALVE if e != "tethers"]})
-    assert calls[-1] == (None, None) and sim.solid._tether is None
+    assert calls[-1] == (None, None) and sim.solid.assembler._tether is None
     sim = afsi.Simulation.from_scene("valve2d", VALVE)
-    assert calls[-1][0] == {"lower_tether": 1e8, "upper_tether": 1e8} and sim.solid._tether is not None
+    assert calls[-1][0] == {"lower_tether": 1e8, "upper_tether": 1e8} and sim.solid.assembler._tether is not None
     sim = afsi.Simulation.from_scene("land_beam", {"solid.mesh.cells": [4, 1, 1], "effects": ["solid", "elasticity", "fibres"]})
-    assert sim.solid._pressure_parts == {}
+    assert sim.solid.assembler._pressure_parts == {}
 
 
 def test_body_force_left_out_is_not_even_parsed():

@@ -11,6 +11,8 @@ immersed-boundary coupling uses). For the displacement ``u = chi - X``:
 * follower pressure loads on marked surfaces, ``b_A = -int_Gamma0 p J F^-T N phi_A dA`` (the
   pressure pushes against the outward normal of the deformed surface: on a cavity's wall, outwards
   from the cavity);
+* optionally a mean-dilatation volumetric penalty ``sum_e V_e U(Jbar_e)`` of the element-mean
+  Jacobian, ``U`` one of :data:`afsi.materials.PENALTIES` (:func:`afsi.materials.volumetric`);
 * the tangent ``K = -d b / d chi`` (material, tether and follower-load parts), for Newton's method.
 
 :meth:`Solid.solve_static` finds quasi-static equilibrium ``b(chi) = 0`` with clamped (Dirichlet)
@@ -18,32 +20,48 @@ parts by Newton's method with load stepping and a backtracking line search. An i
 (``det F <= 0`` at a quadrature point) is an :class:`InvertedElementError` naming the element, the
 quadrature point, ``J`` and the load step or time; non-convergence is a :class:`SolidError` saying
 what was reached.
+
+The model is written once, here: :class:`Solid` checks the arguments, evaluates the loads, runs
+the load stepping and Newton's method and probes positions. The assembly on a back end's own
+spaces is a :class:`afsi.backends.base.SolidAssembler`: scikit-fem's batched numpy contractions
+(:mod:`afsi.backends.skfem.solid`, the default) or dolfinx's UFL forms, PETSc and MPI
+(:mod:`afsi.backends.dolfinx.solid`, ``DolfinxSolid``).
 """
 
 from __future__ import annotations
 
-from typing import Callable, Dict, Mapping, Optional, Sequence, Union
+import functools
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-import skfem
-from skfem.helpers import dot
 
+from afsi import materials
 from afsi.errors import InvertedElementError, SolidError
 
-__all__ = ["InvertedElementError", "Solid", "SolidError"]
+__all__ = ["InvertedElementError", "Solid", "SolidError", "ramp_loads", "volumetric_penalty"]
 
 FloatArray = npt.NDArray[np.float64]
 Pressure = Union[float, Callable[[float], float]]
 
 
+@functools.lru_cache(maxsize=None)
+def volumetric_penalty(kappa: float, penalty: str) -> Callable[[FloatArray], Tuple[FloatArray, FloatArray, FloatArray]]:
+    """``J -> (U(J), U'(J), U''(J))`` on numpy arrays, for the penalty ``U`` of
+    :func:`afsi.materials.volumetric` (differentiated by symengine, never by hand)."""
+    import symengine as se
 
+    J = se.Symbol("J")
+    U = materials.volumetric(J, kappa, penalty, materials.symbolic)
+    dU = se.diff(U, J)
+    kernel = se.Lambdify([J], [U, dU, se.diff(dU, J)], backend="lambda")
 
-@skfem.BilinearForm
-def _vector_mass(u, v, w):
-    return dot(u, v)
+    def evaluate(Jv: FloatArray) -> Tuple[FloatArray, FloatArray, FloatArray]:
+        a = np.asarray(Jv, dtype=float)
+        out = np.asarray(kernel(a.reshape(-1, 1)), dtype=float).reshape(a.size, 3)
+        return out[:, 0].reshape(a.shape), out[:, 1].reshape(a.shape), out[:, 2].reshape(a.shape)
+
+    return evaluate
 
 
 def _nearest(X: FloatArray, pts: FloatArray):
@@ -56,7 +74,7 @@ def _nearest(X: FloatArray, pts: FloatArray):
 
 def ramp_loads(newton: Callable[[FloatArray, float, str], tuple], u: FloatArray, load_steps: int, max_halvings: int,
                progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
-    """The load stepping of a quasi-static solve (both back ends' ``solve_static``): loads ramp
+    """The load stepping of a quasi-static solve (:meth:`Solid.solve_static`): loads ramp
     linearly over ``load_steps`` steps from the displacement ``u``; ``newton(start, load, where)``
     returns ``(u, iterations, |b|)`` or raises :class:`SolidError`. A failing step is retried in
     halves, up to ``max_halvings`` times. Returns the final displacement."""
@@ -93,17 +111,30 @@ def ramp_loads(newton: Callable[[FloatArray, float, str], tuple], u: FloatArray,
     return u
 
 
+def _skfem_assembler():
+    from afsi.backends.skfem.solid import SkfemSolidAssembler
+
+    return SkfemSolidAssembler
+
+
 class Solid:
     """A hyperelastic solid on ``mesh`` with ``material`` (an :class:`afsi.materials.Material`).
 
     ``fibres``: dict name -> direction, each a constant vector ``(dim,)``, a per-node field
     ``(n_nodes, dim)`` or a per-cell field ``(n_cells, dim)``; interpolated to the quadrature points
-    and normalized. ``tethers``: dict boundary part -> beta. ``pressures``: dict boundary part ->
-    pressure (a number, or a function of the load factor / time). ``clamped``: boundary parts with
-    zero displacement in quasi-static solves. ``volumetric``: ``{"kappa": k, "penalty": "log" |
-    "quadratic"}`` adds a volumetric penalty ``U(J) = k/2 (ln J)^2`` (or ``k/2 (J - 1)^2``) of the
-    element-mean Jacobian (mean dilatation), for nearly incompressible solids; use it with a
-    material whose own penalty is off.
+    and normalized (:attr:`fibres`). ``tethers``: dict boundary part -> beta. ``pressures``: dict
+    boundary part -> pressure (a number, scaled by the load factor, or a function of the load
+    factor / time). ``clamped``: boundary parts with zero displacement in quasi-static solves.
+    ``volumetric``: ``{"kappa": k, "penalty": name}`` adds a volumetric penalty ``U(J)``
+    (:func:`afsi.materials.volumetric`; ``name`` one of :data:`afsi.materials.PENALTIES`, default
+    "log": ``k/2 (ln J)^2``) of the element-mean Jacobian (mean dilatation), for nearly
+    incompressible solids; use it with a material whose own penalty is off.
+
+    ``assembler``: the class of the :class:`afsi.backends.base.SolidAssembler` that assembles on
+    a back end's spaces (default scikit-fem's); ``comm`` is handed to it (the dolfinx one
+    distributes over it: :func:`afsi.backends.dolfinx.solid.DolfinxSolid`). Positions,
+    displacements (:attr:`u`, flat node-major) and forces are replicated numpy arrays in the
+    SolidMesh node order whatever the assembler.
     """
 
     def __init__(
@@ -116,60 +147,64 @@ class Solid:
         clamped: Sequence[str] = (),
         intorder: Optional[int] = None,
         volumetric: Optional[Mapping[str, object]] = None,
+        assembler: Optional[Callable[..., Any]] = None,
+        comm: Any = None,
     ) -> None:
         self.mesh, self.material = mesh, material
         self.dim = d = mesh.dim
         if material.dim != d:
             raise ValueError(f"solid: the material is {material.dim}D but the mesh is {d}D")
-        self.basis = mesh.basis(intorder)
-        self.scalar = skfem.Basis(mesh.mesh, mesh.element, quadrature=self.basis.quadrature)
-        self.n_nodes = self.scalar.N
-        # Gradients of the scalar basis at the quadrature points, (local dof, d, element, point),
-        # the weights, and the element nodes: forces and tangents are batched contractions of these.
-        self._dphi = np.stack([np.asarray(phi[0].grad) for phi in self.scalar.basis])
-        self._dx = np.asarray(self.scalar.dx)
-        self._enodes = np.asarray(self.scalar.element_dofs)  # (local dof, element)
-        self.X: FloatArray = np.ascontiguousarray(self.scalar.doflocs.T)
-        assert np.allclose(self.basis.doflocs[:, ::d], self.scalar.doflocs), "vector DoFs are node-major"
         for kind, parts in (("tether", tethers or {}), ("pressure", pressures or {}), ("clamped", {p: 0 for p in clamped})):
             unknown = sorted(set(parts) - set(mesh.boundaries))
             if unknown:
                 raise ValueError(f"solid {kind}: unknown boundary part(s) {', '.join(unknown)}; the mesh has {', '.join(sorted(mesh.boundaries)) or 'none'}")
-        self.fibres = self._fibres_at_quadrature(fibres or {})
+        self.intorder: int = mesh.default_intorder(intorder)
+        # scikit-fem's scalar basis is the geometry of every back end: the node order (X), the
+        # fibres at its quadrature points and the probes of position_at.
+        self.scalar = mesh.scalar_basis(self.intorder)
+        self.n_nodes: int = int(self.scalar.N)
+        self.X: FloatArray = np.ascontiguousarray(self.scalar.doflocs.T)
+        raw_fibres = self._check_fibres(fibres or {})
+        self.fibres: Dict[str, FloatArray] = self._fibres_at_quadrature(raw_fibres)
         missing = [f for f in getattr(material, "fibre_names", ()) if f not in self.fibres]
         if missing:
             raise ValueError(f"solid: material {type(material).__name__} needs fibre direction(s) {', '.join(missing)}")
-        # Tethers are linear: one matrix, assembled once.
-        self._tether = None
-        for part, beta in (tethers or {}).items():
-            beta = float(beta)
-            if not (np.isfinite(beta) and beta > 0):
-                raise ValueError(f"solid tether {part}: beta must be a positive number, got {beta!r}")
-            T = beta * _vector_mass.assemble(mesh.facet_basis(part, intorder))
-            self._tether = T if self._tether is None else self._tether + T
-        self._pressure_parts = {part: (self._surface(mesh.facet_basis(part, intorder, vector=False)), p) for part, p in (pressures or {}).items()}
-        self._clamped = np.unique(np.concatenate([mesh.boundary_dofs(self.basis, p) for p in clamped])) if clamped else np.zeros(0, np.int64)
-        self.u: FloatArray = np.zeros(self.basis.N)  # displacement, node-major flat
+        self.tethers: Dict[str, float] = self._check_tethers(tethers or {})
+        self.pressures: Dict[str, Pressure] = dict(pressures or {})
+        self.clamped: Tuple[str, ...] = tuple(clamped)
         self.volumetric = self._check_volumetric(volumetric)
-        self._volume = np.asarray(self._dx).sum(axis=1)  # element volumes
-        self._patterns: Dict[int, tuple] = {}
+        make = _skfem_assembler() if assembler is None else assembler
+        self.assembler = make(mesh, material, scalar=self.scalar, intorder=self.intorder, fibres=raw_fibres,
+                              fibres_q=self.fibres, tethers=self.tethers, pressures=tuple(self.pressures),
+                              clamped=self.clamped, volumetric=self.volumetric, comm=comm)
+        self.comm = self.assembler.comm
+        self.u: FloatArray = np.zeros(self.n_nodes * d)  # displacement, node-major flat
 
-    # -- set-up helpers ---------------------------------------------------------------------
+    # -- argument checks --------------------------------------------------------------------
 
-    def _fibres_at_quadrature(self, fibres: Mapping[str, npt.ArrayLike]) -> Dict[str, FloatArray]:
-        nel, nqp = self.scalar.nelems, self.scalar.X.shape[1]
+    def _check_fibres(self, fibres: Mapping[str, npt.ArrayLike]) -> Dict[str, FloatArray]:
+        """Each direction as a float array of one of the accepted shapes (else ValueError)."""
+        nel, d = self.scalar.nelems, self.dim
         out = {}
         for name, value in fibres.items():
             a = np.asarray(value, dtype=float)
+            if a.shape not in ((d,), (self.n_nodes, d), (nel, d)):
+                raise ValueError(f"solid fibres {name!r}: expected shape ({d},), ({self.n_nodes}, {d}) per node "
+                                 f"or ({nel}, {d}) per cell, got {a.shape}")
+            out[name] = a
+        return out
+
+    def _fibres_at_quadrature(self, fibres: Mapping[str, FloatArray]) -> Dict[str, FloatArray]:
+        """Unit directions ``(nel, nqp, dim)`` at the quadrature points of :attr:`scalar`."""
+        nel, nqp = self.scalar.nelems, self.scalar.X.shape[1]
+        out = {}
+        for name, a in fibres.items():
             if a.shape == (self.dim,):
                 q = np.broadcast_to(a, (nel, nqp, self.dim))
             elif a.shape == (self.n_nodes, self.dim):
                 q = np.stack([np.asarray(self.scalar.interpolate(a[:, c])) for c in range(self.dim)], axis=-1)
-            elif a.shape == (nel, self.dim):
-                q = np.broadcast_to(a[:, None, :], (nel, nqp, self.dim))
             else:
-                raise ValueError(f"solid fibres {name!r}: expected shape ({self.dim},), ({self.n_nodes}, {self.dim}) per node "
-                                 f"or ({nel}, {self.dim}) per cell, got {a.shape}")
+                q = np.broadcast_to(a[:, None, :], (nel, nqp, self.dim))
             norm = np.linalg.norm(q, axis=-1, keepdims=True)
             if not np.all(np.isfinite(q)) or np.any(norm < 1e-12):
                 raise ValueError(f"solid fibres {name!r}: directions must be finite and non-zero")
@@ -177,7 +212,17 @@ class Solid:
         return out
 
     @staticmethod
-    def _check_volumetric(v: Optional[Mapping[str, object]]):
+    def _check_tethers(tethers: Mapping[str, float]) -> Dict[str, float]:
+        out = {}
+        for part, beta in tethers.items():
+            beta = float(beta)
+            if not (np.isfinite(beta) and beta > 0):
+                raise ValueError(f"solid tether {part}: beta must be a positive number, got {beta!r}")
+            out[part] = beta
+        return out
+
+    @staticmethod
+    def _check_volumetric(v: Optional[Mapping[str, object]]) -> Optional[Dict[str, Any]]:
         if v is None:
             return None
         unknown = sorted(set(v) - {"kappa", "penalty"})
@@ -186,219 +231,35 @@ class Solid:
         kappa, penalty = v.get("kappa"), v.get("penalty", "log")
         if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (np.isfinite(kappa) and kappa > 0):
             raise ValueError(f"solid volumetric: kappa must be a positive number, got {kappa!r}")
-        if penalty not in ("log", "quadratic"):
-            raise ValueError(f"solid volumetric: unknown penalty {penalty!r}; valid: log, quadratic")
+        if penalty not in materials.PENALTIES:
+            raise ValueError(f"solid volumetric: unknown penalty {penalty!r}; valid: {', '.join(materials.PENALTIES)}")
         return {"kappa": float(kappa), "penalty": penalty}
 
-    def _mean_dilatation(self, F: FloatArray, tangent: bool):
-        """The volumetric energy ``sum_e V_e U(Jbar_e)`` of the element-mean Jacobian
-        ``Jbar_e = int_e J dX / V_e`` (Nagtegaal's mean dilatation: one volume constraint per
-        element, which keeps nearly incompressible P2/Q2 solids from locking). Returns the local
-        forces ``-U'(Jbar) dJbar`` ``(a, e, i)`` and, with ``tangent``, the local tangents."""
-        kappa, pen = self.volumetric["kappa"], self.volumetric["penalty"]
-        J = np.linalg.det(F)
-        iT = np.swapaxes(np.linalg.inv(F), -1, -2)
-        c = np.einsum("eqij,ajeq->aeqi", iT, self._dphi)  # F^-T grad phi_a
-        Jdx = J * self._dx
-        g = np.einsum("eq,aeqi->aei", Jdx, c)  # V_e dJbar / du_(a,i)
-        Jbar = Jdx.sum(axis=1) / self._volume
-        if pen == "log":
-            dU, d2U = kappa * np.log(Jbar) / Jbar, kappa * (1 - np.log(Jbar)) / Jbar**2
-        else:
-            dU, d2U = kappa * (Jbar - 1), np.full_like(Jbar, kappa)
-        force = -dU[None, :, None] * g
-        if not tangent:
-            return force, None
-        H = np.einsum("eq,aeqi,beqk->aibke", Jdx, c, c) - np.einsum("eq,aeqk,beqi->aibke", Jdx, c, c)
-        local = (d2U / self._volume)[None, None, None, None, :] * np.einsum("aei,bek->aibke", g, g) + dU * H
-        return force, local
+    # -- loads ------------------------------------------------------------------------------
 
-    def _surface(self, fb: skfem.FacetBasis) -> Dict[str, FloatArray]:
-        """What a surface load needs of a scalar facet basis, batched like the volume terms."""
-        return {"phi": np.stack([np.asarray(b[0]) for b in fb.basis]), "dphi": np.stack([np.asarray(b[0].grad) for b in fb.basis]),
-                "dx": np.asarray(fb.dx), "N": np.asarray(fb.normals), "nodes": np.asarray(fb.element_dofs)}
+    @staticmethod
+    def _pressure_value(p: Pressure, load: float) -> float:
+        return float(p(load)) if callable(p) else float(p) * load
 
-    def _surface_kinematics(self, sf: Dict[str, FloatArray], u: FloatArray):
-        """``F^-T`` ``(f, q, i, J)``, ``J`` and ``F^-T N`` on a surface."""
-        un = u.reshape(-1, self.dim)[sf["nodes"]]
-        F = np.einsum("afi,ajfq->fqij", un, sf["dphi"]) + np.eye(self.dim)
-        J = np.linalg.det(F)
-        iT = np.swapaxes(np.linalg.inv(F), -1, -2)
-        return iT, J, np.einsum("fqij,jfq->fqi", iT, sf["N"])
-
-    def _scatter(self, nodes: npt.NDArray[np.int64], local: FloatArray) -> FloatArray:
-        """Sums local vectors ``(a, e, i)`` on element nodes ``(a, e)`` into a flat nodal vector."""
-        return np.bincount((self.dim * nodes[:, :, None] + np.arange(self.dim)).ravel(), local.ravel(), minlength=self.basis.N)
-
-    def _scatter_matrix(self, nodes: npt.NDArray[np.int64], local: FloatArray) -> sp.csr_matrix:
-        """Sums local matrices ``(a, i, b, k, e)`` into a sparse matrix on the vector DoFs. The
-        sparsity pattern and the slot of every local entry are computed once per node set."""
-        key = id(nodes)
-        if key not in self._patterns:
-            d, n = self.dim, self.basis.N
-            v = (d * nodes[:, None, :] + np.arange(d)[None, :, None]).reshape(-1, nodes.shape[1])
-            m = v.shape[0]
-            rows = np.broadcast_to(v[:, None, :], (m, m, v.shape[1])).ravel()
-            cols = np.broadcast_to(v[None, :, :], (m, m, v.shape[1])).ravel()
-            uniq, slot = np.unique(rows.astype(np.int64) * n + cols, return_inverse=True)
-            indptr = np.searchsorted(uniq // n, np.arange(n + 1))
-            self._patterns[key] = (nodes, slot, indptr, (uniq % n).astype(np.int32), len(uniq))
-        _, slot, indptr, indices, nnz = self._patterns[key]
-        data = np.bincount(slot, local.ravel(), minlength=nnz)
-        return sp.csr_matrix((data, indices, indptr), shape=(self.basis.N,) * 2)
+    def pressure_values(self, load: float) -> Dict[str, float]:
+        """The pressure of each loaded part at the load factor (or time) ``load``."""
+        return {part: self._pressure_value(p, load) for part, p in self.pressures.items()}
 
     # -- kinematics -------------------------------------------------------------------------
+
+    @property
+    def basis(self):
+        """The vector displacement basis of the scikit-fem assembler."""
+        return self.assembler.basis
 
     def positions(self, u: Optional[FloatArray] = None) -> FloatArray:
         """Nodal positions ``chi = X + u`` ``(n, dim)``."""
         return self.X + (self.u if u is None else u).reshape(-1, self.dim)
 
     def deformation_gradient(self, u: Optional[FloatArray] = None, where: str = "") -> FloatArray:
-        """``F = I + grad u`` at the quadrature points, ``(nel, nqp, d, d)``; checks ``det F > 0``."""
-        un = (self.u if u is None else u).reshape(-1, self.dim)[self._enodes]  # (a, e, i)
-        F = np.einsum("aei,ajeq->eqij", un, self._dphi) + np.eye(self.dim)
-        J = np.linalg.det(F)
-        bad = ~(J > 0)
-        if bad.any():
-            e, q = np.argwhere(bad)[0]
-            raise InvertedElementError(f"solid: inverted element {int(e)} (J = {J[e, q]:.3g} at quadrature point {int(q)}; "
-                                       f"{int(bad.any(axis=1).sum())} element(s) in all){' ' + where if where else ''}")
-        return F
-
-    # -- forces -----------------------------------------------------------------------------
-
-    def _pressure_value(self, p: Pressure, load: float) -> float:
-        return float(p(load)) if callable(p) else float(p) * load
-
-    def residual(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = "") -> FloatArray:
-        """The nodal force ``b`` (flat, node-major) at displacement ``u``, loads scaled by ``load``
-        (numbers) or evaluated at it (functions)."""
-        u = self.u if u is None else u
-        F = self.deformation_gradient(u, where)
-        P = self.material.stress(F, fibres=self.fibres or None)  # (e, q, i, J)
-        local = -np.einsum("eqij,ajeq,eq->aei", P, self._dphi, self._dx)
-        if self.volumetric is not None:
-            local += self._mean_dilatation(F, tangent=False)[0]
-        b = self._scatter(self._enodes, local)
-        if self._tether is not None:
-            b -= self._tether @ u
-        for sf, p in self._pressure_parts.values():
-            _, J, nt = self._surface_kinematics(sf, u)
-            b -= self._scatter(sf["nodes"], np.einsum("fq,fqi,afq,fq->afi", J, nt, sf["phi"], sf["dx"]) * self._pressure_value(p, load))
-        return b
-
-    def force(self, positions: FloatArray, load: float = 1.0, where: str = "") -> FloatArray:
-        """The nodal forces ``(n, dim)`` at nodal positions ``(n, dim)``: for the coupling."""
-        u = (np.asarray(positions, dtype=float) - self.X).ravel()
-        return self.residual(u, load, where).reshape(-1, self.dim)
-
-    def tangent(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = "") -> sp.csr_matrix:
-        """``K = -d b / d u``: material, tether and follower-pressure parts."""
-        u = self.u if u is None else u
-        F = self.deformation_gradient(u, where)
-        A = self.material.tangent(F, fibres=self.fibres or None)  # (e, q, i, J, k, L)
-        T = np.einsum("ajeq,eqijkl,eq->eqaikl", self._dphi, A, self._dx, optimize=True)
-        local = np.einsum("eqaikl,bleq->aibke", T, self._dphi, optimize=True)
-        if self.volumetric is not None:
-            local += self._mean_dilatation(F, tangent=True)[1]
-        K = self._scatter_matrix(self._enodes, local)
-        if self._tether is not None:
-            K = K + self._tether
-        for sf, p in self._pressure_parts.values():
-            # d(J F^-T N)_i / d(grad u)_kL = J (F^-T_kL (F^-T N)_i - (F^-T N)_k F^-T_iL); with
-            # c[b, k] = (F^-T grad phi_b)_k: K[a i, b k] = p int phi_a J (c_bk n_i - n_k c_bi).
-            iT, J, nt = self._surface_kinematics(sf, u)
-            c = np.einsum("fqkl,blfq->bfqk", iT, sf["dphi"])
-            w = self._pressure_value(p, load) * J * sf["dx"]
-            local = (np.einsum("afq,fq,bfqk,fqi->aibkf", sf["phi"], w, c, nt) - np.einsum("afq,fq,fqk,bfqi->aibkf", sf["phi"], w, nt, c))
-            K = K + self._scatter_matrix(sf["nodes"], local)
-        return K.tocsr()
-
-    # -- quasi-static equilibrium -----------------------------------------------------------
-
-    def _newton(self, u: FloatArray, free: npt.NDArray[np.int64], load: float, where: str, rtol: float, max_iter: int):
-        """Newton's method at one load factor from ``u``; returns (u, iterations, |b|). Full steps,
-        halved while a step would invert an element; converged when ``|b|`` falls below ``rtol``
-        times the load's scale or the update stalls at round-off."""
-        r = self.residual(u, load, where)[free]
-        scale = max(np.linalg.norm(r), np.linalg.norm(self.residual(np.zeros_like(u), load, where)[free]), 1e-300)
-        for it in range(1, max_iter + 1):
-            K = self.tangent(u, load, where)[free][:, free].tocsc()
-            du = self._linear_solve(K, r)
-            if not np.all(np.isfinite(du)):
-                raise SolidError(f"solid: singular tangent {where} (Newton iteration {it}); are enough parts clamped or tethered?")
-            alpha = 1.0
-            while True:
-                trial = u.copy()
-                trial[free] += alpha * du
-                try:
-                    r_trial = self.residual(trial, load, where)[free]
-                    if np.all(np.isfinite(r_trial)):
-                        break
-                except InvertedElementError:
-                    if alpha < 1e-3:
-                        raise
-                alpha *= 0.5
-            u, r = trial, r_trial
-            step = alpha * np.abs(du).max()
-            if np.linalg.norm(r) <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(np.abs(u).max(), 1e-300)):
-                return u, it, float(np.linalg.norm(r))
-        raise SolidError(f"solid: Newton did not converge {where}: |b| = {np.linalg.norm(r):.3e} after {max_iter} "
-                         f"iterations (target {rtol * scale:.3e})")
-
-    @staticmethod
-    def _linear_solve(K: sp.csc_matrix, r: FloatArray) -> FloatArray:
-        """``K^-1 r`` by SuperLU. The tangent is structurally symmetric and, near equilibrium, close
-        to symmetric positive definite (only follower loads make it unsymmetric), so the symmetric
-        mode (minimum-degree ordering of K + K^T, diagonal pivots) is tried first: 1.5x to 70x faster
-        than the general ordering on the Land beam. If it breaks down, the general one is used."""
-        try:
-            x = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)).solve(r)
-            if np.all(np.isfinite(x)) and np.linalg.norm(K @ x - r) <= 1e-8 * np.linalg.norm(r):
-                return x
-        except RuntimeError:  # a zero pivot
-            pass
-        return spla.spsolve(K, r)
-
-    def solve_static(self, load_steps: int = 10, rtol: float = 1e-9, max_iter: int = 12, max_halvings: int = 6,
-                     progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
-        """Equilibrium ``b(u) = 0`` with clamped parts fixed, loads ramped linearly over
-        ``load_steps`` steps. Each step is solved by Newton's method with the automatic tangent;
-        a step that fails (an element would invert, Newton does not converge) is retried in halves,
-        up to ``max_halvings`` times, before a :class:`SolidError`. Returns (and keeps) the
-        displacement. ``progress(step, newton_iterations, |b|)`` after each load step."""
-        free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
-        u = self.u.copy()
-        u[self._clamped] = 0.0
-        u = ramp_loads(lambda start, target, where: self._newton(start, free, target, where, rtol, max_iter),
-                       u, load_steps, max_halvings, progress)
-        self.u = u
-        return u
-
-    # -- evaluation -------------------------------------------------------------------------
-
-    def energy(self, u: Optional[FloatArray] = None, load: float = 1.0) -> float:
-        """The stored energy at displacement ``u``: ``int Psi(F) dX`` of the material, plus the
-        mean-dilatation energy ``sum_e V_e U(Jbar_e)`` when :attr:`volumetric` is set, plus the
-        tethers' ``1/2 u . (T u)``. Follower pressure loads have no potential in general and are
-        left out (so is their work): ``load`` is accepted for symmetry with :meth:`residual` and
-        does not enter. Checks ``det F > 0`` like :meth:`deformation_gradient`."""
-        u = self.u if u is None else u
-        F = self.deformation_gradient(u)
-        W = self.material.energy(F, fibres=self.fibres or None)  # (e, q)
-        e = float((W * self._dx).sum())
-        if self.volumetric is not None:
-            kappa = self.volumetric["kappa"]
-            Jbar = (np.linalg.det(F) * self._dx).sum(axis=1) / self._volume
-            U = 0.5 * kappa * (np.log(Jbar) ** 2 if self.volumetric["penalty"] == "log" else (Jbar - 1) ** 2)
-            e += float((self._volume * U).sum())
-        if self._tether is not None:
-            e += 0.5 * float(u @ (self._tether @ u))
-        return e
-
-    def volume(self, u: Optional[FloatArray] = None) -> float:
-        """The current volume (area in 2D), ``int J dX``."""
-        return float((np.linalg.det(self.deformation_gradient(u)) * self._dx).sum())
+        """``F = I + grad u`` at the quadrature points, ``(nel, nqp, d, d)``; checks ``det F > 0``
+        (scikit-fem assembler)."""
+        return self.assembler.deformation_gradient(self.u if u is None else u, where)
 
     def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
         """Current positions ``(n, dim)`` of material points given in reference coordinates."""
@@ -420,3 +281,84 @@ class Solid:
                 raise ValueError(f"position_at: some of the points are outside the solid's reference mesh: {pts[~on_node].tolist()}") from None
             out[~on_node] = pts[~on_node] + P @ u
         return out
+
+    # -- forces -----------------------------------------------------------------------------
+
+    def residual(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = "") -> FloatArray:
+        """The nodal force ``b`` (flat, node-major) at displacement ``u``, loads scaled by ``load``
+        (numbers) or evaluated at it (functions)."""
+        return self.assembler.force(self.u if u is None else u, self.pressure_values(load), where)
+
+    def force(self, positions: FloatArray, load: float = 1.0, where: str = "") -> FloatArray:
+        """The nodal forces ``(n, dim)`` at nodal positions ``(n, dim)``: for the coupling."""
+        u = (np.asarray(positions, dtype=float) - self.X).ravel()
+        return self.residual(u, load, where).reshape(-1, self.dim)
+
+    def tangent(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = ""):
+        """``K = -d b / d u``: material, tether and follower-pressure parts (a scipy sparse
+        matrix on the flat node-major DoFs; scikit-fem assembler)."""
+        return self.assembler.tangent(self.u if u is None else u, self.pressure_values(load), where)
+
+    # -- quasi-static equilibrium -----------------------------------------------------------
+
+    def _newton(self, x: FloatArray, load: float, where: str, rtol: float, max_iter: int):
+        """Newton's method at one load factor from ``x`` (the assembler's Newton vector); returns
+        (x, iterations, |b|). Full steps, halved while a step would invert an element (or give a
+        non-finite force); converged when ``|b|`` falls below ``rtol`` times the load's scale or
+        the update stalls at round-off."""
+        A = self.assembler
+        p = self.pressure_values(load)
+        r0 = A.free_force(np.zeros_like(x), p, where)
+        r = A.free_force(x, p, where)
+        scale = max(A.norm(r), A.norm(r0), 1e-300)
+        for it in range(1, max_iter + 1):
+            du = A.solve_tangent(x, p, where, r)
+            if not A.all_finite(du):
+                raise SolidError(f"solid: singular tangent {where} (Newton iteration {it}); are enough parts clamped or tethered?")
+            alpha = 1.0
+            while True:
+                trial = A.step(x, du, alpha)
+                try:
+                    r_trial = A.free_force(trial, p, where)
+                    if A.all_finite(r_trial):
+                        break
+                    if alpha < 1e-3:
+                        raise SolidError(f"solid: the force is not finite {where} (Newton iteration {it})")
+                except InvertedElementError:
+                    if alpha < 1e-3:
+                        raise
+                alpha *= 0.5
+            x, r = trial, r_trial
+            step = alpha * A.max_abs(du)
+            if A.norm(r) <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(A.max_abs(x), 1e-300)):
+                return x, it, A.norm(r)
+        raise SolidError(f"solid: Newton did not converge {where}: |b| = {A.norm(r):.3e} after {max_iter} "
+                         f"iterations (target {rtol * scale:.3e})")
+
+    def solve_static(self, load_steps: int = 10, rtol: float = 1e-9, max_iter: int = 12, max_halvings: int = 6,
+                     progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
+        """Equilibrium ``b(u) = 0`` with clamped parts fixed, loads ramped linearly over
+        ``load_steps`` steps (with a secant predictor). Each step is solved by Newton's method
+        with the assembler's exact tangent; a step that fails (an element would invert, Newton
+        does not converge) is retried in halves, up to ``max_halvings`` times, before a
+        :class:`SolidError`. Returns (and keeps, replicated) the displacement.
+        ``progress(step, newton_iterations, |b|)`` after each load step."""
+        A = self.assembler
+        x = ramp_loads(lambda start, target, where: self._newton(start, target, where, rtol, max_iter),
+                       A.newton_start(self.u), load_steps, max_halvings, progress)
+        self.u = A.newton_finish(x)
+        return self.u
+
+    # -- evaluation -------------------------------------------------------------------------
+
+    def energy(self, u: Optional[FloatArray] = None, load: float = 1.0) -> float:
+        """The stored energy at displacement ``u``: ``int Psi(F) dX`` of the material, plus the
+        mean-dilatation energy ``sum_e V_e U(Jbar_e)`` when :attr:`volumetric` is set, plus the
+        tethers' ``beta/2 int |u|^2 dA``. Follower pressure loads have no potential in general and
+        are left out (so is their work): ``load`` is accepted for symmetry with :meth:`residual`
+        and does not enter. Checks ``det F > 0`` like :meth:`deformation_gradient`."""
+        return self.assembler.energy(self.u if u is None else u)
+
+    def volume(self, u: Optional[FloatArray] = None) -> float:
+        """The current volume (area in 2D), ``int J dX``; checks ``det F > 0``."""
+        return self.assembler.volume(self.u if u is None else u)

@@ -232,7 +232,7 @@ MPI_SCRIPT = textwrap.dedent(
     kw = dict(fibres={"f": np.c_[np.cos(ang), np.sin(ang)]}, tethers={"lower_tether": 1.0e8, "upper_tether": 1.0e8},
               pressures={"lower_x-": 50.0}, volumetric={"kappa": 1.0e5})
     s, d = Solid(mesh, mat, **kw), DolfinxSolid(mesh, mat, **kw)
-    report("owned", d._n_owned)
+    report("owned", d.assembler._n_owned)
     chi = s.X + field(s.X, 0.002)
     fs, fd = s.force(chi, load=0.5), d.force(chi, load=0.5)
     report("force2d", float(np.abs(fd - fs).max() / np.abs(fs).max()))

@@ -1,11 +1,14 @@
-"""The hyperelastic solid of :mod:`afsi.solid` on dolfinx: assembly through UFL, PETSc and MPI.
+"""The solid's assembly on dolfinx: UFL forms, PETSc and MPI (a
+:class:`afsi.backends.base.SolidAssembler` for :class:`afsi.solid.Solid`).
 
-:class:`DolfinxSolid` has the interface of :class:`afsi.solid.Solid` (same arguments, attributes,
-node order and errors). The stress is ``P = ufl.diff(psi, F)`` of the material's own ``psi``
-with UFL as its namespace; the tangent of :meth:`DolfinxSolid.solve_static` is
-``ufl.derivative`` of the force form. The dolfinx mesh is built from the
+:func:`DolfinxSolid` is :class:`afsi.solid.Solid` with this assembler (same arguments,
+attributes, node order and errors). The stress is ``P = ufl.diff(psi, F)`` of the material's own
+``psi`` with UFL as its namespace; the tangent of Newton's method is ``ufl.derivative`` of the
+force form, solved by PETSc LU. The dolfinx mesh is built from the
 :class:`afsi.meshes.SolidMesh` and distributed over ``comm``; the Lagrangian data (positions,
-displacements, forces) are replicated numpy arrays in the SolidMesh node order on every rank.
+displacements, forces) are replicated numpy arrays in the SolidMesh node order on every rank,
+while Newton's vectors are this rank's owned entries of the distributed displacement (the
+reductions :meth:`DolfinxSolidAssembler.norm` etc. are global).
 Quadrature is ``quadrature_degree = intorder`` (default ``2 * order``) for cells and facets; on
 triangles (and intervals, quads) basix and scikit-fem then use the same rules, on tetrahedra
 they do not (the forces differ by the quadrature error).
@@ -13,7 +16,7 @@ they do not (the forces differ by the quadrature error).
 
 from __future__ import annotations
 
-from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 import basix
 import numpy as np
@@ -26,9 +29,11 @@ from mpi4py import MPI
 from petsc4py import PETSc
 from scipy.spatial import cKDTree
 
-from afsi.solid import InvertedElementError, Pressure, Solid, SolidError, ramp_loads
+from afsi import materials
+from afsi.errors import InvertedElementError
+from afsi.solid import Pressure, Solid, volumetric_penalty
 
-__all__ = ["DolfinxSolid"]
+__all__ = ["DolfinxSolid", "DolfinxSolidAssembler"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -58,54 +63,46 @@ def _match(reference: FloatArray, points: FloatArray, tol: float) -> Tuple[IntAr
     return i.astype(np.int64), d <= tol
 
 
-class DolfinxSolid:
-    """A hyperelastic solid on ``mesh`` (a :class:`afsi.meshes.SolidMesh`) with ``material``,
-    assembled by dolfinx; the arguments mean what they mean for :class:`afsi.solid.Solid`.
+def DolfinxSolid(
+    mesh,
+    material,
+    fibres: Optional[Mapping[str, npt.ArrayLike]] = None,
+    tethers: Optional[Mapping[str, float]] = None,
+    pressures: Optional[Mapping[str, Pressure]] = None,
+    clamped: Sequence[str] = (),
+    intorder: Optional[int] = None,
+    volumetric: Optional[Mapping[str, object]] = None,
+    comm: Optional[MPI.Comm] = None,
+) -> Solid:
+    """A :class:`afsi.solid.Solid` on ``mesh`` with ``material``, assembled by dolfinx
+    (:class:`DolfinxSolidAssembler`); the arguments mean what they mean for
+    :class:`afsi.solid.Solid`.
 
     ``comm`` (default ``MPI.COMM_WORLD``) distributes the dolfinx mesh; every rank passes the
     same arguments and gets the same (replicated) positions, displacements and forces.
-    Boundary parts must be exterior facets. ``fibres`` holds what :attr:`Solid.fibres` holds
-    (unit directions at scikit-fem's quadrature points); the forms use the same fields as
-    dolfinx Constants / Functions (P_k per node, DG0 per cell), normalized at the points.
+    Boundary parts must be exterior facets.
+    """
+    return Solid(mesh, material, fibres=fibres, tethers=tethers, pressures=pressures, clamped=clamped, intorder=intorder,
+                 volumetric=volumetric, assembler=DolfinxSolidAssembler, comm=MPI.COMM_WORLD if comm is None else comm)
+
+
+class DolfinxSolidAssembler:
+    """The force, energy and volume of a solid, and Newton's linear solves, by dolfinx on
+    ``comm`` (the arguments are those :class:`afsi.solid.Solid` has checked). ``fibres`` (raw,
+    as given) become dolfinx Constants / Functions (P_k per node, DG0 per cell), normalized at
+    the points; ``fibres_q`` (scikit-fem's quadrature points) are not used. Quadrature is
+    ``quadrature_degree = intorder`` for cells and facets.
     """
 
-    def __init__(
-        self,
-        mesh,
-        material,
-        fibres: Optional[Mapping[str, npt.ArrayLike]] = None,
-        tethers: Optional[Mapping[str, float]] = None,
-        pressures: Optional[Mapping[str, Pressure]] = None,
-        clamped: Sequence[str] = (),
-        intorder: Optional[int] = None,
-        volumetric: Optional[Mapping[str, object]] = None,
-        comm: Optional[MPI.Comm] = None,
-    ) -> None:
-        self.mesh, self.material = mesh, material
+    def __init__(self, mesh, material, *, scalar, intorder: int, fibres: Mapping[str, FloatArray],
+                 fibres_q: Mapping[str, FloatArray], tethers: Mapping[str, float], pressures: Sequence[str],
+                 clamped: Sequence[str], volumetric: Optional[Mapping[str, Any]], comm: Optional[MPI.Comm] = None) -> None:
         self.comm: MPI.Comm = MPI.COMM_WORLD if comm is None else comm
         self.dim = d = mesh.dim
-        if material.dim != d:
-            raise ValueError(f"solid: the material is {material.dim}D but the mesh is {d}D")
-        for kind, parts in (("tether", tethers or {}), ("pressure", pressures or {}), ("clamped", {p: 0 for p in clamped})):
-            unknown = sorted(set(parts) - set(mesh.boundaries))
-            if unknown:
-                raise ValueError(f"solid {kind}: unknown boundary part(s) {', '.join(unknown)}; the mesh has {', '.join(sorted(mesh.boundaries)) or 'none'}")
-        self.intorder: int = mesh._intorder(intorder)
-        q = self.intorder
-        # The scikit-fem side: node order (X), fibre checks and position_at (geometry only).
-        self.scalar = mesh.scalar_basis(q)
-        self.n_nodes: int = int(self.scalar.N)
-        self.X: FloatArray = np.ascontiguousarray(self.scalar.doflocs.T)
-        self.fibres: Dict[str, FloatArray] = Solid._fibres_at_quadrature(self, fibres or {})  # type: ignore[arg-type]
-        missing = [f for f in getattr(material, "fibre_names", ()) if f not in self.fibres]
-        if missing:
-            raise ValueError(f"solid: material {type(material).__name__} needs fibre direction(s) {', '.join(missing)}")
-        self.volumetric = Solid._check_volumetric(volumetric)
-        tethers = {p: float(b) for p, b in (tethers or {}).items()}
-        for part, beta in tethers.items():
-            if not (np.isfinite(beta) and beta > 0):
-                raise ValueError(f"solid tether {part}: beta must be a positive number, got {beta!r}")
-        self.u: FloatArray = np.zeros(self.n_nodes * d)
+        self.intorder = q = intorder
+        self.n_nodes: int = int(scalar.N)
+        self.X: FloatArray = np.ascontiguousarray(scalar.doflocs.T)
+        self.volumetric = volumetric
         tol = 1e-8 * (float(np.abs(self.X).max()) or 1.0)  # for matching points of the two meshes
 
         # -- the dolfinx mesh (rank 0 gives the data, dolfinx distributes) --------------------
@@ -145,7 +142,7 @@ class DolfinxSolid:
         u, v = self._u, ufl.TestFunction(V)
 
         # -- boundary parts: one meshtags, a tag per distinct set of parts ---------------------
-        used = sorted(set(tethers) | set(pressures or {}) | set(clamped))
+        used = sorted(set(tethers) | set(pressures) | set(clamped))
         nf = topo.index_map(fdim).size_local + topo.index_map(fdim).num_ghosts
         part_ids: Dict[str, Tuple[int, ...]] = {p: () for p in used}
         facet_indices = np.zeros(0, np.int32)
@@ -179,13 +176,12 @@ class DolfinxSolid:
         J = ufl.det(F)
         params = {k: (fem.Constant(msh, PETSc.ScalarType(val)) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
                   for k, val in material.params.items()}
-        fib = {name: self._fibre_field(name, np.asarray(value, dtype=float)) for name, value in (fibres or {}).items()}
+        fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
         psi = material.psi(F, params, fib, ufl)
         P = ufl.diff(psi, F)
         b = -ufl.inner(P, ufl.grad(v)) * dx
         energy = psi * dx  # the stored energy (Solid.energy): no follower-pressure part
         if self.volumetric is not None:
-            kappa, pen = self.volumetric["kappa"], self.volumetric["penalty"]
             Q0 = fem.FunctionSpace(msh, ("DG", 0))
             w = ufl.TestFunction(Q0)
             self._Jbar = fem.Function(Q0)
@@ -195,11 +191,12 @@ class DolfinxSolid:
             vol = fpetsc.assemble_vector(fem.form(w * dx))
             vol.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
             self._cell_volume = vol.array.copy()
-            Jb = self._Jbar
-            dU = kappa * ufl.ln(Jb) / Jb if pen == "log" else kappa * (Jb - 1)
+            Jb = ufl.variable(self._Jbar)
+            U = materials.volumetric(Jb, volumetric["kappa"], volumetric["penalty"], ufl)
+            self._penalty = volumetric_penalty(volumetric["kappa"], volumetric["penalty"])  # U'' for the tangent
             g = J * ufl.inner(ufl.inv(F).T, ufl.grad(v))  # V_e dJbar/du, per cell
-            b = b - dU * g * dx
-            energy = energy + (kappa / 2 * ufl.ln(Jb) ** 2 if pen == "log" else kappa / 2 * (Jb - 1) ** 2) * dx
+            b = b - ufl.diff(U, Jb) * g * dx
+            energy = energy + U * dx
             # for the tangent: G[A, e] = int_e J F^-T : grad phi_A (a DG0 trial function)
             self._G_ufl = ufl.TrialFunction(Q0) * g * dx
         for part, beta in tethers.items():
@@ -208,10 +205,9 @@ class DolfinxSolid:
             b = b - beta * ufl.inner(u, v) * ds(part_ids[part])
             energy = energy + beta / 2 * ufl.inner(u, u) * ds(part_ids[part])
         N = ufl.FacetNormal(msh)
-        self._pressures: List[Tuple[Pressure, fem.Constant]] = []
-        for part, p in (pressures or {}).items():
-            pc = fem.Constant(msh, PETSc.ScalarType(0.0))
-            self._pressures.append((p, pc))
+        self._pressures: Dict[str, fem.Constant] = {}
+        for part in pressures:
+            pc = self._pressures[part] = fem.Constant(msh, PETSc.ScalarType(0.0))
             if not part_ids[part]:
                 continue
             b = b - pc * J * ufl.inner(ufl.dot(ufl.inv(F).T, N), v) * ds(part_ids[part])
@@ -285,8 +281,9 @@ class DolfinxSolid:
             raise InvertedElementError(f"solid: inverted element {e} (J = {j:.3g} at quadrature point {qi}; "
                                        f"{count} element(s) in all){' ' + where if where else ''}")
 
-    def _update(self, load: float, where: str) -> None:
-        """After the displacement changed: the inversion check, Jbar, the pressure values."""
+    def _update(self, pressures: Optional[Mapping[str, float]], where: str) -> None:
+        """After the displacement changed: the inversion check, Jbar, the pressure values (left
+        as they are without ``pressures``)."""
         self._check_inverted(where)
         if self.volumetric is not None:
             vec = self._Jbar_vec
@@ -297,8 +294,8 @@ class DolfinxSolid:
             n = len(self._cell_volume)
             self._Jbar.x.array[:n] = vec.array / self._cell_volume
             self._Jbar.x.scatter_forward()
-        for p, pc in self._pressures:
-            pc.value = Solid._pressure_value(self, p, load)  # type: ignore[arg-type]
+        for part, pc in self._pressures.items() if pressures is not None else ():
+            pc.value = pressures[part]
 
     def _assemble_force(self) -> PETSc.Vec:
         vec = self._b_vec
@@ -308,45 +305,34 @@ class DolfinxSolid:
         vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return vec
 
-    # -- kinematics -------------------------------------------------------------------------
+    # -- forces (replicated) ----------------------------------------------------------------
 
-    def positions(self, u: Optional[FloatArray] = None) -> FloatArray:
-        """Nodal positions ``chi = X + u`` ``(n, dim)``."""
-        return self.X + (self.u if u is None else u).reshape(-1, self.dim)
+    def force(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> FloatArray:
+        """The nodal force ``b`` (flat, node-major) at displacement ``u``, replicated on every rank."""
+        self._set_displacement(u)
+        self._update(pressures, where)
+        return self._gather(self._assemble_force().array).ravel()
 
-    # -- forces -----------------------------------------------------------------------------
+    def tangent(self, u: FloatArray, pressures: Mapping[str, float], where: str = ""):
+        raise NotImplementedError("solid: the dolfinx assembler keeps its tangent distributed (a PETSc matrix inside Newton's method)")
 
-    def force(self, positions: FloatArray, load: float = 1.0, where: str = "") -> FloatArray:
-        """The nodal forces ``(n, dim)`` at nodal positions ``(n, dim)``, replicated on every rank."""
-        self._set_displacement(np.asarray(positions, dtype=float) - self.X)
-        self._update(load, where)
-        return self._gather(self._assemble_force().array)
+    def deformation_gradient(self, u: FloatArray, where: str = ""):
+        raise NotImplementedError("solid: the dolfinx assembler has no replicated deformation gradient")
 
-    def residual(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = "") -> FloatArray:
-        """The nodal force ``b`` (flat, node-major) at displacement ``u``."""
-        u = self.u if u is None else u
-        return self.force(self.positions(u), load, where).ravel()
-
-    def volume(self, u: Optional[FloatArray] = None) -> float:
+    def volume(self, u: FloatArray) -> float:
         """The current volume (area in 2D), ``int J dX``, over all ranks."""
-        self._set_displacement(self.u if u is None else u)
+        self._set_displacement(u)
         self._check_inverted("")
         return float(self.comm.allreduce(fem.assemble_scalar(self._J_form), op=MPI.SUM))
 
-    def energy(self, u: Optional[FloatArray] = None, load: float = 1.0) -> float:
-        """The stored energy at ``u``, over all ranks, as :meth:`Solid.energy`: ``int Psi dX``, the
-        mean-dilatation ``sum_e V_e U(Jbar_e)`` and the tethers' ``beta/2 int |u|^2 dA``; follower
-        pressures (no potential in general) are left out, ``load`` does not enter."""
-        self._set_displacement(self.u if u is None else u)
-        self._update(load, "")
+    def energy(self, u: FloatArray) -> float:
+        """The stored energy, over all ranks: ``int Psi dX``, the mean-dilatation ``sum_e V_e
+        U(Jbar_e)`` and the tethers' ``beta/2 int |u|^2 dA`` (no follower-pressure part)."""
+        self._set_displacement(u)
+        self._update(None, "")
         return float(self.comm.allreduce(fem.assemble_scalar(self._energy_form), op=MPI.SUM))
 
-    def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
-        """Current positions ``(n, dim)`` of material points given in reference coordinates
-        (as :meth:`Solid.position_at`: nodal values at nodes, scikit-fem probes elsewhere)."""
-        return Solid.position_at(self, reference_points)  # type: ignore[arg-type]
-
-    # -- quasi-static equilibrium -----------------------------------------------------------
+    # -- Newton: this rank's owned entries of the distributed displacement ------------------
 
     def _newton_setup(self):
         if self._newton_data is None:
@@ -385,10 +371,8 @@ class DolfinxSolid:
         G.zeroEntries()
         fpetsc.assemble_matrix(G, G_form, bcs=[bc])
         G.assemble()
-        kappa, pen = self.volumetric["kappa"], self.volumetric["penalty"]
         n = len(self._cell_volume)
-        Jb = self._Jbar.x.array[:n]
-        d2U = kappa * (1 - np.log(Jb)) / Jb**2 if pen == "log" else np.full_like(Jb, kappa)
+        d2U = self._penalty(self._Jbar.x.array[:n])[2]
         scale = G.createVecRight()
         scale.array[:] = d2U / self._cell_volume
         Gs = G.copy()
@@ -402,80 +386,64 @@ class DolfinxSolid:
         self._u.x.array[: self._n_owned * self.dim] = a
         self._u.x.scatter_forward()
 
-    def _r(self, u_own: FloatArray, load: float, where: str) -> FloatArray:
-        """The force on the free DoFs (clamped ones zero), owned entries, at ``u_own``."""
+    def newton_start(self, u: FloatArray) -> FloatArray:
+        """The owned entries of ``u`` with the clamped DoFs zero."""
         bc = self._newton_setup()[0]
-        self._set_owned_u(u_own)
-        self._update(load, where)
+        self._set_displacement(u)
+        free = fem.Function(self.V)  # 1 on the free DoFs, 0 on the clamped ones
+        free.x.array[:] = 1.0
+        fpetsc.set_bc(free.vector, [bc])
+        x = self._owned_u()
+        return x * free.x.array[: x.size]
+
+    def newton_finish(self, x: FloatArray) -> FloatArray:
+        """The replicated displacement (flat node-major) of the owned entries ``x``."""
+        self._set_owned_u(x)
+        return self._gather(x).ravel()
+
+    def free_force(self, x: FloatArray, pressures: Mapping[str, float], where: str) -> FloatArray:
+        """The force on the free DoFs (clamped ones zero), owned entries, at ``x``."""
+        bc = self._newton_setup()[0]
+        self._set_owned_u(x)
+        self._update(pressures, where)
         vec = self._assemble_force()
         fpetsc.set_bc(vec, [bc])
         return vec.array.copy()
 
-    def _norm(self, a: FloatArray) -> float:
+    def solve_tangent(self, x: FloatArray, pressures: Mapping[str, float], where: str, r: FloatArray) -> FloatArray:
+        """``K^-1 r`` with the tangent ``K = -d b / d u`` at ``x`` (clamped rows and columns
+        identity) by PETSc LU (MUMPS where available); NaN where the solve failed. The
+        volumetric penalty's tangent is exact: ``ufl.derivative`` with Jbar held fixed plus
+        ``G diag(U''(Jbar) / V) G^T`` (:meth:`_mean_dilatation_tangent`)."""
+        bc, K_form, A, ksp, sol = self._newton_setup()
+        self._set_owned_u(x)
+        self._update(pressures, where)
+        A.zeroEntries()
+        fpetsc.assemble_matrix(A, K_form, bcs=[bc])
+        A.assemble()
+        if self._G is not None:
+            A.axpy(1.0, self._mean_dilatation_tangent(bc), structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        rvec = self._b_vec
+        rvec.array[:] = r
+        ksp.setOperators(A)
+        ksp.solve(rvec, sol)
+        du = sol.array.copy()
+        if ksp.getConvergedReason() < 0:
+            du[:] = np.nan
+        return du
+
+    @staticmethod
+    def step(x: FloatArray, du: FloatArray, alpha: float) -> FloatArray:
+        return x + alpha * du
+
+    def norm(self, a: FloatArray) -> float:
         s = float(a @ a)
         return float(np.sqrt(self.comm.allreduce(s, op=MPI.SUM) if self.comm.size > 1 else s))
 
-    def _amax(self, a: FloatArray) -> float:
+    def max_abs(self, a: FloatArray) -> float:
         m = float(np.abs(a).max()) if a.size else 0.0
         return float(self.comm.allreduce(m, op=MPI.MAX) if self.comm.size > 1 else m)
 
-    def _newton(self, u: FloatArray, load: float, where: str, rtol: float, max_iter: int):
-        """:meth:`Solid._newton` on the owned entries of the distributed displacement."""
-        bc, K_form, A, ksp, x = self._newton_setup()
-        r0 = self._r(np.zeros_like(u), load, where)
-        r = self._r(u, load, where)
-        scale = max(self._norm(r), self._norm(r0), 1e-300)
-        rvec = self._b_vec
-        for it in range(1, max_iter + 1):
-            A.zeroEntries()
-            fpetsc.assemble_matrix(A, K_form, bcs=[bc])
-            A.assemble()
-            if self._G is not None:
-                A.axpy(1.0, self._mean_dilatation_tangent(bc), structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
-            rvec.array[:] = r
-            ksp.setOperators(A)
-            ksp.solve(rvec, x)
-            du = x.array.copy()
-            if ksp.getConvergedReason() < 0 or not self.comm.allreduce(bool(np.all(np.isfinite(du))), op=MPI.LAND):
-                raise SolidError(f"solid: singular tangent {where} (Newton iteration {it}); are enough parts clamped or tethered?")
-            alpha = 1.0
-            while True:
-                trial = u + alpha * du
-                try:
-                    r_trial = self._r(trial, load, where)
-                    if self.comm.allreduce(bool(np.all(np.isfinite(r_trial))), op=MPI.LAND):
-                        break
-                    if alpha < 1e-3:
-                        raise SolidError(f"solid: the force is not finite {where} (Newton iteration {it})")
-                except InvertedElementError:
-                    if alpha < 1e-3:
-                        raise
-                alpha *= 0.5
-            u, r = trial, r_trial
-            step = alpha * self._amax(du)
-            if self._norm(r) <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(self._amax(u), 1e-300)):
-                return u, it, self._norm(r)
-        raise SolidError(f"solid: Newton did not converge {where}: |b| = {self._norm(r):.3e} after {max_iter} "
-                         f"iterations (target {rtol * scale:.3e})")
-
-    def solve_static(self, load_steps: int = 10, rtol: float = 1e-9, max_iter: int = 12, max_halvings: int = 6,
-                     progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
-        """Equilibrium ``b(u) = 0`` with clamped parts fixed, as :meth:`Solid.solve_static`: load
-        stepping with a secant predictor, Newton's method with the tangent ``-d b / d u`` from
-        ``ufl.derivative`` (PETSc LU: MUMPS where available), step halving while an element
-        would invert, load increments halved up to ``max_halvings`` times. The volumetric
-        penalty's tangent is exact too: ``ufl.derivative`` with the element-mean Jacobian Jbar
-        held fixed, plus ``G diag(U''(Jbar) / V) G^T`` (a PETSc product; see
-        :meth:`_mean_dilatation_tangent`). Returns (and keeps, replicated) the displacement."""
-        bc = self._newton_setup()[0]
-        self._set_displacement(self.u)
-        u = self._owned_u()
-        free = fem.Function(self.V)  # 1 on the free DoFs, 0 on the clamped ones
-        free.x.array[:] = 1.0
-        fpetsc.set_bc(free.vector, [bc])
-        u = u * free.x.array[: u.size]
-        u = ramp_loads(lambda start, target, where: self._newton(start, target, where, rtol, max_iter),
-                       u, load_steps, max_halvings, progress)
-        self._set_owned_u(u)
-        self.u = self._gather(u).ravel()
-        return self.u
+    def all_finite(self, a: FloatArray) -> bool:
+        ok = bool(np.all(np.isfinite(a)))
+        return bool(self.comm.allreduce(ok, op=MPI.LAND) if self.comm.size > 1 else ok)
