@@ -34,6 +34,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from afsi import references
 from afsi import scene as scenes
 from afsi.errors import SceneError, SimulationError
 from afsi.run import Progress, Simulation
@@ -185,13 +186,6 @@ def apex_published(sim, history, spec):
     return {"error": max(errs), "unit": "relative apex displacement error", "values": values}
 
 
-def _curve(src: str) -> np.ndarray:
-    from afsi import reference  # noqa: PLC0415
-
-    path = src if os.path.exists(src) else os.path.join(reference.DATA, src + ".csv")
-    return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-
-
 @measure("probe_curves")
 def probe_curves(sim, history, spec):
     """Recorded probe columns against published curves over t in ``accuracy.window`` (default
@@ -212,7 +206,7 @@ def probe_curves(sim, history, spec):
     for col, src in curves.items():
         if col not in cols:
             raise SceneError(f"accuracy.curves: {col!r} is not a probe column; the scene's: {', '.join(cols)}")
-        ref = _curve(src)
+        ref = references.load(src)
         sel = (ref[:, 0] >= lo) & (ref[:, 0] <= min(hi, end))
         if sel.sum() < 2:
             raise SceneError(f"accuracy.curves.{col}: the reference {src} has no samples in t in [{lo}, {min(hi, end)}]")

@@ -66,7 +66,7 @@ def valve2d_curve(component: str, source: str = "kamensky2015_ale") -> np.ndarra
     ``component`` ("x" or "y") from ``source`` (one of :data:`VALVE2D_SOURCES`)."""
     if component not in ("x", "y") or source not in VALVE2D_SOURCES:
         raise ValueError(f"valve2d_curve: component x or y and source one of {', '.join(VALVE2D_SOURCES)}, got {component!r}, {source!r}")
-    return np.loadtxt(os.path.join(DATA, "valve2d", f"tip_{component}_{source}.csv"), delimiter=",", skiprows=1, ndmin=2)
+    return load(f"valve2d/tip_{component}_{source}")
 
 
 def valve2d_curves() -> Dict[str, np.ndarray]:

@@ -13,8 +13,6 @@ import os
 import time
 from typing import Any, Dict, Optional
 
-import numpy as np
-
 __all__ = ["CHECKPOINT", "Outputs", "cost_table", "write_summary"]
 
 CHECKPOINT = "checkpoint.npz"
@@ -90,15 +88,13 @@ class Outputs:
 
     def plot(self) -> Optional[str]:
         """``probes.png``: the probe curves with the scene's reference curves."""
-        from afsi import output, reference
+        from afsi import output, references
 
         refs: Dict[str, list] = {}
         for column, sources in self.sim.scene.get("reference", {}).items():
             for src in sources:
-                path = src if os.path.exists(src) else os.path.join(reference.DATA, src + ".csv")
-                if os.path.exists(path):
-                    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-                    refs.setdefault(column, []).append((os.path.basename(src), data))
+                if os.path.exists(references.path(src)):  # a reference that is not there is left out of the plot
+                    refs.setdefault(column, []).append((os.path.basename(src), references.load(src)))
         return output.plot_probes(os.path.join(self.out, "probes.csv"), os.path.join(self.out, "probes.png"),
                                   references=refs, title=self.title)
 
