@@ -189,8 +189,8 @@ def apex_published(sim, history, spec):
 @measure("probe_curves")
 def probe_curves(sim, history, spec):
     """Recorded probe columns against published curves over t in ``accuracy.window`` (default
-    the whole run): ``accuracy.curves = {column = "source"}`` (a file under afsi/data without
-    .csv, or a path). Error: RMS over the reference's samples in the window of our curve minus
+    the whole run): ``accuracy.curves = {column = "source"}`` (a packaged name of
+    :mod:`afsi.references`, or a CSV path). Error: RMS over the reference's samples in the window of our curve minus
     theirs, over the largest |reference| there, the largest over the columns. Values: each
     column's max and min in the window (ours), and the error per column."""
     rows = np.asarray(history.get("probes", []), dtype=float)
