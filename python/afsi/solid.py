@@ -176,7 +176,8 @@ class Solid:
         make = _skfem_assembler() if assembler is None else assembler
         self.assembler = make(mesh, material, scalar=self.scalar, intorder=self.intorder, fibres=raw_fibres,
                               fibres_q=self.fibres, tethers=self.tethers, pressures=tuple(self.pressures),
-                              clamped=self.clamped, volumetric=self.volumetric, comm=comm)
+                              clamped=self.clamped, volumetric=self.volumetric, comm=comm,
+                              penalty=None if self.volumetric is None else volumetric_penalty(**self.volumetric))
         self.comm = self.assembler.comm
         self.u: FloatArray = np.zeros(self.n_nodes * d)  # displacement, node-major flat
 

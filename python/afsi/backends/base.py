@@ -199,3 +199,86 @@ def _dolfinx_label(comm: Any) -> str:
 
 
 register(Backend("dolfinx", _dolfinx_communicator, _dolfinx_fluid, _dolfinx_solid, _dolfinx_label))
+
+
+# -- the solid's assembler ----------------------------------------------------------------------
+
+__all__ += ["SolidAssembler"]
+
+
+@runtime_checkable
+class SolidAssembler(Protocol):
+    """The solid's assembly on a back end's own spaces: what :class:`afsi.solid.Solid` calls.
+
+    :class:`afsi.solid.Solid` checks the arguments and holds the model (loads, Newton's method
+    with its line search, probes); it builds its assembler once as
+    ``assembler(mesh, material, scalar=, intorder=, fibres=, fibres_q=, tethers=, pressures=,
+    clamped=, volumetric=, comm=, penalty=)``: ``scalar`` is scikit-fem's scalar basis (the node order of
+    every back end), ``intorder`` the resolved quadrature order, ``fibres`` the checked raw
+    directions (constant, per node or per cell) and ``fibres_q`` the same normalized at the
+    quadrature points of ``scalar``, ``tethers`` part -> beta, ``pressures`` the loaded parts'
+    names (their values come with every call, part -> pressure), ``clamped`` the clamped parts,
+    ``volumetric`` ``{"kappa", "penalty"}`` or None with ``penalty`` its ``J -> (U, U', U'')`` on
+    numpy arrays (:func:`afsi.solid.volumetric_penalty`), ``comm`` an MPI communicator or None.
+
+    Displacements ``u`` and forces are replicated flat node-major arrays ``(n_nodes * dim,)``.
+    Newton's method works on the assembler's own *Newton vectors*: :meth:`newton_start` maps a
+    displacement to one (clamped DoFs zero), :meth:`free_force` gives the force on the free DoFs
+    in the layout of the steps, :meth:`solve_tangent` solves the tangent system there and
+    :meth:`step` applies a step; :meth:`norm`, :meth:`max_abs` and :meth:`all_finite` are global
+    reductions of those vectors. So scikit-fem's assembler works on the full arrays and
+    dolfinx's on this rank's owned entries of a distributed vector, under one Newton loop.
+    Inverted elements (``det F <= 0``) raise :class:`afsi.errors.InvertedElementError` on every
+    rank; an ``where`` string (load step, time) ends its message.
+    """
+
+    dim: int
+    comm: Any  # the MPI communicator the assembly runs on, or None when serial
+
+    def force(self, u: FloatArray, pressures: Dict[str, float], where: str = "") -> FloatArray:
+        """The nodal force ``b`` (flat, replicated) at displacement ``u``."""
+        ...
+
+    def tangent(self, u: FloatArray, pressures: Dict[str, float], where: str = "") -> Any:
+        """``K = -d b / d u`` as a scipy sparse matrix on the replicated DoFs (a distributed
+        back end may raise NotImplementedError)."""
+        ...
+
+    def deformation_gradient(self, u: FloatArray, where: str = "") -> FloatArray:
+        """``F`` at the quadrature points, ``(nel, nqp, d, d)`` (a distributed back end may
+        raise NotImplementedError)."""
+        ...
+
+    def energy(self, u: FloatArray) -> float:
+        """The stored energy (material, volumetric penalty, tethers; no follower pressure)."""
+        ...
+
+    def volume(self, u: FloatArray) -> float:
+        """``int J dX``."""
+        ...
+
+    def newton_start(self, u: FloatArray) -> FloatArray:
+        """The Newton vector of the displacement ``u`` with the clamped DoFs zero."""
+        ...
+
+    def newton_finish(self, x: FloatArray) -> FloatArray:
+        """The replicated displacement of the Newton vector ``x``."""
+        ...
+
+    def free_force(self, x: FloatArray, pressures: Dict[str, float], where: str) -> FloatArray:
+        """The force on the free DoFs at the Newton vector ``x``, in the layout of the steps."""
+        ...
+
+    def solve_tangent(self, x: FloatArray, pressures: Dict[str, float], where: str, r: FloatArray) -> FloatArray:
+        """The Newton step ``K^-1 r`` on the free DoFs at ``x``; non-finite where the solve failed."""
+        ...
+
+    def step(self, x: FloatArray, du: FloatArray, alpha: float) -> FloatArray:
+        """The Newton vector ``x + alpha du`` (a new array)."""
+        ...
+
+    def norm(self, a: FloatArray) -> float: ...
+
+    def max_abs(self, a: FloatArray) -> float: ...
+
+    def all_finite(self, a: FloatArray) -> bool: ...

@@ -16,7 +16,7 @@ they do not (the forces differ by the quadrature error).
 
 from __future__ import annotations
 
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import basix
 import numpy as np
@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 
 from afsi import materials
 from afsi.errors import InvertedElementError
-from afsi.solid import Pressure, Solid, volumetric_penalty
+from afsi.solid import Pressure, Solid
 
 __all__ = ["DolfinxSolid", "DolfinxSolidAssembler"]
 
@@ -91,12 +91,15 @@ class DolfinxSolidAssembler:
     ``comm`` (the arguments are those :class:`afsi.solid.Solid` has checked). ``fibres`` (raw,
     as given) become dolfinx Constants / Functions (P_k per node, DG0 per cell), normalized at
     the points; ``fibres_q`` (scikit-fem's quadrature points) are not used. Quadrature is
-    ``quadrature_degree = intorder`` for cells and facets.
+    ``quadrature_degree = intorder`` for cells and facets. The volumetric penalty's ``U(J)`` is
+    :func:`afsi.materials.volumetric` in UFL; ``penalty`` (``J -> (U, U', U'')`` on numpy arrays)
+    gives ``U''`` for the tangent.
     """
 
     def __init__(self, mesh, material, *, scalar, intorder: int, fibres: Mapping[str, FloatArray],
                  fibres_q: Mapping[str, FloatArray], tethers: Mapping[str, float], pressures: Sequence[str],
-                 clamped: Sequence[str], volumetric: Optional[Mapping[str, Any]], comm: Optional[MPI.Comm] = None) -> None:
+                 clamped: Sequence[str], volumetric: Optional[Mapping[str, Any]], comm: Optional[MPI.Comm] = None,
+                 penalty: Optional[Callable[[FloatArray], Tuple[FloatArray, FloatArray, FloatArray]]] = None) -> None:
         self.comm: MPI.Comm = MPI.COMM_WORLD if comm is None else comm
         self.dim = d = mesh.dim
         self.intorder = q = intorder
@@ -193,7 +196,7 @@ class DolfinxSolidAssembler:
             self._cell_volume = vol.array.copy()
             Jb = ufl.variable(self._Jbar)
             U = materials.volumetric(Jb, volumetric["kappa"], volumetric["penalty"], ufl)
-            self._penalty = volumetric_penalty(volumetric["kappa"], volumetric["penalty"])  # U'' for the tangent
+            self._penalty = penalty  # J -> (U, U', U''): U'' for the tangent
             g = J * ufl.inner(ufl.inv(F).T, ufl.grad(v))  # V_e dJbar/du, per cell
             b = b - ufl.diff(U, Jb) * g * dx
             energy = energy + U * dx

@@ -10,7 +10,7 @@ solved by SuperLU.
 
 from __future__ import annotations
 
-from typing import Any, Dict, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
@@ -20,7 +20,6 @@ import skfem
 from skfem.helpers import dot
 
 from afsi.errors import InvertedElementError, SolidError
-from afsi.solid import volumetric_penalty
 
 __all__ = ["SkfemSolidAssembler"]
 
@@ -37,13 +36,15 @@ class SkfemSolidAssembler:
     """The force, tangent, energy and volume of a solid on scikit-fem's bases (the arguments are
     those :class:`afsi.solid.Solid` has checked; ``fibres`` raw, ``fibres_q`` at the quadrature
     points of ``scalar``, ``pressures`` the loaded parts' names). Serial: ``comm`` is None and
-    the Newton vector is the full displacement."""
+    the Newton vector is the full displacement. ``penalty``: ``J -> (U, U', U'')`` of the
+    volumetric penalty (:func:`afsi.solid.volumetric_penalty`), with ``volumetric``."""
 
     comm = None
 
     def __init__(self, mesh, material, *, scalar: skfem.CellBasis, intorder: int, fibres: Mapping[str, FloatArray],
                  fibres_q: Mapping[str, FloatArray], tethers: Mapping[str, float], pressures: Sequence[str],
-                 clamped: Sequence[str], volumetric: Optional[Mapping[str, Any]], comm: Any = None) -> None:
+                 clamped: Sequence[str], volumetric: Optional[Mapping[str, Any]], comm: Any = None,
+                 penalty: Optional[Callable[[FloatArray], Tuple[FloatArray, FloatArray, FloatArray]]] = None) -> None:
         self.dim = d = mesh.dim
         self.material = material
         self.fibres = dict(fibres_q)
@@ -65,7 +66,7 @@ class SkfemSolidAssembler:
         self._clamped = np.unique(np.concatenate([mesh.boundary_dofs(self.basis, p) for p in clamped])) if clamped else np.zeros(0, np.int64)
         self._free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         self.volumetric = volumetric
-        self._penalty = None if volumetric is None else volumetric_penalty(volumetric["kappa"], volumetric["penalty"])
+        self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
         self._volume = self._dx.sum(axis=1)  # element volumes
         self._patterns: Dict[str, tuple] = {}
 
