@@ -369,8 +369,8 @@ mod tests {
                     }
                     let lv: Vec<([f64; 3], [f64; 3])> = (0..d).map(|a| lagrange(k, xi[a])).collect();
                     vals[l] = (0..d).map(|a| lv[a].0[ja[a]]).product();
-                    for g in 0..d {
-                        grads[l][g] = (0..d).map(|a| if a == g { lv[a].1[ja[a]] / h[a] } else { lv[a].0[ja[a]] }).product();
+                    for (g, grad) in grads[l].iter_mut().enumerate().take(d) {
+                        *grad = (0..d).map(|a| if a == g { lv[a].1[ja[a]] / h[a] } else { lv[a].0[ja[a]] }).product();
                     }
                     nodes[l] = (0..d).fold(0, |acc, a| acc * shape[a] + k * ei[a] + ja[a]);
                 }

@@ -218,8 +218,8 @@ impl Plan {
                 // length of `perm` (and m * d that of `s`).
                 unsafe {
                     *perm.get().add(j) = (first + i) as u32;
-                    for a in 0..D {
-                        *sorted.get().add(j * D + a) = axes.coordinate(a, p[a]);
+                    for (a, &x) in p.iter().enumerate() {
+                        *sorted.get().add(j * D + a) = axes.coordinate(a, x);
                     }
                 }
             }
@@ -368,8 +368,8 @@ fn is_interior<const D: usize>(shape: &[usize], i0: &[isize; D], w: usize) -> bo
 fn for_rows<const D: usize, const W: usize>(shape: &[usize], i0: &[isize; D], w: &[[f64; W]; D], mut row: impl FnMut(usize, f64)) {
     let (x0, y0, zl) = (i0[0] as usize, i0[1] as usize, i0[D - 1] as usize);
     if D == 2 {
-        for a in 0..W {
-            row((x0 + a) * shape[1] + y0, w[0][a]);
+        for (a, &wa) in w[0].iter().enumerate() {
+            row((x0 + a) * shape[1] + y0, wa);
         }
     } else {
         let (ny, nz) = (shape[1], shape[D - 1]);
@@ -404,8 +404,8 @@ fn visit_rows<const D: usize, const W: usize>(
     let node = |a: usize, j: usize| (i0[a] + j as isize) as usize;
     let wl = &w[last][lo[last]..hi[last]];
     if D == 2 {
-        for a in lo[0]..hi[0] {
-            row(node(0, a) * shape[1] + node(last, lo[last]), w[0][a], wl);
+        for (a, &wa) in w[0].iter().enumerate().take(hi[0]).skip(lo[0]) {
+            row(node(0, a) * shape[1] + node(last, lo[last]), wa, wl);
         }
     } else {
         for a in lo[0]..hi[0] {
@@ -474,10 +474,11 @@ fn interp_impl<const D: usize, const W: usize, K: KernelFn<W>, const NC: usize>(
         for (&i, acc) in perm.iter().zip(&vals) {
             let i = i as usize;
             assert!(i < plan.m);
-            for c in 0..NC {
+            for (c, &v) in acc.iter().enumerate() {
                 // SAFETY: `perm` is a permutation of 0..m (built by the counting sort), so each
-                // output row i < m is written by exactly one task, and `out` has m * NC entries.
-                unsafe { *dst.get().add(i * NC + c) = acc[c] };
+                // output row i < m (asserted above) is written by exactly one task, and `out`
+                // has m * NC entries (asserted at entry), so i * NC + c < m * NC is in bounds.
+                unsafe { *dst.get().add(i * NC + c) = v };
             }
         }
     });

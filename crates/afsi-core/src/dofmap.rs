@@ -42,8 +42,8 @@ impl DofMap {
             )));
         }
         let nodes = grid.locate(coords, tol)?;
-        let nslots = grid.num_nodes() * ncomp;
-        let mut owner = vec![usize::MAX; nslots];
+        let nslots = slot_count(grid, ncomp)?;
+        let mut owner = filled(nslots, usize::MAX)?;
         let mut slot = Vec::with_capacity(nodes.len());
         for (dof, (&node, &c)) in nodes.iter().zip(components).enumerate() {
             if c >= ncomp {
@@ -87,8 +87,12 @@ impl DofMap {
         let d = grid.dim();
         Self::check_node_coords(d, node_coords)?;
         let n = node_coords.len() / d;
-        let mut coords = vec![0.0; n * ncomp * d];
-        let mut comps = vec![0usize; n * ncomp];
+        slot_count(grid, ncomp)?;
+        let ndofs = n.checked_mul(ncomp).filter(|m| m.checked_mul(d).is_some()).ok_or_else(|| {
+            CoreError::InvalidDofMap(format!("DoF map: {n} nodes x {ncomp} components are too many DoFs"))
+        })?;
+        let mut coords = filled(ndofs * d, 0.0)?;
+        let mut comps = filled(ndofs, 0usize)?;
         for (node, x) in node_coords.chunks_exact(d).enumerate() {
             for c in 0..ncomp {
                 let i = dof(node, c, n);
@@ -163,6 +167,21 @@ impl DofMap {
         dof_values.par_iter_mut().zip(self.slot.par_iter()).for_each(|(v, &sl)| *v = lattice[sl]);
         Ok(())
     }
+}
+
+/// The number of lattice slots, `num_nodes * ncomp`, or an error where it overflows.
+fn slot_count(grid: &Grid, ncomp: usize) -> Result<usize, CoreError> {
+    grid.num_nodes().checked_mul(ncomp).ok_or_else(|| {
+        CoreError::InvalidDofMap(format!("DoF map: {ncomp} components per node are too many for {} lattice nodes", grid.num_nodes()))
+    })
+}
+
+/// `vec![value; len]`, or an error (instead of an abort) where the memory cannot be had.
+fn filled<T: Clone>(len: usize, value: T) -> Result<Vec<T>, CoreError> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|_| CoreError::InvalidDofMap(format!("DoF map: cannot allocate {len} entries")))?;
+    v.resize(len, value);
+    Ok(v)
 }
 
 #[cfg(test)]

@@ -12,8 +12,16 @@ pub enum CoreError {
     UnknownKernel(String),
     /// A back-end DoF coordinate that is not a lattice point, or lies outside the box.
     NotOnLattice(String),
-    /// A Lagrangian point outside the box (or not finite).
-    PointOutsideBox(String),
+    /// Lagrangian points outside the box (or not finite): the message names the first one,
+    /// `index` is its row and `count` the number of such points.
+    PointOutsideBox {
+        /// The message, naming the first point, its coordinates and the box.
+        message: String,
+        /// Row of the first point outside.
+        index: usize,
+        /// How many points are outside.
+        count: usize,
+    },
     /// Array lengths that do not agree with the grid or with each other.
     Shape(String),
     /// A DoF map that is inconsistent (two DoFs on the same lattice node and component, ...).
@@ -28,7 +36,7 @@ impl fmt::Display for CoreError {
             CoreError::InvalidGrid(m)
             | CoreError::UnknownKernel(m)
             | CoreError::NotOnLattice(m)
-            | CoreError::PointOutsideBox(m)
+            | CoreError::PointOutsideBox { message: m, .. }
             | CoreError::Shape(m)
             | CoreError::InvalidDofMap(m)
             | CoreError::Solver(m) => m,

@@ -46,15 +46,26 @@ pub enum Boundary {
 /// uniform mesh with `cells` cells of length `h`. Element matrices (exact integrals):
 /// Q1 `M = h/6 [2 1; 1 2]`, `K = 1/h [1 -1; -1 1]`; Q2 on (left, middle, right)
 /// `M = h/30 [4 2 -1; 2 16 2; -1 2 4]`, `K = 1/(3h) [7 -8 1; -8 16 -8; 1 -8 7]`.
-pub fn mass_stiffness_1d(cells: usize, order: usize, h: f64) -> (Mat<f64>, Mat<f64>) {
-    let n = order * cells + 1;
+///
+/// An order other than 1 or 2, no cells, or a cell length that is not finite and positive is
+/// [`CoreError::InvalidGrid`].
+pub fn mass_stiffness_1d(cells: usize, order: usize, h: f64) -> Result<(Mat<f64>, Mat<f64>), CoreError> {
+    if cells == 0 {
+        return Err(CoreError::InvalidGrid("1D matrices: need at least one cell, got 0".into()));
+    }
+    if !(h.is_finite() && h > 0.0) {
+        return Err(CoreError::InvalidGrid(format!("1D matrices: cell length must be finite and positive, got {h}")));
+    }
+    let Some(n) = order.checked_mul(cells).and_then(|i| i.checked_add(1)) else {
+        return Err(CoreError::InvalidGrid(format!("1D matrices: too many cells ({cells})")));
+    };
     let (me, ke): (Vec<f64>, Vec<f64>) = match order {
         1 => (vec![2.0, 1.0, 1.0, 2.0].into_iter().map(|v| v * h / 6.0).collect(), vec![1.0, -1.0, -1.0, 1.0].into_iter().map(|v| v / h).collect()),
         2 => (
             [4.0, 2.0, -1.0, 2.0, 16.0, 2.0, -1.0, 2.0, 4.0].iter().map(|v| v * h / 30.0).collect(),
             [7.0, -8.0, 1.0, -8.0, 16.0, -8.0, 1.0, -8.0, 7.0].iter().map(|v| v / (3.0 * h)).collect(),
         ),
-        _ => panic!("order must be 1 or 2"),
+        _ => return Err(CoreError::InvalidGrid(format!("1D matrices: velocity order must be 1 or 2, got {order}"))),
     };
     let p = order + 1;
     let mut m = Mat::<f64>::zeros(n, n);
@@ -68,7 +79,7 @@ pub fn mass_stiffness_1d(cells: usize, order: usize, h: f64) -> (Mat<f64>, Mat<f
             }
         }
     }
-    (m, k)
+    Ok((m, k))
 }
 
 /// One axis: its unknown lattice indices and the generalized eigenpairs of its 1D matrices.
@@ -81,7 +92,7 @@ struct AxisBasis {
 
 impl AxisBasis {
     fn new(cells: usize, order: usize, h: f64, bc: [Boundary; 2]) -> Result<AxisBasis, CoreError> {
-        let (m, k) = mass_stiffness_1d(cells, order, h);
+        let (m, k) = mass_stiffness_1d(cells, order, h)?;
         let n = m.nrows();
         let lo = usize::from(bc[0] == Boundary::Dirichlet);
         let hi = n - usize::from(bc[1] == Boundary::Dirichlet);
@@ -181,7 +192,7 @@ impl FastDiag {
         let b = (0..d).fold(0, |best, a| if nf[a] > nf[best] { a } else { best });
         let (pre, n, post) = split_dims(&nf, b);
         let p = grid.order();
-        let (m1, k1) = mass_stiffness_1d(grid.cells()[b], p, h[b]);
+        let (m1, k1) = mass_stiffness_1d(grid.cells()[b], p, h[b])?;
         let free = &axes[b].free;
         let mband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { m1[(free[i], free[i - k])] } else { 0.0 }).collect()).collect();
         let kband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { k1[(free[i], free[i - k])] } else { 0.0 }).collect()).collect();
@@ -456,11 +467,11 @@ mod tests {
         let mut ms = Vec::new();
         let mut ks = Vec::new();
         let mut frees = Vec::new();
-        for a in 0..d {
+        for (a, bc) in bcs.iter().enumerate().take(d) {
             let h = (grid.upper()[a] - grid.lower()[a]) / grid.cells()[a] as f64;
-            let (m, k) = mass_stiffness_1d(grid.cells()[a], grid.order(), h);
+            let (m, k) = mass_stiffness_1d(grid.cells()[a], grid.order(), h).unwrap();
             let n = m.nrows();
-            let free: Vec<usize> = ((bcs[a][0] == D) as usize..n - (bcs[a][1] == D) as usize).collect();
+            let free: Vec<usize> = ((bc[0] == D) as usize..n - (bc[1] == D) as usize).collect();
             ms.push(Mat::from_fn(free.len(), free.len(), |i, j| m[(free[i], free[j])]));
             ks.push(Mat::from_fn(free.len(), free.len(), |i, j| k[(free[i], free[j])]));
             frees.push(free);
@@ -496,7 +507,7 @@ mod tests {
     #[test]
     fn one_d_matrices_integrate_exactly() {
         for order in [1, 2] {
-            let (m, k) = mass_stiffness_1d(5, order, 0.3);
+            let (m, k) = mass_stiffness_1d(5, order, 0.3).unwrap();
             let n = m.nrows();
             let total: f64 = (0..n).flat_map(|i| (0..n).map(move |j| (i, j))).map(|(i, j)| m[(i, j)]).sum();
             assert!((total - 1.5).abs() < 1e-14, "integral of 1: {total}");
@@ -609,7 +620,7 @@ mod tests {
             let f: Vec<f64> = exact.iter().map(|u| 2.0 * pi * pi * u).collect();
             // b = M f: apply the mass matrix through the solver's own inverse (alpha = 1, beta = 0)
             // would be circular, so use the dense 1D matrices.
-            let (m1, _) = mass_stiffness_1d(cells, 2, 1.0 / cells as f64);
+            let (m1, _) = mass_stiffness_1d(cells, 2, 1.0 / cells as f64).unwrap();
             let n = m1.nrows();
             let mut b = vec![0.0; n * n];
             for i in 0..n {
@@ -642,5 +653,14 @@ mod tests {
         assert!(FastDiag::new(&g1, &[[D, D], [D, D]], 1.0, 1.0).unwrap_err().to_string().contains("no unknowns"));
         let fd = FastDiag::new(&g, &[[D, D], [D, D]], 1.0, 1.0).unwrap();
         assert!(fd.solve(&[0.0; 3], &mut [0.0; 9]).is_err());
+    }
+
+    #[test]
+    fn bad_1d_matrices_are_errors_not_panics() {
+        for (cells, order, h, what) in [(4, 0, 0.25, "order must be 1 or 2, got 0"), (4, 3, 0.25, "order must be 1 or 2, got 3"), (0, 1, 0.25, "at least one cell"), (4, 2, 0.0, "finite and positive"), (4, 2, f64::NAN, "finite and positive"), (usize::MAX, 2, 1.0, "too many cells")] {
+            let e = mass_stiffness_1d(cells, order, h).unwrap_err();
+            assert!(matches!(e, CoreError::InvalidGrid(_)), "{e:?}");
+            assert!(e.to_string().contains(what), "{e}");
+        }
     }
 }

@@ -53,7 +53,7 @@ impl Grid {
         };
         for a in 0..dim {
             let (lo, hi, n) = (lower[a], upper[a], cells[a]);
-            if !(lo.is_finite() && hi.is_finite()) || !(hi > lo) {
+            if !(lo.is_finite() && hi.is_finite() && hi > lo) {
                 return Err(CoreError::InvalidGrid(format!(
                     "grid: axis {a} needs finite bounds with lower < upper, got [{lo}, {hi}]"
                 )));
@@ -227,13 +227,37 @@ impl Grid {
             Some(i) => {
                 let p = &points[i * d..(i + 1) * d];
                 let what = if p.iter().all(|x| x.is_finite()) { "is outside the box" } else { "is not finite; the box is" };
-                Err(CoreError::PointOutsideBox(format!(
-                    "Lagrangian point {i} at {} {what} {}",
-                    fmt_point(p),
-                    self.describe_box()
-                )))
+                let count = points[i * d..].par_chunks(CHUNK * d).map(|c| c.chunks_exact(d).filter(|p| !self.contains(p)).count()).sum();
+                Err(CoreError::PointOutsideBox {
+                    message: format!("Lagrangian point {i} at {} {what} {}", fmt_point(p), self.describe_box()),
+                    index: i,
+                    count,
+                })
             }
         }
+    }
+
+    /// The one wall policy for Lagrangian points (`m * dim` values, changed in place): a
+    /// coordinate at most `tolerance` lattice spacings outside the box is moved onto the wall;
+    /// then every point must be inside the closed box, else the error of
+    /// [`Grid::check_points`] names the first one outside (and counts them). `tolerance = 0`
+    /// only checks. On error `points` may have been partly clipped.
+    pub fn clip_to_box(&self, points: &mut [f64], tolerance: f64) -> Result<usize, CoreError> {
+        let d = self.dim;
+        if !(tolerance.is_finite() && tolerance >= 0.0) {
+            return Err(CoreError::Shape(format!("clip to box: tolerance must be finite and >= 0 lattice spacings, got {tolerance}")));
+        }
+        if points.len() % d == 0 && tolerance > 0.0 {
+            points.par_chunks_mut(d).for_each(|p| {
+                for (a, x) in p.iter_mut().enumerate() {
+                    let (lo, hi, tol) = (self.lower[a], self.upper[a], tolerance * self.spacing[a]);
+                    if *x >= lo - tol && *x <= hi + tol {
+                        *x = x.clamp(lo, hi);
+                    }
+                }
+            });
+        }
+        self.check_points(points)
     }
 }
 
@@ -303,5 +327,24 @@ mod tests {
         assert!(m.contains("point 1") && m.contains("(0.2, 1.0000001, 0.3)") && m.contains("outside the box"), "{m}");
         let m = g.check_points(&[0.5, f64::NAN, 0.5]).unwrap_err().to_string();
         assert!(m.contains("point 0") && m.contains("not finite"), "{m}");
+        let e = g.check_points(&[0.5, 0.5, 0.5, 0.2, 1.5, 0.3, 0.5, 0.5, 0.5, 2.0, 2.0, 2.0]).unwrap_err();
+        assert!(matches!(e, CoreError::PointOutsideBox { index: 1, count: 2, .. }), "{e:?}");
+    }
+
+    #[test]
+    fn clip_to_box_takes_near_wall_points_onto_the_wall_and_names_the_first_far_one() {
+        let g = Grid::new(&[0.0, 0.0], &[1.0, 2.0], &[4, 4], 2).unwrap(); // spacings 1/8 and 1/4
+        let mut x = vec![0.5, -0.02, 1.01, 2.02, 0.3, 0.4];
+        assert_eq!(g.clip_to_box(&mut x, 0.1).unwrap(), 3);
+        assert_eq!(x, vec![0.5, 0.0, 1.0, 2.0, 0.3, 0.4]);
+        let mut x = vec![0.5, 0.5, 0.5, -0.03, f64::NAN, 0.5, 1.2, 0.5];
+        let e = g.clip_to_box(&mut x, 0.1).unwrap_err();
+        assert!(matches!(e, CoreError::PointOutsideBox { index: 1, count: 3, .. }), "{e:?}");
+        assert!(e.to_string().starts_with("Lagrangian point 1 at (0.5, -0.03) is outside the box [0, 1] x [0, 2]"), "{e}");
+        // Tolerance 0 only checks; a bad tolerance is an error.
+        let mut x = vec![1.0, 2.0, 1.0 + 1e-15, 0.0];
+        assert!(matches!(g.clip_to_box(&mut x, 0.0), Err(CoreError::PointOutsideBox { index: 1, count: 1, .. })));
+        assert!(matches!(g.clip_to_box(&mut [0.5, 0.5], -1.0), Err(CoreError::Shape(_))));
+        assert!(matches!(g.clip_to_box(&mut [0.5, 0.5], f64::NAN), Err(CoreError::Shape(_))));
     }
 }

@@ -147,6 +147,13 @@ impl Kron {
                 y.len()
             )));
         }
+        if y.is_empty() {
+            return Ok(());
+        }
+        if x.is_empty() {
+            y.fill(0.0); // a product with an empty input: every output sum is empty
+            return Ok(());
+        }
         let mut dims: Vec<usize> = self.factors.iter().map(Banded::cols).collect();
         let d = dims.len();
         // Two scratch tensors, kept between calls: fresh large allocations cost a page fault per

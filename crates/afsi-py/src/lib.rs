@@ -1,6 +1,9 @@
 //! PyO3 bindings of afsi-core: array conversion, error mapping and GIL release only.
 //! The numerics live in afsi-core; validation that needs Python (dtype conversion, friendly
 //! shapes) lives in python/afsi/core.py.
+//!
+//! Every error raised here is a [`CoreError`] subclass (a `ValueError`), one class per kind of
+//! core error; python/afsi/errors.py re-exports them.
 
 use std::borrow::Cow;
 use std::collections::HashMap;
@@ -9,13 +12,57 @@ use std::sync::{Arc, Mutex, OnceLock};
 use afsi_core::{CoreError, Kernel};
 use numpy::ndarray::Dim;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
-/// The one place where core errors become Python exceptions.
+/// The Python exception classes of the core's errors, one per kind (module `afsi._core`).
+mod exc {
+    use pyo3::create_exception;
+    use pyo3::exceptions::PyValueError;
+
+    create_exception!(afsi._core, CoreError, PyValueError, "An error of the coupling core (bad arguments to a core routine).");
+    create_exception!(afsi._core, GridError, CoreError, "A background grid that cannot be built (bounds, cell counts, order).");
+    create_exception!(
+        afsi._core,
+        DofMapError,
+        CoreError,
+        "A DoF coordinate that is not a lattice point, or a DoF map that does not fit the grid."
+    );
+    create_exception!(
+        afsi._core,
+        OutsideBoxError,
+        CoreError,
+        "Lagrangian points outside the fluid box: the message names the first one, its position and the box; \
+         `index` is its row and `count` the number of points outside."
+    );
+    create_exception!(afsi._core, KernelError, CoreError, "An unknown delta kernel name.");
+    create_exception!(afsi._core, ShapeError, CoreError, "Array lengths or shapes that do not fit the grid or each other.");
+    create_exception!(afsi._core, SolverError, CoreError, "A linear solver that cannot be set up or applied.");
+}
+
+/// The one place where core errors become Python exceptions: one class per kind.
 fn err(e: CoreError) -> PyErr {
-    PyValueError::new_err(e.to_string())
+    let msg = e.to_string();
+    match e {
+        CoreError::InvalidGrid(_) => exc::GridError::new_err(msg),
+        CoreError::UnknownKernel(_) => exc::KernelError::new_err(msg),
+        CoreError::NotOnLattice(_) | CoreError::InvalidDofMap(_) => exc::DofMapError::new_err(msg),
+        CoreError::Shape(_) => exc::ShapeError::new_err(msg),
+        CoreError::Solver(_) => exc::SolverError::new_err(msg),
+        CoreError::PointOutsideBox { index, count, .. } => Python::attach(|py| {
+            let e = exc::OutsideBoxError::new_err(msg);
+            let v = e.value(py);
+            match v.setattr("index", index).and_then(|_| v.setattr("count", count)) {
+                Ok(()) => e,
+                Err(other) => other,
+            }
+        }),
+    }
+}
+
+/// An argument the bindings refuse before the core sees it (the base class: no core kind).
+fn bad_argument(msg: String) -> PyErr {
+    exc::CoreError::new_err(msg)
 }
 
 fn kernel(name: &str) -> PyResult<Kernel> {
@@ -34,11 +81,12 @@ fn data<'a, D: numpy::ndarray::Dimension>(a: &'a numpy::PyReadonlyArray<'_, f64,
 fn on_pool<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> PyResult<T> {
     let Some(n) = threads else { return Ok(f()) };
     if n == 0 {
-        return Err(PyValueError::new_err("threads must be at least 1"));
+        return Err(bad_argument("threads must be at least 1".into()));
     }
     static POOLS: OnceLock<Mutex<HashMap<usize, Arc<rayon::ThreadPool>>>> = OnceLock::new();
     let pool = {
-        let mut pools = POOLS.get_or_init(Default::default).lock().unwrap();
+        // A poisoned lock (a panic while it was held) leaves the map intact: keep using it.
+        let mut pools = POOLS.get_or_init(Default::default).lock().unwrap_or_else(|e| e.into_inner());
         match pools.get(&n) {
             Some(p) => p.clone(),
             None => {
@@ -46,7 +94,7 @@ fn on_pool<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> PyR
                     rayon::ThreadPoolBuilder::new()
                         .num_threads(n)
                         .build()
-                        .map_err(|e| PyValueError::new_err(format!("cannot start {n} threads: {e}")))?,
+                        .map_err(|e| bad_argument(format!("cannot start {n} threads: {e}")))?,
                 );
                 pools.insert(n, p.clone());
                 p
@@ -59,10 +107,10 @@ fn on_pool<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> PyR
 fn check_points(grid: &afsi_core::Grid, points: &PyReadonlyArray2<'_, f64>) -> PyResult<()> {
     let cols = points.shape()[1];
     if cols != grid.dim() {
-        return Err(PyValueError::new_err(format!(
+        return Err(err(CoreError::Shape(format!(
             "points must have shape (m, {d}) for a {d}D grid, got (m, {cols})",
             d = grid.dim()
-        )));
+        ))));
     }
     Ok(())
 }
@@ -218,7 +266,7 @@ fn into_out<'py>(
     };
     {
         let mut rw = writable(&o, shape)?;
-        let dst = rw.as_slice_mut().map_err(|e| PyValueError::new_err(format!("out: {e}")))?;
+        let dst = rw.as_slice_mut().map_err(|e| err(CoreError::Shape(format!("out: {e}"))))?;
         py.detach(|| on_pool(threads, || fill(dst, zeroed)))?.map_err(err)?;
     }
     Ok(o)
@@ -227,12 +275,12 @@ fn into_out<'py>(
 /// `out` as a writable C-contiguous array of the given shape.
 fn writable<'py>(out: &Bound<'py, PyArray2<f64>>, shape: [usize; 2]) -> PyResult<numpy::PyReadwriteArray2<'py, f64>> {
     if out.shape() != shape {
-        return Err(PyValueError::new_err(format!("out must have shape {shape:?}, got {:?}", out.shape())));
+        return Err(err(CoreError::Shape(format!("out must have shape {shape:?}, got {:?}", out.shape()))));
     }
     if !out.is_c_contiguous() {
-        return Err(PyValueError::new_err("out must be C-contiguous"));
+        return Err(err(CoreError::Shape("out must be C-contiguous".into())));
     }
-    out.try_readwrite().map_err(|e| PyValueError::new_err(format!("out: {e}")))
+    out.try_readwrite().map_err(|e| err(CoreError::Shape(format!("out: {e}"))))
 }
 
 #[pymethods]
@@ -337,7 +385,7 @@ impl PyDofMap {
         let comps: Vec<usize> = components
             .as_array()
             .iter()
-            .map(|&v| usize::try_from(v).map_err(|_| PyValueError::new_err(format!("DoF map: negative component {v}"))))
+            .map(|&v| usize::try_from(v).map_err(|_| err(CoreError::InvalidDofMap(format!("DoF map: negative component {v}")))))
             .collect::<PyResult<_>>()?;
         let inner = py.detach(|| afsi_core::DofMap::from_dofs(&grid.inner, &c, &comps, ncomp, tol)).map_err(err)?;
         Ok(PyDofMap { inner })
@@ -389,7 +437,8 @@ impl PyDofMap {
         matrix(py, out, n, k)
     }
     /// A lattice array (num_nodes, ncomp) to DoF values (n,).
-    fn from_lattice<'py>(&self, py: Python<'py>, lattice: PyReadonlyArray2<'py, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    #[pyo3(name = "from_lattice")]
+    fn lattice_to_dofs<'py>(&self, py: Python<'py>, lattice: PyReadonlyArray2<'py, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let l = data(&lattice);
         let out = py
             .detach(|| {
@@ -412,7 +461,7 @@ fn boundary(name: &str) -> PyResult<afsi_core::Boundary> {
     match name {
         "dirichlet" => Ok(afsi_core::Boundary::Dirichlet),
         "neumann" => Ok(afsi_core::Boundary::Neumann),
-        other => Err(PyValueError::new_err(format!("unknown boundary condition {other:?}; valid: dirichlet, neumann"))),
+        other => Err(err(CoreError::Solver(format!("unknown boundary condition {other:?}; valid: dirichlet, neumann")))),
     }
 }
 
@@ -448,7 +497,7 @@ impl PyFastDiag {
         let bb = data(&b);
         let n = self.n;
         if b.shape()[1] != n {
-            return Err(PyValueError::new_err(format!("b must have shape (m, {n}), got {:?}", b.shape())));
+            return Err(err(CoreError::Shape(format!("b must have shape (m, {n}), got {:?}", b.shape()))));
         }
         into_out(py, out, [m, n], None, |dst, _| self.inner.solve_many(&bb, dst, m))
     }
@@ -461,7 +510,7 @@ struct PyKron {
 }
 
 fn indices(a: &PyReadonlyArray1<'_, i64>, what: &str) -> PyResult<Vec<usize>> {
-    a.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| PyValueError::new_err(format!("{what}: negative entry {v}")))).collect()
+    a.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("{what}: negative entry {v}"))))).collect()
 }
 
 #[pymethods]
@@ -489,12 +538,13 @@ impl PyKron {
     fn apply<'py>(&self, py: Python<'py>, x: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (m, nin, nout) = (x.shape()[0], self.inner.input_len(), self.inner.output_len());
         if x.shape()[1] != nin {
-            return Err(PyValueError::new_err(format!("x must have shape (m, {nin}), got {:?}", x.shape())));
+            return Err(err(CoreError::Shape(format!("x must have shape (m, {nin}), got {:?}", x.shape()))));
         }
         let xx = data(&x);
         into_out(py, out, [m, nout], None, |dst, _| {
-            for (y, r) in dst.chunks_mut(nout).zip(xx.chunks(nin)) {
-                self.inner.apply(r, y)?;
+            // Row by row with explicit ranges: either length may be zero.
+            for r in 0..m {
+                self.inner.apply(&xx[r * nin..(r + 1) * nin], &mut dst[r * nout..(r + 1) * nout])?;
             }
             Ok(())
         })
@@ -509,13 +559,32 @@ fn convection<'py>(py: Python<'py>, grid: &PyGrid, w: PyReadonlyArray2<'py, f64>
     let nc = u.shape()[0];
     let n = grid.inner.num_nodes();
     if w.shape() != [grid.inner.dim(), n] || u.shape()[1] != n {
-        return Err(PyValueError::new_err(format!("w must have shape ({}, {n}) and u (nc, {n}); got {:?} and {:?}", grid.inner.dim(), w.shape(), u.shape())));
+        return Err(err(CoreError::Shape(format!("w must have shape ({}, {n}) and u (nc, {n}); got {:?} and {:?}", grid.inner.dim(), w.shape(), u.shape()))));
     }
     into_out(py, out, [nc, n], None, |dst, _| afsi_core::convection(&grid.inner, &wd, &ud, nc, dst))
 }
 
+/// The points (m, d) with those at most `tolerance` lattice spacings outside the box moved onto
+/// its walls: a new array. Any point still outside is an OutsideBoxError naming the first one.
+#[pyfunction]
+#[pyo3(signature = (grid, points, tolerance = 0.0))]
+fn clip_to_box<'py>(py: Python<'py>, grid: &PyGrid, points: PyReadonlyArray2<'py, f64>, tolerance: f64) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    check_points(&grid.inner, &points)?;
+    let mut x = data(&points).into_owned();
+    let m = py.detach(|| grid.inner.clip_to_box(&mut x, tolerance)).map_err(err)?;
+    matrix(py, x, m, grid.inner.dim())
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("CoreError", py.get_type::<exc::CoreError>())?;
+    m.add("GridError", py.get_type::<exc::GridError>())?;
+    m.add("DofMapError", py.get_type::<exc::DofMapError>())?;
+    m.add("OutsideBoxError", py.get_type::<exc::OutsideBoxError>())?;
+    m.add("KernelError", py.get_type::<exc::KernelError>())?;
+    m.add("ShapeError", py.get_type::<exc::ShapeError>())?;
+    m.add("SolverError", py.get_type::<exc::SolverError>())?;
     m.add_class::<PyGrid>()?;
     m.add_class::<PyPlan>()?;
     m.add_class::<PyDofMap>()?;
@@ -526,6 +595,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(interpolate, m)?)?;
     m.add_function(wrap_pyfunction!(spread, m)?)?;
     m.add_function(wrap_pyfunction!(convection, m)?)?;
+    m.add_function(wrap_pyfunction!(clip_to_box, m)?)?;
     m.add("KERNELS", Kernel::NAMES.to_vec())?;
     m.add("DEFAULT_LOCATE_TOL", afsi_core::DEFAULT_LOCATE_TOL)?;
     Ok(())
