@@ -31,7 +31,8 @@ spaces is a :class:`afsi.backends.base.SolidAssembler`: scikit-fem's batched num
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple, Union
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -42,11 +43,11 @@ from afsi.errors import InvertedElementError, SolidError
 __all__ = ["InvertedElementError", "Solid", "SolidError", "ramp_loads", "volumetric_penalty"]
 
 FloatArray = npt.NDArray[np.float64]
-Pressure = Union[float, Callable[[float], float]]
+Pressure = float | Callable[[float], float]
 
 
-@functools.lru_cache(maxsize=None)
-def volumetric_penalty(kappa: float, penalty: str) -> Callable[[FloatArray], Tuple[FloatArray, FloatArray, FloatArray]]:
+@functools.cache
+def volumetric_penalty(kappa: float, penalty: str) -> Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]]:
     """``J -> (U(J), U'(J), U''(J))`` on numpy arrays, for the penalty ``U`` of
     :func:`afsi.materials.volumetric` (differentiated by symengine, never by hand)."""
     import symengine as se
@@ -56,7 +57,7 @@ def volumetric_penalty(kappa: float, penalty: str) -> Callable[[FloatArray], Tup
     dU = se.diff(U, J)
     kernel = se.Lambdify([J], [U, dU, se.diff(dU, J)], backend="lambda")
 
-    def evaluate(Jv: FloatArray) -> Tuple[FloatArray, FloatArray, FloatArray]:
+    def evaluate(Jv: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         a = np.asarray(Jv, dtype=float)
         out = np.asarray(kernel(a.reshape(-1, 1)), dtype=float).reshape(a.size, 3)
         return out[:, 0].reshape(a.shape), out[:, 1].reshape(a.shape), out[:, 2].reshape(a.shape)
@@ -72,8 +73,13 @@ def _nearest(X: FloatArray, pts: FloatArray):
     return d**2, i
 
 
-def ramp_loads(newton: Callable[[FloatArray, float, str], tuple], u: FloatArray, load_steps: int, max_halvings: int,
-               progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
+def ramp_loads(
+    newton: Callable[[FloatArray, float, str], tuple],
+    u: FloatArray,
+    load_steps: int,
+    max_halvings: int,
+    progress: Callable[[int, int, float], None] | None = None,
+) -> FloatArray:
     """The load stepping of a quasi-static solve (:meth:`Solid.solve_static`): loads ramp
     linearly over ``load_steps`` steps from the displacement ``u``; ``newton(start, load, where)``
     returns ``(u, iterations, |b|)`` or raises :class:`SolidError`. A failing step is retried in
@@ -141,13 +147,13 @@ class Solid:
         self,
         mesh,
         material,
-        fibres: Optional[Mapping[str, npt.ArrayLike]] = None,
-        tethers: Optional[Mapping[str, float]] = None,
-        pressures: Optional[Mapping[str, Pressure]] = None,
+        fibres: Mapping[str, npt.ArrayLike] | None = None,
+        tethers: Mapping[str, float] | None = None,
+        pressures: Mapping[str, Pressure] | None = None,
         clamped: Sequence[str] = (),
-        intorder: Optional[int] = None,
-        volumetric: Optional[Mapping[str, object]] = None,
-        assembler: Optional[Callable[..., Any]] = None,
+        intorder: int | None = None,
+        volumetric: Mapping[str, object] | None = None,
+        assembler: Callable[..., Any] | None = None,
         comm: Any = None,
     ) -> None:
         self.mesh, self.material = mesh, material
@@ -157,7 +163,9 @@ class Solid:
         for kind, parts in (("tether", tethers or {}), ("pressure", pressures or {}), ("clamped", {p: 0 for p in clamped})):
             unknown = sorted(set(parts) - set(mesh.boundaries))
             if unknown:
-                raise ValueError(f"solid {kind}: unknown boundary part(s) {', '.join(unknown)}; the mesh has {', '.join(sorted(mesh.boundaries)) or 'none'}")
+                raise ValueError(
+                    f"solid {kind}: unknown boundary part(s) {', '.join(unknown)}; the mesh has {', '.join(sorted(mesh.boundaries)) or 'none'}"
+                )
         self.intorder: int = mesh.default_intorder(intorder)
         # scikit-fem's scalar basis is the geometry of every back end: the node order (X), the
         # fibres at its quadrature points and the probes of position_at.
@@ -165,37 +173,48 @@ class Solid:
         self.n_nodes: int = int(self.scalar.N)
         self.X: FloatArray = np.ascontiguousarray(self.scalar.doflocs.T)
         raw_fibres = self._check_fibres(fibres or {})
-        self.fibres: Dict[str, FloatArray] = self._fibres_at_quadrature(raw_fibres)
+        self.fibres: dict[str, FloatArray] = self._fibres_at_quadrature(raw_fibres)
         missing = [f for f in getattr(material, "fibre_names", ()) if f not in self.fibres]
         if missing:
             raise ValueError(f"solid: material {type(material).__name__} needs fibre direction(s) {', '.join(missing)}")
-        self.tethers: Dict[str, float] = self._check_tethers(tethers or {})
-        self.pressures: Dict[str, Pressure] = dict(pressures or {})
-        self.clamped: Tuple[str, ...] = tuple(clamped)
+        self.tethers: dict[str, float] = self._check_tethers(tethers or {})
+        self.pressures: dict[str, Pressure] = dict(pressures or {})
+        self.clamped: tuple[str, ...] = tuple(clamped)
         self.volumetric = self._check_volumetric(volumetric)
         make = _skfem_assembler() if assembler is None else assembler
-        self.assembler = make(mesh, material, scalar=self.scalar, intorder=self.intorder, fibres=raw_fibres,
-                              fibres_q=self.fibres, tethers=self.tethers, pressures=tuple(self.pressures),
-                              clamped=self.clamped, volumetric=self.volumetric, comm=comm,
-                              penalty=None if self.volumetric is None else volumetric_penalty(**self.volumetric))
+        self.assembler = make(
+            mesh,
+            material,
+            scalar=self.scalar,
+            intorder=self.intorder,
+            fibres=raw_fibres,
+            fibres_q=self.fibres,
+            tethers=self.tethers,
+            pressures=tuple(self.pressures),
+            clamped=self.clamped,
+            volumetric=self.volumetric,
+            comm=comm,
+            penalty=None if self.volumetric is None else volumetric_penalty(**self.volumetric),
+        )
         self.comm = self.assembler.comm
         self.u: FloatArray = np.zeros(self.n_nodes * d)  # displacement, node-major flat
 
     # -- argument checks --------------------------------------------------------------------
 
-    def _check_fibres(self, fibres: Mapping[str, npt.ArrayLike]) -> Dict[str, FloatArray]:
+    def _check_fibres(self, fibres: Mapping[str, npt.ArrayLike]) -> dict[str, FloatArray]:
         """Each direction as a float array of one of the accepted shapes (else ValueError)."""
         nel, d = self.scalar.nelems, self.dim
         out = {}
         for name, value in fibres.items():
             a = np.asarray(value, dtype=float)
             if a.shape not in ((d,), (self.n_nodes, d), (nel, d)):
-                raise ValueError(f"solid fibres {name!r}: expected shape ({d},), ({self.n_nodes}, {d}) per node "
-                                 f"or ({nel}, {d}) per cell, got {a.shape}")
+                raise ValueError(
+                    f"solid fibres {name!r}: expected shape ({d},), ({self.n_nodes}, {d}) per node or ({nel}, {d}) per cell, got {a.shape}"
+                )
             out[name] = a
         return out
 
-    def _fibres_at_quadrature(self, fibres: Mapping[str, FloatArray]) -> Dict[str, FloatArray]:
+    def _fibres_at_quadrature(self, fibres: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
         """Unit directions ``(nel, nqp, dim)`` at the quadrature points of :attr:`scalar`."""
         nel, nqp = self.scalar.nelems, self.scalar.X.shape[1]
         out = {}
@@ -213,7 +232,7 @@ class Solid:
         return out
 
     @staticmethod
-    def _check_tethers(tethers: Mapping[str, float]) -> Dict[str, float]:
+    def _check_tethers(tethers: Mapping[str, float]) -> dict[str, float]:
         out = {}
         for part, beta in tethers.items():
             beta = float(beta)
@@ -223,7 +242,7 @@ class Solid:
         return out
 
     @staticmethod
-    def _check_volumetric(v: Optional[Mapping[str, object]]) -> Optional[Dict[str, Any]]:
+    def _check_volumetric(v: Mapping[str, object] | None) -> dict[str, Any] | None:
         if v is None:
             return None
         unknown = sorted(set(v) - {"kappa", "penalty"})
@@ -242,7 +261,7 @@ class Solid:
     def _pressure_value(p: Pressure, load: float) -> float:
         return float(p(load)) if callable(p) else float(p) * load
 
-    def pressure_values(self, load: float) -> Dict[str, float]:
+    def pressure_values(self, load: float) -> dict[str, float]:
         """The pressure of each loaded part at the load factor (or time) ``load``."""
         return {part: self._pressure_value(p, load) for part, p in self.pressures.items()}
 
@@ -253,11 +272,11 @@ class Solid:
         """The vector displacement basis of the scikit-fem assembler."""
         return self.assembler.basis
 
-    def positions(self, u: Optional[FloatArray] = None) -> FloatArray:
+    def positions(self, u: FloatArray | None = None) -> FloatArray:
         """Nodal positions ``chi = X + u`` ``(n, dim)``."""
         return self.X + (self.u if u is None else u).reshape(-1, self.dim)
 
-    def deformation_gradient(self, u: Optional[FloatArray] = None, where: str = "") -> FloatArray:
+    def deformation_gradient(self, u: FloatArray | None = None, where: str = "") -> FloatArray:
         """``F = I + grad u`` at the quadrature points, ``(nel, nqp, d, d)``; checks ``det F > 0``
         (scikit-fem assembler)."""
         return self.assembler.deformation_gradient(self.u if u is None else u, where)
@@ -285,7 +304,7 @@ class Solid:
 
     # -- forces -----------------------------------------------------------------------------
 
-    def residual(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = "") -> FloatArray:
+    def residual(self, u: FloatArray | None = None, load: float = 1.0, where: str = "") -> FloatArray:
         """The nodal force ``b`` (flat, node-major) at displacement ``u``, loads scaled by ``load``
         (numbers) or evaluated at it (functions)."""
         return self.assembler.force(self.u if u is None else u, self.pressure_values(load), where)
@@ -295,7 +314,7 @@ class Solid:
         u = (np.asarray(positions, dtype=float) - self.X).ravel()
         return self.residual(u, load, where).reshape(-1, self.dim)
 
-    def tangent(self, u: Optional[FloatArray] = None, load: float = 1.0, where: str = ""):
+    def tangent(self, u: FloatArray | None = None, load: float = 1.0, where: str = ""):
         """``K = -d b / d u``: material, tether and follower-pressure parts (a scipy sparse
         matrix on the flat node-major DoFs; scikit-fem assembler)."""
         return self.assembler.tangent(self.u if u is None else u, self.pressure_values(load), where)
@@ -333,11 +352,16 @@ class Solid:
             step = alpha * A.max_abs(du)
             if A.norm(r) <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(A.max_abs(x), 1e-300)):
                 return x, it, A.norm(r)
-        raise SolidError(f"solid: Newton did not converge {where}: |b| = {A.norm(r):.3e} after {max_iter} "
-                         f"iterations (target {rtol * scale:.3e})")
+        raise SolidError(f"solid: Newton did not converge {where}: |b| = {A.norm(r):.3e} after {max_iter} iterations (target {rtol * scale:.3e})")
 
-    def solve_static(self, load_steps: int = 10, rtol: float = 1e-9, max_iter: int = 12, max_halvings: int = 6,
-                     progress: Optional[Callable[[int, int, float], None]] = None) -> FloatArray:
+    def solve_static(
+        self,
+        load_steps: int = 10,
+        rtol: float = 1e-9,
+        max_iter: int = 12,
+        max_halvings: int = 6,
+        progress: Callable[[int, int, float], None] | None = None,
+    ) -> FloatArray:
         """Equilibrium ``b(u) = 0`` with clamped parts fixed, loads ramped linearly over
         ``load_steps`` steps (with a secant predictor). Each step is solved by Newton's method
         with the assembler's exact tangent; a step that fails (an element would invert, Newton
@@ -345,14 +369,19 @@ class Solid:
         :class:`SolidError`. Returns (and keeps, replicated) the displacement.
         ``progress(step, newton_iterations, |b|)`` after each load step."""
         A = self.assembler
-        x = ramp_loads(lambda start, target, where: self._newton(start, target, where, rtol, max_iter),
-                       A.newton_start(self.u), load_steps, max_halvings, progress)
+        x = ramp_loads(
+            lambda start, target, where: self._newton(start, target, where, rtol, max_iter),
+            A.newton_start(self.u),
+            load_steps,
+            max_halvings,
+            progress,
+        )
         self.u = A.newton_finish(x)
         return self.u
 
     # -- evaluation -------------------------------------------------------------------------
 
-    def energy(self, u: Optional[FloatArray] = None, load: float = 1.0) -> float:
+    def energy(self, u: FloatArray | None = None, load: float = 1.0) -> float:
         """The stored energy at displacement ``u``: ``int Psi(F) dX`` of the material, plus the
         mean-dilatation energy ``sum_e V_e U(Jbar_e)`` when :attr:`volumetric` is set, plus the
         tethers' ``beta/2 int |u|^2 dA``. Follower pressure loads have no potential in general and
@@ -360,6 +389,6 @@ class Solid:
         and does not enter. Checks ``det F > 0`` like :meth:`deformation_gradient`."""
         return self.assembler.energy(self.u if u is None else u)
 
-    def volume(self, u: Optional[FloatArray] = None) -> float:
+    def volume(self, u: FloatArray | None = None) -> float:
         """The current volume (area in 2D), ``int J dX``; checks ``det F > 0``."""
         return self.assembler.volume(self.u if u is None else u)

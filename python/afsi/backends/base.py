@@ -235,11 +235,11 @@ class SolidAssembler(Protocol):
     dim: int
     comm: Any  # the MPI communicator the assembly runs on, or None when serial
 
-    def force(self, u: FloatArray, pressures: Dict[str, float], where: str = "") -> FloatArray:
+    def force(self, u: FloatArray, pressures: dict[str, float], where: str = "") -> FloatArray:
         """The nodal force ``b`` (flat, replicated) at displacement ``u``."""
         ...
 
-    def tangent(self, u: FloatArray, pressures: Dict[str, float], where: str = "") -> Any:
+    def tangent(self, u: FloatArray, pressures: dict[str, float], where: str = "") -> Any:
         """``K = -d b / d u`` as a scipy sparse matrix on the replicated DoFs (a distributed
         back end may raise NotImplementedError)."""
         ...
@@ -265,11 +265,11 @@ class SolidAssembler(Protocol):
         """The replicated displacement of the Newton vector ``x``."""
         ...
 
-    def free_force(self, x: FloatArray, pressures: Dict[str, float], where: str) -> FloatArray:
+    def free_force(self, x: FloatArray, pressures: dict[str, float], where: str) -> FloatArray:
         """The force on the free DoFs at the Newton vector ``x``, in the layout of the steps."""
         ...
 
-    def solve_tangent(self, x: FloatArray, pressures: Dict[str, float], where: str, r: FloatArray) -> FloatArray:
+    def solve_tangent(self, x: FloatArray, pressures: dict[str, float], where: str, r: FloatArray) -> FloatArray:
         """The Newton step ``K^-1 r`` on the free DoFs at ``x``; non-finite where the solve failed."""
         ...
 

@@ -16,14 +16,16 @@ they do not (the forces differ by the quadrature error).
 
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import basix
 import numpy as np
 import numpy.typing as npt
 import skfem
 import ufl
-from dolfinx import fem, mesh as dmesh
+from dolfinx import fem
+from dolfinx import mesh as dmesh
 from dolfinx.fem import petsc as fpetsc
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -39,8 +41,12 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 _UFL_CELL = {"tri": "triangle", "tet": "tetrahedron", "quad": "quadrilateral", "hex": "hexahedron"}
-_BASIX_CELL = {"tri": basix.CellType.triangle, "tet": basix.CellType.tetrahedron,
-               "quad": basix.CellType.quadrilateral, "hex": basix.CellType.hexahedron}
+_BASIX_CELL = {
+    "tri": basix.CellType.triangle,
+    "tet": basix.CellType.tetrahedron,
+    "quad": basix.CellType.quadrilateral,
+    "hex": basix.CellType.hexahedron,
+}
 
 
 def _vertex_permutation(kind: str) -> npt.NDArray[np.intp]:
@@ -55,7 +61,7 @@ def _vertex_permutation(kind: str) -> npt.NDArray[np.intp]:
     return np.array([int(np.flatnonzero(np.all(ref == row, axis=1))[0]) for row in lex])
 
 
-def _match(reference: FloatArray, points: FloatArray, tol: float) -> Tuple[IntArray, npt.NDArray[np.bool_]]:
+def _match(reference: FloatArray, points: FloatArray, tol: float) -> tuple[IntArray, npt.NDArray[np.bool_]]:
     """Index of the nearest reference point for each point, and whether it is within ``tol``."""
     if len(points) == 0:
         return np.zeros(0, np.int64), np.zeros(0, bool)
@@ -66,13 +72,13 @@ def _match(reference: FloatArray, points: FloatArray, tol: float) -> Tuple[IntAr
 def DolfinxSolid(
     mesh,
     material,
-    fibres: Optional[Mapping[str, npt.ArrayLike]] = None,
-    tethers: Optional[Mapping[str, float]] = None,
-    pressures: Optional[Mapping[str, Pressure]] = None,
+    fibres: Mapping[str, npt.ArrayLike] | None = None,
+    tethers: Mapping[str, float] | None = None,
+    pressures: Mapping[str, Pressure] | None = None,
     clamped: Sequence[str] = (),
-    intorder: Optional[int] = None,
-    volumetric: Optional[Mapping[str, object]] = None,
-    comm: Optional[MPI.Comm] = None,
+    intorder: int | None = None,
+    volumetric: Mapping[str, object] | None = None,
+    comm: MPI.Comm | None = None,
 ) -> Solid:
     """A :class:`afsi.solid.Solid` on ``mesh`` with ``material``, assembled by dolfinx
     (:class:`DolfinxSolidAssembler`); the arguments mean what they mean for
@@ -82,8 +88,18 @@ def DolfinxSolid(
     same arguments and gets the same (replicated) positions, displacements and forces.
     Boundary parts must be exterior facets.
     """
-    return Solid(mesh, material, fibres=fibres, tethers=tethers, pressures=pressures, clamped=clamped, intorder=intorder,
-                 volumetric=volumetric, assembler=DolfinxSolidAssembler, comm=MPI.COMM_WORLD if comm is None else comm)
+    return Solid(
+        mesh,
+        material,
+        fibres=fibres,
+        tethers=tethers,
+        pressures=pressures,
+        clamped=clamped,
+        intorder=intorder,
+        volumetric=volumetric,
+        assembler=DolfinxSolidAssembler,
+        comm=MPI.COMM_WORLD if comm is None else comm,
+    )
 
 
 class DolfinxSolidAssembler:
@@ -96,10 +112,22 @@ class DolfinxSolidAssembler:
     gives ``U''`` for the tangent.
     """
 
-    def __init__(self, mesh, material, *, scalar, intorder: int, fibres: Mapping[str, FloatArray],
-                 fibres_q: Mapping[str, FloatArray], tethers: Mapping[str, float], pressures: Sequence[str],
-                 clamped: Sequence[str], volumetric: Optional[Mapping[str, Any]], comm: Optional[MPI.Comm] = None,
-                 penalty: Optional[Callable[[FloatArray], Tuple[FloatArray, FloatArray, FloatArray]]] = None) -> None:
+    def __init__(
+        self,
+        mesh,
+        material,
+        *,
+        scalar,
+        intorder: int,
+        fibres: Mapping[str, FloatArray],
+        fibres_q: Mapping[str, FloatArray],
+        tethers: Mapping[str, float],
+        pressures: Sequence[str],
+        clamped: Sequence[str],
+        volumetric: Mapping[str, Any] | None,
+        comm: MPI.Comm | None = None,
+        penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] | None = None,
+    ) -> None:
         self.comm: MPI.Comm = MPI.COMM_WORLD if comm is None else comm
         self.dim = d = mesh.dim
         self.intorder = q = intorder
@@ -147,10 +175,10 @@ class DolfinxSolidAssembler:
         # -- boundary parts: one meshtags, a tag per distinct set of parts ---------------------
         used = sorted(set(tethers) | set(pressures) | set(clamped))
         nf = topo.index_map(fdim).size_local + topo.index_map(fdim).num_ghosts
-        part_ids: Dict[str, Tuple[int, ...]] = {p: () for p in used}
+        part_ids: dict[str, tuple[int, ...]] = {p: () for p in used}
         facet_indices = np.zeros(0, np.int32)
         facet_values = np.zeros(0, np.int32)
-        part_facets: Dict[str, np.ndarray] = {}
+        part_facets: dict[str, np.ndarray] = {}
         if used:
             all_f = np.unique(np.concatenate([mesh.boundaries[p] for p in used]))
             interior = [p for p in used if np.any(sk.f2t[1, mesh.boundaries[p]] >= 0)]
@@ -177,8 +205,10 @@ class DolfinxSolidAssembler:
         I = ufl.Identity(d)
         F = ufl.variable(I + ufl.grad(u))
         J = ufl.det(F)
-        params = {k: (fem.Constant(msh, PETSc.ScalarType(val)) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
-                  for k, val in material.params.items()}
+        params = {
+            k: (fem.Constant(msh, PETSc.ScalarType(val)) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
+            for k, val in material.params.items()
+        }
         fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
         psi = material.psi(F, params, fib, ufl)
         P = ufl.diff(psi, F)
@@ -208,7 +238,7 @@ class DolfinxSolidAssembler:
             b = b - beta * ufl.inner(u, v) * ds(part_ids[part])
             energy = energy + beta / 2 * ufl.inner(u, u) * ds(part_ids[part])
         N = ufl.FacetNormal(msh)
-        self._pressures: Dict[str, fem.Constant] = {}
+        self._pressures: dict[str, fem.Constant] = {}
         for part in pressures:
             pc = self._pressures[part] = fem.Constant(msh, PETSc.ScalarType(0.0))
             if not part_ids[part]:
@@ -224,7 +254,7 @@ class DolfinxSolidAssembler:
         self._owned_cells = np.arange(self._n_owned_cells, dtype=np.int32)
         self._clamped_parts = tuple(clamped)
         self._part_facets = part_facets
-        self._newton_data: Optional[tuple] = None
+        self._newton_data: tuple | None = None
 
     # -- set-up helpers ---------------------------------------------------------------------
 
@@ -281,10 +311,11 @@ class DolfinxSolidAssembler:
             first = min(firsts) if firsts else None
         if count:
             e, j, qi = first
-            raise InvertedElementError(f"solid: inverted element {e} (J = {j:.3g} at quadrature point {qi}; "
-                                       f"{count} element(s) in all){' ' + where if where else ''}")
+            raise InvertedElementError(
+                f"solid: inverted element {e} (J = {j:.3g} at quadrature point {qi}; {count} element(s) in all){' ' + where if where else ''}"
+            )
 
-    def _update(self, pressures: Optional[Mapping[str, float]], where: str) -> None:
+    def _update(self, pressures: Mapping[str, float] | None, where: str) -> None:
         """After the displacement changed: the inversion check, Jbar, the pressure values (left
         as they are without ``pressures``)."""
         self._check_inverted(where)
@@ -341,8 +372,11 @@ class DolfinxSolidAssembler:
         if self._newton_data is None:
             V, d = self.V, self.dim
             fdim = d - 1
-            facets = (np.unique(np.concatenate([self._part_facets[p] for p in self._clamped_parts])).astype(np.int32)
-                      if self._clamped_parts else np.zeros(0, np.int32))
+            facets = (
+                np.unique(np.concatenate([self._part_facets[p] for p in self._clamped_parts])).astype(np.int32)
+                if self._clamped_parts
+                else np.zeros(0, np.int32)
+            )
             dofs = fem.locate_dofs_topological(V, fdim, facets)
             bc = fem.dirichletbc(np.zeros(d, dtype=PETSc.ScalarType), dofs, V)
             du = ufl.TrialFunction(V)

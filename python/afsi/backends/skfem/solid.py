@@ -10,7 +10,8 @@ solved by SuperLU.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Tuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -41,10 +42,22 @@ class SkfemSolidAssembler:
 
     comm = None
 
-    def __init__(self, mesh, material, *, scalar: skfem.CellBasis, intorder: int, fibres: Mapping[str, FloatArray],
-                 fibres_q: Mapping[str, FloatArray], tethers: Mapping[str, float], pressures: Sequence[str],
-                 clamped: Sequence[str], volumetric: Optional[Mapping[str, Any]], comm: Any = None,
-                 penalty: Optional[Callable[[FloatArray], Tuple[FloatArray, FloatArray, FloatArray]]] = None) -> None:
+    def __init__(
+        self,
+        mesh,
+        material,
+        *,
+        scalar: skfem.CellBasis,
+        intorder: int,
+        fibres: Mapping[str, FloatArray],
+        fibres_q: Mapping[str, FloatArray],
+        tethers: Mapping[str, float],
+        pressures: Sequence[str],
+        clamped: Sequence[str],
+        volumetric: Mapping[str, Any] | None,
+        comm: Any = None,
+        penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] | None = None,
+    ) -> None:
         self.dim = d = mesh.dim
         self.material = material
         self.fibres = dict(fibres_q)
@@ -68,7 +81,7 @@ class SkfemSolidAssembler:
         self.volumetric = volumetric
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
         self._volume = self._dx.sum(axis=1)  # element volumes
-        self._patterns: Dict[str, tuple] = {}
+        self._patterns: dict[str, tuple] = {}
 
     # -- helpers ----------------------------------------------------------------------------
 
@@ -90,12 +103,17 @@ class SkfemSolidAssembler:
         local = (d2U / self._volume)[None, None, None, None, :] * np.einsum("aei,bek->aibke", g, g) + dU * H
         return force, local
 
-    def _surface(self, fb: skfem.FacetBasis) -> Dict[str, FloatArray]:
+    def _surface(self, fb: skfem.FacetBasis) -> dict[str, FloatArray]:
         """What a surface load needs of a scalar facet basis, batched like the volume terms."""
-        return {"phi": np.stack([np.asarray(b[0]) for b in fb.basis]), "dphi": np.stack([np.asarray(b[0].grad) for b in fb.basis]),
-                "dx": np.asarray(fb.dx), "N": np.asarray(fb.normals), "nodes": np.asarray(fb.element_dofs)}
+        return {
+            "phi": np.stack([np.asarray(b[0]) for b in fb.basis]),
+            "dphi": np.stack([np.asarray(b[0].grad) for b in fb.basis]),
+            "dx": np.asarray(fb.dx),
+            "N": np.asarray(fb.normals),
+            "nodes": np.asarray(fb.element_dofs),
+        }
 
-    def _surface_kinematics(self, sf: Dict[str, FloatArray], u: FloatArray):
+    def _surface_kinematics(self, sf: dict[str, FloatArray], u: FloatArray):
         """``F^-T`` ``(f, q, i, J)``, ``J`` and ``F^-T N`` on a surface."""
         un = u.reshape(-1, self.dim)[sf["nodes"]]
         F = np.einsum("afi,ajfq->fqij", un, sf["dphi"]) + np.eye(self.dim)
@@ -134,8 +152,10 @@ class SkfemSolidAssembler:
         bad = ~(J > 0)
         if bad.any():
             e, q = np.argwhere(bad)[0]
-            raise InvertedElementError(f"solid: inverted element {int(e)} (J = {J[e, q]:.3g} at quadrature point {int(q)}; "
-                                       f"{int(bad.any(axis=1).sum())} element(s) in all){' ' + where if where else ''}")
+            raise InvertedElementError(
+                f"solid: inverted element {int(e)} (J = {J[e, q]:.3g} at quadrature point {int(q)}; "
+                f"{int(bad.any(axis=1).sum())} element(s) in all){' ' + where if where else ''}"
+            )
         return F
 
     # -- forces -----------------------------------------------------------------------------
@@ -172,7 +192,7 @@ class SkfemSolidAssembler:
             iT, J, nt = self._surface_kinematics(sf, u)
             c = np.einsum("fqkl,blfq->bfqk", iT, sf["dphi"])
             w = pressures[part] * J * sf["dx"]
-            local = (np.einsum("afq,fq,bfqk,fqi->aibkf", sf["phi"], w, c, nt) - np.einsum("afq,fq,fqk,bfqi->aibkf", sf["phi"], w, nt, c))
+            local = np.einsum("afq,fq,bfqk,fqi->aibkf", sf["phi"], w, c, nt) - np.einsum("afq,fq,fqk,bfqi->aibkf", sf["phi"], w, nt, c)
             K = K + self._scatter_matrix(f"pressure {part}", sf["nodes"], local)
         return K.tocsr()
 
