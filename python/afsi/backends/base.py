@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from afsi.errors import SceneError
 
-__all__ = ["BACKENDS", "Backend", "FluidSpaces", "get", "mpi_size_from_environment", "register"]
+__all__ = ["BACKENDS", "DEFAULT", "Backend", "FluidSpaces", "SolidAssembler", "get", "mpi_size_from_environment", "register"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -103,107 +103,6 @@ class FluidSpaces(Protocol):
     def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray: ...
 
 
-def mpi_size_from_environment() -> int:
-    """The number of MPI processes this one was started among (1 without mpirun), read from the
-    launcher's environment, so that the scikit-fem back end needs no mpi4py."""
-    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
-        if os.environ.get(var, "").isdigit():
-            return int(os.environ[var])
-    return 1
-
-
-@dataclass(frozen=True)
-class Backend:
-    """A back end by name: ``communicator()`` (the MPI communicator it runs on, or None),
-    ``fluid_spaces(lower, upper, cells, order, comm)``, ``solid(mesh, material, comm, **options)``
-    (a :class:`afsi.solid.Solid` on this back end's assembler) and ``label(comm)`` for the plan.
-    The factories import the back end when called."""
-
-    name: str
-    communicator: Callable[[], Any]
-    fluid_spaces: Callable[..., FluidSpaces]
-    solid: Callable[..., Any]
-    label: Callable[[Any], str]
-
-
-BACKENDS: Dict[str, Backend] = {}
-
-
-def register(backend: Backend) -> Backend:
-    """Adds a back end to :data:`BACKENDS` (a new back end is one :class:`Backend` and this call)."""
-    BACKENDS[backend.name] = backend
-    return backend
-
-
-def get(name: str) -> Backend:
-    """The back end ``name``; a :class:`SceneError` naming the valid ones otherwise."""
-    if name not in BACKENDS:
-        raise SceneError(f"backend: unknown back end {name!r}; valid: {', '.join(BACKENDS)}")
-    return BACKENDS[name]
-
-
-# -- scikit-fem (the default, pure pip) ------------------------------------------------------------
-
-
-def _skfem_communicator() -> None:
-    n = mpi_size_from_environment()
-    if n > 1:
-        raise SceneError(f"backend: this is one of {n} MPI processes, but the skfem back end "
-                         "runs on one; use --backend dolfinx (set backend = \"dolfinx\") for MPI runs")
-    return None
-
-
-def _skfem_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
-    from afsi.backends.skfem import BoxFluidSpaces
-
-    return BoxFluidSpaces(lower, upper, cells, order)
-
-
-def _skfem_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
-    from afsi.solid import Solid
-
-    return Solid(mesh, material, **options)
-
-
-register(Backend("skfem", _skfem_communicator, _skfem_fluid, _skfem_solid, lambda comm: "scikit-fem"))
-
-
-# -- dolfinx (Debian's python3-dolfinx, MPI) -------------------------------------------------------
-
-
-def _dolfinx_communicator() -> Any:
-    try:
-        import dolfinx  # noqa: F401
-        from mpi4py import MPI
-    except ImportError as e:
-        raise SceneError(f"backend: dolfinx is not importable here ({e}); run with the dolfinx environment "
-                         "(.venv-dolfinx/bin/afsi, built by `make develop-dolfinx`)") from None
-    return MPI.COMM_WORLD
-
-
-def _dolfinx_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
-    from afsi.backends.dolfinx import DolfinxFluidSpaces
-
-    return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm)
-
-
-def _dolfinx_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
-    from afsi.backends.dolfinx.solid import DolfinxSolid
-
-    return DolfinxSolid(mesh, material, comm=comm, **options)
-
-
-def _dolfinx_label(comm: Any) -> str:
-    n = 1 if comm is None else comm.size
-    return f"dolfinx on {n} MPI process{'es' if n > 1 else ''}"
-
-
-register(Backend("dolfinx", _dolfinx_communicator, _dolfinx_fluid, _dolfinx_solid, _dolfinx_label))
-
-
-# -- the solid's assembler ----------------------------------------------------------------------
-
-__all__ += ["SolidAssembler"]
 
 
 @runtime_checkable
@@ -282,3 +181,102 @@ class SolidAssembler(Protocol):
     def max_abs(self, a: FloatArray) -> float: ...
 
     def all_finite(self, a: FloatArray) -> bool: ...
+
+
+def mpi_size_from_environment() -> int:
+    """The number of MPI processes this one was started among (1 without mpirun), read from the
+    launcher's environment, so that the scikit-fem back end needs no mpi4py."""
+    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MPI_LOCALNRANKS"):
+        if os.environ.get(var, "").isdigit():
+            return int(os.environ[var])
+    return 1
+
+
+@dataclass(frozen=True)
+class Backend:
+    """A back end by name: ``communicator()`` (the MPI communicator it runs on, or None),
+    ``fluid_spaces(lower, upper, cells, order, comm)``, ``solid(mesh, material, comm, **options)``
+    (a :class:`afsi.solid.Solid` on this back end's assembler) and ``label(comm)`` for the plan.
+    The factories import the back end when called."""
+
+    name: str
+    communicator: Callable[[], Any]
+    fluid_spaces: Callable[..., FluidSpaces]
+    solid: Callable[..., Any]
+    label: Callable[[Any], str]
+
+
+BACKENDS: Dict[str, Backend] = {}
+DEFAULT = "skfem"  # the back end of a scene without a ``backend`` key
+
+
+def register(backend: Backend) -> Backend:
+    """Adds a back end to :data:`BACKENDS` (a new back end is one :class:`Backend` and this call)."""
+    BACKENDS[backend.name] = backend
+    return backend
+
+
+def get(name: str) -> Backend:
+    """The back end ``name``; a :class:`SceneError` naming the valid ones otherwise."""
+    if name not in BACKENDS:
+        raise SceneError(f"backend: unknown back end {name!r}; valid: {', '.join(BACKENDS)}")
+    return BACKENDS[name]
+
+
+# -- scikit-fem (the default, pure pip) ------------------------------------------------------------
+
+
+def _skfem_communicator() -> None:
+    n = mpi_size_from_environment()
+    if n > 1:
+        raise SceneError(f"backend: this is one of {n} MPI processes, but the skfem back end "
+                         "runs on one; use --backend dolfinx (set backend = \"dolfinx\") for MPI runs")
+    return None
+
+
+def _skfem_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
+    from afsi.backends.skfem import BoxFluidSpaces
+
+    return BoxFluidSpaces(lower, upper, cells, order)
+
+
+def _skfem_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
+    from afsi.solid import Solid
+
+    return Solid(mesh, material, **options)
+
+
+register(Backend("skfem", _skfem_communicator, _skfem_fluid, _skfem_solid, lambda comm: "scikit-fem"))
+
+
+# -- dolfinx (Debian's python3-dolfinx, MPI) -------------------------------------------------------
+
+
+def _dolfinx_communicator() -> Any:
+    try:
+        import dolfinx  # noqa: F401
+        from mpi4py import MPI
+    except ImportError as e:
+        raise SceneError(f"backend: dolfinx is not importable here ({e}); run with the dolfinx environment "
+                         "(.venv-dolfinx/bin/afsi, built by `make develop-dolfinx`)") from None
+    return MPI.COMM_WORLD
+
+
+def _dolfinx_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
+    from afsi.backends.dolfinx import DolfinxFluidSpaces
+
+    return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm)
+
+
+def _dolfinx_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
+    from afsi.backends.dolfinx.solid import DolfinxSolid
+
+    return DolfinxSolid(mesh, material, comm=comm, **options)
+
+
+def _dolfinx_label(comm: Any) -> str:
+    n = 1 if comm is None else comm.size
+    return f"dolfinx on {n} MPI process{'es' if n > 1 else ''}"
+
+
+register(Backend("dolfinx", _dolfinx_communicator, _dolfinx_fluid, _dolfinx_solid, _dolfinx_label))

@@ -35,7 +35,7 @@ class Simulation:
     def __init__(self, scene: Dict[str, Any]) -> None:
         self.scene = scene
         self.effects = build.effects(scene)
-        self.backend = scene.get("backend", "skfem")
+        self.backend = scene.get("backend", backends.DEFAULT)
         backend = backends.get(self.backend)
         self.comm = backend.communicator()  # an mpi4py communicator, or None (serial)
         self.rank = 0 if self.comm is None else self.comm.rank
