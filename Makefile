@@ -8,14 +8,14 @@ VPY    := $(VENV)/bin/python
 DEPS   := $(VENV)/.deps-installed
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all demo test test-rust test-python test-dolfinx develop develop-dolfinx bench bench-rust bench-python stability clean
+.PHONY: all demo test lint test-rust test-python test-dolfinx test-wheel develop develop-dolfinx bench bench-rust bench-python stability accuracy clean
 
 all: develop
 
 $(DEPS): pyproject.toml Makefile
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6"
+	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "ruff>=0.17,<0.18"
 	touch $@
 
 # Builds the extension (release, abi3) and installs afsi into .venv in editable form.
@@ -55,7 +55,16 @@ develop-dolfinx: develop $(DDEPS)
 demo: develop
 	$(VENV)/bin/afsi run valve2d --set fluid.cells=[64,16] --set time.dt=1e-4 --out demo-output --force
 
-test: test-rust test-python test-dolfinx
+test: lint test-rust test-python test-dolfinx test-wheel
+
+# Lint and format checks (ruff's settings are in pyproject.toml) and clippy with warnings as errors.
+# The Rust sources are not rustfmt-formatted, so `cargo fmt --check` is not part of it.
+LINT_PATHS := python tests benches examples
+
+lint: $(DEPS)
+	$(VENV)/bin/ruff check $(LINT_PATHS)
+	$(VENV)/bin/ruff format --check $(LINT_PATHS)
+	cargo clippy -p afsi-core -p afsi-py --all-targets -- -D warnings
 
 test-rust:
 	cargo test -p afsi-core --release
@@ -67,6 +76,12 @@ test-python: develop
 # materials' UFL cross-check (UFL is Debian's, here).
 test-dolfinx: develop-dolfinx
 	$(DPY) -m pytest -q tests/on_dolfinx tests/test_materials.py::test_ufl_namespace_agrees
+
+# The wheel as a new user installs it: `maturin build --release` (one abi3 wheel), a fresh venv of
+# the machine's python3 outside the repository, pip install (dependencies from PyPI), short runs of
+# the afsi command (tests/wheel/check_wheel.sh). Only maturin comes from .venv.
+test-wheel: $(DEPS)
+	PYTHON=$(PYTHON) MATURIN=$(abspath $(VENV))/bin/maturin tests/wheel/check_wheel.sh
 
 # The stability suite, short and long forms (tests/stability; `make test` runs the short ones):
 # energy histories (CSV) land in stability-output/.
@@ -83,7 +98,7 @@ bench-python: develop
 	$(VPY) -m pip install --quiet "finufft>=2.4"
 	$(VPY) benches/coupling_vs_finufft.py
 
-# Accuracy against cost (issue 7): the built-in studies (afsi.accuracy.STUDIES) into docs/accuracy/NAME/
+# Accuracy against cost: the built-in studies (afsi.accuracy.STUDIES) into docs/accuracy/NAME/
 # (accuracy.csv, accuracy.json, accuracy.png), then docs/accuracy.md from their JSON. About 20-30
 # minutes on a 2-core machine; one study: `afsi accuracy --study NAME --out DIR`.
 ACCURACY_STUDIES := taylor_green land_ventricle ellipse_relaxation valve_tip
@@ -94,4 +109,4 @@ accuracy: develop
 
 clean:
 	cargo clean
-	rm -rf $(VENV) $(DVENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) $(DVENV) .pytest_cache .hypothesis .ruff_cache .mypy_cache
