@@ -23,6 +23,7 @@ import pytest
 import afsi
 import afsi._core as native
 from afsi import core
+from afsi.errors import CoreError, DofMapError, GridError, KernelError, OutsideBoxError, ShapeError, SolverError
 from afsi_testlib import (
     CLOSED_FORM,
     IB6_K,
@@ -729,39 +730,108 @@ def test_bad_integer_arguments_raise_value_error(case):
 
 
 def test_every_core_error_is_a_value_error(rng):
-    """A sweep of bad calls: each must raise exactly a ValueError (subclasses of Exception only:
-    a PanicException, which derives from BaseException, fails this test)."""
+    """A sweep of bad calls: each must raise a ValueError, and exactly the core error class of
+    its kind (subclasses of Exception only: a PanicException, which derives from BaseException,
+    fails this test)."""
     g = grid_2d()
     X = interior_points(g, 4, 0.0, rng)
     x = g.node_coordinates()
     dm = core.DofMap.interleaved(g, x, 2)
     bad = [
-        lambda: core.Grid((0.0, 0.0), (1.0, 1.0), (4, 4), 3),
-        lambda: core.Grid((0.0, 0.0), (0.0, 1.0), (4, 4)),
-        lambda: core.Grid((0.0, 0.0), (1.0, 1.0), (0, 4)),
-        lambda: core.delta("nope", 0.0),
-        lambda: core.interpolate(g, "ib4", np.ones(3), X),
-        lambda: core.spread(g, "ib4", np.ones(3), X),
-        lambda: core.spread(g, "ib4", np.ones(4), X + 10.0),
-        lambda: g.locate(x[:3] + 0.3 * g.spacing[0]),
-        lambda: g.locate(x[:3], tol=0.9),
-        lambda: dm.to_lattice(np.ones(3)),
-        lambda: dm.to_lattice(np.ones((2 * g.num_nodes, 1))),
-        lambda: dm.from_lattice(np.ones((g.num_nodes, 3))),
-        lambda: dm.from_lattice(np.ones((g.num_nodes + 1, 2))),
-        lambda: core.DofMap.from_dofs(g, x[:3], [0, 1], 2),
-        lambda: core.DofMap.from_dofs(g, x[:3], [[0, 1, 0]], 2),
-        lambda: core.DofMap.from_dofs(g, x[:2], [0, 5], 2),
-        lambda: core.DofMap.from_dofs(g, np.vstack([x[:1], x[:1]]), [1, 1], 2),
-        lambda: core.DofMap.interleaved(g, x[:, :1], 2),
+        (GridError, lambda: core.Grid((0.0, 0.0), (1.0, 1.0), (4, 4), 3)),
+        (GridError, lambda: core.Grid((0.0, 0.0), (0.0, 1.0), (4, 4))),
+        (GridError, lambda: core.Grid((0.0, 0.0), (1.0, 1.0), (0, 4))),
+        (GridError, lambda: core.Grid((0.0, 0.0), (1.0, 1.0), (4, 4), 0)),
+        (GridError, lambda: core.Grid((0.0,), (1.0,), (4,))),
+        (KernelError, lambda: core.delta("nope", 0.0)),
+        (KernelError, lambda: core.Plan(g, "nope", X)),
+        (ShapeError, lambda: core.interpolate(g, "ib4", np.ones(3), X)),
+        (ShapeError, lambda: core.spread(g, "ib4", np.ones(3), X)),
+        (OutsideBoxError, lambda: core.spread(g, "ib4", np.ones(4), X + 10.0)),
+        (OutsideBoxError, lambda: core.Plan(g, "ib4", X).set_points(X - 10.0)),
+        (DofMapError, lambda: g.locate(x[:3] + 0.3 * g.spacing[0])),
+        (DofMapError, lambda: g.locate(x[:3] + 10.0)),
+        (ShapeError, lambda: g.locate(x[:3], tol=0.9)),
+        (ShapeError, lambda: g.locate(np.zeros((3, 3)))),
+        (ShapeError, lambda: dm.to_lattice(np.ones(3))),
+        (ShapeError, lambda: dm.to_lattice(np.ones((2 * g.num_nodes, 1)))),
+        (ShapeError, lambda: dm.from_lattice(np.ones((g.num_nodes, 3)))),
+        (ShapeError, lambda: dm.from_lattice(np.ones((g.num_nodes + 1, 2)))),
+        (ShapeError, lambda: core.DofMap.from_dofs(g, x[:3], [0, 1], 2)),
+        (ShapeError, lambda: core.DofMap.from_dofs(g, x[:3], [[0, 1, 0]], 2)),
+        (DofMapError, lambda: core.DofMap.from_dofs(g, x[:2], [0, 5], 2)),
+        (DofMapError, lambda: core.DofMap.from_dofs(g, x[:2], [0, -1], 2)),
+        (DofMapError, lambda: core.DofMap.from_dofs(g, x[:2], [0, 0], 0)),
+        (DofMapError, lambda: core.DofMap.from_dofs(g, x[:2], [0, 0], 2**62)),
+        (DofMapError, lambda: core.DofMap.interleaved(g, x[:2], 2**62)),
+        (DofMapError, lambda: core.DofMap.from_dofs(g, np.vstack([x[:1], x[:1]]), [1, 1], 2)),
+        (ShapeError, lambda: core.DofMap.interleaved(g, x[:, :1], 2)),
+        (SolverError, lambda: core.FastDiagSolver(g, [("dirichlet", "dirichlet")], 1.0, 1.0)),
+        (SolverError, lambda: core.FastDiagSolver(g, [("dirichlet", "wall")] * 2, 1.0, 1.0)),
+        (SolverError, lambda: core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 0.0, 0.0)),
+        (ShapeError, lambda: core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0).solve(np.ones(3))),
+        (ShapeError, lambda: core.KronOperator([np.eye(3)]).apply(np.ones((2, 4)))),
+        (ShapeError, lambda: core.clip_to_box(g, np.zeros((2, 3)))),
+        (OutsideBoxError, lambda: core.clip_to_box(g, X + 10.0, 0.1)),
+        (CoreError, lambda: core.Plan(g, "ib4", X, threads=0)),
     ]
-    for i, call in enumerate(bad):
+    for i, (kind, call) in enumerate(bad):
         try:
             call()
         except BaseException as e:  # noqa: B036 - the point is to see what is raised
-            assert type(e) is ValueError, f"bad call {i}: {type(e).__name__}: {e}"
+            assert isinstance(e, ValueError), f"bad call {i}: {type(e).__name__}: {e}"
+            assert type(e) is kind, f"bad call {i}: {type(e).__name__}, not {kind.__name__}: {e}"
         else:
             pytest.fail(f"bad call {i} raised nothing")
+
+
+def test_the_core_error_classes_are_the_ones_in_afsi_errors():
+    """One class per kind, raised by the native extension and re-exported by afsi.errors, so that
+    ``except`` and ``isinstance`` work with either name."""
+    from afsi import errors
+
+    for name in ("CoreError", "GridError", "DofMapError", "OutsideBoxError", "KernelError", "ShapeError", "SolverError"):
+        assert getattr(errors, name) is getattr(native, name), name
+        assert issubclass(getattr(errors, name), errors.CoreError) and issubclass(getattr(errors, name), ValueError), name
+    assert errors.CoreError.__mro__[1] is ValueError
+    with pytest.raises(errors.GridError):
+        native.Grid([0.0, 0.0], [1.0, 1.0], [4, 4], 5)
+    # Raised from Python (afsi.coupling, afsi.fsi) and caught by the native name, and back.
+    with pytest.raises(native.OutsideBoxError):
+        raise errors.OutsideBoxError("x")
+    with pytest.raises(errors.OutsideBoxError):
+        core.Plan(grid_2d(), "ib4", np.array([[2.0, 0.5]]))
+
+
+def test_outside_box_error_names_the_first_point_and_counts_them():
+    g = core.Grid((0.0, 0.0), (1.0, 1.0), (4, 4), 2)
+    X = np.array([[0.5, 0.5], [1.5, 0.5], [0.5, 0.5], [0.5, -3.0], [np.nan, 0.5]])
+    for call in (lambda: core.Plan(g, "ib4", X), lambda: core.clip_to_box(g, X), lambda: core.clip_to_box(g, X, 0.1)):
+        with pytest.raises(OutsideBoxError) as e:
+            call()
+        assert (e.value.index, e.value.count) == (1, 3)
+        assert str(e.value) == "Lagrangian point 1 at (1.5, 0.5) is outside the box [0, 1] x [0, 1]"
+    with pytest.raises(OutsideBoxError, match="point 0 at \\(NaN, 0.5\\) is not finite"):
+        core.clip_to_box(g, X[4:])
+
+
+def test_clip_to_box_takes_near_wall_points_onto_the_wall():
+    g = core.Grid((0.0, 0.0), (1.0, 2.0), (4, 4), 2)  # lattice spacings 1/8 and 1/4
+    X = np.array([[0.5, -0.02], [1.01, 2.02], [0.3, 0.4]])
+    got = core.clip_to_box(g, X, 0.1)
+    np.testing.assert_array_equal(got, [[0.5, 0.0], [1.0, 2.0], [0.3, 0.4]])
+    assert X[0, 1] == -0.02  # a new array: the input is left as it is
+    # 0.1 spacings along axis 0 is 0.0125: 0.013 outside is too far.
+    with pytest.raises(OutsideBoxError) as e:
+        core.clip_to_box(g, np.array([[0.5, 0.5], [-0.013, 1.0]]), 0.1)
+    assert e.value.index == 1 and "(-0.013, 1)" in str(e.value)
+    # Tolerance 0 only checks: the walls themselves are inside.
+    np.testing.assert_array_equal(core.clip_to_box(g, np.array([[0.0, 2.0]])), [[0.0, 2.0]])
+    with pytest.raises(OutsideBoxError):
+        core.clip_to_box(g, np.array([[1.0 + 1e-15, 0.0]]))
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ShapeError):
+            core.clip_to_box(g, X, bad)
 
 
 # =============================================================================================

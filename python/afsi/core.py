@@ -14,7 +14,12 @@ Conventions
   the density ``f_i = sum_A F_A delta_h(x_i - X_A)``. They are exact adjoints:
   ``(spread(g, k, F, X) * u).sum() * prod(g.spacing) == (F * interpolate(g, k, u, X)).sum()``.
 * Near the walls stencils are truncated to the lattice (both directions alike); a point outside
-  the closed box is a ``ValueError`` naming the point.
+  the closed box is an :class:`~afsi.errors.OutsideBoxError` (a ``ValueError``) naming the point.
+  :func:`clip_to_box` is the one wall policy: it takes points within a tolerance of the box onto
+  its walls and raises that error for the first point farther out.
+* The core's errors are one class per kind (:mod:`afsi.errors`: ``GridError``, ``DofMapError``,
+  ``OutsideBoxError``, ``KernelError``, ``ShapeError``, ``SolverError``, all ``CoreError``, a
+  ``ValueError``); the core checks what it can, this module only what Python must convert.
 * ``threads=None`` uses rayon's global pool (``RAYON_NUM_THREADS``); ``threads=n`` an n-thread
   pool. Results are bitwise identical for any number of threads.
 """
@@ -28,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from afsi import _core
+from afsi.errors import CoreError, ShapeError, SolverError
 
 __all__ = [
     "DEFAULT_LOCATE_TOL",
@@ -38,6 +44,7 @@ __all__ = [
     "Grid",
     "KronOperator",
     "Plan",
+    "clip_to_box",
     "delta",
     "interpolate",
     "kernel_width",
@@ -60,20 +67,22 @@ def _floats(a: ArrayLike) -> FloatArray:
 
 
 def _rows(a: ArrayLike, cols: int, name: str) -> FloatArray:
+    """A 2D float array (the core checks the column count)."""
     arr = _floats(a)
-    if arr.ndim != 2 or arr.shape[1] != cols:
-        raise ValueError(f"{name} must have shape (n, {cols}), got shape {arr.shape}")
+    if arr.ndim != 2:
+        raise ShapeError(f"{name} must have shape (n, {cols}), got shape {arr.shape}")
     return arr
 
 
-def _count(v: object, name: str, minimum: int = 1) -> int:
-    """An integer argument in [minimum, 2**63), else a ValueError that names it."""
+def _count(v: object, name: str, minimum: int = 0) -> int:
+    """An integer argument in [minimum, 2**63) (what the native conversion takes), else a
+    :class:`CoreError` that names it; the core checks the value itself."""
     try:
         i = operator.index(v)  # type: ignore[arg-type]
     except TypeError:
-        raise ValueError(f"{name} must be an integer, got {v!r}") from None
+        raise CoreError(f"{name} must be an integer, got {v!r}") from None
     if not minimum <= i < 2**63:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {i}")
+        raise CoreError(f"{name} must be an integer >= {minimum}, got {i}")
     return i
 
 
@@ -82,13 +91,14 @@ def _threads(threads: Optional[int]) -> Optional[int]:
 
 
 def _values(a: ArrayLike, rows: int, name: str) -> Tuple[FloatArray, bool]:
-    """Values as (rows, k); a 1D array is one component (returned as 1D again)."""
+    """Values as (rows, k); a 1D array is one component (returned as 1D again). The core checks
+    the number of rows."""
     arr = _floats(a)
     scalar = arr.ndim == 1
     if scalar:
         arr = arr.reshape(-1, 1)
-    if arr.ndim != 2 or arr.shape[0] != rows:
-        raise ValueError(f"{name} must have shape ({rows},) or ({rows}, k), got shape {np.shape(a)}")
+    if arr.ndim != 2:
+        raise ShapeError(f"{name} must have shape ({rows},) or ({rows}, k), got shape {np.shape(a)}")
     return arr, scalar
 
 
@@ -158,7 +168,7 @@ class Grid:
         """Flat lattice index (C order over :attr:`shape`) of each coordinate ``(n, dim)``.
 
         ``tol`` is in lattice spacings. A coordinate off the lattice or outside the box raises
-        ``ValueError`` naming the DoF (its row) and its coordinates.
+        :class:`~afsi.errors.DofMapError` naming the DoF (its row) and its coordinates.
         """
         return self._native.locate(_rows(coords, self.dim, "coords"), float(tol))
 
@@ -243,10 +253,19 @@ def _out(out: Optional[FloatArray], shape: Tuple[int, int]) -> Optional[FloatArr
     if out is None:
         return None
     if not isinstance(out, np.ndarray) or out.dtype != np.float64 or not out.flags.c_contiguous or not out.flags.writeable:
-        raise ValueError("out must be a writable C-contiguous float64 numpy array")
+        raise ShapeError("out must be a writable C-contiguous float64 numpy array")
     if out.size != shape[0] * shape[1] or out.shape[0] != shape[0]:
-        raise ValueError(f"out must have shape {shape}, got {out.shape}")
+        raise ShapeError(f"out must have shape {shape}, got {out.shape}")
     return out.reshape(shape)
+
+
+def clip_to_box(grid: Grid, X: ArrayLike, tolerance: float = 0.0) -> FloatArray:
+    """The one wall policy for Lagrangian points ``X`` ``(m, dim)``: a new array in which every
+    coordinate at most ``tolerance`` lattice spacings outside the box is moved onto the wall.
+    A point still outside (or not finite) is an :class:`~afsi.errors.OutsideBoxError` naming the
+    first one (its row and position, and the box); the error's ``index`` is that row and its
+    ``count`` the number of points outside. ``tolerance = 0`` only checks."""
+    return _core.clip_to_box(grid._native, _rows(X, grid.dim, "points"), float(tolerance))
 
 
 def interpolate(grid: Grid, kernel: str, u: ArrayLike, X: ArrayLike, threads: Optional[int] = None) -> FloatArray:
@@ -279,7 +298,7 @@ class DofMap:
     ) -> "DofMap":
         comps = np.ascontiguousarray(components, dtype=np.int64)
         if comps.ndim != 1:
-            raise ValueError(f"components must be one integer per DoF, got shape {comps.shape}")
+            raise ShapeError(f"components must be one integer per DoF, got shape {comps.shape}")
         return cls(grid, _core.DofMap.from_dofs(grid._native, _rows(coords, grid.dim, "coords"), comps, _count(ncomp, "ncomp"), float(tol)))
 
     @classmethod
@@ -311,7 +330,7 @@ class DofMap:
         """A back-end DoF vector ``(num_dofs,)`` as a lattice array ``(num_nodes, ncomp)`` (0 where no DoF)."""
         v = _floats(values)
         if v.ndim != 1:
-            raise ValueError(f"values must be a DoF vector of shape ({self.num_dofs},), got shape {v.shape}")
+            raise ShapeError(f"values must be a DoF vector of shape ({self.num_dofs},), got shape {v.shape}")
         return self._native.to_lattice(v)
 
     def from_lattice(self, lattice: ArrayLike) -> FloatArray:
@@ -334,8 +353,8 @@ class FastDiagSolver:
 
     def __init__(self, grid: Grid, bcs: Sequence[Tuple[str, str]], alpha: float, beta: float) -> None:
         pairs = [tuple(p) for p in bcs]
-        if len(pairs) != grid.dim or any(len(p) != 2 for p in pairs):
-            raise ValueError(f"bcs must give (lower, upper) for each of the {grid.dim} axes, got {bcs!r}")
+        if any(len(p) != 2 for p in pairs):  # the core checks the number of axes
+            raise SolverError(f"bcs must give (lower, upper) for each of the {grid.dim} axes, got {bcs!r}")
         self.grid = grid
         self._native = _core.FastDiag(grid._native, [(str(lo), str(hi)) for lo, hi in pairs], float(alpha), float(beta))
 
@@ -353,8 +372,8 @@ class FastDiagSolver:
         ``(num_nodes,)`` or a batch of them ``(m, num_nodes)`` (one solve per row)."""
         v = _floats(b)
         n = self.grid.num_nodes
-        if v.ndim not in (1, 2) or v.shape[-1] != n:
-            raise ValueError(f"b must have shape ({n},) or (m, {n}), got {v.shape}")
+        if v.ndim not in (1, 2):  # the core checks the length
+            raise ShapeError(f"b must have shape ({n},) or (m, {n}), got {v.shape}")
         if v.ndim == 1:
             return self._native.solve(v[None, :], None if out is None else out.reshape(1, n))[0]
         return self._native.solve(v, out)
@@ -385,8 +404,8 @@ class KronOperator:
         """The product applied to ``x`` ``(input_len,)`` or to each row of ``(m, input_len)``."""
         v = _floats(x)
         n = self.shape[1]
-        if v.ndim not in (1, 2) or v.shape[-1] != n:
-            raise ValueError(f"x must have shape ({n},) or (m, {n}), got {v.shape}")
+        if v.ndim not in (1, 2):  # the core checks the length
+            raise ShapeError(f"x must have shape ({n},) or (m, {n}), got {v.shape}")
         if v.ndim == 1:
             return self._native.apply(v[None, :], None if out is None else out.reshape(1, -1))[0]
         return self._native.apply(v, out)
@@ -401,5 +420,5 @@ def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: Optional[FloatArray]
     uu = _floats(u)
     ww = _floats(w)
     if uu.ndim != 2 or ww.ndim != 2:
-        raise ValueError(f"w and u must be 2D arrays (components, num_nodes), got shapes {ww.shape} and {uu.shape}")
+        raise ShapeError(f"w and u must be 2D arrays (components, num_nodes), got shapes {ww.shape} and {uu.shape}")
     return _core.convection(grid._native, ww, uu, out)

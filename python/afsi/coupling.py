@@ -39,23 +39,6 @@ __all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh", "OutsideBo
 FloatArray = npt.NDArray[np.float64]
 
 
-
-
-def _on_the_wall(X: FloatArray, grid: core.Grid, tolerance: float) -> FloatArray:
-    """``X`` with the points at most ``tolerance`` lattice spacings outside the box moved onto its
-    walls; a point farther out is an :class:`OutsideBoxError` naming the first one."""
-    lo, hi = np.asarray(grid.lower), np.asarray(grid.upper)
-    tol = tolerance * np.asarray(grid.spacing)
-    near = (X >= lo - tol) & (X <= hi + tol)
-    X = np.where(near, np.clip(X, lo, hi), X)
-    bad = np.flatnonzero(~np.all((X >= lo) & (X <= hi), axis=1))
-    if bad.size:
-        i = int(bad[0])
-        box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
-        raise OutsideBoxError(f"Lagrangian point {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the box {box}")
-    return X
-
-
 class IBMesh:
     """The background box mesh of the fluid (``lower``, ``upper``, ``cells``, velocity order) and
     the map from a finite-element back end's velocity DoFs to its lattice of DoF points."""
@@ -106,9 +89,10 @@ class IBInterpolation:
 
         Nodes held at a wall by penalty tethers (a leaflet's attached edge) drift off it by the
         tether's compliance: a node at most ``WALL_TOLERANCE`` (0.1) lattice spacings outside the
-        box is taken on the wall; farther out it is the core's error naming the node.
+        box is taken on the wall; farther out it is the core's :class:`OutsideBoxError` naming the
+        node (the one wall policy, :func:`afsi.core.clip_to_box`).
         """
-        X = _on_the_wall(np.array(X, dtype=float), self.grid, self.WALL_TOLERANCE)
+        X = core.clip_to_box(self.grid, X, self.WALL_TOLERANCE)
         if self._plan is None:
             self._plan = core.Plan(self.grid, self.kernel, X)
         else:
@@ -203,11 +187,11 @@ class DistributedIBInterpolation:
     def set_points(self, X: FloatArray) -> None:
         """The solid's node positions ``(m, dim)`` (the same on every rank); nodes within
         ``WALL_TOLERANCE`` lattice spacings outside the box are taken on the wall, others outside
-        are a ``ValueError`` naming the node (as :meth:`IBInterpolation.set_points`)."""
+        are an :class:`OutsideBoxError` naming the node (as :meth:`IBInterpolation.set_points`)."""
         X = np.array(X, dtype=float)
         if X.ndim != 2 or X.shape[1] != self.dim:
             raise ValueError(f"points must have shape (m, {self.dim}), got shape {X.shape}")
-        X = _on_the_wall(X, self.grid, self.WALL_TOLERANCE)  # every rank sees the same X: all raise alike
+        X = core.clip_to_box(self.grid, X, self.WALL_TOLERANCE)  # every rank sees the same X: all raise alike
         self._num_points = X.shape[0]
         if self.subgrid is None:
             self._mine = np.zeros(0, np.int64)

@@ -9,16 +9,21 @@ instead of re-checking what the core has already checked.
 
 from __future__ import annotations
 
+from afsi import _core
+
 __all__ = [
     "CoreError",
     "DofMapError",
     "GridError",
     "InvertedElementError",
+    "KernelError",
     "OutsideBoxError",
     "PointOutsideError",
     "SceneError",
+    "ShapeError",
     "SimulationError",
     "SolidError",
+    "SolverError",
 ]
 
 
@@ -43,17 +48,14 @@ class PointOutsideError(SolidError):
     """A solid node left the fluid box during a run: names the node, its position and the time."""
 
 
-class CoreError(ValueError):
-    """An error of the coupling core (bad arguments to a core routine)."""
-
-
-class GridError(CoreError):
-    """A background grid that cannot be built (bounds, cell counts, order)."""
-
-
-class DofMapError(CoreError):
-    """A DoF coordinate that is not a lattice point, or a DoF map that does not fit the grid."""
-
-
-class OutsideBoxError(CoreError):
-    """A Lagrangian point outside the fluid box: names the point, its position and the box."""
+# The coupling core's errors: the classes the native extension raises (defined there, in
+# crates/afsi-py, one per kind of core error), so that ``isinstance`` holds both ways.
+# CoreError is a ValueError; the others are CoreErrors. OutsideBoxError has ``index`` (the first
+# point outside) and ``count`` (how many are).
+CoreError = _core.CoreError
+GridError = _core.GridError
+DofMapError = _core.DofMapError
+OutsideBoxError = _core.OutsideBoxError
+KernelError = _core.KernelError
+ShapeError = _core.ShapeError
+SolverError = _core.SolverError

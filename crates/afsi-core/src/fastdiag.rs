@@ -176,7 +176,7 @@ impl FastDiag {
     pub fn new(grid: &Grid, bcs: &[[Boundary; 2]], alpha: f64, beta: f64) -> Result<FastDiag, CoreError> {
         let d = grid.dim();
         if bcs.len() != d {
-            return Err(CoreError::Solver(format!("fast diagonalization: need boundary conditions for {d} axes, got {}", bcs.len())));
+            return Err(CoreError::Solver(format!("fast diagonalization: bcs must give (lower, upper) for each of the {d} axes, got {}", bcs.len())));
         }
         if !(alpha.is_finite() && beta.is_finite() && alpha >= 0.0 && beta >= 0.0 && alpha + beta > 0.0) {
             return Err(CoreError::Solver(format!(

@@ -497,7 +497,7 @@ impl PyFastDiag {
         let bb = data(&b);
         let n = self.n;
         if b.shape()[1] != n {
-            return Err(err(CoreError::Shape(format!("b must have shape (m, {n}), got {:?}", b.shape()))));
+            return Err(err(CoreError::Shape(format!("b must have shape ({n},) or (m, {n}), got {:?}", b.shape()))));
         }
         into_out(py, out, [m, n], None, |dst, _| self.inner.solve_many(&bb, dst, m))
     }
@@ -538,7 +538,7 @@ impl PyKron {
     fn apply<'py>(&self, py: Python<'py>, x: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (m, nin, nout) = (x.shape()[0], self.inner.input_len(), self.inner.output_len());
         if x.shape()[1] != nin {
-            return Err(err(CoreError::Shape(format!("x must have shape (m, {nin}), got {:?}", x.shape()))));
+            return Err(err(CoreError::Shape(format!("x must have shape ({nin},) or (m, {nin}), got {:?}", x.shape()))));
         }
         let xx = data(&x);
         into_out(py, out, [m, nout], None, |dst, _| {
