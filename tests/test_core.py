@@ -19,11 +19,6 @@ import textwrap
 
 import numpy as np
 import pytest
-
-import afsi
-import afsi._core as native
-from afsi import core
-from afsi.errors import CoreError, DofMapError, GridError, KernelError, OutsideBoxError, ShapeError, SolverError
 from afsi_testlib import (
     CLOSED_FORM,
     IB6_K,
@@ -40,6 +35,11 @@ from afsi_testlib import (
     points_near_and_on_walls,
     truncated_mass,
 )
+
+import afsi
+import afsi._core as native
+from afsi import core
+from afsi.errors import CoreError, DofMapError, GridError, KernelError, OutsideBoxError, ShapeError, SolverError
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DIMS = [2, 3]
@@ -561,7 +561,7 @@ def test_points_on_walls_keep_truncated_weights(k, dim, rng):
         # Spreading truncates alike: the force kept on the lattice is the same fraction.
         assert abs(total - want.sum()) <= 1e-13 * P.shape[0]
         # Point by point: spread of each point alone.
-        for p, w in zip(P, want):
+        for p, w in zip(P, want, strict=True):
             s = core.spread(g, k, np.array([1.0]), p[None, :])
             assert abs(s.sum() * vol(g) - w) <= 1e-13
 
@@ -577,9 +577,9 @@ def test_points_outside_the_box_are_named(dim, rng):
             X = interior_points(g, m, 0.0, rng)
             X[i, a] = bad
             for call in (
-                lambda: core.spread(g, "ib4", np.ones(m), X),
-                lambda: core.interpolate(g, "ib4", np.ones(g.num_nodes), X),
-                lambda: core.Plan(g, "ib6", X),
+                lambda X=X: core.spread(g, "ib4", np.ones(m), X),
+                lambda X=X: core.interpolate(g, "ib4", np.ones(g.num_nodes), X),
+                lambda X=X: core.Plan(g, "ib6", X),
             ):
                 with pytest.raises(ValueError) as e:
                     call()
@@ -891,7 +891,7 @@ _SUBPROCESS_SCRIPT = textwrap.dedent(
             p = core.Plan(g, k, d["X"])
             np.save(os.path.join(dst, f"ps{dim}_{k}.npy"), p.spread(d["F"]))
             np.save(os.path.join(dst, f"pi{dim}_{k}.npy"), p.interpolate(d["u"]))
-    """
+    """  # noqa: UP031 - the script's own f-strings would need every brace doubled with str.format
     % (DET_KERNELS,)
 )
 
@@ -1117,9 +1117,7 @@ def test_dofmap_layouts(gi, ncomp, rng):
     shuf = core.DofMap.from_dofs(g, x[pairs[:, 0]], pairs[:, 1], ncomp)
     assert shuf.is_complete and np.array_equal(shuf.slots(), pairs[:, 0] * ncomp + pairs[:, 1])
     # Equivalent constructions.
-    assert np.array_equal(
-        core.DofMap.from_dofs(g, np.repeat(nodes, ncomp, axis=0), np.tile(np.arange(ncomp), n), ncomp).slots(), want
-    )
+    assert np.array_equal(core.DofMap.from_dofs(g, np.repeat(nodes, ncomp, axis=0), np.tile(np.arange(ncomp), n), ncomp).slots(), want)
     for dm in (inter, block, shuf):
         v = rng.standard_normal(dm.num_dofs)
         L = dm.to_lattice(v)
@@ -1294,9 +1292,13 @@ def test_stub_signatures_match_the_extension():
 
 def test_stub_properties_are_properties():
     g = grid_2d()
-    objs = {"Grid": g._native, "Plan": core.Plan(g, "ib4", np.full((2, 2), 0.5))._native, "DofMap": core.DofMap.interleaved(g, g.node_coordinates(), 2)._native,
-            "FastDiag": core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0)._native,
-            "Kron": core.KronOperator([np.eye(3), np.eye(2)])._native}
+    objs = {
+        "Grid": g._native,
+        "Plan": core.Plan(g, "ib4", np.full((2, 2), 0.5))._native,
+        "DofMap": core.DofMap.interleaved(g, g.node_coordinates(), 2)._native,
+        "FastDiag": core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0)._native,
+        "Kron": core.KronOperator([np.eye(3), np.eye(2)])._native,
+    }
     for node in _stub_tree().body:
         if isinstance(node, ast.ClassDef):
             for item in node.body:

@@ -73,6 +73,21 @@ def test_nodes_just_outside_the_wall_are_taken_on_it():
         ib.set_points(np.array([[0.5, -0.2 * h]]))
 
 
+def test_a_node_outside_is_the_cores_outside_box_error_naming_the_first():
+    # One wall policy (afsi.core.clip_to_box) for both couplings: the core's class and message.
+    from afsi.coupling import DistributedIBInterpolation
+    from afsi.errors import CoreError, OutsideBoxError
+
+    s = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (4, 4), 2)
+    X = np.array([[0.5, 0.5], [0.5, 1.5], [2.0, 0.5]])
+    dist = DistributedIBInterpolation(s.velocity_grid, "ib4", s.velocity_grid.node_coordinates(), np.ones(s.velocity_grid.num_nodes, bool))
+    for ib in (IBInterpolation(s), dist):
+        with pytest.raises(OutsideBoxError) as e:
+            ib.set_points(X)
+        assert isinstance(e.value, CoreError) and (e.value.index, e.value.count) == (1, 2)
+        assert str(e.value) == "Lagrangian point 1 at (0.5, 1.5) is outside the box [0, 1] x [0, 1]"
+
+
 def test_ibmesh_maps_a_back_ends_own_dof_order():
     # scikit-fem's own Q2 DoF order (not the lattice's), interleaved components: the paper's API.
     from afsi.coupling import IBMesh

@@ -10,11 +10,6 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-from hypothesis.extra.numpy import arrays
-
-from afsi import core
 from afsi_testlib import (
     KERNELS,
     WIDTH,
@@ -25,6 +20,11 @@ from afsi_testlib import (
     message_names_point,
     names_index,
 )
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from afsi import core
 
 SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -38,7 +38,7 @@ def grids(draw, dim=None, order=None, min_intervals=0, max_cells=12):
     order = draw(st.sampled_from([1, 2])) if order is None else order
     lower = [draw(st.floats(-5.0, 5.0, **finite)) for _ in range(dim)]
     length = [draw(st.floats(0.05, 10.0, **finite)) for _ in range(dim)]
-    upper = [lo + ln for lo, ln in zip(lower, length)]
+    upper = [lo + ln for lo, ln in zip(lower, length, strict=True)]
     cmin = max(2, math.ceil(min_intervals / order))
     cells = [draw(st.integers(cmin, max(cmin, max_cells))) for _ in range(dim)]
     return core.Grid(lower=lower, upper=upper, cells=cells, order=order)

@@ -27,7 +27,7 @@ Conventions
 from __future__ import annotations
 
 import operator
-from typing import Optional, Sequence, Tuple, Union
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -51,7 +51,7 @@ __all__ = [
     "spread",
 ]
 
-KERNELS: Tuple[str, ...] = tuple(_core.KERNELS)
+KERNELS: tuple[str, ...] = tuple(_core.KERNELS)
 """Kernel names: ``linear``, ``ib3``, ``ib4`` (Peskin's 4-point, the default), ``ib6``,
 ``bspline3``, ``bspline4``."""
 
@@ -59,7 +59,7 @@ DEFAULT_LOCATE_TOL: float = _core.DEFAULT_LOCATE_TOL
 """Default tolerance of :meth:`Grid.locate`, in lattice spacings."""
 
 FloatArray = npt.NDArray[np.float64]
-ArrayLike = Union[npt.ArrayLike, FloatArray]
+ArrayLike = npt.ArrayLike | FloatArray
 
 
 def _floats(a: ArrayLike) -> FloatArray:
@@ -86,11 +86,11 @@ def _count(v: object, name: str, minimum: int = 0) -> int:
     return i
 
 
-def _threads(threads: Optional[int]) -> Optional[int]:
+def _threads(threads: int | None) -> int | None:
     return None if threads is None else _count(threads, "threads")
 
 
-def _values(a: ArrayLike, rows: int, name: str) -> Tuple[FloatArray, bool]:
+def _values(a: ArrayLike, rows: int, name: str) -> tuple[FloatArray, bool]:
     """Values as (rows, k); a 1D array is one component (returned as 1D again). The core checks
     the number of rows."""
     arr = _floats(a)
@@ -117,7 +117,7 @@ class Grid:
         self._native = _core.Grid([float(v) for v in lower], [float(v) for v in upper], cells_i, _count(order, "grid: order"))
 
     @classmethod
-    def _wrap(cls, native: _core.Grid) -> "Grid":
+    def _wrap(cls, native: _core.Grid) -> Grid:
         g = cls.__new__(cls)
         g._native = native
         return g
@@ -133,24 +133,24 @@ class Grid:
         return self._native.order
 
     @property
-    def lower(self) -> Tuple[float, ...]:
+    def lower(self) -> tuple[float, ...]:
         return self._native.lower
 
     @property
-    def upper(self) -> Tuple[float, ...]:
+    def upper(self) -> tuple[float, ...]:
         return self._native.upper
 
     @property
-    def cells(self) -> Tuple[int, ...]:
+    def cells(self) -> tuple[int, ...]:
         return self._native.cells
 
     @property
-    def shape(self) -> Tuple[int, ...]:
+    def shape(self) -> tuple[int, ...]:
         """Lattice nodes per axis, ``order * cells + 1``."""
         return self._native.shape
 
     @property
-    def spacing(self) -> Tuple[float, ...]:
+    def spacing(self) -> tuple[float, ...]:
         """Lattice spacing per axis, ``h / order``."""
         return self._native.spacing
 
@@ -180,7 +180,7 @@ class Grid:
         return repr(self._native)
 
 
-def delta(kernel: str, r: ArrayLike) -> Union[float, FloatArray]:
+def delta(kernel: str, r: ArrayLike) -> float | FloatArray:
     """``phi(r)`` of the 1D kernel, r in lattice spacings, elementwise (a float for a scalar r)."""
     arr = np.asarray(r, dtype=np.float64)
     out = _core.delta(kernel, np.ascontiguousarray(arr).reshape(arr.shape))
@@ -200,7 +200,7 @@ class Plan:
 
     __slots__ = ("_native", "grid")
 
-    def __init__(self, grid: Grid, kernel: str, points: ArrayLike, threads: Optional[int] = None) -> None:
+    def __init__(self, grid: Grid, kernel: str, points: ArrayLike, threads: int | None = None) -> None:
         self.grid = grid
         self._native = _core.Plan(grid._native, kernel, _rows(points, grid.dim, "points"), _threads(threads))
 
@@ -216,7 +216,7 @@ class Plan:
         """The sort: entry j is the input index of the j-th point in the plan's order."""
         return self._native.order()
 
-    def set_points(self, points: ArrayLike, threads: Optional[int] = None) -> None:
+    def set_points(self, points: ArrayLike, threads: int | None = None) -> None:
         """Replaces the points (any number of them) and sorts them, reusing the plan's buffers.
 
         A time loop whose points move calls this once per step. On error the plan keeps its
@@ -224,7 +224,7 @@ class Plan:
         """
         self._native.set_points(_rows(points, self.grid.dim, "points"), _threads(threads))
 
-    def interpolate(self, u: ArrayLike, threads: Optional[int] = None, out: Optional[FloatArray] = None) -> FloatArray:
+    def interpolate(self, u: ArrayLike, threads: int | None = None, out: FloatArray | None = None) -> FloatArray:
         """Lattice values ``(num_nodes, k)`` (or ``(num_nodes,)``) to the points: ``(m, k)`` (or ``(m,)``).
 
         ``out``, a C-contiguous float64 array of shape ``(m, k)``, receives the result (no allocation).
@@ -235,7 +235,7 @@ class Plan:
             return out
         return res[:, 0] if scalar else res
 
-    def spread(self, f: ArrayLike, threads: Optional[int] = None, out: Optional[FloatArray] = None) -> FloatArray:
+    def spread(self, f: ArrayLike, threads: int | None = None, out: FloatArray | None = None) -> FloatArray:
         """Point values ``(m, k)`` (or ``(m,)``) to a lattice density ``(num_nodes, k)`` (or ``(num_nodes,)``).
 
         ``out``, a C-contiguous float64 array of shape ``(num_nodes, k)``, is overwritten with the
@@ -248,7 +248,7 @@ class Plan:
         return res[:, 0] if scalar else res
 
 
-def _out(out: Optional[FloatArray], shape: Tuple[int, int]) -> Optional[FloatArray]:
+def _out(out: FloatArray | None, shape: tuple[int, int]) -> FloatArray | None:
     """A caller's output array, viewed as ``shape`` (a 1D array for one component is accepted)."""
     if out is None:
         return None
@@ -268,12 +268,12 @@ def clip_to_box(grid: Grid, X: ArrayLike, tolerance: float = 0.0) -> FloatArray:
     return _core.clip_to_box(grid._native, _rows(X, grid.dim, "points"), float(tolerance))
 
 
-def interpolate(grid: Grid, kernel: str, u: ArrayLike, X: ArrayLike, threads: Optional[int] = None) -> FloatArray:
+def interpolate(grid: Grid, kernel: str, u: ArrayLike, X: ArrayLike, threads: int | None = None) -> FloatArray:
     """Interpolates lattice values ``u`` ``(num_nodes, k)`` to the points ``X`` ``(m, dim)``: ``(m, k)``."""
     return Plan(grid, kernel, X, threads).interpolate(u, threads)
 
 
-def spread(grid: Grid, kernel: str, F: ArrayLike, X: ArrayLike, threads: Optional[int] = None) -> FloatArray:
+def spread(grid: Grid, kernel: str, F: ArrayLike, X: ArrayLike, threads: int | None = None) -> FloatArray:
     """Spreads point values ``F`` ``(m, k)`` at ``X`` ``(m, dim)`` to a lattice density ``(num_nodes, k)``."""
     return Plan(grid, kernel, X, threads).spread(F, threads)
 
@@ -293,20 +293,18 @@ class DofMap:
         self._native = native
 
     @classmethod
-    def from_dofs(
-        cls, grid: Grid, coords: ArrayLike, components: ArrayLike, ncomp: int, tol: float = DEFAULT_LOCATE_TOL
-    ) -> "DofMap":
+    def from_dofs(cls, grid: Grid, coords: ArrayLike, components: ArrayLike, ncomp: int, tol: float = DEFAULT_LOCATE_TOL) -> DofMap:
         comps = np.ascontiguousarray(components, dtype=np.int64)
         if comps.ndim != 1:
             raise ShapeError(f"components must be one integer per DoF, got shape {comps.shape}")
         return cls(grid, _core.DofMap.from_dofs(grid._native, _rows(coords, grid.dim, "coords"), comps, _count(ncomp, "ncomp"), float(tol)))
 
     @classmethod
-    def interleaved(cls, grid: Grid, node_coords: ArrayLike, ncomp: int, tol: float = DEFAULT_LOCATE_TOL) -> "DofMap":
+    def interleaved(cls, grid: Grid, node_coords: ArrayLike, ncomp: int, tol: float = DEFAULT_LOCATE_TOL) -> DofMap:
         return cls(grid, _core.DofMap.interleaved(grid._native, _rows(node_coords, grid.dim, "node_coords"), _count(ncomp, "ncomp"), float(tol)))
 
     @classmethod
-    def blocked(cls, grid: Grid, node_coords: ArrayLike, ncomp: int, tol: float = DEFAULT_LOCATE_TOL) -> "DofMap":
+    def blocked(cls, grid: Grid, node_coords: ArrayLike, ncomp: int, tol: float = DEFAULT_LOCATE_TOL) -> DofMap:
         return cls(grid, _core.DofMap.blocked(grid._native, _rows(node_coords, grid.dim, "node_coords"), _count(ncomp, "ncomp"), float(tol)))
 
     @property
@@ -351,7 +349,7 @@ class FastDiagSolver:
 
     __slots__ = ("_native", "grid")
 
-    def __init__(self, grid: Grid, bcs: Sequence[Tuple[str, str]], alpha: float, beta: float) -> None:
+    def __init__(self, grid: Grid, bcs: Sequence[tuple[str, str]], alpha: float, beta: float) -> None:
         pairs = [tuple(p) for p in bcs]
         if any(len(p) != 2 for p in pairs):  # the core checks the number of axes
             raise SolverError(f"bcs must give (lower, upper) for each of the {grid.dim} axes, got {bcs!r}")
@@ -367,7 +365,7 @@ class FastDiagSolver:
         """The axis solved by banded elimination; the others are diagonalized."""
         return self._native.banded_axis
 
-    def solve(self, b: ArrayLike, out: Optional[FloatArray] = None) -> FloatArray:
+    def solve(self, b: ArrayLike, out: FloatArray | None = None) -> FloatArray:
         """``x`` with ``(alpha M + beta K) x = b`` on the unknowns, for a lattice vector ``b``
         ``(num_nodes,)`` or a batch of them ``(m, num_nodes)`` (one solve per row)."""
         v = _floats(b)
@@ -400,7 +398,7 @@ class KronOperator:
         self._native = _core.Kron(args)
         self.shape = (self._native.output_len, self._native.input_len)
 
-    def apply(self, x: ArrayLike, out: Optional[FloatArray] = None) -> FloatArray:
+    def apply(self, x: ArrayLike, out: FloatArray | None = None) -> FloatArray:
         """The product applied to ``x`` ``(input_len,)`` or to each row of ``(m, input_len)``."""
         v = _floats(x)
         n = self.shape[1]
@@ -413,7 +411,7 @@ class KronOperator:
     __matmul__ = apply
 
 
-def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: Optional[FloatArray] = None) -> FloatArray:
+def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = None) -> FloatArray:
     """The convection load ``((w . grad) u_c, v_i)`` of Q_k fields on the grid's lattice (k =
     ``grid.order``): ``w`` ``(dim, num_nodes)``, ``u`` ``(nc, num_nodes)``, result like ``u``.
     Matrix-free by sum factorization, exact Gauss quadrature (``k + 2`` points per axis)."""

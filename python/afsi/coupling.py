@@ -26,7 +26,7 @@ Two faces, one core:
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -46,17 +46,19 @@ class IBMesh:
     def __init__(self, lower, upper, cells, order: int = 2) -> None:
         self.grid = core.Grid(lower, upper, cells, order)
         self.dim = self.grid.dim
-        self.dofmap: Optional[core.DofMap] = None
+        self.dofmap: core.DofMap | None = None
 
-    def build_map(self, coords: FloatArray, components: Optional[npt.ArrayLike] = None) -> core.DofMap:
+    def build_map(self, coords: FloatArray, components: npt.ArrayLike | None = None) -> core.DofMap:
         """Maps DoFs at ``coords`` ``(n_dofs, dim)`` with ``components`` (one per DoF; default
         interleaved ``dof % dim``) to lattice slots; an off-lattice coordinate is the core's error."""
         coords = np.asarray(coords, dtype=float)
         comps = np.arange(coords.shape[0]) % self.dim if components is None else np.asarray(components)
         self.dofmap = core.DofMap.from_dofs(self.grid, coords, comps, self.dim)
         if not self.dofmap.is_complete:
-            raise ValueError("IBMesh.build_map: the DoFs do not cover every velocity lattice point of the box "
-                             f"({self.dofmap.num_dofs} DoFs for {self.grid.num_nodes} points x {self.dim} components)")
+            raise ValueError(
+                "IBMesh.build_map: the DoFs do not cover every velocity lattice point of the box "
+                f"({self.dofmap.num_dofs} DoFs for {self.grid.num_nodes} points x {self.dim} components)"
+            )
         return self.dofmap
 
 
@@ -71,14 +73,14 @@ class IBInterpolation:
         if kernel not in core.KERNELS:
             raise ValueError(f"coupling: unknown kernel {kernel!r}; valid: {', '.join(core.KERNELS)}")
         self.spaces = spaces
-        self.dofmap: Optional[core.DofMap] = None
+        self.dofmap: core.DofMap | None = None
         if isinstance(spaces, IBMesh):
             if spaces.dofmap is None:
                 raise ValueError("coupling: call IBMesh.build_map(dof coordinates) before IBInterpolation(ibmesh)")
             self.dofmap = spaces.dofmap
         self.grid = spaces.grid if isinstance(spaces, IBMesh) else spaces.velocity_grid
         self.kernel = kernel
-        self._plan: Optional[core.Plan] = None
+        self._plan: core.Plan | None = None
 
     def evaluate_current_points(self, X: FloatArray) -> None:
         """The AFSI name of :meth:`set_points`."""
@@ -98,28 +100,28 @@ class IBInterpolation:
         else:
             self._plan.set_points(X)
 
-    def _points(self, X: Optional[FloatArray]) -> core.Plan:
+    def _points(self, X: FloatArray | None) -> core.Plan:
         if X is not None:
             self.set_points(X)
         if self._plan is None:
             raise ValueError("coupling: no points yet; pass X or call set_points(X)")
         return self._plan
 
-    def fluid_to_solid(self, u: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+    def fluid_to_solid(self, u: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The velocity field ``u`` (``(dim, n)``, or a back-end DoF vector) at the solid's nodes: ``(m, dim)``."""
         plan = self._points(X)
         if self.dofmap is not None:
             return plan.interpolate(self.dofmap.to_lattice(np.asarray(u, dtype=float)))
         return plan.interpolate(np.ascontiguousarray(np.asarray(u, dtype=float).T))
 
-    def force_density(self, F: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+    def force_density(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The Eulerian force density of nodal forces ``F`` ``(m, dim)``: ``(dim, n)`` (or a back-end DoF vector)."""
         f = self._points(X).spread(np.asarray(F, dtype=float))
         if self.dofmap is not None:
             return self.dofmap.from_lattice(f)
         return np.ascontiguousarray(f.T)
 
-    def solid_to_fluid(self, F: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+    def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """What the fluid takes of nodal forces ``F``: on the box spaces its body-force load vector
         ``(f_h, v)`` ``(dim, n)``; on an :class:`IBMesh` the force density's DoF vector."""
         if self.dofmap is not None:
@@ -147,8 +149,15 @@ class DistributedIBInterpolation:
 
     WALL_TOLERANCE = IBInterpolation.WALL_TOLERANCE
 
-    def __init__(self, grid: core.Grid, kernel: str, coords: FloatArray, owned: npt.ArrayLike, comm=None,
-                 mass: Optional[Callable[[FloatArray], FloatArray]] = None) -> None:
+    def __init__(
+        self,
+        grid: core.Grid,
+        kernel: str,
+        coords: FloatArray,
+        owned: npt.ArrayLike,
+        comm=None,
+        mass: Callable[[FloatArray], FloatArray] | None = None,
+    ) -> None:
         if kernel not in core.KERNELS:
             raise ValueError(f"coupling: unknown kernel {kernel!r}; valid: {', '.join(core.KERNELS)}")
         coords = np.ascontiguousarray(coords, dtype=float)
@@ -159,11 +168,11 @@ class DistributedIBInterpolation:
         self.grid, self.kernel, self.comm, self.mass = grid, kernel, comm, mass
         self.dim, self.n_local = dim, coords.shape[0]
         self.owned = owned
-        self.subgrid: Optional[core.Grid] = None
-        self.dofmap: Optional[core.DofMap] = None
-        self._plan: Optional[core.Plan] = None
+        self.subgrid: core.Grid | None = None
+        self.dofmap: core.DofMap | None = None
+        self._plan: core.Plan | None = None
         self._mine = np.zeros(0, np.int64)  # indices of the points in this rank's sub-box
-        self._num_points: Optional[int] = None
+        self._num_points: int | None = None
         if self.n_local == 0:
             return
         shape = np.asarray(grid.shape)
@@ -204,7 +213,7 @@ class DistributedIBInterpolation:
         else:
             self._plan.set_points(Xm)
 
-    def _points(self, X: Optional[FloatArray]) -> int:
+    def _points(self, X: FloatArray | None) -> int:
         if X is not None:
             self.set_points(X)
         if self._num_points is None:
@@ -216,7 +225,7 @@ class DistributedIBInterpolation:
         """How many of the points this rank handles (those in its sub-box)."""
         return int(self._mine.size)
 
-    def fluid_to_solid(self, u: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+    def fluid_to_solid(self, u: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The velocity field ``u`` (local ``(dim, n_local)``) at the solid's nodes: ``(m, dim)``, on every rank."""
         m = self._points(X)
         u = np.asarray(u, dtype=float)
@@ -232,7 +241,7 @@ class DistributedIBInterpolation:
             self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
         return out
 
-    def force_density(self, F: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+    def force_density(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The Eulerian force density of nodal forces ``F`` ``(m, dim)``: local ``(dim, n_local)``, ghosts included."""
         m = self._points(X)
         F = np.asarray(F, dtype=float)
@@ -243,7 +252,7 @@ class DistributedIBInterpolation:
         f = self._plan.spread(np.ascontiguousarray(F[self._mine]))
         return self.dofmap.from_lattice(f).reshape(self.dim, self.n_local)
 
-    def solid_to_fluid(self, F: FloatArray, X: Optional[FloatArray] = None) -> FloatArray:
+    def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The fluid's body-force load vector ``(f_h, v)`` of nodal forces ``F``: local ``(dim, n_local)``."""
         if self.mass is None:
             raise ValueError("coupling: solid_to_fluid needs the velocity mass matrix (pass mass=...)")
