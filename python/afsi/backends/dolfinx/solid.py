@@ -129,52 +129,69 @@ class DolfinxSolidAssembler:
         penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] | None = None,
     ) -> None:
         self.comm: MPI.Comm = MPI.COMM_WORLD if comm is None else comm
-        self.dim = d = mesh.dim
-        self.intorder = q = intorder
+        self.dim = mesh.dim
+        self.intorder = intorder
         self.n_nodes: int = int(scalar.N)
         self.X: FloatArray = np.ascontiguousarray(scalar.doflocs.T)
         self.volumetric = volumetric
         tol = 1e-8 * (float(np.abs(self.X).max()) or 1.0)  # for matching points of the two meshes
 
-        # -- the dolfinx mesh (rank 0 gives the data, dolfinx distributes) --------------------
+        self._build_mesh(mesh, tol)
+        self._build_space(mesh.order, tol)
+        part_ids = self._tag_boundary_parts(mesh, sorted(set(tethers) | set(pressures) | set(clamped)), tol)
+        self._build_forms(material, fibres, tethers, pressures, part_ids, penalty, mesh.cell_type)
+        self._owned_cells = np.arange(self._n_owned_cells, dtype=np.int32)
+        self._clamped_parts = tuple(clamped)
+        self._newton_data: tuple | None = None
+
+    # -- set-up helpers ---------------------------------------------------------------------
+
+    def _build_mesh(self, mesh, tol: float) -> None:
+        """The dolfinx mesh (rank 0 gives the data, dolfinx distributes) and the map from
+        dolfinx cells (owned + ghost) to scikit-fem elements, by centroids."""
+        d = self.dim
         kind = mesh.cell_type
         sk = mesh.mesh
-        cell = _UFL_CELL[kind]
         nv = sk.t.shape[0]
         if self.comm.rank == 0:
             cells = np.ascontiguousarray(sk.t.T[:, _vertex_permutation(kind)], dtype=np.int64)
             x = np.ascontiguousarray(sk.p.T, dtype=np.float64)
         else:
             cells, x = np.zeros((0, nv), np.int64), np.zeros((0, d), np.float64)
-        domain = ufl.Mesh(ufl.VectorElement("Lagrange", cell, 1))
+        domain = ufl.Mesh(ufl.VectorElement("Lagrange", _UFL_CELL[kind], 1))
         self.dmesh = msh = dmesh.create_mesh(self.comm, cells, x, domain)
-        tdim, fdim = d, d - 1
         topo = msh.topology
-        topo.create_connectivity(fdim, tdim)
-        cmap = topo.index_map(tdim)
+        topo.create_connectivity(d - 1, d)
+        cmap = topo.index_map(d)
         self._n_owned_cells = cmap.size_local
         n_cells = cmap.size_local + cmap.num_ghosts
-        # dolfinx cell -> scikit-fem element, by centroids
-        centroids = dmesh.compute_midpoints(msh, tdim, np.arange(n_cells, dtype=np.int32))[:, :d]
+        centroids = dmesh.compute_midpoints(msh, d, np.arange(n_cells, dtype=np.int32))[:, :d]
         self._cell_element, ok = _match(sk.p[:, sk.t].mean(axis=1).T, centroids, tol)
         if not ok.all():
             raise RuntimeError("DolfinxSolid: dolfinx cells do not match the SolidMesh elements")
 
-        # -- spaces, node map ------------------------------------------------------------------
-        self.V = V = fem.VectorFunctionSpace(msh, ("Lagrange", mesh.order))
-        imap = V.dofmap.index_map
-        self._n_owned = imap.size_local
+    def _build_space(self, order: int, tol: float) -> None:
+        """The P_order vector space, the map from its DoF blocks to the SolidMesh nodes, and
+        the displacement Function."""
+        d = self.dim
+        self.V = V = fem.VectorFunctionSpace(self.dmesh, ("Lagrange", order))
+        self._n_owned = V.dofmap.index_map.size_local
         dofx = V.tabulate_dof_coordinates()[:, :d]
         self._block_node, ok = _match(self.X, dofx, tol)
         if not ok.all():
             raise RuntimeError("DolfinxSolid: dolfinx DoF points do not match the SolidMesh nodes")
         self._owned_node = self._block_node[: self._n_owned]
         self._u = fem.Function(V)
-        u, v = self._u, ufl.TestFunction(V)
 
-        # -- boundary parts: one meshtags, a tag per distinct set of parts ---------------------
-        used = sorted(set(tethers) | set(pressures) | set(clamped))
-        nf = topo.index_map(fdim).size_local + topo.index_map(fdim).num_ghosts
+    def _tag_boundary_parts(self, mesh, used: Sequence[str], tol: float) -> dict[str, tuple[int, ...]]:
+        """One meshtags (``self._facet_tags``) for the boundary parts ``used``, a tag per
+        distinct set of parts; sets ``self._part_facets`` (each part's local dolfinx facets)
+        and returns each part's tags (empty for an empty part)."""
+        msh, sk = self.dmesh, mesh.mesh
+        d = self.dim
+        fdim = d - 1
+        fmap = msh.topology.index_map(fdim)
+        nf = fmap.size_local + fmap.num_ghosts
         part_ids: dict[str, tuple[int, ...]] = {p: () for p in used}
         facet_indices = np.zeros(0, np.int32)
         facet_values = np.zeros(0, np.int32)
@@ -197,66 +214,98 @@ class DolfinxSolidAssembler:
             for k, p in enumerate(used):
                 part_facets[p] = facet_indices[(uniq[facet_values - 1] & (1 << k)) != 0]
         self._facet_tags = dmesh.meshtags(msh, fdim, facet_indices, facet_values)
+        self._part_facets = part_facets
+        return part_ids
 
-        # -- forms -----------------------------------------------------------------------------
-        md = {"quadrature_degree": q}
+    def _build_forms(
+        self,
+        material,
+        fibres: Mapping[str, FloatArray],
+        tethers: Mapping[str, float],
+        pressures: Sequence[str],
+        part_ids: Mapping[str, tuple[int, ...]],
+        penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] | None,
+        kind: str,
+    ) -> None:
+        """The force form ``b`` (kept in UFL for the tangent), the stored energy, the volume
+        ``int J dX`` and ``J`` at the quadrature points of a ``kind`` cell: the material's
+        stress, then the mean-dilatation penalty, the tethers and the follower pressures."""
+        msh = self.dmesh
+        md = {"quadrature_degree": self.intorder}
         dx = ufl.Measure("dx", domain=msh, metadata=md)
         ds = ufl.Measure("ds", domain=msh, subdomain_data=self._facet_tags, metadata=md)
-        I = ufl.Identity(d)
-        F = ufl.variable(I + ufl.grad(u))
+        u, v = self._u, ufl.TestFunction(self.V)
+        F = ufl.variable(ufl.Identity(self.dim) + ufl.grad(u))
         J = ufl.det(F)
-        params = {
-            k: (fem.Constant(msh, PETSc.ScalarType(val)) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
-            for k, val in material.params.items()
-        }
-        fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
-        psi = material.psi(F, params, fib, ufl)
-        P = ufl.diff(psi, F)
-        b = -ufl.inner(P, ufl.grad(v)) * dx
-        energy = psi * dx  # the stored energy (Solid.energy): no follower-pressure part
+        b, energy = self._material_terms(material, fibres, F, v, dx)
         if self.volumetric is not None:
-            Q0 = fem.FunctionSpace(msh, ("DG", 0))
-            w = ufl.TestFunction(Q0)
-            self._Jbar = fem.Function(Q0)
-            self._Jbar.x.array[:] = 1.0
-            self._Jbar_form = fem.form(J * w * dx)
-            self._Jbar_vec = fpetsc.create_vector(self._Jbar_form)
-            vol = fpetsc.assemble_vector(fem.form(w * dx))
-            vol.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-            self._cell_volume = vol.array.copy()
-            Jb = ufl.variable(self._Jbar)
-            U = materials.volumetric(Jb, volumetric["kappa"], volumetric["penalty"], ufl)
-            self._penalty = penalty  # J -> (U, U', U''): U'' for the tangent
-            g = J * ufl.inner(ufl.inv(F).T, ufl.grad(v))  # V_e dJbar/du, per cell
-            b = b - ufl.diff(U, Jb) * g * dx
-            energy = energy + U * dx
-            # for the tangent: G[A, e] = int_e J F^-T : grad phi_A (a DG0 trial function)
-            self._G_ufl = ufl.TrialFunction(Q0) * g * dx
-        for part, beta in tethers.items():
-            if not part_ids[part]:  # an empty part
-                continue
-            b = b - beta * ufl.inner(u, v) * ds(part_ids[part])
-            energy = energy + beta / 2 * ufl.inner(u, u) * ds(part_ids[part])
-        N = ufl.FacetNormal(msh)
-        self._pressures: dict[str, fem.Constant] = {}
-        for part in pressures:
-            pc = self._pressures[part] = fem.Constant(msh, PETSc.ScalarType(0.0))
-            if not part_ids[part]:
-                continue
-            b = b - pc * J * ufl.inner(ufl.dot(ufl.inv(F).T, N), v) * ds(part_ids[part])
+            b, energy = self._mean_dilatation_terms(b, energy, F, J, v, dx, penalty)
+        b, energy = self._tether_terms(b, energy, tethers, part_ids, u, v, ds)
+        b = self._pressure_terms(b, pressures, part_ids, F, J, v, ds)
         self._b_ufl = b
         self._energy_form = fem.form(energy)
         self._b_form = fem.form(b)
         self._b_vec = fpetsc.create_vector(self._b_form)
         self._J_form = fem.form(J * dx)
-        qp, _ = basix.make_quadrature(_BASIX_CELL[kind], q)
+        qp, _ = basix.make_quadrature(_BASIX_CELL[kind], self.intorder)
         self._J_expr = fem.Expression(J, qp)
-        self._owned_cells = np.arange(self._n_owned_cells, dtype=np.int32)
-        self._clamped_parts = tuple(clamped)
-        self._part_facets = part_facets
-        self._newton_data: tuple | None = None
 
-    # -- set-up helpers ---------------------------------------------------------------------
+    def _material_terms(self, material, fibres: Mapping[str, FloatArray], F, v, dx):
+        """The material's force ``-int P : grad v dX`` with ``P = d psi / d F`` and its stored
+        energy ``int psi dX`` (no follower-pressure part)."""
+        params = {
+            k: (fem.Constant(self.dmesh, PETSc.ScalarType(val)) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
+            for k, val in material.params.items()
+        }
+        fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
+        psi = material.psi(F, params, fib, ufl)
+        P = ufl.diff(psi, F)
+        return -ufl.inner(P, ufl.grad(v)) * dx, psi * dx
+
+    def _mean_dilatation_terms(self, b, energy, F, J, v, dx, penalty):
+        """Add the volumetric penalty ``U(Jbar)`` of the per-cell mean dilatation ``Jbar`` (a
+        DG0 Function updated by :meth:`_update`) to the force and the energy; sets up Jbar's
+        form, the cell volumes and ``G`` for the tangent."""
+        msh = self.dmesh
+        Q0 = fem.FunctionSpace(msh, ("DG", 0))
+        w = ufl.TestFunction(Q0)
+        self._Jbar = fem.Function(Q0)
+        self._Jbar.x.array[:] = 1.0
+        self._Jbar_form = fem.form(J * w * dx)
+        self._Jbar_vec = fpetsc.create_vector(self._Jbar_form)
+        vol = fpetsc.assemble_vector(fem.form(w * dx))
+        vol.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._cell_volume = vol.array.copy()
+        Jb = ufl.variable(self._Jbar)
+        U = materials.volumetric(Jb, self.volumetric["kappa"], self.volumetric["penalty"], ufl)
+        self._penalty = penalty  # J -> (U, U', U''): U'' for the tangent
+        g = J * ufl.inner(ufl.inv(F).T, ufl.grad(v))  # V_e dJbar/du, per cell
+        # for the tangent: G[A, e] = int_e J F^-T : grad phi_A (a DG0 trial function)
+        self._G_ufl = ufl.TrialFunction(Q0) * g * dx
+        return b - ufl.diff(U, Jb) * g * dx, energy + U * dx
+
+    @staticmethod
+    def _tether_terms(b, energy, tethers: Mapping[str, float], part_ids, u, v, ds):
+        """Add the tethers' springs ``-beta int u . v dA`` and energies ``beta/2 int |u|^2 dA``
+        (nothing for an empty part)."""
+        for part, beta in tethers.items():
+            if not part_ids[part]:  # an empty part
+                continue
+            b = b - beta * ufl.inner(u, v) * ds(part_ids[part])
+            energy = energy + beta / 2 * ufl.inner(u, u) * ds(part_ids[part])
+        return b, energy
+
+    def _pressure_terms(self, b, pressures: Sequence[str], part_ids, F, J, v, ds):
+        """Add the follower pressures ``-p int J F^-T N . v dA``, one Constant per part
+        (``self._pressures``, set by :meth:`_update`; none in the form for an empty part)."""
+        N = ufl.FacetNormal(self.dmesh)
+        self._pressures: dict[str, fem.Constant] = {}
+        for part in pressures:
+            pc = self._pressures[part] = fem.Constant(self.dmesh, PETSc.ScalarType(0.0))
+            if not part_ids[part]:
+                continue
+            b = b - pc * J * ufl.inner(ufl.dot(ufl.inv(F).T, N), v) * ds(part_ids[part])
+        return b
 
     def _fibre_field(self, name: str, a: FloatArray):
         """The UFL field of a fibre direction (shapes already checked): a Constant, a P_k
