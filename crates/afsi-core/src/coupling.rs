@@ -424,7 +424,12 @@ impl<T> Clone for SyncPtr<T> {
     }
 }
 impl<T> Copy for SyncPtr<T> {}
+// SAFETY: a SyncPtr only ever points into a buffer that the caller borrows mutably for the
+// whole parallel region (so it outlives every task and nothing else touches it), and it is
+// written through only at the two sites marked SAFETY below, where the tasks write disjoint
+// elements; moving or sharing the pointer between threads is then sound for any `T: Send`.
 unsafe impl<T: Send> Send for SyncPtr<T> {}
+// SAFETY: as for Send: shared references to a SyncPtr only copy the pointer out (`get`).
 unsafe impl<T: Send> Sync for SyncPtr<T> {}
 impl<T> SyncPtr<T> {
     #[inline(always)]
