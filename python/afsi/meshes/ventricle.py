@@ -3,8 +3,8 @@ tetrahedra by gmsh (pip package ``gmsh``, imported on first use), and its exact 
 
 from __future__ import annotations
 
+import contextlib
 import math
-from typing import Dict, List, Tuple
 
 import numpy as np
 import skfem
@@ -13,7 +13,7 @@ from .mesh import SolidMesh, _check_cells, _compact, _match_facets, _parse_eleme
 
 __all__ = ["VENTRICLE_PROBES", "truncated_ellipsoid_volume", "ventricle", "ventricle_volume"]
 
-VENTRICLE_PROBES: Dict[str, Tuple[float, float, float]] = {
+VENTRICLE_PROBES: dict[str, tuple[float, float, float]] = {
     "endocardial_apex": (0.0, 0.0, -17.0),
     "epicardial_apex": (0.0, 0.0, -20.0),
     "midwall_apex": (0.0, 0.0, -18.5),
@@ -29,9 +29,7 @@ def truncated_ellipsoid_volume(rs: float, rl: float, z_base: float) -> float:
     return math.pi * rs**2 * ((zb + rl) - (zb**3 + rl**3) / (3.0 * rl**2))
 
 
-def ventricle_volume(
-    rs_endo: float = 7.0, rl_endo: float = 17.0, rs_epi: float = 10.0, rl_epi: float = 20.0, z_base: float = 5.0
-) -> float:
+def ventricle_volume(rs_endo: float = 7.0, rl_endo: float = 17.0, rs_epi: float = 10.0, rl_epi: float = 20.0, z_base: float = 5.0) -> float:
     """The exact wall volume of the truncated-ellipsoid ventricle (epicardial minus endocardial)."""
     return truncated_ellipsoid_volume(rs_epi, rl_epi, z_base) - truncated_ellipsoid_volume(rs_endo, rl_endo, z_base)
 
@@ -42,6 +40,10 @@ def _import_gmsh():
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("afsi.meshes.ventricle meshes with gmsh: pip install gmsh") from exc
     return gmsh
+
+
+_MODEL = "afsi_ventricle"  # the temporary gmsh model
+_PARTS = ("endocardium", "epicardium", "base")
 
 
 def ventricle(
@@ -77,17 +79,20 @@ def ventricle(
         raise ValueError(f"ventricle needs a mesh size h > 0 (mm), got {h}")
     family, order = _parse_element(element, "tet")
     if not (0 < rs_endo < rs_epi and 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo):
-        raise ValueError(
-            "degenerate input: ventricle needs 0 < rs_endo < rs_epi, 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo"
-        )
+        raise ValueError("degenerate input: ventricle needs 0 < rs_endo < rs_epi, 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo")
     gmsh = _import_gmsh()
-    opened = not gmsh.isInitialized()
-    if opened:
-        try:
-            gmsh.initialize(readConfigFiles=False, interruptible=False)
-        except TypeError:  # older gmsh without the interruptible flag
-            gmsh.initialize(readConfigFiles=False)
-    options = {
+    with _gmsh_model(gmsh, _MODEL, _mesh_options(h)):
+        wall = _wall_geometry(gmsh.model.occ, rs_endo, rl_endo, rs_epi, rl_epi, z_base)
+        gmsh.model.mesh.generate(3)
+        points, tets, surfaces = _mesh_arrays(gmsh, wall)
+    groups = _classify_surfaces(points, surfaces, rs_endo, rl_endo, rs_epi, rl_epi, z_base)
+    return _solid_mesh(points, tets, groups, order)
+
+
+def _mesh_options(h: float) -> dict[str, float]:
+    """gmsh's options for :func:`ventricle`: silent, single threaded, linear tetrahedra of size
+    at most ``h`` by the Delaunay mesher, optimized."""
+    return {
         "General.Terminal": 0,
         "General.Verbosity": 0,
         "General.NumThreads": 1,
@@ -100,6 +105,19 @@ def ventricle(
         "Mesh.Algorithm3D": 1,
         "Mesh.Optimize": 1,
     }
+
+
+@contextlib.contextmanager
+def _gmsh_model(gmsh, name: str, options: dict[str, float]):
+    """A temporary gmsh model ``name`` with ``options`` set: gmsh is initialized (and finalized
+    afterwards) unless the caller already opened a session, whose options and current model are
+    then restored."""
+    opened = not gmsh.isInitialized()
+    if opened:
+        try:
+            gmsh.initialize(readConfigFiles=False, interruptible=False)
+        except TypeError:  # older gmsh without the interruptible flag
+            gmsh.initialize(readConfigFiles=False)
     saved = {}
     previous_model = None
     try:
@@ -111,33 +129,11 @@ def ventricle(
                 previous_model = gmsh.model.getCurrent()
             except Exception:  # noqa: BLE001 - no current model
                 previous_model = None
-        gmsh.model.add("afsi_ventricle")
-        occ = gmsh.model.occ
-        outer = occ.addSphere(0.0, 0.0, 0.0, 1.0)
-        occ.dilate([(3, outer)], 0.0, 0.0, 0.0, rs_epi, rs_epi, rl_epi)
-        inner = occ.addSphere(0.0, 0.0, 0.0, 1.0)
-        occ.dilate([(3, inner)], 0.0, 0.0, 0.0, rs_endo, rs_endo, rl_endo)
-        margin = 1.0 + 0.1 * rl_epi
-        half = occ.addBox(-rs_epi - margin, -rs_epi - margin, -rl_epi - margin,
-                          2 * (rs_epi + margin), 2 * (rs_epi + margin), z_base + rl_epi + margin)
-        wall, _ = occ.cut([(3, outer)], [(3, inner)])
-        wall, _ = occ.intersect(wall, [(3, half)])
-        occ.synchronize()
-        gmsh.model.mesh.generate(3)
-
-        tags, xyz, _ = gmsh.model.mesh.getNodes()
-        points = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
-        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
-        index[np.asarray(tags, dtype=np.int64)] = np.arange(tags.size)
-        _, tet_nodes = gmsh.model.mesh.getElementsByType(4)  # 4-node tetrahedra
-        tets = index[np.asarray(tet_nodes, dtype=np.int64)].reshape(-1, 4)
-        surfaces = {}
-        for dim, tag in gmsh.model.getBoundary(wall, oriented=False, combined=True):
-            _, tri_nodes = gmsh.model.mesh.getElementsByType(2, tag)  # 3-node triangles
-            surfaces[tag] = index[np.asarray(tri_nodes, dtype=np.int64)].reshape(-1, 3)
+        gmsh.model.add(name)
+        yield
     finally:
         try:
-            if gmsh.model.getCurrent() == "afsi_ventricle":
+            if gmsh.model.getCurrent() == name:
                 gmsh.model.remove()
         except Exception:  # noqa: BLE001 - keep the original error
             pass
@@ -152,8 +148,44 @@ def ventricle(
                 except Exception:  # noqa: BLE001
                     pass
 
-    # classify the surface entities by where their vertices lie
-    groups: Dict[str, List[np.ndarray]] = {"endocardium": [], "epicardium": [], "base": []}
+
+def _wall_geometry(occ, rs_endo: float, rl_endo: float, rs_epi: float, rl_epi: float, z_base: float):
+    """The wall in OpenCASCADE (``gmsh.model.occ``, synchronized): the epicardial spheroid minus
+    the endocardial one, intersected with the half space below ``z = z_base``; its dimtags."""
+    outer = occ.addSphere(0.0, 0.0, 0.0, 1.0)
+    occ.dilate([(3, outer)], 0.0, 0.0, 0.0, rs_epi, rs_epi, rl_epi)
+    inner = occ.addSphere(0.0, 0.0, 0.0, 1.0)
+    occ.dilate([(3, inner)], 0.0, 0.0, 0.0, rs_endo, rs_endo, rl_endo)
+    margin = 1.0 + 0.1 * rl_epi
+    half = occ.addBox(-rs_epi - margin, -rs_epi - margin, -rl_epi - margin, 2 * (rs_epi + margin), 2 * (rs_epi + margin), z_base + rl_epi + margin)
+    wall, _ = occ.cut([(3, outer)], [(3, inner)])
+    wall, _ = occ.intersect(wall, [(3, half)])
+    occ.synchronize()
+    return wall
+
+
+def _mesh_arrays(gmsh, wall) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+    """The meshed model's points ``(n, 3)``, tetrahedra ``(m, 4)`` and, per boundary surface
+    entity of ``wall``, its triangles ``(k, 3)`` (0-based point indices)."""
+    tags, xyz, _ = gmsh.model.mesh.getNodes()
+    points = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+    index[np.asarray(tags, dtype=np.int64)] = np.arange(tags.size)
+    _, tet_nodes = gmsh.model.mesh.getElementsByType(4)  # 4-node tetrahedra
+    tets = index[np.asarray(tet_nodes, dtype=np.int64)].reshape(-1, 4)
+    surfaces = {}
+    for _dim, tag in gmsh.model.getBoundary(wall, oriented=False, combined=True):
+        _, tri_nodes = gmsh.model.mesh.getElementsByType(2, tag)  # 3-node triangles
+        surfaces[tag] = index[np.asarray(tri_nodes, dtype=np.int64)].reshape(-1, 3)
+    return points, tets, surfaces
+
+
+def _classify_surfaces(
+    points: np.ndarray, surfaces: dict[int, np.ndarray], rs_endo: float, rl_endo: float, rs_epi: float, rl_epi: float, z_base: float
+) -> dict[str, list[np.ndarray]]:
+    """The surface entities' triangles grouped as endocardium, epicardium and base, by where
+    their vertices lie (on the base plane, else nearer to which spheroid)."""
+    groups: dict[str, list[np.ndarray]] = {name: [] for name in _PARTS}
     for tris in surfaces.values():
         q = points[np.unique(tris)]
         if np.allclose(q[:, 2], z_base, atol=1e-6 * rl_epi):
@@ -163,11 +195,17 @@ def ventricle(
         endo = np.median(np.abs(r2 / rs_endo**2 + q[:, 2] ** 2 / rl_endo**2 - 1.0))
         epi = np.median(np.abs(r2 / rs_epi**2 + q[:, 2] ** 2 / rl_epi**2 - 1.0))
         groups["endocardium" if endo < epi else "epicardium"].append(tris)
+    return groups
+
+
+def _solid_mesh(points: np.ndarray, tets: np.ndarray, groups: dict[str, list[np.ndarray]], order: int) -> SolidMesh:
+    """The :class:`SolidMesh` of the tetrahedra (unused points dropped) with the grouped
+    triangles as its boundaries, each of which must be non-empty."""
     points, tets, facet_sets = _compact(points, tets, {k: np.vstack(v) for k, v in groups.items() if v})
     mesh = skfem.MeshTet1(np.ascontiguousarray(points.T), np.ascontiguousarray(tets.T))
     _check_cells(mesh, "tet")
     bnd = {name: _match_facets(mesh, f, name) for name, f in facet_sets.items()}
-    for name in ("endocardium", "epicardium", "base"):
+    for name in _PARTS:
         if name not in bnd or bnd[name].size == 0:
             raise RuntimeError(f"gmsh returned no {name} surface triangles")  # pragma: no cover
     return SolidMesh(mesh, order, bnd, check=False)
