@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 import re
-from typing import Dict, List, Mapping, Optional, Sequence, Union
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -39,21 +39,25 @@ _MESHIO_CELLS = {
     "hexahedron27": ("hex", 3, 8),
 }
 _MESHIO_FACETS = {
-    "line": 2, "line3": 2,
-    "triangle": 3, "triangle6": 3, "triangle7": 3,
-    "quad": 4, "quad8": 4, "quad9": 4,
+    "line": 2,
+    "line3": 2,
+    "triangle": 3,
+    "triangle6": 3,
+    "triangle7": 3,
+    "quad": 4,
+    "quad8": 4,
+    "quad9": 4,
 }
 _FACET_OF = {"tri": (2,), "quad": (2,), "tet": (3,), "hex": (4,)}
 _OTHER_CELLS = {"wedge": 3, "wedge15": 3, "pyramid": 3, "pyramid13": 3, "polygon": 2, "line": 1, "line3": 1, "vertex": 0}
 _TAG_KEYS = ("gmsh:physical", "medit:ref", "cell_tags", "tags", "markers", "subdomains", "material")
 
 
-def _tag_key(cell_data: Mapping[str, list], blocks: Sequence[int], tags: Optional[str]) -> Optional[str]:
+def _tag_key(cell_data: Mapping[str, list], blocks: Sequence[int], tags: str | None) -> str | None:
     if tags is None:
         return None
     candidates = [
-        k for k, v in cell_data.items()
-        if k != "gmsh:geometrical" and all(np.issubdtype(np.asarray(v[i]).dtype, np.integer) for i in blocks)
+        k for k, v in cell_data.items() if k != "gmsh:geometrical" and all(np.issubdtype(np.asarray(v[i]).dtype, np.integer) for i in blocks)
     ]
     if tags != "auto":
         if tags not in cell_data:
@@ -71,42 +75,60 @@ def _tag_key(cell_data: Mapping[str, list], blocks: Sequence[int], tags: Optiona
 
 def from_meshio(
     m,
-    element: Union[str, int] = "P2",
+    element: str | int = "P2",
     *,
-    tags: Optional[str] = "auto",
-    names: Optional[Mapping[int, str]] = None,
+    tags: str | None = "auto",
+    names: Mapping[int, str] | None = None,
 ) -> SolidMesh:
     """A :class:`SolidMesh` from a ``meshio.Mesh`` (see :func:`read`)."""
     blocks = list(m.cells)
     types = [b.type for b in blocks]
     dims = [(_MESHIO_CELLS[t][1] if t in _MESHIO_CELLS else _OTHER_CELLS.get(t, 0)) for t in types]
-    if not blocks or max(dims) < 2:
-        raise ValueError(
-            f"no cells to build a solid from (found {sorted(set(types)) or 'none'}); "
-            f"supported cells are {_names(_MESHIO_CELLS)}"
-        )
+    top, kind, top_blocks = _top_cells(types, dims)
+    family, order = _parse_element(element, kind)
+    cells, offsets = _cell_array(blocks, types, top_blocks, kind)
+    facet_blocks = [i for i, (t, d) in enumerate(zip(types, dims, strict=True)) if d == top - 1 and _MESHIO_FACETS.get(t) in _FACET_OF[kind]]
+    points = _flat_points(m.points, top)
+    # named sets: (cell block, local index arrays) per name, for subdomains and for boundaries
+    rename = dict(names or {})
+    key = _tag_key(m.cell_data, top_blocks, tags)
+    sub_parts, bnd_parts = _tagged_parts(m, key, rename, blocks, types, top, top_blocks, offsets, facet_blocks)
+    _add_cell_sets(m, sub_parts, bnd_parts, blocks, types, top_blocks, offsets, facet_blocks)
+    return _solid_mesh(points, cells, kind, order, sub_parts, bnd_parts)
+
+
+def _top_cells(types: Sequence[str], dims: Sequence[int]) -> tuple[int, str, list[int]]:
+    """The cells of the highest dimension: that dimension, their kind and their blocks; a
+    ValueError where there are none, or they are unsupported or of mixed kinds."""
+    if not types or max(dims) < 2:
+        raise ValueError(f"no cells to build a solid from (found {sorted(set(types)) or 'none'}); supported cells are {_names(_MESHIO_CELLS)}")
     top = max(dims)
-    top_blocks = [i for i, (t, d) in enumerate(zip(types, dims)) if d == top and t in _MESHIO_CELLS]
+    top_blocks = [i for i, (t, d) in enumerate(zip(types, dims, strict=True)) if d == top and t in _MESHIO_CELLS]
     # in 3D, triangles/quads are facets; in 2D, triangles/quads are the cells
-    unsupported = sorted({t for t, d in zip(types, dims) if d == top and t not in _MESHIO_CELLS})
+    unsupported = sorted({t for t, d in zip(types, dims, strict=True) if d == top and t not in _MESHIO_CELLS})
     if unsupported:
         raise ValueError(f"unsupported {top}D cells {unsupported}: supported cells are {_names(_MESHIO_CELLS)}")
     kinds = sorted({_MESHIO_CELLS[types[i]][0] for i in top_blocks})
     if len(kinds) > 1:
         raise ValueError(f"mixed {top}D cells ({', '.join(_CELL_WORDS[k] for k in kinds)}): scikit-fem needs one cell type")
-    kind = kinds[0]
-    family, order = _parse_element(element, kind)
+    return top, kinds[0], top_blocks
+
+
+def _cell_array(blocks: Sequence, types: Sequence[str], top_blocks: Sequence[int], kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """The vertex indices of the cells of ``top_blocks`` stacked (higher-order nodes dropped,
+    hexes in scikit-fem's vertex order), and each block's first row in that stack."""
     nv = _MESHIO_CELLS[types[top_blocks[0]]][2]
     cells = np.vstack([np.asarray(blocks[i].data, dtype=np.int64)[:, :nv] for i in top_blocks])
     if kind == "hex":
         cells = cells[:, _HEX_FROM_MESHIO]
     offsets = np.cumsum([0] + [len(blocks[i].data) for i in top_blocks])
-    facet_blocks = [
-        i for i, (t, d) in enumerate(zip(types, dims))
-        if d == top - 1 and _MESHIO_FACETS.get(t) in _FACET_OF[kind]
-    ]
+    return cells, offsets
 
-    points = np.asarray(m.points, dtype=np.float64)
+
+def _flat_points(raw, top: int) -> FloatArray:
+    """The points in ``top`` coordinates: extra coordinates must be constant (a flat mesh) and
+    are dropped."""
+    points = np.asarray(raw, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] < top:
         raise ValueError(f"degenerate input: points of shape {points.shape} for {top}D cells")
     if points.shape[1] > top:
@@ -115,44 +137,71 @@ def from_meshio(
         if np.any(np.abs(extra - extra[:1]) > 1e-12 * scale):
             raise ValueError(f"{top}D cells on a curved or tilted surface in {points.shape[1]}D: only flat meshes are supported")
         points = points[:, :top]
+    return points
 
-    # named sets: (cell block, local index arrays) per name, for subdomains and for boundaries
-    sub_parts: Dict[str, List[np.ndarray]] = {}
-    bnd_parts: Dict[str, List[np.ndarray]] = {}  # facet vertex rows
-    rename = dict(names or {})
-    key = _tag_key(m.cell_data, top_blocks, tags)
-    if key is not None:
-        field = getattr(m, "field_data", {}) or {}
-        gmsh_tags = key == "gmsh:physical"
 
-        def label(tag: int, dim: int) -> Optional[str]:
-            if tag in rename:
-                return rename[tag]
-            if gmsh_tags:
-                for nm, val in field.items():
-                    val = np.asarray(val).ravel()
-                    if val.size >= 2 and int(val[0]) == tag and int(val[1]) == dim:
-                        return str(nm)
-            return f"tag_{tag}"
+def _tagged_parts(
+    m,
+    key: str | None,
+    rename: Mapping[int, str],
+    blocks: Sequence,
+    types: Sequence[str],
+    top: int,
+    top_blocks: Sequence[int],
+    offsets: np.ndarray,
+    facet_blocks: Sequence[int],
+) -> tuple[dict[str, list[np.ndarray]], dict[str, list[np.ndarray]]]:
+    """The groups of the integer cell data ``key`` (none without one): per name, the cell index
+    arrays of the subdomains and the facet vertex rows of the boundaries."""
+    sub_parts: dict[str, list[np.ndarray]] = {}
+    bnd_parts: dict[str, list[np.ndarray]] = {}  # facet vertex rows
+    if key is None:
+        return sub_parts, bnd_parts
+    field = getattr(m, "field_data", {}) or {}
+    gmsh_tags = key == "gmsh:physical"
 
-        data = m.cell_data[key]
-        for j, i in enumerate(top_blocks):
-            vals = np.asarray(data[i]).ravel()
-            for tag in np.unique(vals):
-                if gmsh_tags and tag <= 0:
-                    continue  # gmsh: 0 means no physical group
-                sub_parts.setdefault(label(int(tag), top), []).append(offsets[j] + np.flatnonzero(vals == tag))
-        for i in facet_blocks:
-            if i >= len(data):
+    def label(tag: int, dim: int) -> str | None:
+        if tag in rename:
+            return rename[tag]
+        if gmsh_tags:
+            for nm, val in field.items():
+                val = np.asarray(val).ravel()
+                if val.size >= 2 and int(val[0]) == tag and int(val[1]) == dim:
+                    return str(nm)
+        return f"tag_{tag}"
+
+    data = m.cell_data[key]
+    for j, i in enumerate(top_blocks):
+        vals = np.asarray(data[i]).ravel()
+        for tag in np.unique(vals):
+            if gmsh_tags and tag <= 0:
+                continue  # gmsh: 0 means no physical group
+            sub_parts.setdefault(label(int(tag), top), []).append(offsets[j] + np.flatnonzero(vals == tag))
+    for i in facet_blocks:
+        if i >= len(data):
+            continue
+        vals = np.asarray(data[i]).ravel()
+        nvf = _MESHIO_FACETS[types[i]]
+        fdata = np.asarray(blocks[i].data, dtype=np.int64)[:, :nvf]
+        for tag in np.unique(vals):
+            if gmsh_tags and tag <= 0:
                 continue
-            vals = np.asarray(data[i]).ravel()
-            nvf = _MESHIO_FACETS[types[i]]
-            fdata = np.asarray(blocks[i].data, dtype=np.int64)[:, :nvf]
-            for tag in np.unique(vals):
-                if gmsh_tags and tag <= 0:
-                    continue
-                bnd_parts.setdefault(label(int(tag), top - 1), []).append(fdata[vals == tag])
-    # cell sets (meshio's named sets; gmsh 4 files carry their physical groups as these too)
+            bnd_parts.setdefault(label(int(tag), top - 1), []).append(fdata[vals == tag])
+    return sub_parts, bnd_parts
+
+
+def _add_cell_sets(
+    m,
+    sub_parts: dict[str, list[np.ndarray]],
+    bnd_parts: dict[str, list[np.ndarray]],
+    blocks: Sequence,
+    types: Sequence[str],
+    top_blocks: Sequence[int],
+    offsets: np.ndarray,
+    facet_blocks: Sequence[int],
+) -> None:
+    """Add meshio's named cell sets (gmsh 4 files carry their physical groups as these too) to
+    the subdomains and boundaries; one that is also a tagged group must be the same set."""
     for name, per_block in (getattr(m, "cell_sets", {}) or {}).items():
         if name.startswith("gmsh:"):
             continue
@@ -174,6 +223,17 @@ def from_meshio(
                 continue
             parts[name] = new
 
+
+def _solid_mesh(
+    points: FloatArray,
+    cells: np.ndarray,
+    kind: str,
+    order: int,
+    sub_parts: Mapping[str, list[np.ndarray]],
+    bnd_parts: Mapping[str, list[np.ndarray]],
+) -> SolidMesh:
+    """The checked :class:`SolidMesh` of the cells (unused points dropped) with the named parts
+    (the subdomain ``"all"``, if given, must be all cells and is dropped)."""
     nall = cells.shape[0]
     if cells.size == 0:
         raise ValueError("the mesh has no cells")
@@ -210,12 +270,12 @@ def _compact_checked(points: FloatArray, cells: np.ndarray, facet_rows: Mapping[
 
 
 def read(
-    path: Union[str, os.PathLike],
-    element: Union[str, int] = "P2",
+    path: str | os.PathLike,
+    element: str | int = "P2",
     *,
-    tags: Optional[str] = "auto",
-    names: Optional[Mapping[int, str]] = None,
-    file_format: Optional[str] = None,
+    tags: str | None = "auto",
+    names: Mapping[int, str] | None = None,
+    file_format: str | None = None,
 ) -> SolidMesh:
     """A :class:`SolidMesh` from any mesh file meshio reads (gmsh ``.msh`` 2.2/4.1, XDMF, VTU, ...).
 
@@ -252,7 +312,7 @@ def read(
         raise ValueError(f"mesh file {name!r}: {e}") from None
 
 
-def _meshio_read(meshio, name: str, file_format: Optional[str]):
+def _meshio_read(meshio, name: str, file_format: str | None):
     """``meshio.read`` with its failures as one ``ValueError`` naming the file: meshio prints the
     reasons (to stdout and stderr) and exits when no reader can read a file; that is caught here."""
     import contextlib  # noqa: PLC0415
