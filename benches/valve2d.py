@@ -1,4 +1,4 @@
-"""The 2D idealized heart valve against the published tip curves (issue 5 verification).
+"""The 2D idealized heart valve against the published tip curves: the verification run.
 
 Runs the built-in ``valve2d`` scene (or ``valve2d_fibres``) with ``--set`` overrides, records the
 top-leaflet tip displacement every ``--every`` steps, and compares the extrema over the last

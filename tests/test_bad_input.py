@@ -1,4 +1,4 @@
-"""Bad input gets one clear error line and exit code 2 from the ``afsi`` command (issue 7, item 5).
+"""Bad input gets one clear error line and exit code 2 from the ``afsi`` command.
 
 Every case runs the command (``afsi.cli.main``; a subprocess where it matters that nothing else
 reaches stderr) on a tiny scene, with ``--plan`` where nothing needs to run, and checks that stderr
