@@ -16,9 +16,10 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 
+from afsi import core
 from afsi import scene as scenes
 from afsi.backends import base as backends
-from afsi.errors import SceneError
+from afsi.errors import OutsideBoxError, SceneError
 
 __all__ = ["EFFECT_KEYS", "KNOWN_EFFECTS", "Context", "body_force", "check_inside_box", "effects", "fibres", "fluid", "fsi", "mesh_builders", "probes", "solid"]
 
@@ -233,16 +234,20 @@ def solid(ctx: Context) -> Tuple[Any, bool]:
 # -- the coupling ------------------------------------------------------------------------------
 
 
-def check_inside_box(X: np.ndarray, fl: Mapping[str, Any], key: str) -> None:
-    """An immersed solid's nodes all lie in the fluid box (the first one outside is named)."""
-    lo, hi = np.asarray(fl["lower"], dtype=float), np.asarray(fl["upper"], dtype=float)
-    tol = 1e-12 * float(np.max(hi - lo))
-    outside = np.flatnonzero(np.any((X < lo - tol) | (X > hi + tol), axis=1))
-    if outside.size:
-        i = int(outside[0])
-        box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo, hi))
+def check_inside_box(X: np.ndarray, fluid, key: str) -> None:
+    """An immersed solid's nodes all lie in the fluid box, by the coupling's own wall policy
+    (:func:`afsi.core.clip_to_box` with the couplings' wall tolerance: what a run would take on
+    the wall is inside); the first node outside is named."""
+    from afsi.coupling import IBInterpolation
+
+    grid = fluid.spaces.velocity_grid
+    try:
+        core.clip_to_box(grid, X, IBInterpolation.WALL_TOLERANCE)
+    except OutsideBoxError as e:
+        i = e.index
+        box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(grid.lower, grid.upper))
         raise SceneError(f"{key}: the solid's node {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the fluid box {box} "
-                         f"({outside.size} of {X.shape[0]} nodes are); move the solid or enlarge fluid.lower/fluid.upper")
+                         f"({e.count} of {X.shape[0]} nodes are); move the solid or enlarge fluid.lower/fluid.upper") from None
 
 
 def _initial_positions(ctx: Context, s) -> Optional[np.ndarray]:
@@ -279,7 +284,7 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
     start = _initial_positions(ctx, s)
     if start is not None:
         coupled.set_positions(start)
-    check_inside_box(np.asarray(coupled.X), scene["fluid"], "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
+    check_inside_box(np.asarray(coupled.X), fluid, "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
     ctx.built["coupling"] = (f"kernel {coupled.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
                              f"every step, {integrators.INTEGRATORS[coupled.integrator].description}")
     return coupled
