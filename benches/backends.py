@@ -30,8 +30,21 @@ MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
 
 def run_case(label: str, command: list, scene: str, sets: list, steps: int, dt: float, work: str, threads: int) -> dict:
     out = os.path.join(work, label.replace(" ", "_"))
-    args = command + ["run", scene, "--out", out, "--force", "--set", "output.frames=0", "--set", f"output.checkpoint_every={10**9}",
-                      "--set", f"time.end={steps * dt!r}", "--set", f"time.dt={dt!r}"]
+    args = command + [
+        "run",
+        scene,
+        "--out",
+        out,
+        "--force",
+        "--set",
+        "output.frames=0",
+        "--set",
+        f"output.checkpoint_every={10**9}",
+        "--set",
+        f"time.end={steps * dt!r}",
+        "--set",
+        f"time.dt={dt!r}",
+    ]
     for s in sets:
         args += ["--set", s]
     env = dict(os.environ, **MPI_ENV, RAYON_NUM_THREADS=str(threads))
@@ -82,8 +95,10 @@ def main() -> None:
     for r in rows:
         print(f"| {r['case']} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " |")
     one, two = rows[1], rows[2]
-    print(f"\n2 ranks / 1 rank (dolfinx): total {two['total_ms'] / one['total_ms']:.2f}x, coupling {two['coupling'] / max(one['coupling'], 1e-12):.2f}x, "
-          f"fluid solve {two['fluid solve'] / max(one['fluid solve'], 1e-12):.2f}x, force {two['force'] / max(one['force'], 1e-12):.2f}x")
+    print(
+        f"\n2 ranks / 1 rank (dolfinx): total {two['total_ms'] / one['total_ms']:.2f}x, coupling {two['coupling'] / max(one['coupling'], 1e-12):.2f}x, "
+        f"fluid solve {two['fluid solve'] / max(one['fluid solve'], 1e-12):.2f}x, force {two['force'] / max(one['force'], 1e-12):.2f}x"
+    )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"scene": args.scene, "set": args.set, "steps": args.steps, "dt": args.dt, "rows": rows}, fh, indent=2)

@@ -85,10 +85,7 @@ def import_finufft():
     try:
         major, minor = (int(v) for v in ver.split(".")[:2])
         if (major, minor) < (2, 4):
-            sys.stderr.write(
-                f"error: finufft {ver} is too old; spreadinterponly needs >= 2.4 "
-                "(pip install -U 'finufft>=2.4')\n"
-            )
+            sys.stderr.write(f"error: finufft {ver} is too old; spreadinterponly needs >= 2.4 (pip install -U 'finufft>=2.4')\n")
             sys.exit(2)
     except ValueError:
         pass
@@ -99,10 +96,7 @@ def import_afsi():
     try:
         from afsi import core
     except ImportError as exc:
-        sys.stderr.write(
-            f"error: cannot import afsi ({exc}).\n"
-            "       Build/install afsi into this interpreter, or use --finufft-only.\n"
-        )
+        sys.stderr.write(f"error: cannot import afsi ({exc}).\n       Build/install afsi into this interpreter, or use --finufft-only.\n")
         sys.exit(3)
     return core
 
@@ -122,9 +116,7 @@ class Problem:
         self.lower = (0.0,) * dim
         self.upper = (1.0,) * dim
         self.shape = tuple(order * c + 1 for c in self.cells)  # lattice nodes
-        self.h = np.array(
-            [(u - lo) / (order * c) for lo, u, c in zip(self.lower, self.upper, self.cells)]
-        )
+        self.h = np.array([(u - lo) / (order * c) for lo, u, c in zip(self.lower, self.upper, self.cells)])
         self.nnodes = int(np.prod(self.shape))
         self.npts = npts
         rng = np.random.default_rng(seed)
@@ -146,12 +138,7 @@ class Problem:
         self.U = np.ascontiguousarray(np.stack([u0.ravel(), u1.ravel()], axis=1))
         # FINUFFT coordinates: node-to-node map of [lower, lower+(n-1)h] onto
         # [-pi, -pi + (n-1)*2pi/n]; FINUFFT grid is n nodes with spacing 2pi/n.
-        self.xf = [
-            np.ascontiguousarray(
-                -np.pi + (self.X[:, a] - self.lower[a]) / self.h[a] * (2 * np.pi / self.shape[a])
-            )
-            for a in range(dim)
-        ]
+        self.xf = [np.ascontiguousarray(-np.pi + (self.X[:, a] - self.lower[a]) / self.h[a] * (2 * np.pi / self.shape[a])) for a in range(dim)]
         # Complex views of the same buffers (no copies).
         self.c = self.F.view(np.complex128).reshape(npts)
         self.Uc = self.U.view(np.complex128).reshape(self.shape)
@@ -344,10 +331,7 @@ def sanity(prob, fin, afs):
             f"{corr(agrid[:, 0], fgrid[:, 0]):.4f} {corr(agrid[:, 1], fgrid[:, 1]):.4f}"
             "   (near 1 <=> same points on the same nodes; kernels differ)"
         )
-        print(
-            "    corr(afsi interp, FINUFFT interp)       : "
-            f"{corr(avals[:, 0], fvals[:, 0]):.4f} {corr(avals[:, 1], fvals[:, 1]):.4f}"
-        )
+        print(f"    corr(afsi interp, FINUFFT interp)       : {corr(avals[:, 0], fvals[:, 0]):.4f} {corr(avals[:, 1], fvals[:, 1]):.4f}")
         lhs = float((agrid * prob.U).sum() * prob.cell_volume)
         rhs = float((prob.F * avals).sum())
         print(
@@ -356,10 +340,7 @@ def sanity(prob, fin, afs):
         )
         ra = np.abs(avals).mean(axis=0)
         rf = np.abs(fvals).mean(axis=0) / fones[:, 0].mean()
-        print(
-            f"    mean |interp|: afsi {ra[0]:.4f} {ra[1]:.4f}; FINUFFT / kernel mass"
-            f" {rf[0]:.4f} {rf[1]:.4f}"
-        )
+        print(f"    mean |interp|: afsi {ra[0]:.4f} {ra[1]:.4f}; FINUFFT / kernel mass {rf[0]:.4f} {rf[1]:.4f}")
 
 
 def mpts(prob, t):
@@ -374,11 +355,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", type=float, default=1e6, help="number of points (default 1e6)")
     ap.add_argument(
-        "--cells-2d", type=int, default=256,
+        "--cells-2d",
+        type=int,
+        default=256,
         help="afsi cells per axis in 2D; lattice nodes = order*cells+1 (default 256 -> 513)",
     )
     ap.add_argument(
-        "--cells-3d", type=int, default=64,
+        "--cells-3d",
+        type=int,
+        default=64,
         help="afsi cells per axis in 3D; lattice nodes = order*cells+1 (default 64 -> 129)",
     )
     ap.add_argument("--order", type=int, default=2, help="afsi Grid order (default 2)")
@@ -387,7 +372,10 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=3, help="rounds alternating the two codes (default 3)")
     ap.add_argument("--threads", type=int, default=2, help="multi-thread count (default 2)")
     ap.add_argument(
-        "--finufft-sort", type=int, default=2, choices=(0, 1, 2),
+        "--finufft-sort",
+        type=int,
+        default=2,
+        choices=(0, 1, 2),
         help="FINUFFT spread_sort option: 0 never sort, 1 always, 2 its heuristic (default 2 = FINUFFT default)",
     )
     ap.add_argument("--seed", type=int, default=12345)
@@ -404,8 +392,7 @@ def main(argv=None):
     width = finufft_kernel_width(finufft)
     print("afsi vs FINUFFT spread/interpolate benchmark")
     print(
-        f"  python {platform.python_version()}, numpy {np.__version__}, "
-        f"finufft {getattr(finufft, '__version__', 'unknown')}, cpus {os.cpu_count()}"
+        f"  python {platform.python_version()}, numpy {np.__version__}, finufft {getattr(finufft, '__version__', 'unknown')}, cpus {os.cpu_count()}"
     )
     print(
         f"  FINUFFT options {FINUFFT_OPTS}; measured FINUFFT kernel width = {width}"
@@ -443,7 +430,7 @@ def main(argv=None):
         # Rounds alternate the two codes, so that slow phases of this shared machine (its speed
         # drifts by tens of percent) hit both; each figure is the best over all rounds.
         for t in thread_counts:
-            for rnd in range(args.rounds):
+            for _round in range(args.rounds):
                 rf = bench_finufft(finufft, prob, t, args.repeats)
                 ra = bench_afsi(core, g, prob, t, args.repeats) if core is not None else None
                 for code, r in (("finufft", rf), ("afsi", ra)):
@@ -466,7 +453,7 @@ def main(argv=None):
     # ---------------- tables ----------------
     modes = [("exec", "execute only"), ("sort", "incl. point sort")]
     dirs = [("spread", "spread"), ("interp", "interpolate")]
-    print("## Throughput (Mpoints/s, best of %d rounds x %d repeats; higher is better)" % (args.rounds, args.repeats))
+    print(f"## Throughput (Mpoints/s, best of {args.rounds} rounds x {args.repeats} repeats; higher is better)")
     print()
     print("| dim | lattice | direction | timing | threads | afsi | FINUFFT | afsi/FINUFFT | target |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -504,9 +491,7 @@ def main(argv=None):
                         acol = fmt_ratio(a1 / a2)
                     else:
                         acol = "-"
-                    print(
-                        f"| {dim}D | {dlabel} | {mlabel} | {acol} | >= {TARGET_SPEEDUP:.1f}x | {fmt_ratio(f1 / f2)} |"
-                    )
+                    print(f"| {dim}D | {dlabel} | {mlabel} | {acol} | >= {TARGET_SPEEDUP:.1f}x | {fmt_ratio(f1 / f2)} |")
     print()
     busy = whole_run.cores()
     print(

@@ -71,8 +71,10 @@ def main() -> None:
     ap.add_argument("--direct-3d", action="store_true", help="also time the sparse direct solver in 3D (minutes, GBs)")
     args = ap.parse_args()
 
-    print(f"# fluid step benchmark  ({platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"RAYON_NUM_THREADS={os.environ.get('RAYON_NUM_THREADS', 'unset')})")
+    print(
+        f"# fluid step benchmark  ({platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"RAYON_NUM_THREADS={os.environ.get('RAYON_NUM_THREADS', 'unset')})"
+    )
     print("| case | unknowns (u, p) | solver | set-up s | step ms best | step ms median | median / fastdiag | max abs(u - u_fastdiag) |")
     print("|---|---|---|---|---|---|---|---|")
     for case in args.cases:
@@ -96,8 +98,10 @@ def main() -> None:
             results.append((solver, setup_s, times_s, float(np.abs(f.u - ref.u).max())))
         for solver, setup_s, times_s, diff in results:
             med = np.median(times_s)
-            print(f"| {case} | {unknowns} | {solver} | {setup_s:.2f} | {1e3 * times_s.min():.2f} | {1e3 * med:.2f} | "
-                  f"{med / base:.1f} | {diff:.1e} |", flush=True)
+            print(
+                f"| {case} | {unknowns} | {solver} | {setup_s:.2f} | {1e3 * times_s.min():.2f} | {1e3 * med:.2f} | {med / base:.1f} | {diff:.1e} |",
+                flush=True,
+            )
         if case == "box3d" and not args.direct_3d:
             print(f"| {case} | {unknowns} | direct | not run (pass --direct-3d) | | | | |")
 

@@ -42,12 +42,18 @@ def main() -> None:
         c = [int(v) for v in cells.split(",")]
         sim, s, wall, z = run("land_beam", {"solid.mesh.cells": c}, [[10.0, 0.5, 1.0]])
         lo, hi = BANDS["beam (10, 0.5, 1)"]
-        print(f"| 1 beam | {cells} P2 | {s['elements']} | {s['nodes']} | {sum(s['newton_iterations'])} | {wall:.1f} | (10, 0.5, 1) | {z[0]:.3f} | [{lo}, {hi}] | {lo <= z[0] <= hi} |", flush=True)
+        print(
+            f"| 1 beam | {cells} P2 | {s['elements']} | {s['nodes']} | {sum(s['newton_iterations'])} | {wall:.1f} | (10, 0.5, 1) | {z[0]:.3f} | [{lo}, {hi}] | {lo <= z[0] <= hi} |",
+            flush=True,
+        )
     for h in args.ventricle_h:
         sim, s, wall, z = run("land_ventricle", {"solid.mesh.h": h}, [[0.0, 0.0, -17.0], [0.0, 0.0, -20.0]])
         for name, zz in zip(("endocardial apex", "epicardial apex"), z):
             lo, hi = BANDS[name]
-            print(f"| 2 ventricle | h = {h} P2 | {s['elements']} | {s['nodes']} | {sum(s['newton_iterations'])} | {wall:.1f} | {name} | {zz:.3f} | [{lo}, {hi}] | {lo <= zz <= hi} |", flush=True)
+            print(
+                f"| 2 ventricle | h = {h} P2 | {s['elements']} | {s['nodes']} | {sum(s['newton_iterations'])} | {wall:.1f} | {name} | {zz:.3f} | [{lo}, {hi}] | {lo <= zz <= hi} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

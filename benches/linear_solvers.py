@@ -35,7 +35,7 @@ from afsi.backends.skfem import mass_form as mass
 try:
     import pyamg
 except ImportError:  # pragma: no cover - a benchmark dependency
-    raise SystemExit("error: pyamg is not installed; pip install pyamg")
+    raise SystemExit("error: pyamg is not installed; pip install pyamg") from None
 
 
 def best(f, repeats):
@@ -94,8 +94,7 @@ def run(sys_, repeats, max_direct):
     xI, t_solve = best(amg, repeats)
     rows.append(("amg-cg", t_set, t_solve, np.abs(xI - ref[I]).max() / np.abs(ref).max()))
     if np.isnan(rows[0][1]):
-        print(f"  ({sys_['name']}: superlu not run, {len(I)} unknowns > --max-direct {max_direct}; "
-              "differences are to fastdiag)", flush=True)
+        print(f"  ({sys_['name']}: superlu not run, {len(I)} unknowns > --max-direct {max_direct}; differences are to fastdiag)", flush=True)
     return rows
 
 
@@ -115,14 +114,17 @@ def main():
         system(f"box {n3}^3 velocity Helmholtz, Q2", order=2, bcs=[("dirichlet", "dirichlet")] * 3, alpha=rho / dt, beta=mu, **box),
         system(f"box {n3}^3 pressure Poisson, Q1", order=1, bcs=[("dirichlet", "dirichlet")] * 3, alpha=0.0, beta=1.0, **box),
     ]
-    print(f"| system | unknowns | solver | set-up ms | solve ms | rel. diff to superlu | solve speed-up vs superlu | vs amg-cg |")
+    print("| system | unknowns | solver | set-up ms | solve ms | rel. diff to superlu | solve speed-up vs superlu | vs amg-cg |")
     print("|---|---|---|---|---|---|---|---|")
     for s in systems:
         rows = run(s, args.repeats, args.max_direct)
         t = {r[0]: r[2] for r in rows}
         for name, t_set, t_solve, diff in rows:
-            print(f"| {s['name']} | {len(s['interior'])} | {name} | {t_set * 1e3:.1f} | {t_solve * 1e3:.2f} | {diff:.1e} | "
-                  f"{t['superlu'] / t_solve:.1f}x | {t['amg-cg'] / t_solve:.1f}x |".replace("nanx", "not run").replace("nan", "-"), flush=True)
+            print(
+                f"| {s['name']} | {len(s['interior'])} | {name} | {t_set * 1e3:.1f} | {t_solve * 1e3:.2f} | {diff:.1e} | "
+                f"{t['superlu'] / t_solve:.1f}x | {t['amg-cg'] / t_solve:.1f}x |".replace("nanx", "not run").replace("nan", "-"),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -30,8 +30,9 @@ import numpy as np
 
 from afsi import materials
 
-HO = dict(a=0.059, b=8.023, a_f=18.472, b_f=16.026, a_s=2.481, b_s=11.120, a_fs=0.216,
-          b_fs=11.436, kappa=100.0)  # Holzapfel & Ogden (2009), kPa; kappa chosen here
+HO = dict(
+    a=0.059, b=8.023, a_f=18.472, b_f=16.026, a_s=2.481, b_s=11.120, a_fs=0.216, b_fs=11.436, kappa=100.0
+)  # Holzapfel & Ogden (2009), kPa; kappa chosen here
 CASES: list[tuple[str, dict[str, float]]] = [
     ("neo_hookean", dict(mu=1.0, lmbda=10.0)),
     ("guccione", dict(C=2.0, bf=8.0, bt=2.0, bfs=4.0, kappa=1000.0)),  # Land et al. problem 1
@@ -305,8 +306,7 @@ def main() -> None:
                     raise SystemExit(f"{engine} {name}: disagrees with symengine ({err:.2e})")
             tP, _ = best(lambda: run_P(F, fibres), args.repeat)
             tPA, _ = best(lambda: run_PA(F, fibres), args.repeat)
-            print(f"{engine:<16} {name:<16} {1e3 * tP:9.1f} {1e3 * tPA:9.1f} {setup:9.2f}",
-                  flush=True)
+            print(f"{engine:<16} {name:<16} {1e3 * tP:9.1f} {1e3 * tPA:9.1f} {setup:9.2f}", flush=True)
 
 
 if __name__ == "__main__":

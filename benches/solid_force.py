@@ -37,10 +37,20 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     args = ap.parse_args()
     cases = [
-        ("valve leaflets 2D P2", Solid(meshes.valve_leaflets(), materials.make("neo_hookean", 2, E=5.6e7, nu=0.4),
-                                       tethers={"lower_tether": 1e8, "upper_tether": 1e8})),
-        ("Land ventricle 3D P2 (h = 2)", Solid(meshes.ventricle(h=2.0), materials.make("guccione", 3, C=10.0, bf=1.0, bt=1.0, bfs=1.0, kappa=0.0),
-                                                fibres={"f": [1.0, 0.0, 0.0]}, pressures={"endocardium": 10.0}, volumetric={"kappa": 1000.0})),
+        (
+            "valve leaflets 2D P2",
+            Solid(meshes.valve_leaflets(), materials.make("neo_hookean", 2, E=5.6e7, nu=0.4), tethers={"lower_tether": 1e8, "upper_tether": 1e8}),
+        ),
+        (
+            "Land ventricle 3D P2 (h = 2)",
+            Solid(
+                meshes.ventricle(h=2.0),
+                materials.make("guccione", 3, C=10.0, bf=1.0, bt=1.0, bfs=1.0, kappa=0.0),
+                fibres={"f": [1.0, 0.0, 0.0]},
+                pressures={"endocardium": 10.0},
+                volumetric={"kappa": 1000.0},
+            ),
+        ),
     ]
     print("| mesh | elements | nodes | force ms | tangent ms | material P only ms |")
     print("|---|---|---|---|---|---|")

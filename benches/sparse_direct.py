@@ -45,8 +45,8 @@ import scipy
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import reverse_cuthill_mckee
 import skfem
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from afsi.backends.skfem import box_mesh, lagrange_element
 from afsi.backends.skfem import laplace_form as laplace
@@ -102,6 +102,7 @@ def superlu(permc_spec, symmetric):
     def make(A):
         kw = dict(diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)) if symmetric else {}
         return spla.splu(A, permc_spec=permc_spec, **kw).solve
+
     return make
 
 
@@ -113,6 +114,7 @@ def superlu_rcm(A):
         x = np.empty_like(b)
         x[p] = lu.solve(b[p])
         return x
+
     return solve
 
 
@@ -135,7 +137,9 @@ def banded(max_band):
             x = np.empty_like(b)
             x[p] = sla.cho_solve_banded((cb, True), b[p], check_finite=False)
             return x
+
         return solve
+
     return make
 
 
@@ -159,6 +163,7 @@ def pardiso_spd(A):
     def solve(b):
         ps.set_phase(33)  # solve with the stored factor (skips pypardiso's matrix comparison)
         return ps._call_pardiso(U, np.asfortranarray(b))
+
     return solve
 
 
@@ -169,6 +174,7 @@ def qdldl_(A):
 
     def solve(b):
         return s.solve(b) if b.ndim == 1 else np.stack([s.solve(c) for c in b.T], axis=1)
+
     return solve
 
 
@@ -183,6 +189,7 @@ def cholespy_(A):
         x = np.empty_like(b)
         s.solve(b, x)
         return x
+
     return solve
 
 
@@ -248,8 +255,7 @@ def measure(make, A, repeats):
         t0 = time.perf_counter()
         x3 = solve(b3)
         t3 = min(t3, time.perf_counter() - t0)
-    res = max(np.linalg.norm(A @ x1 - b1) / np.linalg.norm(b1),
-              np.linalg.norm(A @ x3 - b3) / np.linalg.norm(b3))
+    res = max(np.linalg.norm(A @ x1 - b1) / np.linalg.norm(b1), np.linalg.norm(A @ x3 - b3) / np.linalg.norm(b3))
     return t_fact, t1, t3, res
 
 
@@ -281,8 +287,7 @@ def main():
         names = [n for n in names if n not in ISOLATED]
     if not args.rows_only:
         threads = {k: os.environ.get(k, "unset") for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
-        print(f"numpy {np.__version__}, scipy {scipy.__version__}, {os.cpu_count()} CPUs, {threads}, "
-              f"repeats {args.repeats}", flush=True)
+        print(f"numpy {np.__version__}, scipy {scipy.__version__}, {os.cpu_count()} CPUs, {threads}, repeats {args.repeats}", flush=True)
         print("| system | free DoFs | solver | factorize ms | solve ms (1 rhs) | solve ms (3 rhs) | rel. residual | note |")
         print("|---|---|---|---|---|---|---|---|", flush=True)
     for sys_name, build in systems(args.box):
@@ -306,9 +311,23 @@ def main():
         del s, A
     if isolate:
         for name in isolate:
-            cmd = [sys.executable, __file__, "--only", name, "--rows-only", "--repeats", str(args.repeats),
-                   "--box", str(args.box), "--max-direct", str(args.max_direct), "--max-band", str(args.max_band),
-                   "--systems", args.systems] + (["--full"] if args.full else [])
+            cmd = [
+                sys.executable,
+                __file__,
+                "--only",
+                name,
+                "--rows-only",
+                "--repeats",
+                str(args.repeats),
+                "--box",
+                str(args.box),
+                "--max-direct",
+                str(args.max_direct),
+                "--max-band",
+                str(args.max_band),
+                "--systems",
+                args.systems,
+            ] + (["--full"] if args.full else [])
             subprocess.run(cmd, check=True)
 
 

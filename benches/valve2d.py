@@ -21,8 +21,8 @@ import time
 import numpy as np
 
 from afsi import references
-from afsi.scene import parse_overrides as _overrides
 from afsi.run import Simulation
+from afsi.scene import parse_overrides as _overrides
 
 
 def last_cycle_extrema(t: np.ndarray, v: np.ndarray, end: float) -> tuple:
@@ -34,8 +34,7 @@ def plot(out: str, scene: dict) -> str:
     """``tip.png``: our tip curves over the scene's reference curves."""
     from afsi import output
 
-    refs = {col: [(os.path.basename(src), references.load(src)) for src in srcs]
-            for col, srcs in scene.get("reference", {}).items()}
+    refs = {col: [(os.path.basename(src), references.load(src)) for src in srcs] for col, srcs in scene.get("reference", {}).items()}
     title = f"{scene['fluid']['cells'][0]} x {scene['fluid']['cells'][1]} cells, dt {scene['time']['dt']:g}"
     return output.plot_probes(os.path.join(out, "tip.csv"), os.path.join(out, "tip.png"), references=refs, title=title)
 
@@ -50,7 +49,7 @@ def main(argv=None) -> int:
     os.makedirs(args.out, exist_ok=True)
     sim = Simulation.from_scene(args.scene, _overrides(args.set))
     tip_ref = np.array([sim.scene["probes"]["tip"]["point"]], dtype=float)
-    end, dt = sim.scene["time"]["end"], sim.scene["time"]["dt"]
+    end = sim.scene["time"]["end"]
     rows = [(0.0, 0.0, 0.0)]
     t0 = time.perf_counter()
 
@@ -82,8 +81,10 @@ def main(argv=None) -> int:
             ex = {c: last_cycle_extrema(*references.valve2d_curve(c, src).T, 3.0) for c in ("x", "y")}
             rel = [(o - r) / r for c in ("x", "y") for o, r in zip(ours[c], ex[c])]
             result["last_cycle"]["reference"][src] = {"extrema": ex, "relative_difference": rel}
-            print(f"{src:32s} {ex['x'][0]:8.3f} {ex['x'][1]:8.3f} {ex['y'][0]:8.3f} {ex['y'][1]:8.3f}   "
-                  f"ours vs it: {', '.join(f'{100 * r:+.1f}%' for r in rel)}")
+            print(
+                f"{src:32s} {ex['x'][0]:8.3f} {ex['x'][1]:8.3f} {ex['y'][0]:8.3f} {ex['y'][1]:8.3f}   "
+                f"ours vs it: {', '.join(f'{100 * r:+.1f}%' for r in rel)}"
+            )
     elif failed:
         print(f"run failed: {failed}", file=sys.stderr)
     with open(os.path.join(args.out, "comparison.json"), "w") as fh:

@@ -57,10 +57,14 @@ def main() -> None:
     u[:, 0] = 5.5 * y * (1.61 - y)
     F = np.column_stack([np.sin(X[:, 1]), np.cos(X[:, 0])])
 
-    print(f"lattice {g.shape[0]} x {g.shape[1]} nodes (Q{g.order} on {g.cells[0]} x {g.cells[1]} cells), "
-          f"{len(X):,} Lagrangian points, threads: {args.threads or 'default'}")
-    header = (f"{'kernel':<9} {'width':>5} {'sort ms':>8} {'spread ms':>9} {'interp ms':>9} "
-              f"{'Mpts/s':>7} {'|u err|max':>10} {'force sum err':>13} {'adjoint err':>11}")
+    print(
+        f"lattice {g.shape[0]} x {g.shape[1]} nodes (Q{g.order} on {g.cells[0]} x {g.cells[1]} cells), "
+        f"{len(X):,} Lagrangian points, threads: {args.threads or 'default'}"
+    )
+    header = (
+        f"{'kernel':<9} {'width':>5} {'sort ms':>8} {'spread ms':>9} {'interp ms':>9} "
+        f"{'Mpts/s':>7} {'|u err|max':>10} {'force sum err':>13} {'adjoint err':>11}"
+    )
     print(header)
     print("-" * len(header))
     lattice = np.empty((g.num_nodes, 2))
@@ -81,10 +85,14 @@ def main() -> None:
         lhs = (f * u).sum() * g.lattice_cell_volume
         rhs = (F * U).sum()
         adj = abs(lhs - rhs) / abs(rhs)
-        print(f"{kernel:<9} {core.kernel_width(kernel):>5} {t_sort * 1e3:>8.2f} {t_spread * 1e3:>9.2f} {t_interp * 1e3:>9.2f} "
-              f"{len(X) / max(t_spread, t_interp) / 1e6:>7.1f} {u_err:>10.2e} {force_err:>13.2e} {adj:>11.1e}")
-    print("\n|u err|max: interpolated Poiseuille profile vs exact at points away from the walls "
-          "(second-moment error h^2 u''/2 * m2 for kernels whose second moment is not zero);")
+        print(
+            f"{kernel:<9} {core.kernel_width(kernel):>5} {t_sort * 1e3:>8.2f} {t_spread * 1e3:>9.2f} {t_interp * 1e3:>9.2f} "
+            f"{len(X) / max(t_spread, t_interp) / 1e6:>7.1f} {u_err:>10.2e} {force_err:>13.2e} {adj:>11.1e}"
+        )
+    print(
+        "\n|u err|max: interpolated Poiseuille profile vs exact at points away from the walls "
+        "(second-moment error h^2 u''/2 * m2 for kernels whose second moment is not zero);"
+    )
     print("force sum err: relative loss of total force (nonzero only from stencils truncated at the walls);")
     print("adjoint err: |<spread F, u> |h| - <F, interpolate u>| / |<F, interpolate u>|.")
 

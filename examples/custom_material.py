@@ -16,11 +16,7 @@ def psi_mooney_rivlin(F, p, fib, m):
     C = m.dot(m.transpose(F), F)
     J = m.det(F)
     I1, I2 = m.tr(C), (m.tr(C) ** 2 - m.inner(C, C)) / 2
-    return (
-        p["c1"] * (J ** (-2.0 / 3) * I1 - 3)
-        + p["c2"] * (J ** (-4.0 / 3) * I2 - 3)
-        + p["kappa"] / 2 * m.ln(J) ** 2
-    )
+    return p["c1"] * (J ** (-2.0 / 3) * I1 - 3) + p["c2"] * (J ** (-4.0 / 3) * I2 - 3) + p["kappa"] / 2 * m.ln(J) ** 2
 
 
 materials.define("mooney_rivlin", psi_mooney_rivlin, parameters=("c1", "c2", "kappa"))

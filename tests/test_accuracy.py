@@ -11,8 +11,8 @@ import pytest
 
 from afsi import accuracy
 from afsi.cli import main
-from afsi.scene import SceneError
 from afsi.run import Simulation
+from afsi.scene import SceneError
 
 
 def test_sweep_values_parse_like_set_values_split_at_top_level_commas():
@@ -39,8 +39,7 @@ TINY = ["--set", "time.end=0.04", "--set", "time.dt=0.02"]
 
 def test_tiny_sweep_through_the_cli_writes_csv_json_png(tmp_path, capsys):
     out = tmp_path / "acc"
-    rc = main(["accuracy", "taylor_green", "--sweep", "fluid.cells=[4,4],[8,8]", "--sweep", "fluid.scheme=chorin,ipcs",
-               *TINY, "--out", str(out)])
+    rc = main(["accuracy", "taylor_green", "--sweep", "fluid.cells=[4,4],[8,8]", "--sweep", "fluid.scheme=chorin,ipcs", *TINY, "--out", str(out)])
     assert rc == 0
     assert "runs 4/4" in capsys.readouterr().err
     data = json.loads((out / "accuracy.json").read_text())
@@ -61,8 +60,13 @@ def test_tiny_sweep_through_the_cli_writes_csv_json_png(tmp_path, capsys):
 
 def test_a_failed_run_is_a_row_not_a_crash(tmp_path):
     # An unknown solver fails at set-up (SceneError): the sweep records it and goes on.
-    res = accuracy.run_sweep("taylor_green", {"fluid.solver": ["auto", "no-such-solver"]}, str(tmp_path / "f"),
-                             overrides={"time.end": 0.02, "time.dt": 0.02, "fluid.cells": [4, 4]}, stream=None)
+    res = accuracy.run_sweep(
+        "taylor_green",
+        {"fluid.solver": ["auto", "no-such-solver"]},
+        str(tmp_path / "f"),
+        overrides={"time.end": 0.02, "time.dt": 0.02, "fluid.cells": [4, 4]},
+        stream=None,
+    )
     ok, bad = res["runs"]
     assert ok["status"] == "ok" and ok["error"] > 0
     assert bad["status"].startswith("failed: ") and bad["error"] is None
@@ -78,8 +82,13 @@ def test_unknown_keys_and_missing_accuracy_table_fail_before_any_run(tmp_path):
 
 
 def test_finest_reference_reports_the_last_run_with_no_error(tmp_path):
-    res = accuracy.run_sweep("taylor_green", {"fluid.cells": [[4, 4], [8, 8], [16, 16]]}, None, stream=None,
-                             overrides={"time.end": 0.04, "time.dt": 0.02, "accuracy.reference": "finest"})
+    res = accuracy.run_sweep(
+        "taylor_green",
+        {"fluid.cells": [[4, 4], [8, 8], [16, 16]]},
+        None,
+        stream=None,
+        overrides={"time.end": 0.04, "time.dt": 0.02, "accuracy.reference": "finest"},
+    )
     errors = [r["error"] for r in res["runs"]]
     assert errors[-1] is None and res["runs"][-1]["status"] == "ok (reference)"
     assert errors[0] > errors[1] > 0
@@ -119,8 +128,14 @@ def test_builtin_studies_name_scenes_with_an_accuracy_table():
 
 def test_markdown_is_generated_from_the_json(tmp_path):
     folder = tmp_path / "docs" / "accuracy"
-    accuracy.run_sweep("taylor_green", {"fluid.cells": [[4, 4], [8, 8]], "time.dt": [0.02, 0.01]}, str(folder / "taylor_green"),
-                       overrides={"time.end": 0.04}, study="taylor_green", stream=None)
+    accuracy.run_sweep(
+        "taylor_green",
+        {"fluid.cells": [[4, 4], [8, 8]], "time.dt": [0.02, 0.01]},
+        str(folder / "taylor_green"),
+        overrides={"time.end": 0.04},
+        study="taylor_green",
+        stream=None,
+    )
     md = accuracy.write_markdown(str(folder), str(tmp_path / "docs" / "accuracy.md"))
     text = open(md).read()
     assert "## taylor_green" in text and "accuracy/taylor_green/accuracy.png" in text
@@ -128,10 +143,16 @@ def test_markdown_is_generated_from_the_json(tmp_path):
 
 
 def test_a_list_of_sweeps_runs_the_union_of_their_grids():
-    res = accuracy.run_sweep("taylor_green", [{"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin"]},
-                                              {"fluid.cells": [[4, 4]], "fluid.scheme": ["ipcs"]}],
-                             None, overrides={"time.end": 0.02, "time.dt": 0.02}, stream=None)
-    assert [r["settings"] for r in res["runs"]] == [{"fluid.cells": [4, 4], "fluid.scheme": "chorin"},
-                                                    {"fluid.cells": [8, 8], "fluid.scheme": "chorin"},
-                                                    {"fluid.cells": [4, 4], "fluid.scheme": "ipcs"}]
+    res = accuracy.run_sweep(
+        "taylor_green",
+        [{"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin"]}, {"fluid.cells": [[4, 4]], "fluid.scheme": ["ipcs"]}],
+        None,
+        overrides={"time.end": 0.02, "time.dt": 0.02},
+        stream=None,
+    )
+    assert [r["settings"] for r in res["runs"]] == [
+        {"fluid.cells": [4, 4], "fluid.scheme": "chorin"},
+        {"fluid.cells": [8, 8], "fluid.scheme": "chorin"},
+        {"fluid.cells": [4, 4], "fluid.scheme": "ipcs"},
+    ]
     assert res["sweeps"] == {"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin", "ipcs"]}

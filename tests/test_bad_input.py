@@ -56,7 +56,7 @@ def test_unreadable_scene_file(tmp_path, capsys):
 
 def test_misspelled_key_in_a_file_names_its_line_and_the_nearest_key(tmp_path, capsys):
     path = tmp_path / "cavity.toml"
-    path.write_text('[fluid]\nlower = [0.0, 0.0]\nupper = [1.0, 1.0]\ncells = [4, 4]\nviscosty = 0.1\n')
+    path.write_text("[fluid]\nlower = [0.0, 0.0]\nupper = [1.0, 1.0]\ncells = [4, 4]\nviscosty = 0.1\n")
     line = error_line(capsys, ["run", str(path), "--plan"])
     assert line == (f"afsi: error: {path}, line 5: unknown scene key 'fluid.viscosty'; did you mean 'fluid.viscosity'?")
 
@@ -81,11 +81,11 @@ def test_misspelled_scene_name_and_section(capsys):
         (CAVITY, "fluid.scheme=7", ["fluid.scheme must be the name of a projection scheme", "got 7"]),
         (CAVITY, "fluid.solver=[1]", ["fluid.solver must be the name of a linear solver"]),
         (CAVITY, "description=3", ["description must be a string, got 3"]),
-        (CAVITY, "effects=\"fluid\"", ["effects must be a list of names"]),
+        (CAVITY, 'effects="fluid"', ["effects must be a list of names"]),
         (CAVITY, "output.frames=1.5", ["output.frames must be a whole number >= 0, got 1.5"]),
         (CAVITY, "output.checkpoint_every=-1", ["output.checkpoint_every must be a whole number >= 0"]),
         (CAVITY, "fluid.boundary=3", ["'fluid.boundary' must be a table, got 3"]),
-        (CAVITY, "probes.p.velocity=\"middle\"", ["probes.p.velocity: give 2 coordinates, got 'middle'"]),
+        (CAVITY, 'probes.p.velocity="middle"', ["probes.p.velocity: give 2 coordinates, got 'middle'"]),
         (DISC, "coupling.kernel=4", ["coupling.kernel must be the name of a delta kernel", "got 4"]),
         (DISC, 'coupling.kernel="ib5"', ["coupling: unknown kernel 'ib5'; valid:"]),
         (DISC, "solid.intorder=0", ["solid.intorder must be a positive integer"]),
@@ -142,8 +142,12 @@ def test_non_finite_values_name_the_key(capsys, base, pair, key):
 
 # ------------------------------------------------------------------------------ dimensions
 
-BOX3D = sets("fluid.cells=[4,4,4]", "fluid.lower=[0,0,0]", "fluid.upper=[1,1,1]",
-             'fluid.boundary={"x-"="noslip","x+"="noslip","y-"="noslip","y+"="noslip","z-"="noslip","z+"="noslip"}')
+BOX3D = sets(
+    "fluid.cells=[4,4,4]",
+    "fluid.lower=[0,0,0]",
+    "fluid.upper=[1,1,1]",
+    'fluid.boundary={"x-"="noslip","x+"="noslip","y-"="noslip","y+"="noslip","z-"="noslip","z+"="noslip"}',
+)
 
 
 @pytest.mark.parametrize(
@@ -154,8 +158,10 @@ BOX3D = sets("fluid.cells=[4,4,4]", "fluid.lower=[0,0,0]", "fluid.upper=[1,1,1]"
         ([*CAVITY, *sets("fluid.cells=[4]")], "fluid.cells must be 2 or 3 positive integers"),
         ([*CAVITY, *sets("fluid.upper=[1.0,0.0]")], "fluid.upper must exceed fluid.lower on every axis"),
         ([*DISC, *BOX3D], "a 2D solid (disc mesh) cannot be immersed in the 3D fluid box"),
-        ([*DISC, *sets('solid.mesh={kind="box",lower=[0.4,0.4,0.4],upper=[0.6,0.6,0.6],cells=[1,1,1]}')],
-         "a 3D solid (box mesh) cannot be immersed in the 2D fluid box"),
+        (
+            [*DISC, *sets('solid.mesh={kind="box",lower=[0.4,0.4,0.4],upper=[0.6,0.6,0.6],cells=[1,1,1]}')],
+            "a 3D solid (box mesh) cannot be immersed in the 2D fluid box",
+        ),
         ([*DISC, *sets("solid.mesh.center=[0.5,0.5,0.5]")], "disc: center must be 2 finite numbers"),
         ([*CAVITY, *sets("probes.p.velocity=[0.5,0.5,0.5]")], "probes.p.velocity: give 2 coordinates"),
         ([*DISC, *sets("probes.p.point=[0.5]")], "probes.p.point: give 2 coordinates"),
@@ -224,7 +230,7 @@ def test_degenerate_generated_meshes(capsys):
 
 
 def test_a_solid_outside_the_fluid_box_names_its_first_node_and_the_box(capsys):
-    line = error_line(capsys, ["run", *DISC, *sets("solid.mesh.center=[1.5,0.5]", 'solid.initial={center=[1.5,0.5],stretch=[1,1]}')])
+    line = error_line(capsys, ["run", *DISC, *sets("solid.mesh.center=[1.5,0.5]", "solid.initial={center=[1.5,0.5],stretch=[1,1]}")])
     assert "solid.mesh (placed by solid.initial): the solid's node 0 at (1.5, 0.5) is outside the fluid box [0, 1] x [0, 1]" in line
     assert "(41 of 41 nodes are)" in line
     line = error_line(capsys, ["run", *DISC, *sets("solid.mesh.center=[0.85,0.5]", "solid.initial.center=[0.85,0.5]")])

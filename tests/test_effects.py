@@ -102,9 +102,17 @@ def test_body_force_left_out_is_not_even_parsed():
 def test_body_force_effect_drives_the_flow():
     # A uniform force density in a closed box is balanced by pressure (hydrostatics): with the
     # incremental scheme the velocity decays to ~0 and the pressure gradient equals the force.
-    sim = afsi.Simulation.from_scene("lid_driven_cavity", {
-        "fluid.cells": [8, 8], "time.end": 0.5, "fluid.boundary.y+": "noslip", "fluid.scheme": "ipcs",
-        "effects": ["fluid", "viscosity", "body_force"], "fluid.body_force": ["0", "-2.0"]})
+    sim = afsi.Simulation.from_scene(
+        "lid_driven_cavity",
+        {
+            "fluid.cells": [8, 8],
+            "time.end": 0.5,
+            "fluid.boundary.y+": "noslip",
+            "fluid.scheme": "ipcs",
+            "effects": ["fluid", "viscosity", "body_force"],
+            "fluid.body_force": ["0", "-2.0"],
+        },
+    )
     sim.run()
     assert abs(sim.fluid.u).max() < 1e-4  # vs dt |f| / rho = 0.02 of one unbalanced step
     pts = sim.fluid.spaces.pressure_points

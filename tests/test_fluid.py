@@ -65,7 +65,12 @@ def test_stokes_never_evaluates_convection(monkeypatch):
     s = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (4, 4), 2)
     calls = []
     monkeypatch.setattr(s, "convection", lambda w, u: calls.append(1) or np.zeros_like(u))
-    lid = {"x-": ("noslip",), "x+": ("noslip",), "y-": ("noslip",), "y+": ("velocity", lambda x, t: np.array([np.ones(x.shape[1]), np.zeros(x.shape[1])]))}
+    lid = {
+        "x-": ("noslip",),
+        "x+": ("noslip",),
+        "y-": ("noslip",),
+        "y+": ("velocity", lambda x, t: np.array([np.ones(x.shape[1]), np.zeros(x.shape[1])])),
+    }
     stokes = ProjectionFluid(s, 1.0, 0.01, 0.01, lid, convection=False)
     stokes.step()
     assert calls == []

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import afsi
-from afsi.run import guards
 from afsi.cli import main
+from afsi.run import guards
 
 
 def test_elastic_wave_speed_is_the_p_wave_speed_of_neo_hookean():
@@ -56,8 +56,7 @@ def test_convective_limit_from_the_boundary_data():
 CHANNEL = {
     # a disc carried by a uniform inflow towards the open outlet x+
     "fluid.cells": [16, 16],
-    "fluid.boundary": {"x-": {"velocity": ["1.0", "0.0"]}, "x+": "traction", "y-": {"velocity": ["1.0", "0.0"]},
-                       "y+": {"velocity": ["1.0", "0.0"]}},
+    "fluid.boundary": {"x-": {"velocity": ["1.0", "0.0"]}, "x+": "traction", "y-": {"velocity": ["1.0", "0.0"]}, "y+": {"velocity": ["1.0", "0.0"]}},
     "solid.mesh.refinements": 2,
     "solid.initial": {"center": [0.5, 0.5], "stretch": [1.0, 1.0]},
     "time.dt": 0.01,

@@ -15,8 +15,9 @@ from afsi import materials
 
 ROOT = Path(__file__).resolve().parents[1]
 
-HO = dict(a=0.059, b=8.023, a_f=18.472, b_f=16.026, a_s=2.481, b_s=11.120, a_fs=0.216,
-          b_fs=11.436, kappa=20.0)  # Holzapfel & Ogden (2009) fit (kPa); kappa ours
+HO = dict(
+    a=0.059, b=8.023, a_f=18.472, b_f=16.026, a_s=2.481, b_s=11.120, a_fs=0.216, b_fs=11.436, kappa=20.0
+)  # Holzapfel & Ogden (2009) fit (kPa); kappa ours
 CASES = {
     "neo_hookean": dict(mu=1.3, lmbda=2.1),
     "neo_hookean_penalty": dict(mu=1.1, kappa=7.0, penalty="simo_taylor"),
@@ -118,11 +119,7 @@ def reference_energy(name: str, d: int, p: dict, F: np.ndarray, fib: dict) -> np
     if name == "valve_fibre":
         f = fib["f"]
         I4b = J ** (-2 / d) * np.einsum("i,...ij,j->...", f, C, f)
-        return (
-            p["C0"] / 2 * (J ** (-2 / d) * I1 - d)
-            + p["C1"] * (np.exp(I4b - 1) - I4b)
-            + p["kappa_s"] / 2 * ((J**2 - 1) / 2 - np.log(J))
-        )
+        return p["C0"] / 2 * (J ** (-2 / d) * I1 - d) + p["C1"] * (np.exp(I4b - 1) - I4b) + p["kappa_s"] / 2 * ((J**2 - 1) / 2 - np.log(J))
     raise AssertionError(name)
 
 
@@ -354,11 +351,7 @@ def _psi_mooney_rivlin(F, p, fib, m):
     C = m.dot(m.transpose(F), F)
     J = m.det(F)
     I1, I2 = m.tr(C), (m.tr(C) ** 2 - m.inner(C, C)) / 2
-    return (
-        p["c1"] * (J ** (-2.0 / d) * I1 - d)
-        + p["c2"] * (J ** (-4.0 / d) * I2 - d * (d - 1) / 2)
-        + p["kappa"] / 2 * m.ln(J) ** 2
-    )
+    return p["c1"] * (J ** (-2.0 / d) * I1 - d) + p["c2"] * (J ** (-4.0 / d) * I2 - d * (d - 1) / 2) + p["kappa"] / 2 * m.ln(J) ** 2
 
 
 def test_define_a_material(rng):
@@ -385,8 +378,7 @@ def test_subclass_with_fibres_and_bad_psi(rng):
         name = "test_fibre_only"
         parameters = ("k",)
         fibre_names = ("f",)
-        psi = staticmethod(lambda F, p, fib, m: p["k"] / 2 * (m.dot(m.dot(F, fib["f"]),
-                                                                  m.dot(F, fib["f"])) - 1) ** 2)
+        psi = staticmethod(lambda F, p, fib, m: p["k"] / 2 * (m.dot(m.dot(F, fib["f"]), m.dot(F, fib["f"])) - 1) ** 2)
 
     mat = Fibre(3, k=2.0)
     F = np.diag([1.2, 1.0, 1.0])
@@ -405,7 +397,10 @@ def test_subclass_with_fibres_and_bad_psi(rng):
 def test_custom_material_example_runs():
     out = subprocess.run(
         [sys.executable, str(ROOT / "examples" / "custom_material.py")],
-        capture_output=True, text=True, timeout=60, check=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     ).stdout
     assert "P =" in out
 

@@ -97,7 +97,7 @@ def test_valve_leaflets_geometry(element):
     assert np.array_equal(np.union1d(lower, upper), np.arange(s.nelements))
     assert s.volume("lower") == pytest.approx(0.0212 * 0.7, rel=1e-12)
     assert s.volume("upper") == pytest.approx(0.0212 * 0.7, rel=1e-12)
-    for name, els in (("lower", lower), ("upper", upper)):
+    for _name, els in (("lower", lower), ("upper", upper)):
         x = s.mesh.p[:, np.unique(s.mesh.t[:, els])]
         assert x[0].min() == pytest.approx(1.9788, abs=1e-12) and x[0].max() == pytest.approx(2.0, abs=1e-12)
         assert x[0].max() - x[0].min() == pytest.approx(0.0212, abs=1e-12)  # thickness
@@ -395,12 +395,10 @@ def test_from_meshio_flattens_z_and_refuses_bad_input():
     with pytest.raises(ValueError, match="changes sign"):
         meshes.from_meshio(meshio.Mesh(pts, [("quad", np.array([[0, 1, 2, 3]]))]), "Q1")
     # a facet group that is not made of mesh facets
-    bad = meshio.Mesh(pts, [("triangle", tri), ("line", np.array([[0, 3]]))],
-                      cell_data={"tags": [np.array([1, 1]), np.array([2])]})
+    bad = meshio.Mesh(pts, [("triangle", tri), ("line", np.array([[0, 3]]))], cell_data={"tags": [np.array([1, 1]), np.array([2])]})
     with pytest.raises(ValueError, match="not facets of the mesh"):
         meshes.from_meshio(bad)
-    good = meshio.Mesh(pts, [("triangle", tri), ("line", np.array([[0, 1]]))],
-                       cell_data={"tags": [np.array([1, 3]), np.array([2])]})
+    good = meshio.Mesh(pts, [("triangle", tri), ("line", np.array([[0, 1]]))], cell_data={"tags": [np.array([1, 3]), np.array([2])]})
     g = meshes.from_meshio(good)
     assert set(g.subdomains) == {"all", "tag_1", "tag_3"} and set(g.boundaries) == {"tag_2"}
 

@@ -76,7 +76,7 @@ def test_fluid_series_round_trip(tmp_path, monkeypatch, rng, lower, upper, cells
     xv = vg.node_coordinates()
     np.testing.assert_array_equal(points, xv)
     assert [t for t, _, _ in steps] == [0.0, 0.25]
-    for (t, pd, _), u, s in zip(steps, (u0, u1), (1.0, -2.0)):
+    for (_t, pd, _), u, s in zip(steps, (u0, u1), (1.0, -2.0)):
         assert pd["velocity"].shape == (spaces.n_velocity, 3)
         np.testing.assert_array_equal(pd["velocity"][:, :dim], u.T)
         np.testing.assert_array_equal(pd["velocity"][:, dim:], 0.0)
@@ -169,7 +169,7 @@ def test_solid_series_vertex_values(tmp_path, make):
     assert [b.type for b in blocks] == [expected_type]
     assert blocks[0].data.shape == (solid.nelements, solid.mesh.t.shape[0])
     assert [t for t, _, _ in steps] == [0.0, 0.5]
-    for (t, pd, cd), s in zip(steps, (0.0, 1.0)):
+    for (_t, pd, cd), s in zip(steps, (0.0, 1.0)):
         disp = pd["displacement"]
         assert disp.shape == (solid.nvertices, 3)
         np.testing.assert_allclose(disp[:, :dim], s * _field(points[:, :dim]), rtol=0, atol=1e-14)

@@ -93,7 +93,7 @@ def test_cli_run_writes_outputs_and_refuses_to_overwrite(tmp_path, capsys):
 
 
 def test_cli_plan_prints_the_operators_and_runs_nothing(tmp_path, capsys):
-    assert main(["run", "valve2d", "--plan", "--set", "effects=[\"fluid\",\"viscosity\"]", "--out", str(tmp_path / "p")]) == 0
+    assert main(["run", "valve2d", "--plan", "--set", 'effects=["fluid","viscosity"]', "--out", str(tmp_path / "p")]) == 0
     text = capsys.readouterr().out
     assert "fluid: Q2/Q1 on 256 x 64 cells" in text and "convection" not in text.split("not built")[0]
     assert "not built (effect not listed): solid.tethers, convection, probes.tip" in text
@@ -125,8 +125,9 @@ def test_a_run_that_cannot_go_on_stops_with_its_last_good_state(tmp_path, capsys
     # the leaflets invert within a few steps.
     # The guard refuses this dt (test_guards.py); "warn" runs it anyway, to show the in-run guard.
     out = tmp_path / "v"
-    assert main(["run", "valve2d", "--set", "time.dt=1e-4", "--set", "time.end=0.003", "--set", 'time.stability_check="warn"',
-                 "--out", str(out)]) == 2
+    assert (
+        main(["run", "valve2d", "--set", "time.dt=1e-4", "--set", "time.end=0.003", "--set", 'time.stability_check="warn"', "--out", str(out)]) == 2
+    )
     err = capsys.readouterr().err
     assert "afsi: warning: time.dt = 0.0001 is 2.5x the estimated elastic stability limit" in err
     assert "inverted element" in err and "The last good state (step" in err and "--resume" in err
@@ -139,8 +140,9 @@ def test_a_run_that_cannot_go_on_stops_with_its_last_good_state(tmp_path, capsys
 
 
 def test_cli_errors_are_one_line_and_exit_2():
-    proc = subprocess.run([sys.executable, "-m", "afsi.cli", "run", "lid_driven_cavity", "--set", "fluid.viscosty=0.01"],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "afsi.cli", "run", "lid_driven_cavity", "--set", "fluid.viscosty=0.01"], capture_output=True, text=True
+    )
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == ["afsi: error: unknown scene key 'fluid.viscosty'; did you mean 'fluid.viscosity'?"]
 

@@ -21,8 +21,9 @@ def fd_tangent(s, u, cols, load=1.0, eps=1e-6):
 @pytest.mark.parametrize("volumetric", [None] + [{"kappa": 50.0, "penalty": p} for p in materials.PENALTIES])
 def test_3d_tangent_is_the_derivative_of_the_force(volumetric):
     mat = materials.make("guccione", 3, C=2.0, bf=8.0, bt=2.0, bfs=4.0, kappa=0.0 if volumetric else 10.0)
-    s = Solid(meshes.box((0, 0, 0), (2, 1, 1), (2, 1, 1)), mat, fibres=FRAME, pressures={"z-": 0.7, "x+": 0.3},
-              tethers={"x-": 5.0}, volumetric=volumetric)
+    s = Solid(
+        meshes.box((0, 0, 0), (2, 1, 1), (2, 1, 1)), mat, fibres=FRAME, pressures={"z-": 0.7, "x+": 0.3}, tethers={"x-": 5.0}, volumetric=volumetric
+    )
     u = 0.05 * np.random.default_rng(1).standard_normal(s.basis.N)
     cols = np.arange(0, s.basis.N, 4)
     K = s.tangent(u, 0.8).toarray()[:, cols]

@@ -15,8 +15,7 @@ from afsi.backends.skfem import box_mesh, lagrange_element, laplace_form, mass_f
 from afsi.solvers import AMGCG, SparseDirect
 
 HAVE_CHOLESPY = importlib.util.find_spec("cholespy") is not None
-BACKENDS = ["auto", "superlu",
-            pytest.param("cholmod", marks=pytest.mark.skipif(not HAVE_CHOLESPY, reason="cholespy not installed (optional)"))]
+BACKENDS = ["auto", "superlu", pytest.param("cholmod", marks=pytest.mark.skipif(not HAVE_CHOLESPY, reason="cholespy not installed (optional)"))]
 
 
 def assemble(lower, upper, cells, order, dirichlet, alpha, beta):
@@ -28,21 +27,22 @@ def assemble(lower, upper, cells, order, dirichlet, alpha, beta):
         A = A + alpha * mass_form.assemble(basis)
     if beta:
         A = A + beta * laplace_form.assemble(basis)
-    facets = [mesh.facets_satisfying(lambda x, a="xyz".index(f[0]), v=(lower if f[1] == "-" else upper)["xyz".index(f[0])]:
-                                     np.isclose(x[a], v)) for f in dirichlet]
+    facets = [
+        mesh.facets_satisfying(lambda x, a="xyz".index(f[0]), v=(lower if f[1] == "-" else upper)["xyz".index(f[0])]: np.isclose(x[a], v))  # noqa: B008 (binds the loop values)
+        for f in dirichlet
+    ]
     D = basis.get_dofs(np.concatenate(facets)).all() if facets else np.array([], dtype=int)
     return A.tocsr(), np.setdiff1d(np.arange(basis.N), D)
 
 
 RHO, MU, DT = 100.0, 10.0, 1e-4
 CASES = {
-    "2d-q2-helmholtz": dict(lower=(0.0, 0.0), upper=(2.0, 0.4), cells=(10, 4), order=2, dirichlet=("x-", "y-", "y+"),
-                            alpha=RHO / DT, beta=MU),
+    "2d-q2-helmholtz": dict(lower=(0.0, 0.0), upper=(2.0, 0.4), cells=(10, 4), order=2, dirichlet=("x-", "y-", "y+"), alpha=RHO / DT, beta=MU),
     "2d-q1-poisson": dict(lower=(0.0, 0.0), upper=(2.0, 0.4), cells=(20, 6), order=1, dirichlet=("x+",), alpha=0.0, beta=1.0),
-    "3d-q2-helmholtz": dict(lower=(0.0,) * 3, upper=(1.0, 0.5, 1.0), cells=(3, 2, 3), order=2,
-                            dirichlet=("x-", "x+", "y-", "y+", "z-", "z+"), alpha=RHO / DT, beta=MU),
-    "3d-q1-poisson": dict(lower=(0.0,) * 3, upper=(1.0, 0.5, 1.0), cells=(5, 3, 4), order=1, dirichlet=("z-",),
-                          alpha=0.0, beta=1.0),
+    "3d-q2-helmholtz": dict(
+        lower=(0.0,) * 3, upper=(1.0, 0.5, 1.0), cells=(3, 2, 3), order=2, dirichlet=("x-", "x+", "y-", "y+", "z-", "z+"), alpha=RHO / DT, beta=MU
+    ),
+    "3d-q1-poisson": dict(lower=(0.0,) * 3, upper=(1.0, 0.5, 1.0), cells=(5, 3, 4), order=1, dirichlet=("z-",), alpha=0.0, beta=1.0),
 }
 
 
@@ -97,8 +97,9 @@ def test_sparse_direct_without_free_solves_the_whole_matrix(backend, rng):
     mask = np.zeros(A.shape[0], dtype=bool)
     mask[free] = True
     bb = rng.standard_normal(A.shape[0])
-    np.testing.assert_allclose(SparseDirect(A, mask, backend=backend).solve(bb), SparseDirect(A, free, backend=backend).solve(bb),
-                               rtol=0, atol=1e-14 * np.abs(bb).max())
+    np.testing.assert_allclose(
+        SparseDirect(A, mask, backend=backend).solve(bb), SparseDirect(A, free, backend=backend).solve(bb), rtol=0, atol=1e-14 * np.abs(bb).max()
+    )
 
 
 @pytest.mark.parametrize("backend", BACKENDS)

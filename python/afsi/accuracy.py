@@ -30,7 +30,8 @@ import os
 import platform
 import sys
 import time
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -39,15 +40,15 @@ from afsi import scene as scenes
 from afsi.errors import SceneError, SimulationError
 from afsi.run import Progress, Simulation
 
-__all__ = ["MEASURES", "STUDIES", "REFERENCE_KINDS", "parse_sweep", "parse_sweeps", "grid", "run_sweep", "run_study",
-           "write_markdown", "measure"]
+__all__ = ["MEASURES", "STUDIES", "REFERENCE_KINDS", "parse_sweep", "parse_sweeps", "grid", "run_sweep", "run_study", "write_markdown", "measure"]
 
 REFERENCE_KINDS = ("exact", "published", "finest")
 
 
 # --- sweeps -----------------------------------------------------------------------------------
 
-def _split_top_level(text: str) -> List[str]:
+
+def _split_top_level(text: str) -> list[str]:
     """``text`` split on the commas outside brackets, braces and quotes."""
     parts, depth, quote, cur = [], 0, None, []
     for ch in text:
@@ -75,7 +76,7 @@ def _split_top_level(text: str) -> List[str]:
     return parts
 
 
-def parse_sweep(text: str) -> Tuple[str, List[Any]]:
+def parse_sweep(text: str) -> tuple[str, list[Any]]:
     """``"key=v1,v2,..."`` as ``(key, [v1, v2, ...])``; values parse like ``--set`` values (TOML:
     ``fluid.cells=[16,16],[32,32]``, ``coupling.kernel=ib4,"bspline3"``)."""
     key, sep, rest = text.partition("=")
@@ -90,8 +91,8 @@ def parse_sweep(text: str) -> Tuple[str, List[Any]]:
     return key, values
 
 
-def parse_sweeps(texts: Sequence[str]) -> Dict[str, List[Any]]:
-    out: Dict[str, List[Any]] = {}
+def parse_sweeps(texts: Sequence[str]) -> dict[str, list[Any]]:
+    out: dict[str, list[Any]] = {}
     for t in texts:
         key, values = parse_sweep(t)
         if key in out:
@@ -100,7 +101,7 @@ def parse_sweeps(texts: Sequence[str]) -> Dict[str, List[Any]]:
     return out
 
 
-def grid(sweeps: Mapping[str, Sequence[Any]]) -> List[Dict[str, Any]]:
+def grid(sweeps: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
     """Every combination of the swept values, the last key varying fastest (so the last grid point
     takes every key's last value)."""
     keys = list(sweeps)
@@ -109,8 +110,8 @@ def grid(sweeps: Mapping[str, Sequence[Any]]) -> List[Dict[str, Any]]:
 
 # --- error measures ---------------------------------------------------------------------------
 
-Measure = Callable[[Any, Dict[str, Any], Dict[str, Any]], Dict[str, Any]]
-MEASURES: Dict[str, Measure] = {}
+Measure = Callable[[Any, dict[str, Any], dict[str, Any]], dict[str, Any]]
+MEASURES: dict[str, Measure] = {}
 """Error measures by name: ``f(sim, history, spec) -> {"error": float or None, "values": {...},
 "unit": str}``; ``sim`` the finished Simulation, ``history`` what was recorded while it ran
 (``history["probes"]``: rows ``(t, *probe values)``), ``spec`` the scene's ``accuracy`` table."""
@@ -120,6 +121,7 @@ def measure(name: str) -> Callable[[Measure], Measure]:
     def deco(f: Measure) -> Measure:
         MEASURES[name] = f
         return f
+
     return deco
 
 
@@ -160,8 +162,11 @@ def circle_deviation(sim, history, spec):
         area = sim.solid.volume()
     except Exception:  # noqa: BLE001 - an inverted element: no area
         area = float("nan")
-    return {"error": dev, "unit": "RMS relative radius deviation",
-            "values": {"radius_rms": dev, "radius_max": float(np.abs(r - R).max() / R), "area_change": float(area / area0 - 1.0)}}
+    return {
+        "error": dev,
+        "unit": "RMS relative radius deviation",
+        "values": {"radius_rms": dev, "radius_max": float(np.abs(r - R).max() / R), "area_change": float(area / area0 - 1.0)},
+    }
 
 
 @measure("apex_published")
@@ -242,17 +247,18 @@ def _finest_error(values: Mapping[str, Any], ref: Mapping[str, Any]) -> float:
 
 # --- running a sweep --------------------------------------------------------------------------
 
+
 def _label(settings: Mapping[str, Any]) -> str:
     return ", ".join(f"{k.split('.')[-1]}={scenes.toml_value(v) if not isinstance(v, str) else v}" for k, v in settings.items())
 
 
-def _one_run(scene: str, overrides: Dict[str, Any], spec: Dict[str, Any]) -> Dict[str, Any]:
-    row: Dict[str, Any] = {"error": None, "wall_time_s": None, "setup_time_s": None, "steps": 0, "status": "ok", "values": {}}
+def _one_run(scene: str, overrides: dict[str, Any], spec: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {"error": None, "wall_time_s": None, "setup_time_s": None, "steps": 0, "status": "ok", "values": {}}
     t0 = time.perf_counter()
     try:
         sim = Simulation.from_scene(scene, overrides)
         row["setup_time_s"] = time.perf_counter() - t0
-        history: Dict[str, Any] = {"columns": sim.probe_columns, "probes": []}
+        history: dict[str, Any] = {"columns": sim.probe_columns, "probes": []}
         every = int(spec.get("probe_every", 0) or 0)
         if every and sim.probes:
             history["probes"].append([sim.time] + sim.probe_values())
@@ -281,7 +287,7 @@ def _one_run(scene: str, overrides: Dict[str, Any], spec: Dict[str, Any]) -> Dic
     return row
 
 
-def _warm_up(scene: str, overrides: Dict[str, Any]) -> None:
+def _warm_up(scene: str, overrides: dict[str, Any]) -> None:
     """Builds the first run's simulation once, untimed, so that the first row's set-up time is not
     the imports' and caches' (the modules load on the first build)."""
     try:
@@ -290,9 +296,15 @@ def _warm_up(scene: str, overrides: Dict[str, Any]) -> None:
         pass  # the run reports it
 
 
-def run_sweep(scene: str, sweeps: Mapping[str, Sequence[Any]], out: Optional[str] = None,
-              overrides: Optional[Mapping[str, Any]] = None, force: bool = False, study: Optional[str] = None,
-              stream="stderr") -> Dict[str, Any]:
+def run_sweep(
+    scene: str,
+    sweeps: Mapping[str, Sequence[Any]],
+    out: str | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    force: bool = False,
+    study: str | None = None,
+    stream="stderr",
+) -> dict[str, Any]:
     """Runs ``scene`` (with ``overrides``) at every grid point of ``sweeps``; writes
     ``accuracy.csv``, ``accuracy.json`` and ``accuracy.png`` to ``out`` (if given) and returns the
     JSON's content."""
@@ -311,8 +323,10 @@ def run_sweep(scene: str, sweeps: Mapping[str, Sequence[Any]], out: Optional[str
     base = scenes.resolve(scene, overrides)  # fails early on a bad scene or override
     spec = dict(base.get("accuracy") or {})
     if not spec:
-        raise SceneError(f"accuracy: the scene {scene!r} declares no accuracy table (measure, reference); "
-                         f"add one or --set accuracy.measure=... --set accuracy.reference=...")
+        raise SceneError(
+            f"accuracy: the scene {scene!r} declares no accuracy table (measure, reference); "
+            f"add one or --set accuracy.measure=... --set accuracy.reference=..."
+        )
     kind = spec.get("reference")
     if kind not in REFERENCE_KINDS:
         raise SceneError(f"accuracy.reference: expected one of {', '.join(REFERENCE_KINDS)}, got {kind!r}")
@@ -344,11 +358,18 @@ def run_sweep(scene: str, sweeps: Mapping[str, Sequence[Any]], out: Optional[str
         ref["error"] = None
         ref["status"] = ref["status"] if ref["status"] != "ok" else "ok (reference)"
     result = {
-        "scene": scene, "study": study, "overrides": overrides, "sweeps": {k: list(v) for k, v in sweeps.items()},
+        "scene": scene,
+        "study": study,
+        "overrides": overrides,
+        "sweeps": {k: list(v) for k, v in sweeps.items()},
         "grids": [{k: list(g[k]) for k in sweeps} for g in grids],
-        "reference": kind, "measure": spec["measure"],
-        "unit": "largest value difference from the finest run, relative" if kind == "finest" else next((r.get("unit") for r in runs if r.get("unit")), ""),
-        "accuracy": spec, "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "reference": kind,
+        "measure": spec["measure"],
+        "unit": "largest value difference from the finest run, relative"
+        if kind == "finest"
+        else next((r.get("unit") for r in runs if r.get("unit")), ""),
+        "accuracy": spec,
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
         "runs": runs,
     }
     if out is not None:
@@ -356,7 +377,7 @@ def run_sweep(scene: str, sweeps: Mapping[str, Sequence[Any]], out: Optional[str
     return result
 
 
-def write_outputs(result: Dict[str, Any], out: str) -> None:
+def write_outputs(result: dict[str, Any], out: str) -> None:
     with open(os.path.join(out, "accuracy.json"), "w") as fh:
         json.dump(result, fh, indent=2, default=_json_default)
     write_csv(result, os.path.join(out, "accuracy.csv"))
@@ -371,7 +392,7 @@ def _json_default(v: Any) -> Any:
     raise TypeError(f"cannot write {type(v).__name__} to JSON")
 
 
-def write_csv(result: Dict[str, Any], path: str) -> None:
+def write_csv(result: dict[str, Any], path: str) -> None:
     keys = list(result["sweeps"])
     value_keys = sorted({k for r in result["runs"] for k in r.get("values", {})})
     with open(path, "w", newline="") as fh:
@@ -379,28 +400,30 @@ def write_csv(result: Dict[str, Any], path: str) -> None:
         w.writerow(keys + ["error", "wall_time_s", "setup_time_s", "total_time_s", "steps", "status"] + value_keys)
         for r in result["runs"]:
             s = r["settings"]
-            w.writerow([s[k] if isinstance(s[k], (int, float, str)) else json.dumps(s[k]) for k in keys]
-                       + [_fmt(r["error"]), _fmt(r["wall_time_s"]), _fmt(r["setup_time_s"]), _fmt(r["total_time_s"]), r["steps"], r["status"]]
-                       + [r.get("values", {}).get(k, "") for k in value_keys])
+            w.writerow(
+                [s[k] if isinstance(s[k], (int, float, str)) else json.dumps(s[k]) for k in keys]
+                + [_fmt(r["error"]), _fmt(r["wall_time_s"]), _fmt(r["setup_time_s"]), _fmt(r["total_time_s"]), r["steps"], r["status"]]
+                + [r.get("values", {}).get(k, "") for k in value_keys]
+            )
 
 
 def _fmt(v: Any) -> str:
     return "" if v is None else f"{v:.6g}"
 
 
-def series(result: Dict[str, Any]) -> Dict[str, List[Dict[str, Any]]]:
+def series(result: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     """The runs grouped for the plot: one series per combination of the swept keys other than the
     first (the points of a series go along the first key), keyed by its label."""
     keys = list(result["sweeps"])
     along, rest = keys[0], keys[1:]
-    out: Dict[str, List[Dict[str, Any]]] = {}
+    out: dict[str, list[dict[str, Any]]] = {}
     for r in result["runs"]:
         label = _label({k: r["settings"][k] for k in rest}) if rest else _label({along: "..."}).replace("=...", "")
         out.setdefault(label, []).append(r)
     return out
 
 
-def plot(result: Dict[str, Any], path: str) -> str:
+def plot(result: dict[str, Any], path: str) -> str:
     """Work-precision: the error against the run time (set-up plus stepping), log-log; one series
     per combination of the swept keys other than the first, its points labelled by the first."""
     import matplotlib  # noqa: PLC0415
@@ -445,58 +468,66 @@ def plot(result: Dict[str, Any], path: str) -> str:
 
 KERNELS = ["ib3", "ib4", "ib6", "bspline3", "bspline4"]
 
-STUDIES: Dict[str, Dict[str, Any]] = {
+STUDIES: dict[str, dict[str, Any]] = {
     "taylor_green": {
         "scene": "taylor_green",
         "about": "decaying Taylor-Green vortex (exact solution on every face and at t = 0), relative L2 velocity error at t = 0.5",
         "note": "The error is the sum of a spatial part (Q2 velocity: it falls with the cells until the time-stepping part is reached) "
-                "and a time part (Chorin's splitting is first order in dt; IPCS's splitting error is smaller, so IPCS reaches the "
-                "spatial floor at larger steps).",
-        "sweeps": {"fluid.cells": [[4, 4], [8, 8], [16, 16], [32, 32], [64, 64]], "time.dt": [0.01, 0.0025, 0.000625], "fluid.scheme": ["chorin", "ipcs"]},
+        "and a time part (Chorin's splitting is first order in dt; IPCS's splitting error is smaller, so IPCS reaches the "
+        "spatial floor at larger steps).",
+        "sweeps": {
+            "fluid.cells": [[4, 4], [8, 8], [16, 16], [32, 32], [64, 64]],
+            "time.dt": [0.01, 0.0025, 0.000625],
+            "fluid.scheme": ["chorin", "ipcs"],
+        },
     },
     "land_ventricle": {
         "scene": "land_ventricle",
         "about": "Land et al. 2015 problem 2 (quasi-static), the two apices against the published values",
         "note": "The error is the apex displacement's distance from the published value relative to the published displacement; "
-                "P1 tetrahedra lock (too stiff) for this nearly incompressible material, P2 do not but cost far more per mesh.",
+        "P1 tetrahedra lock (too stiff) for this nearly incompressible material, P2 do not but cost far more per mesh.",
         # P2 costs about 10x P1 per mesh and inverts an element at full load on the coarse meshes
         # (h = 2.5, 3, 4: measured): P1 over four sizes, P2 at h = 2 (about 7 minutes here).
-        "sweeps": [{"solid.mesh.h": [4.0, 3.0, 2.0, 1.5], "solid.mesh.element": ["P1"]},
-                   {"solid.mesh.h": [2.0], "solid.mesh.element": ["P2"]}],
+        "sweeps": [{"solid.mesh.h": [4.0, 3.0, 2.0, 1.5], "solid.mesh.element": ["P1"]}, {"solid.mesh.h": [2.0], "solid.mesh.element": ["P2"]}],
     },
     "ellipse_relaxation": {
         "scene": "ellipse_relaxation",
         "about": "an ellipse relaxing to its circle of equal area (radius 0.2), RMS radius deviation at t = 1",
         "note": "The deviation left at t = 1 mixes the discretization's error (the area the immersed boundary leaks, the kernel's "
-                "smoothing of the interface) with what is left of the relaxation itself, which no knob removes.",
+        "smoothing of the interface) with what is left of the relaxation itself, which no knob removes.",
         "sweeps": {"fluid.cells": [[16, 16], [32, 32], [64, 64]], "coupling.kernel": KERNELS, "coupling.integrator": ["euler", "midpoint"]},
     },
     "valve_tip": {
         "scene": "valve2d",
         "about": "the 2D valve's top-leaflet tip over the first cycle against Kamensky et al. 2015 (ALE)",
         "note": "The reference is a digitized figure of a body-fitted ALE code (a few per cent of digitizing noise), and the "
-                "paper's resolution is 256 x 64 cells: these coarse runs show the trend, not converged agreement. The "
-                "explicit coupling's step limit depends on the fluid mesh and on the kernel.",
+        "paper's resolution is 256 x 64 cells: these coarse runs show the trend, not converged agreement. The "
+        "explicit coupling's step limit depends on the fluid mesh and on the kernel.",
         "overrides": {"time.end": 1.0},
         # dt 1e-4 is past the explicit coupling's step limit on 128 x 32 cells for ib3 and the
         # B-splines (they invert a leaflet element within a dozen steps): those run at 5e-5 too.
-        "sweeps": [{"fluid.cells": [[64, 16], [128, 32]], "coupling.kernel": KERNELS, "time.dt": [1.0e-4]},
-                   {"fluid.cells": [[128, 32]], "coupling.kernel": ["ib3", "bspline3", "bspline4"], "time.dt": [5.0e-5]}],
+        "sweeps": [
+            {"fluid.cells": [[64, 16], [128, 32]], "coupling.kernel": KERNELS, "time.dt": [1.0e-4]},
+            {"fluid.cells": [[128, 32]], "coupling.kernel": ["ib3", "bspline3", "bspline4"], "time.dt": [5.0e-5]},
+        ],
     },
 }
 """The built-in studies: a scene, its sweeps (coarse to fine) and fixed overrides."""
 
 
-def run_study(name: str, out: Optional[str] = None, force: bool = False, stream="stderr",
-              extra_overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
+def run_study(
+    name: str, out: str | None = None, force: bool = False, stream="stderr", extra_overrides: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
     if name not in STUDIES:
         raise SceneError(f"unknown accuracy study {name!r}; built-in studies: {', '.join(STUDIES)}")
     st = STUDIES[name]
-    return run_sweep(st["scene"], st["sweeps"], out, overrides=dict(st.get("overrides", {})) | dict(extra_overrides or {}),
-                     force=force, study=name, stream=stream)
+    return run_sweep(
+        st["scene"], st["sweeps"], out, overrides=dict(st.get("overrides", {})) | dict(extra_overrides or {}), force=force, study=name, stream=stream
+    )
 
 
 # --- docs/accuracy.md -------------------------------------------------------------------------
+
 
 def _cell(v: Any) -> str:
     if isinstance(v, float):
@@ -506,7 +537,7 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
-def markdown_table(result: Dict[str, Any]) -> str:
+def markdown_table(result: dict[str, Any]) -> str:
     keys = list(result["sweeps"])
     vkeys = [k for k in sorted({k for r in result["runs"] for k in r.get("values", {})}) if not k.endswith("_ref_max") and k != "time"]
     head = keys + ["error", "stepping s", "set-up s", "steps"] + vkeys + ["status"]
@@ -522,11 +553,11 @@ def markdown_table(result: Dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _fmt2(v: Optional[float]) -> str:
+def _fmt2(v: float | None) -> str:
     return "-" if v is None else (f"{v:.2f}" if v < 100 else f"{v:.0f}")
 
 
-def _ok(result: Dict[str, Any]) -> List[Dict[str, Any]]:
+def _ok(result: dict[str, Any]) -> list[dict[str, Any]]:
     return [r for r in result["runs"] if r["status"] == "ok" and r["error"] is not None and r["error"] > 0]
 
 
@@ -534,7 +565,7 @@ def _pick(runs, **settings):
     return [r for r in runs if all(r["settings"].get(k) == v for k, v in settings.items())]
 
 
-def reading(result: Dict[str, Any]) -> str:
+def reading(result: dict[str, Any]) -> str:
     """A short reading of what each knob buys per second, every number computed from ``result``."""
     runs = _ok(result)
     failed = [r for r in result["runs"] if r["status"].startswith("failed")]
@@ -544,9 +575,11 @@ def reading(result: Dict[str, Any]) -> str:
     best = min(runs, key=lambda r: r["error"])
     cheap = min(runs, key=lambda r: r["total_time_s"])
     eff = min(runs, key=lambda r: r["error"] * r["total_time_s"])
-    out.append(f"The smallest error, {best['error']:.3g}, comes from {_label(best['settings'])} in {best['total_time_s']:.1f} s; "
-               f"the cheapest run ({_label(cheap['settings'])}, {cheap['total_time_s']:.1f} s) has {cheap['error']:.3g}; "
-               f"the smallest error x time is {_label(eff['settings'])} ({eff['error']:.3g} in {eff['total_time_s']:.1f} s).")
+    out.append(
+        f"The smallest error, {best['error']:.3g}, comes from {_label(best['settings'])} in {best['total_time_s']:.1f} s; "
+        f"the cheapest run ({_label(cheap['settings'])}, {cheap['total_time_s']:.1f} s) has {cheap['error']:.3g}; "
+        f"the smallest error x time is {_label(eff['settings'])} ({eff['error']:.3g} in {eff['total_time_s']:.1f} s)."
+    )
     sweeps = result["sweeps"]
     for key, values in sweeps.items():
         if len(values) < 2:
@@ -563,11 +596,17 @@ def reading(result: Dict[str, Any]) -> str:
             if ratios:
                 er, tr = np.array([r[0] for r in ratios]), np.array([r[1] for r in ratios])
                 spread = f", {np.min(er):.3g} to {np.max(er):.3g}" if len(ratios) > 1 else ""
-                notes.append(f"{_cell(v)}: error x{np.median(er):.3g} ({len(ratios)} pair{'s' if len(ratios) > 1 else ''}{spread}) "
-                             f"for x{np.median(tr):.3g} the time")
+                notes.append(
+                    f"{_cell(v)}: error x{np.median(er):.3g} ({len(ratios)} pair{'s' if len(ratios) > 1 else ''}{spread}) "
+                    f"for x{np.median(tr):.3g} the time"
+                )
         if notes:
-            out.append(f"`{key}` against {_cell(values[0])} at equal other settings (median ratios): " + "; ".join(notes)
-                       + _rate_note(key, values, runs, sweeps) + ".")
+            out.append(
+                f"`{key}` against {_cell(values[0])} at equal other settings (median ratios): "
+                + "; ".join(notes)
+                + _rate_note(key, values, runs, sweeps)
+                + "."
+            )
     inband = [r for r in runs if any(k.endswith("_in_band") for k in r.get("values", {}))]
     if inband:
         both = [r for r in inband if all(v for k, v in r["values"].items() if k.endswith("_in_band"))]
@@ -593,8 +632,9 @@ def _rate_note(key, values, runs, sweeps) -> str:
     combo, pts = best
     what = "dt" if key == "time.dt" else "h"
     local = [math.log(e0 / e1) / math.log(h0 / h1) for (h0, e0), (h1, e1) in zip(pts, pts[1:])]
-    return (f"; observed order in {what} between successive values {', '.join(f'{o:.2f}' for o in local)}"
-            + (f" (at {_label(combo)}, the series with the smallest error at the finest value)" if combo else ""))
+    return f"; observed order in {what} between successive values {', '.join(f'{o:.2f}' for o in local)}" + (
+        f" (at {_label(combo)}, the series with the smallest error at the finest value)" if combo else ""
+    )
 
 
 def _h(key: str, v: Any) -> float:
@@ -604,22 +644,29 @@ def _h(key: str, v: Any) -> float:
 def write_markdown(folder: str, path: str) -> str:
     """docs/accuracy.md from the studies' accuracy.json files under ``folder``."""
     rel = os.path.relpath(folder, os.path.dirname(os.path.abspath(path)) or ".")
-    parts = ["# Accuracy and cost", "",
-             "Generated by `make accuracy` (`afsi accuracy --study NAME` for each built-in study, then "
-             "`python -m afsi.accuracy docs/accuracy docs/accuracy.md`); every number here is read from "
-             "the studies' `accuracy.json`. Run times are wall-clock seconds on the machine named below, "
-             "which other jobs share: compare them within a table, not across machines.", "",
-             "Any scene with an `accuracy` table can be studied the same way, e.g.", "",
-             "```sh",
-             "afsi accuracy taylor_green --sweep fluid.cells=[8,8],[16,16],[32,32] --sweep time.dt=0.01,0.005 --out DIR",
-             "afsi accuracy ellipse_relaxation --sweep coupling.kernel=ib3,ib4,ib6,bspline3,bspline4 --set time.end=0.5",
-             "afsi accuracy --study valve_tip --out DIR      # a built-in study (taylor_green, land_ventricle, ellipse_relaxation, valve_tip)",
-             "```", "",
-             "Each study writes `accuracy.csv`, `accuracy.json` (settings, error, stepping and set-up time, steps, status) and "
-             "`accuracy.png` (error against run time, log-log: one series per combination of the swept keys other than the first, "
-             "its points along the first). The error measure and its reference (exact, published, or the finest run) are the "
-             "scene's `accuracy` table (`afsi scenes --show taylor_green`); the measures are `afsi.accuracy.MEASURES`. "
-             "In the readings, ratios compare runs that differ in one key only.", ""]
+    parts = [
+        "# Accuracy and cost",
+        "",
+        "Generated by `make accuracy` (`afsi accuracy --study NAME` for each built-in study, then "
+        "`python -m afsi.accuracy docs/accuracy docs/accuracy.md`); every number here is read from "
+        "the studies' `accuracy.json`. Run times are wall-clock seconds on the machine named below, "
+        "which other jobs share: compare them within a table, not across machines.",
+        "",
+        "Any scene with an `accuracy` table can be studied the same way, e.g.",
+        "",
+        "```sh",
+        "afsi accuracy taylor_green --sweep fluid.cells=[8,8],[16,16],[32,32] --sweep time.dt=0.01,0.005 --out DIR",
+        "afsi accuracy ellipse_relaxation --sweep coupling.kernel=ib3,ib4,ib6,bspline3,bspline4 --set time.end=0.5",
+        "afsi accuracy --study valve_tip --out DIR      # a built-in study (taylor_green, land_ventricle, ellipse_relaxation, valve_tip)",
+        "```",
+        "",
+        "Each study writes `accuracy.csv`, `accuracy.json` (settings, error, stepping and set-up time, steps, status) and "
+        "`accuracy.png` (error against run time, log-log: one series per combination of the swept keys other than the first, "
+        "its points along the first). The error measure and its reference (exact, published, or the finest run) are the "
+        "scene's `accuracy` table (`afsi scenes --show taylor_green`); the measures are `afsi.accuracy.MEASURES`. "
+        "In the readings, ratios compare runs that differ in one key only.",
+        "",
+    ]
     machine = None
     for name in STUDIES:
         jp = os.path.join(folder, name, "accuracy.json")
@@ -632,10 +679,23 @@ def write_markdown(folder: str, path: str) -> str:
         total = sum(r["total_time_s"] for r in res["runs"])
         st = STUDIES[name]
         fixed = ", ".join(f"`{k} = {_cell(v)}`" for k, v in res.get("overrides", {}).items())
-        parts += [f"## {name}", "", f"{st['about']}. Scene `{res['scene']}`" + (f" with {fixed}" if fixed else "")
-                  + f"; reference: {res['reference']} (measure `{res['measure']}`: {res.get('unit', '')}). "
-                  f"{len(res['runs'])} runs, {total:.0f} s in all.", "",
-                  f"![work-precision]({rel}/{name}/accuracy.png)", "", markdown_table(res), "", st.get("note", ""), "", "**Reading.** " + reading(res), ""]
+        parts += [
+            f"## {name}",
+            "",
+            f"{st['about']}. Scene `{res['scene']}`"
+            + (f" with {fixed}" if fixed else "")
+            + f"; reference: {res['reference']} (measure `{res['measure']}`: {res.get('unit', '')}). "
+            f"{len(res['runs'])} runs, {total:.0f} s in all.",
+            "",
+            f"![work-precision]({rel}/{name}/accuracy.png)",
+            "",
+            markdown_table(res),
+            "",
+            st.get("note", ""),
+            "",
+            "**Reading.** " + reading(res),
+            "",
+        ]
     if machine:
         parts.insert(4, f"Machine: {machine.get('cpus')} CPUs, {machine.get('platform')}, Python {machine.get('python')}.\n")
     text = "\n".join(parts)

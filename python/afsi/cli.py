@@ -26,7 +26,6 @@ import argparse
 import json
 import os
 import sys
-from typing import List, Optional
 
 from afsi.backends.base import BACKENDS
 from afsi.errors import SceneError, SimulationError
@@ -90,7 +89,7 @@ def _rank() -> int:
     return mpi.COMM_WORLD.rank if mpi is not None else 0
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="afsi", description="immersed-boundary fluid-structure interaction")
     sub = ap.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run a scene")

@@ -34,7 +34,7 @@ an array ``(dim, n)``.
 
 from __future__ import annotations
 
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -63,7 +63,7 @@ class ProjectionFluid:
         rho: float,
         mu: float,
         dt: float,
-        bcs: Dict[str, Tuple],
+        bcs: dict[str, tuple],
         scheme: str = "chorin",
         convection: bool = True,
         viscosity: bool = True,
@@ -100,15 +100,17 @@ class ProjectionFluid:
         self.p: FloatArray = np.zeros(s.n_pressure)
         self.t = 0.0
 
-    def _check_bcs(self, bcs: Dict[str, Tuple]) -> Dict[str, Tuple]:
+    def _check_bcs(self, bcs: dict[str, tuple]) -> dict[str, tuple]:
         faces = self.spaces.faces
         unknown = sorted(set(bcs) - set(faces))
         if unknown:
             raise ValueError(f"fluid boundary conditions: unknown face(s) {', '.join(unknown)}; faces are {', '.join(faces)}")
         missing = [f for f in faces if f not in bcs]
         if missing:
-            raise ValueError(f"fluid boundary conditions: no condition for face(s) {', '.join(missing)}; "
-                             f"give each of {', '.join(faces)} one of {', '.join(BC_KINDS)}")
+            raise ValueError(
+                f"fluid boundary conditions: no condition for face(s) {', '.join(missing)}; "
+                f"give each of {', '.join(faces)} one of {', '.join(BC_KINDS)}"
+            )
         out = {}
         for f in faces:
             bc = tuple(bcs[f]) if isinstance(bcs[f], (tuple, list)) else (bcs[f],)
@@ -142,7 +144,7 @@ class ProjectionFluid:
         s = self.spaces
         self.u = np.array(np.broadcast_to(np.asarray(u(s.velocity_points), dtype=float), (s.dim, s.n_velocity)))
 
-    def step(self, body_force: Optional[FloatArray] = None) -> None:
+    def step(self, body_force: FloatArray | None = None) -> None:
         """Advances one time step. ``body_force``: load vectors ``(f_c, v)``, ``(dim, n_velocity)``."""
         s, rho, dt = self.spaces, self.rho, self.dt
         t1 = self.t + dt

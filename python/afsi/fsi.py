@@ -14,7 +14,7 @@ velocities at the nodes) are the same on every rank.
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -37,8 +37,7 @@ class ImmersedSolid:
     ``load_of_time(t)``: the solid's load factor at time ``t`` (1 by default; ``t`` itself for
     loads given as functions of time)."""
 
-    def __init__(self, fluid, solid, kernel: str = "ib4", integrator: str = "euler",
-                 load_of_time: Callable[[float], float] = _constant_load) -> None:
+    def __init__(self, fluid, solid, kernel: str = "ib4", integrator: str = "euler", load_of_time: Callable[[float], float] = _constant_load) -> None:
         self.stepper = integrators.make(integrator)
         if fluid.spaces.dim != solid.dim:
             raise ValueError(f"fsi: the fluid is {fluid.spaces.dim}D but the solid is {solid.dim}D")
@@ -53,7 +52,7 @@ class ImmersedSolid:
         self.X = np.array(X, dtype=float)
         self.solid.u = (self.X - self.solid.X).ravel()
 
-    def step(self, external: Optional[FloatArray] = None) -> None:
+    def step(self, external: FloatArray | None = None) -> None:
         """One coupled step; ``external``: a further fluid load vector ``(dim, n)`` (body forces).
 
         The time of each phase accumulates in :attr:`timers` (seconds): ``"force"`` (the solid's

@@ -16,7 +16,6 @@ integrator is one class with a ``name``, a ``description`` and a :meth:`Integrat
 from __future__ import annotations
 
 import time
-from typing import Dict, Optional, Type
 
 import numpy as np
 import numpy.typing as npt
@@ -32,13 +31,13 @@ class Integrator:
     name = ""
     description = ""
 
-    def step(self, fsi, external: Optional[FloatArray], where: str) -> None:
+    def step(self, fsi, external: FloatArray | None, where: str) -> None:
         """One coupled step of ``fsi`` (an :class:`afsi.fsi.ImmersedSolid`); ``external``: a further
         fluid load vector ``(dim, n)`` (body forces); ``where``: the time, for error messages."""
         raise NotImplementedError
 
     @staticmethod
-    def _fluid_step(fsi, load: FloatArray, external: Optional[FloatArray]) -> None:
+    def _fluid_step(fsi, load: FloatArray, external: FloatArray | None) -> None:
         fsi.fluid.step(body_force=load if external is None else load + external)
 
 
@@ -46,7 +45,7 @@ class ForwardEuler(Integrator):
     name = "euler"
     description = "forward Euler"
 
-    def step(self, fsi, external: Optional[FloatArray], where: str) -> None:
+    def step(self, fsi, external: FloatArray | None, where: str) -> None:
         f, ib, tm, clock = fsi.fluid, fsi.ib, fsi.timers, time.perf_counter
         t0 = clock()
         F = fsi.solid.force(fsi.X, load=fsi.load_of_time(f.t), where=where)
@@ -67,7 +66,7 @@ class ExplicitMidpoint(Integrator):
     name = "midpoint"
     description = "explicit midpoint"
 
-    def step(self, fsi, external: Optional[FloatArray], where: str) -> None:
+    def step(self, fsi, external: FloatArray | None, where: str) -> None:
         f, ib, tm, clock = fsi.fluid, fsi.ib, fsi.timers, time.perf_counter
         dt, u0 = f.dt, f.u
         t0 = clock()
@@ -87,10 +86,10 @@ class ExplicitMidpoint(Integrator):
         tm["interpolation"] += (t1 - t0) + (t5 - t4)
 
 
-INTEGRATORS: Dict[str, Type[Integrator]] = {}
+INTEGRATORS: dict[str, type[Integrator]] = {}
 
 
-def register(cls: Type[Integrator]) -> Type[Integrator]:
+def register(cls: type[Integrator]) -> type[Integrator]:
     """Adds an integrator class to :data:`INTEGRATORS` under its ``name``."""
     INTEGRATORS[cls.name] = cls
     return cls

@@ -435,9 +435,7 @@ def psi_neo_hookean_penalty(F: Any, p: Mapping[str, Any], fib: Mapping[str, Any]
     return p["mu"] / 2 * (I1bar - d) + volumetric(J, p["kappa"], p["penalty"], m)
 
 
-def psi_saint_venant_kirchhoff(
-    F: Any, p: Mapping[str, Any], fib: Mapping[str, Any], m: Any
-) -> Any:
+def psi_saint_venant_kirchhoff(F: Any, p: Mapping[str, Any], fib: Mapping[str, Any], m: Any) -> Any:
     """lmbda/2 tr(E)^2 + mu tr(E^2), E = (F^T F - I)/2."""
     d = m.shape(F)[0]
     E = (m.dot(m.transpose(F), F) - m.Identity(d)) / 2
@@ -453,11 +451,7 @@ def psi_guccione(F: Any, p: Mapping[str, Any], fib: Mapping[str, Any], m: Any) -
     E11 = m.dot(f, Ef)
     Ef2 = m.dot(Ef, Ef)  # E11^2 + E21^2 + E31^2
     EE = m.inner(E, E)  # sum of all E_ab^2 (frame independent)
-    Q = (
-        p["bf"] * E11**2
-        + p["bt"] * (EE - 2 * Ef2 + E11**2)
-        + 2 * p["bfs"] * (Ef2 - E11**2)
-    )
+    Q = p["bf"] * E11**2 + p["bt"] * (EE - 2 * Ef2 + E11**2) + 2 * p["bfs"] * (Ef2 - E11**2)
     return p["C"] / 2 * (m.exp(Q) - 1) + volumetric(m.det(F), p["kappa"], p["penalty"], m)
 
 
@@ -493,11 +487,7 @@ def psi_valve_fibre(F: Any, p: Mapping[str, Any], fib: Mapping[str, Any], m: Any
     I1bar = Jm * m.inner(F, F)
     Ff = m.dot(F, f)
     I4fbar = Jm * m.dot(Ff, Ff)
-    return (
-        p["C0"] / 2 * (I1bar - d)
-        + p["C1"] * (m.exp(I4fbar - 1) - I4fbar)
-        + p["kappa_s"] / 2 * ((J**2 - 1) / 2 - m.ln(J))
-    )
+    return p["C0"] / 2 * (I1bar - d) + p["C1"] * (m.exp(I4fbar - 1) - I4fbar) + p["kappa_s"] / 2 * ((J**2 - 1) / 2 - m.ln(J))
 
 
 # --------------------------------------------------------------------------------------------
@@ -545,11 +535,7 @@ class _Traced:
             raise ValueError(f"{name}: psi must return a scalar, got a {W.rows}x{W.cols} matrix")
         self.W = se.sympify(W)
         self.J = se.sympify(symbolic.det(Fm))
-        self.args = (
-            [s for row in self.F for s in row]
-            + [c for n in fibre_names for c in list(fib[n])]
-            + [par[n] for n in numeric]
-        )
+        self.args = [s for row in self.F for s in row] + [c for n in fibre_names for c in list(fib[n])] + [par[n] for n in numeric]
         self.dim = d
         self._P: list[list[Any]] | None = None
 
@@ -579,9 +565,7 @@ def _kernel(cls: type[Material], dim: int, options: tuple[tuple[str, str], ...],
         if what not in entry:
             traced = entry.get("traced")
             if traced is None:
-                traced = _Traced(
-                    cls.name, cls.psi, dim, tuple(cls.fibre_names), tuple(cls.parameters), options
-                )
+                traced = _Traced(cls.name, cls.psi, dim, tuple(cls.fibre_names), tuple(cls.parameters), options)
                 entry["traced"] = traced
             # det F comes first: the caller checks it after the (vectorized) evaluation
             if what == "energy":
@@ -621,9 +605,7 @@ class Material:
     def __init__(self, dim: int, **params: Any) -> None:
         label = self.name or type(self).__name__
         if dim not in self.dims:
-            raise ValueError(
-                f"{label}: dim must be one of {', '.join(map(str, self.dims))}, got {dim!r}"
-            )
+            raise ValueError(f"{label}: dim must be one of {', '.join(map(str, self.dims))}, got {dim!r}")
         if not hasattr(type(self), "psi"):
             raise TypeError(f"{label}: a Material subclass must define psi")
         self.dim: int = int(dim)
@@ -633,16 +615,12 @@ class Material:
                 raise ValueError(f"{label}: give either (mu, lmbda) or (E, nu), not both")
             missing = sorted({"E", "nu"} - set(params))
             if missing:
-                raise ValueError(
-                    f"{label}: missing parameter {missing[0]!r} (E and nu go together)"
-                )
+                raise ValueError(f"{label}: missing parameter {missing[0]!r} (E and nu go together)")
             params.update(lame(params.pop("E"), params.pop("nu")))
         expected = tuple(self.parameters) + tuple(self.options)
         unknown = [k for k in params if k not in expected]
         if unknown:
-            raise ValueError(
-                f"{label}: unknown parameter {unknown[0]!r} (expected: {', '.join(expected)})"
-            )
+            raise ValueError(f"{label}: unknown parameter {unknown[0]!r} (expected: {', '.join(expected)})")
         values: dict[str, Any] = {}
         for key in self.parameters:
             if key in params:
@@ -650,24 +628,18 @@ class Material:
             elif key in self.defaults:
                 raw = self.defaults[key]
             else:
-                raise ValueError(
-                    f"{label}: missing parameter {key!r} (expected: {', '.join(expected)})"
-                )
+                raise ValueError(f"{label}: missing parameter {key!r} (expected: {', '.join(expected)})")
             try:
                 value = float(raw)
             except (TypeError, ValueError):
-                raise ValueError(
-                    f"{label}: parameter {key!r} must be a finite number, got {raw!r}"
-                ) from None
+                raise ValueError(f"{label}: parameter {key!r} must be a finite number, got {raw!r}") from None
             if not math.isfinite(value):
                 raise ValueError(f"{label}: parameter {key!r} must be finite, got {value!r}")
             values[key] = value
         for key, allowed in self.options.items():
             choice = params.get(key, self.defaults.get(key, allowed[0]))
             if choice not in allowed:
-                raise ValueError(
-                    f"{label}: option {key!r} must be one of {', '.join(allowed)}, got {choice!r}"
-                )
+                raise ValueError(f"{label}: option {key!r} must be one of {', '.join(allowed)}, got {choice!r}")
             values[key] = choice
         self.params: dict[str, Any] = values
 
@@ -680,9 +652,7 @@ class Material:
     def _options_key(self) -> tuple[tuple[str, str], ...]:
         return tuple((k, self.params[k]) for k in self.options)
 
-    def _inputs(
-        self, F: Any, fibres: Mapping[str, Any] | None
-    ) -> tuple[np.ndarray, tuple[int, ...]]:
+    def _inputs(self, F: Any, fibres: Mapping[str, Any] | None) -> tuple[np.ndarray, tuple[int, ...]]:
         """Validate F and fibres; return the kernel input (N, nargs) and the batch shape."""
         label = self.name or type(self).__name__
         d = self.dim
@@ -698,24 +668,18 @@ class Material:
         if nf:
             if fibres is None:
                 raise ValueError(
-                    f"{label}: needs fibres {', '.join(self.fibre_names)} "
-                    f"(pass fibres={{{', '.join(repr(k) + ': ...' for k in self.fibre_names)}}})"
+                    f"{label}: needs fibres {', '.join(self.fibre_names)} (pass fibres={{{', '.join(repr(k) + ': ...' for k in self.fibre_names)}}})"
                 )
             missing = [k for k in self.fibre_names if k not in fibres]
             if missing:
-                raise ValueError(
-                    f"{label}: missing fibre {missing[0]!r} (needs: {', '.join(self.fibre_names)})"
-                )
+                raise ValueError(f"{label}: missing fibre {missing[0]!r} (needs: {', '.join(self.fibre_names)})")
             vectors = [np.asarray(fibres[k], dtype=float) for k in self.fibre_names]
             constant = all(v.shape == (d,) for v in vectors)
             for a, (key, v) in enumerate(zip(self.fibre_names, vectors)):
                 try:
                     np.broadcast_to(v, batch + (d,))
                 except ValueError:
-                    raise ValueError(
-                        f"{label}: fibre {key!r} of shape {v.shape} does not broadcast to "
-                        f"{batch + (d,)}"
-                    ) from None
+                    raise ValueError(f"{label}: fibre {key!r} of shape {v.shape} does not broadcast to {batch + (d,)}") from None
                 norm = np.sqrt(np.einsum("...i,...i->...", v, v))
                 if not (np.all(norm > 0) and np.all(np.isfinite(norm))):
                     raise ValueError(f"{label}: fibre {key!r} has zero or non-finite vectors")
@@ -736,8 +700,7 @@ class Material:
             label = self.name or type(self).__name__
             first = np.unravel_index(int(np.flatnonzero(bad)[0]), batch) if batch else ()
             raise ValueError(
-                f"{label}: det F <= 0 (or not finite) at {int(bad.sum())} of {bad.size} "
-                f"points, first at index {tuple(int(i) for i in first)}"
+                f"{label}: det F <= 0 (or not finite) at {int(bad.sum())} of {bad.size} points, first at index {tuple(int(i) for i in first)}"
             )
 
     # ---------------------------------------------------------------- evaluation
@@ -756,9 +719,7 @@ class Material:
         self._check_J(J, batch)
         return P.reshape(batch + (self.dim, self.dim))
 
-    def stress_and_tangent(
-        self, F: Any, fibres: Mapping[str, Any] | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def stress_and_tangent(self, F: Any, fibres: Mapping[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """P (..., d, d) and A = dP/dF (..., d, d, d, d) from one compiled pass."""
         X, batch = self._inputs(F, fibres)
         J, P, A = _kernel(type(self), self.dim, self._options_key(), "stress_and_tangent")(X)
@@ -824,9 +785,7 @@ def make(name: str, dim: int, **params: Any) -> Material:
     try:
         cls = MATERIALS[name]
     except (KeyError, TypeError):
-        raise ValueError(
-            f"unknown material {name!r} (valid: {', '.join(sorted(MATERIALS))})"
-        ) from None
+        raise ValueError(f"unknown material {name!r} (valid: {', '.join(sorted(MATERIALS))})") from None
     return cls(dim, **params)
 
 
@@ -847,9 +806,7 @@ class NeoHookean(Material):
 
 @register
 class NeoHookeanPenalty(Material):
-    __doc__ = "Isochoric neo-Hookean with a selectable penalty: " + (
-        psi_neo_hookean_penalty.__doc__ or ""
-    )
+    __doc__ = "Isochoric neo-Hookean with a selectable penalty: " + (psi_neo_hookean_penalty.__doc__ or "")
     name = "neo_hookean_penalty"
     parameters = ("mu", "kappa")
     options = _PENALTY_OPTION

@@ -31,7 +31,8 @@ import os
 import pathlib
 import time as _time
 import xml.etree.ElementTree as ET
-from typing import Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from collections.abc import Mapping, Sequence
+from typing import Union
 
 import numpy as np
 import numpy.typing as npt
@@ -98,7 +99,7 @@ class _XdmfSeries:
             w.h5_file.close()
             raise
 
-    def _write_step(self, t: float, point_data: Dict[str, np.ndarray], cell_data: Optional[Dict[str, list]] = None) -> None:
+    def _write_step(self, t: float, point_data: dict[str, np.ndarray], cell_data: dict[str, list] | None = None) -> None:
         if self._closed:
             raise ValueError(f"{os.fspath(self.path)!r} is closed")
         t = float(t)
@@ -162,7 +163,7 @@ def _pad3(v: FloatArray) -> FloatArray:
     return out
 
 
-def _lattice_cells(shape: Sequence[int]) -> Tuple[str, IntArray]:
+def _lattice_cells(shape: Sequence[int]) -> tuple[str, IntArray]:
     """The quads (2D) / hexahedra (3D) between neighbouring points of a C-order lattice, vertices
     in meshio's order (counter-clockwise bottom face, then the top face): positive orientation."""
     idx = np.arange(int(np.prod(shape)), dtype=np.int64).reshape(shape)
@@ -278,8 +279,7 @@ class SolidWriter(_XdmfSeries):
         a = np.asarray(field, dtype=np.float64)
         if a.ndim not in (1, 2) or a.shape[0] not in (self.n_nodes, self.n_vertices):
             raise ValueError(
-                f"{name}: expected shape ({self.n_nodes},) or ({self.n_nodes}, k) over the nodes "
-                f"(or {self.n_vertices} vertex rows), got {a.shape}"
+                f"{name}: expected shape ({self.n_nodes},) or ({self.n_nodes}, k) over the nodes (or {self.n_vertices} vertex rows), got {a.shape}"
             )
         return a[self._vertex_dofs] if a.shape[0] == self.n_nodes else a
 
@@ -305,7 +305,7 @@ class SolidWriter(_XdmfSeries):
 # -------------------------------------------------------------------------------------- CSV
 
 
-def _parse_row(line: str, ncols: int) -> Optional[List[float]]:
+def _parse_row(line: str, ncols: int) -> list[float] | None:
     """The floats of a complete data line, or None (short, long, unparsable or unterminated)."""
     if not line.endswith("\n"):
         return None
@@ -338,7 +338,7 @@ class ProbeCSV:
 
     def __init__(self, path: PathLike, columns: Sequence[str], append: bool = False, flush_interval: float = 5.0) -> None:
         self.path = pathlib.Path(path)
-        self.columns: Tuple[str, ...] = tuple(str(c) for c in columns)
+        self.columns: tuple[str, ...] = tuple(str(c) for c in columns)
         bad = [c for c in self.columns if not c or c == "time" or any(ch in c for ch in ',\n\r"')]
         if bad or len(set(self.columns)) != len(self.columns):
             raise ValueError(f"probe columns must be distinct, non-empty, not 'time', without commas or quotes; got {list(self.columns)}")
@@ -349,9 +349,7 @@ class ProbeCSV:
         if append and self.path.exists() and self.path.stat().st_size > 0:
             lines = self.path.read_text().splitlines(keepends=True)
             if lines[0].rstrip("\r\n") != self.header:
-                raise ValueError(
-                    f"cannot append to {os.fspath(self.path)!r}: its header {lines[0].rstrip()!r} is not {self.header!r}"
-                )
+                raise ValueError(f"cannot append to {os.fspath(self.path)!r}: its header {lines[0].rstrip()!r} is not {self.header!r}")
             if not lines[-1].endswith("\n"):
                 self._rewrite([ln for ln in lines[1:-1]])
         else:
@@ -376,7 +374,7 @@ class ProbeCSV:
         rows = read_probes(self.path)[1]
         return float(rows[-1, 0]) if rows.shape[0] else -math.inf
 
-    def write(self, t: float, values: Union[Sequence[float], Mapping[str, float], npt.ArrayLike]) -> None:
+    def write(self, t: float, values: Sequence[float] | Mapping[str, float] | npt.ArrayLike) -> None:
         """Append the row ``t, values...``: a sequence in column order or a mapping column -> value."""
         if self._file is None:
             raise ValueError(f"{os.fspath(self.path)!r} is closed")
@@ -437,14 +435,14 @@ class ProbeCSV:
     def closed(self) -> bool:
         return self._file is None
 
-    def __enter__(self) -> "ProbeCSV":
+    def __enter__(self) -> ProbeCSV:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def read_probes(path: PathLike) -> Tuple[List[str], FloatArray]:
+def read_probes(path: PathLike) -> tuple[list[str], FloatArray]:
     """The probe columns (without ``"time"``) and the rows ``(n, 1 + columns)`` (time first) of a
     probe CSV; incomplete or unreadable rows are skipped."""
     with open(path, newline="") as f:
@@ -465,8 +463,8 @@ def read_probes(path: PathLike) -> Tuple[List[str], FloatArray]:
 def plot_probes(
     csv_path: PathLike,
     png_path: PathLike,
-    references: Optional[Mapping[str, Sequence[Tuple[str, npt.ArrayLike]]]] = None,
-    title: Optional[str] = None,
+    references: Mapping[str, Sequence[tuple[str, npt.ArrayLike]]] | None = None,
+    title: str | None = None,
 ) -> str:
     """A PNG of a probe CSV: one subplot per column against time, stacked, sharing the time axis.
 

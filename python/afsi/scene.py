@@ -19,16 +19,27 @@ import math
 import os
 import re
 import tomllib
-from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from afsi.errors import SceneError
 
-__all__ = ["BUILTIN", "SceneError", "parse_overrides", "parse_value", "resolve", "scalar_expression", "scene_toml", "toml_value", "velocity_expression"]
+__all__ = [
+    "BUILTIN",
+    "SceneError",
+    "parse_overrides",
+    "parse_value",
+    "resolve",
+    "scalar_expression",
+    "scene_toml",
+    "toml_value",
+    "velocity_expression",
+]
 
 
-BUILTIN: Dict[str, Dict[str, Any]] = {
+BUILTIN: dict[str, dict[str, Any]] = {
     "lid_driven_cavity": {
         "description": "unit square, lid velocity (1, 0) on y = 1, no slip elsewhere, density 1 (Re = 1 / viscosity)",
         "effects": ["fluid", "viscosity", "convection"],
@@ -46,7 +57,9 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "time": {"dt": 0.01, "end": 20.0},
     },
     "ellipse_relaxation": {
-        "description": "unit box of fluid, no slip; a neo-Hookean disc (radius 0.2) started stretched to the ellipse 0.25 x 0.16 relaxes back to the circle",
+        "description": (
+            "unit box of fluid, no slip; a neo-Hookean disc (radius 0.2) started stretched to the ellipse 0.25 x 0.16 relaxes back to the circle"
+        ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity"],
         "fluid": {
             "lower": [0.0, 0.0],
@@ -65,11 +78,14 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
             "initial": {"center": [0.5, 0.5], "stretch": [1.25, 0.8]},
         },
         "coupling": {"kernel": "ib4", "integrator": "euler"},
-        "time": {"dt": 0.001, "end": 1.0},        # afsi accuracy: the circle of equal area (radius sqrt(0.25 * 0.16) = 0.2) is the answer.
+        "time": {"dt": 0.001, "end": 1.0},  # afsi accuracy: the circle of equal area (radius sqrt(0.25 * 0.16) = 0.2) is the answer.
         "accuracy": {"measure": "circle_deviation", "reference": "exact", "radius": 0.2},
     },
     "valve2d": {
-        "description": "idealized 2D heart valve (Kamensky et al. 2015, AFSI paper): two neo-Hookean leaflets tethered to the walls of a channel with pulsatile inflow; top-leaflet tip probe",
+        "description": (
+            "idealized 2D heart valve (Kamensky et al. 2015, AFSI paper): two neo-Hookean leaflets tethered to the walls "
+            "of a channel with pulsatile inflow; top-leaflet tip probe"
+        ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "tethers"],
         # Units cm, g, s with rho, mu and E divided by 100 (the same dynamics as rho = 100,
         # mu = 10, E = 5.6e7 of Kamensky et al. 2015, CMAME 284; the public AFSI demo runs it so).
@@ -106,8 +122,12 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "time": {"dt": 4.0e-5, "end": 3.0},
         "output": {"frames": 30, "probe_every": 10},
         # afsi accuracy: the tip curves against Kamensky et al. 2015 over the run (probes every 10 steps).
-        "accuracy": {"measure": "probe_curves", "reference": "published", "probe_every": 10,
-                     "curves": {"tip_dx": "valve2d/tip_x_kamensky2015_ale", "tip_dy": "valve2d/tip_y_kamensky2015_ale"}},
+        "accuracy": {
+            "measure": "probe_curves",
+            "reference": "published",
+            "probe_every": 10,
+            "curves": {"tip_dx": "valve2d/tip_x_kamensky2015_ale", "tip_dy": "valve2d/tip_y_kamensky2015_ale"},
+        },
     },
     "disc_in_cavity": {
         "description": "an elastic neo-Hookean disc (radius 0.2, centre (0.6, 0.5)) carried round the lid-driven cavity (lid velocity 1, Re 100)",
@@ -124,7 +144,10 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "output": {"frames": 50, "probe_every": 2},
     },
     "valve2d_fibres": {
-        "description": "the 2D valve with fibre-reinforced leaflets (AFSI paper): fibres at solid.fibres.f.angle degrees (45, 60, 75), mirrored in the upper leaflet",
+        "description": (
+            "the 2D valve with fibre-reinforced leaflets (AFSI paper): fibres at solid.fibres.f.angle degrees (45, 60, "
+            "75), mirrored in the upper leaflet"
+        ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "tethers"],
         "__base__": "valve2d",
         "solid": {
@@ -136,7 +159,10 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         },
     },
     "ventricle3d": {
-        "description": "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid: Guccione C = 10 kPa, base tethered, endocardial pressure ramped to 10 kPa over 0.1 s",
+        "description": (
+            "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid: Guccione C = 10 kPa, base tethered, "
+            "endocardial pressure ramped to 10 kPa over 0.1 s"
+        ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "pressure", "tethers"],
         # Units cm, g, s (1 kPa = 1e4 dyn/cm^2). Coarse default; the paper's resolution:
         # --set fluid.cells=[64,64,64] --set solid.mesh.h=0.15 (about 18,000 tetrahedra).
@@ -168,7 +194,9 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "output": {"frames": 30, "probe_every": 10},
     },
     "land_beam": {
-        "description": "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)",
+        "description": (
+            "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)"
+        ),
         "effects": ["solid", "elasticity", "fibres", "pressure"],
         "solid": {
             "mesh": {"kind": "land_beam", "cells": [20, 2, 2], "element": "P2"},
@@ -183,7 +211,10 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
         "time": {"dt": 0.1, "end": 1.0},
     },
     "land_ventricle": {
-        "description": "Land et al. 2015 problem 2: truncated-ellipsoid left ventricle, Guccione C = 10 kPa, base fixed, 10 kPa endocardial pressure (quasi-static)",
+        "description": (
+            "Land et al. 2015 problem 2: truncated-ellipsoid left ventricle, Guccione C = 10 kPa, base fixed, 10 kPa "
+            "endocardial pressure (quasi-static)"
+        ),
         "effects": ["solid", "elasticity", "fibres", "pressure"],
         "solid": {
             "mesh": {"kind": "ventricle", "h": 1.5, "element": "P2"},
@@ -193,14 +224,22 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
             "clamped": ["base"],
             "pressure": {"endocardium": 10.0},
         },
-        "time": {"dt": 0.1, "end": 1.0},        # afsi accuracy: deformed z of the apices against Land et al. 2015 (value: their reported
+        "time": {"dt": 0.1, "end": 1.0},  # afsi accuracy: deformed z of the apices against Land et al. 2015 (value: their reported
         # result; band: the spread of the published codes).
-        "accuracy": {"measure": "apex_published", "reference": "published",
-                     "points": {"endocardial_apex": {"point": [0.0, 0.0, -17.0], "axis": 2, "value": -26.6, "band": [-26.9, -26.4]},
-                                "epicardial_apex": {"point": [0.0, 0.0, -20.0], "axis": 2, "value": -28.3, "band": [-28.5, -28.1]}}},
+        "accuracy": {
+            "measure": "apex_published",
+            "reference": "published",
+            "points": {
+                "endocardial_apex": {"point": [0.0, 0.0, -17.0], "axis": 2, "value": -26.6, "band": [-26.9, -26.4]},
+                "epicardial_apex": {"point": [0.0, 0.0, -20.0], "axis": 2, "value": -28.3, "band": [-28.5, -28.1]},
+            },
+        },
     },
     "taylor_green": {
-        "description": "decaying Taylor-Green vortex on the unit square (an exact Navier-Stokes solution): the exact velocity on every face and at t = 0; accuracy against it",
+        "description": (
+            "decaying Taylor-Green vortex on the unit square (an exact Navier-Stokes solution): the exact velocity on "
+            "every face and at t = 0; accuracy against it"
+        ),
         "effects": ["fluid", "viscosity", "convection"],
         "fluid": {
             "lower": [0.0, 0.0],
@@ -211,27 +250,42 @@ BUILTIN: Dict[str, Dict[str, Any]] = {
             "viscosity": 0.05,
             "scheme": "chorin",
             "solver": "auto",
-            "boundary": {face: {"velocity": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)",
-                                             "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"]}
-                         for face in ("x-", "x+", "y-", "y+")},
+            "boundary": {
+                face: {
+                    "velocity": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)", "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"]
+                }
+                for face in ("x-", "x+", "y-", "y+")
+            },
             "initial": ["-cos(pi * x) * sin(pi * y)", "sin(pi * x) * cos(pi * y)"],
         },
         "time": {"dt": 0.01, "end": 0.5},
-        "accuracy": {"measure": "velocity_exact", "reference": "exact",
-                     "exact": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)", "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"]},
+        "accuracy": {
+            "measure": "velocity_exact",
+            "reference": "exact",
+            "exact": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)", "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"],
+        },
     },
 }
 
 FREE = "free"  # a table whose keys the scene chooses (boundary faces, material parameters, ...)
 
-SCHEMA: Dict[str, Any] = {
+SCHEMA: dict[str, Any] = {
     "description": None,
     "effects": None,
     "backend": None,
     "fluid": {k: None for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "solver")}
     | {"boundary": FREE, "body_force": None, "initial": None},
-    "solid": {"mesh": FREE, "material": FREE, "fibres": FREE, "tethers": FREE, "pressure": FREE, "volumetric": FREE,
-              "initial": FREE, "clamped": None, "intorder": None},
+    "solid": {
+        "mesh": FREE,
+        "material": FREE,
+        "fibres": FREE,
+        "tethers": FREE,
+        "pressure": FREE,
+        "volumetric": FREE,
+        "initial": FREE,
+        "clamped": None,
+        "intorder": None,
+    },
     "coupling": {"kernel": None, "integrator": None},
     "probes": FREE,
     "reference": FREE,
@@ -241,6 +295,7 @@ SCHEMA: Dict[str, Any] = {
 }
 """Every key a scene may have (``None``: a value; ``FREE``: a table of the scene's own keys).
 Overrides may set any of them, also ones the built-in scene leaves out."""
+
 
 def _inherit() -> None:
     """A built-in with ``"__base__"`` is its base with the listed top-level tables replaced."""
@@ -252,7 +307,9 @@ def _inherit() -> None:
 
 _inherit()
 
-_EXPR_NAMES = {name: getattr(np, name) for name in ("sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "sinh", "cosh", "arctan", "minimum", "maximum")}
+_EXPR_NAMES = {
+    name: getattr(np, name) for name in ("sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "sinh", "cosh", "arctan", "minimum", "maximum")
+}
 _EXPR_NAMES["pi"] = np.pi
 
 
@@ -299,7 +356,7 @@ def scalar_expression(text: str, key: str) -> Callable[[float], float]:
     return p
 
 
-def _load(name_or_path: str) -> Dict[str, Any]:
+def _load(name_or_path: str) -> dict[str, Any]:
     if name_or_path in BUILTIN:
         return copy.deepcopy(BUILTIN[name_or_path])
     if name_or_path.endswith(".toml") or os.path.exists(name_or_path):
@@ -325,7 +382,7 @@ def _keys(d: Mapping[str, Any], prefix: str = "") -> list:
     return out
 
 
-def _set(scene: Dict[str, Any], key: str, value: Any) -> None:
+def _set(scene: dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
     node, schema = scene, SCHEMA
     for i, p in enumerate(parts):
@@ -359,7 +416,7 @@ def _check_keys(scene: Mapping[str, Any], schema: Any = SCHEMA, prefix: str = ""
             raise SceneError(f"scene key {path!r} must be a table, got {v!r}")
 
 
-def _number(scene: Dict[str, Any], key: str, minimum: float = 0.0, strict: bool = True) -> float:
+def _number(scene: dict[str, Any], key: str, minimum: float = 0.0, strict: bool = True) -> float:
     sect, name = key.split(".")
     v = scene.get(sect, {}).get(name)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or (v <= minimum if strict else v < minimum):
@@ -369,10 +426,12 @@ def _number(scene: Dict[str, Any], key: str, minimum: float = 0.0, strict: bool 
 
 
 # A number followed by a unit name ("1e-4 s", "10 kPa"): scene values are plain numbers.
-_WITH_UNIT = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z\u00b5\u00b0%][\w/^*.\u00b5\u00b0%-]*(?:\s+[A-Za-z\u00b5\u00b0%][\w/^*.\u00b5\u00b0%-]*)?)\s*$")
+_WITH_UNIT = re.compile(
+    r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z\u00b5\u00b0%][\w/^*.\u00b5\u00b0%-]*(?:\s+[A-Za-z\u00b5\u00b0%][\w/^*.\u00b5\u00b0%-]*)?)\s*$"
+)
 
 
-def _unit(v: Any) -> Optional["re.Match"]:
+def _unit(v: Any) -> re.Match | None:
     """The match of a number followed by a unit name (not of a number alone, like "1e5")."""
     if not isinstance(v, str):
         return None
@@ -383,8 +442,7 @@ def _unit(v: Any) -> Optional["re.Match"]:
         return _WITH_UNIT.match(v)
 
 
-_UNITS = {"time.dt": " (a time step)", "time.end": " (a time)", "fluid.density": " (a mass density)",
-          "fluid.viscosity": " (a dynamic viscosity)"}
+_UNITS = {"time.dt": " (a time step)", "time.end": " (a time)", "fluid.density": " (a mass density)", "fluid.viscosity": " (a dynamic viscosity)"}
 
 
 def _given(v: Any) -> str:
@@ -394,8 +452,10 @@ def _given(v: Any) -> str:
     if isinstance(v, str):
         m = _unit(v)
         if m:
-            return (f"{v!r} (a number with a unit: values are plain numbers in the scene's unit system, "
-                    f"write {m.group(1)} without {m.group(2).strip()!r})")
+            return (
+                f"{v!r} (a number with a unit: values are plain numbers in the scene's unit system, "
+                f"write {m.group(1)} without {m.group(2).strip()!r})"
+            )
     return repr(v)
 
 
@@ -414,29 +474,33 @@ def _is_list(test: Callable[[Any], bool]) -> Callable[[Any], bool]:
 # The expected kind of every scene value (SCHEMA's None keys): a test and what it expects. The
 # ranges and lengths that depend on other keys (fluid.cells against fluid.lower, time.end against
 # time.dt, ...) are checked by _check_fluid, _check_solid and _check.
-VALUE_KINDS: Dict[str, tuple] = {
+VALUE_KINDS: dict[str, tuple] = {
     "description": (lambda v: isinstance(v, str), "a string"),
     "effects": (_is_list(lambda a: isinstance(a, str)), "a list of names"),
-    "backend": (lambda v: isinstance(v, str), "the name of a back end (a string: \"skfem\" or \"dolfinx\")"),
+    "backend": (lambda v: isinstance(v, str), 'the name of a back end (a string: "skfem" or "dolfinx")'),
     "fluid.lower": (_is_list(_is_number), "2 or 3 finite numbers (a list, one per axis)"),
     "fluid.upper": (_is_list(_is_number), "2 or 3 finite numbers (a list, one per axis)"),
     "fluid.cells": (_is_list(lambda a: _is_int(a) and a > 0), "2 or 3 positive integers (a list, one per axis)"),
     "fluid.order": (lambda v: _is_int(v) and v in (1, 2), "the velocity order 1 or 2 (Q1 or Q2)"),
     "fluid.density": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a mass density)"),
     "fluid.viscosity": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a dynamic viscosity)"),
-    "fluid.scheme": (lambda v: isinstance(v, str), "the name of a projection scheme (a string: \"chorin\" or \"ipcs\")"),
-    "fluid.solver": (lambda v: isinstance(v, str), "the name of a linear solver (a string, e.g. \"auto\")"),
-    "fluid.body_force": (_is_list(lambda a: isinstance(a, str) or _is_number(a)),
-                         "a list of one expression in x, y, z, t (or finite number) per component"),
-    "fluid.initial": (_is_list(lambda a: isinstance(a, str) or _is_number(a)),
-                      "a list of one expression in x, y, z (or finite number) per velocity component"),
+    "fluid.scheme": (lambda v: isinstance(v, str), 'the name of a projection scheme (a string: "chorin" or "ipcs")'),
+    "fluid.solver": (lambda v: isinstance(v, str), 'the name of a linear solver (a string, e.g. "auto")'),
+    "fluid.body_force": (
+        _is_list(lambda a: isinstance(a, str) or _is_number(a)),
+        "a list of one expression in x, y, z, t (or finite number) per component",
+    ),
+    "fluid.initial": (
+        _is_list(lambda a: isinstance(a, str) or _is_number(a)),
+        "a list of one expression in x, y, z (or finite number) per velocity component",
+    ),
     "solid.clamped": (_is_list(lambda a: isinstance(a, str)), "a list of boundary part names"),
     "solid.intorder": (lambda v: _is_int(v) and v > 0, "a positive integer (a quadrature order)"),
-    "coupling.kernel": (lambda v: isinstance(v, str), "the name of a delta kernel (a string, e.g. \"ib4\")"),
-    "coupling.integrator": (lambda v: isinstance(v, str), "the name of an integrator (a string: \"euler\" or \"midpoint\")"),
+    "coupling.kernel": (lambda v: isinstance(v, str), 'the name of a delta kernel (a string, e.g. "ib4")'),
+    "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler" or "midpoint")'),
     "time.dt": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a time step)"),
     "time.end": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a time)"),
-    "time.stability_check": (lambda v: isinstance(v, str), "the name of a time-step check (a string, e.g. \"refuse\" or \"warn\")"),
+    "time.stability_check": (lambda v: isinstance(v, str), 'the name of a time-step check (a string, e.g. "refuse" or "warn")'),
     "output.frames": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
     "output.every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
     "output.probe_every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
@@ -459,10 +523,9 @@ def _check_values(scene: Mapping[str, Any]) -> None:
         if isinstance(sub, dict):
             _check_finite(sub, f"solid.{table}", numbers_only=table == "tethers")
     material = solid.get("material") if isinstance(solid, dict) else None
-    for k, v in (material.items() if isinstance(material, dict) else ()):
+    for k, v in material.items() if isinstance(material, dict) else ():
         # every parameter is a number (the options are names: strings)
-        if k != "name" and (isinstance(v, bool) or (isinstance(v, float) and not np.isfinite(v)) or _unit(v)
-                            or isinstance(v, (list, dict))):
+        if k != "name" and (isinstance(v, bool) or (isinstance(v, float) and not np.isfinite(v)) or _unit(v) or isinstance(v, (list, dict))):
             raise SceneError(f"solid.material: parameter {k!r} (solid.material.{k}) must be a finite number, got {_given(v)}")
     for name, p in (scene.get("probes") or {}).items():
         if not isinstance(p, dict):
@@ -490,7 +553,7 @@ def _check_finite(node: Any, key: str, numbers_only: bool = False) -> None:
         raise SceneError(f"{key} must be {what}, got {_given(node)}")
 
 
-def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
+def resolve(name_or_path: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The complete, checked scene. Errors in a TOML file name the key and its line."""
     scene = _load(name_or_path)
     try:
@@ -505,7 +568,7 @@ def resolve(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) ->
     return scene
 
 
-def _check(scene: Dict[str, Any]) -> None:
+def _check(scene: dict[str, Any]) -> None:
     _check_values(scene)
     effects = scene.get("effects", ["fluid", "viscosity", "convection"])
     if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
@@ -556,7 +619,7 @@ def _with_line(message: str, name_or_path: str) -> str:
     return f"{name_or_path}, line {best}: {message}" if best else f"{name_or_path}: {message}"
 
 
-def _check_fluid(scene: Dict[str, Any]) -> None:
+def _check_fluid(scene: dict[str, Any]) -> None:
     fluid = scene.get("fluid")
     if not isinstance(fluid, dict):
         raise SceneError("scene needs a [fluid] table")
@@ -573,7 +636,7 @@ def _check_fluid(scene: Dict[str, Any]) -> None:
     _number(scene, "fluid.viscosity", strict=False)
 
 
-def _check_solid(scene: Dict[str, Any]) -> None:
+def _check_solid(scene: dict[str, Any]) -> None:
     solid = scene.get("solid")
     if not isinstance(solid, dict):
         raise SceneError("scene needs a [solid] table")
@@ -604,7 +667,7 @@ def parse_value(text: str) -> Any:
         return text
 
 
-def parse_overrides(pairs: Sequence[str]) -> Dict[str, Any]:
+def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
     """``["key=value", ...]`` (the ``--set`` arguments) as overrides for :func:`resolve`."""
     out = {}
     for p in pairs:
@@ -636,13 +699,15 @@ def _toml_key(k: str) -> str:
     return k if k.replace("_", "").replace("-", "").isalnum() and "-" not in k[-1:] else json.dumps(k)
 
 
-def scene_toml(scene: Dict[str, Any], name: Optional[str] = None) -> str:
+def scene_toml(scene: dict[str, Any], name: str | None = None) -> str:
     """A scene as a TOML file (the input format of ``afsi run FILE``): values first, tables as
     ``[a.b]`` sections, tables of values only one level down as inline tables."""
     lines = [f"# afsi scene{f' {name!r}' if name else ''}: {scene.get('description', '')}", "# run: afsi run FILE.toml --out DIR", ""]
 
-    def table(d: Dict[str, Any], path: List[str]) -> None:
-        inline = {k: v for k, v in d.items() if not isinstance(v, dict) or (path and not any(isinstance(a, dict) for a in v.values()) and len(path) >= 2)}
+    def table(d: dict[str, Any], path: list[str]) -> None:
+        inline = {
+            k: v for k, v in d.items() if not isinstance(v, dict) or (path and not any(isinstance(a, dict) for a in v.values()) and len(path) >= 2)
+        }
         if path and inline:
             lines.append(f"[{'.'.join(_toml_key(p) for p in path)}]")
         for k, v in inline.items():

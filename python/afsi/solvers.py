@@ -63,7 +63,6 @@ factorize in 3D (17 s). For scale, :class:`AMGCG` to 1e-10 takes 41 ms (valve Q2
 from __future__ import annotations
 
 import inspect
-from typing import Optional
 
 import numpy as np
 import numpy.typing as npt
@@ -135,7 +134,7 @@ class SparseDirect:
     handled: pin a DoF first (see the module docstring).
     """
 
-    def __init__(self, A, free: Optional[npt.ArrayLike] = None, *, backend: str = "auto") -> None:
+    def __init__(self, A, free: npt.ArrayLike | None = None, *, backend: str = "auto") -> None:
         if backend not in ("auto", "cholmod", "superlu"):
             raise ValueError(f"backend must be 'auto', 'cholmod' or 'superlu', got {backend!r}")
         self.n, self.free, Aff = _restrict(A, free)
@@ -145,6 +144,7 @@ class SparseDirect:
         if backend == "auto":
             try:
                 import cholespy  # noqa: F401
+
                 backend = "cholmod"
             except ImportError:
                 backend = "superlu"
@@ -159,16 +159,16 @@ class SparseDirect:
                 raise ImportError("backend='cholmod' needs cholespy: pip install cholespy") from e
             try:
                 fac = cholespy.CholeskySolverD(
-                    nf, Aff.indptr.astype(np.int32), Aff.indices.astype(np.int32), np.ascontiguousarray(Aff.data),
-                    cholespy.MatrixType.CSC)
+                    nf, Aff.indptr.astype(np.int32), Aff.indices.astype(np.int32), np.ascontiguousarray(Aff.data), cholespy.MatrixType.CSC
+                )
             except ValueError as e:
-                raise ValueError(f"A_ff is not positive definite ({e}); a pure-Neumann operator is singular: "
-                                 "pin a DoF") from e
+                raise ValueError(f"A_ff is not positive definite ({e}); a pure-Neumann operator is singular: pin a DoF") from e
 
             def solve(bf):  # bf: (nf, m), C order
                 x = np.empty_like(bf)
                 fac.solve(bf, x)
                 return x
+
             self._solve = solve
         else:
             lu = spla.splu(Aff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
@@ -202,7 +202,7 @@ class AMGCG:
     singular ``A_ff`` (pure Neumann) is not handled: pin a DoF first (see the module docstring).
     """
 
-    def __init__(self, A, free: Optional[npt.ArrayLike] = None, rtol: float = 1e-10, maxiter: int = 500) -> None:
+    def __init__(self, A, free: npt.ArrayLike | None = None, rtol: float = 1e-10, maxiter: int = 500) -> None:
         try:
             import pyamg
         except ImportError as e:
@@ -222,7 +222,7 @@ class AMGCG:
         else:
             self.hierarchy, self._M = None, None
 
-    def solve(self, b: npt.ArrayLike, x0: Optional[npt.ArrayLike] = None) -> FloatArray:
+    def solve(self, b: npt.ArrayLike, x0: npt.ArrayLike | None = None) -> FloatArray:
         """The solution for ``b`` of shape ``(n,)`` or ``(m, n)``, in the same shape and zero on the
         non-free DoFs. ``x0``: full-length initial guess of ``b``'s shape (its free entries are used)."""
         B, one = _rhs(b, self.n)
@@ -244,14 +244,16 @@ class AMGCG:
                 count[0] += 1
 
             kw = {_CG_RTOL: self.rtol}
-            xf, info = spla.cg(self._A, bf, x0=None if X0 is None else X0[k, self.free], atol=0.0,
-                               maxiter=self.maxiter, M=self._M, callback=callback, **kw)
+            xf, info = spla.cg(
+                self._A, bf, x0=None if X0 is None else X0[k, self.free], atol=0.0, maxiter=self.maxiter, M=self._M, callback=callback, **kw
+            )
             self.iterations = max(self.iterations, count[0])
             if info != 0:
                 bn = np.linalg.norm(bf)
                 res = np.linalg.norm(bf - self._A @ xf) / (bn if bn > 0 else 1.0)
                 raise RuntimeError(
                     f"AMG-preconditioned CG did not converge: {count[0]} iterations (maxiter {self.maxiter}), "
-                    f"relative residual {res:.3e} > rtol {self.rtol:.1e} (cg info {info})")
+                    f"relative residual {res:.3e} > rtol {self.rtol:.1e} (cg info {info})"
+                )
             X[k, self.free] = xf
         return X[0] if one else X

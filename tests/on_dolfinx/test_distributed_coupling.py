@@ -8,7 +8,6 @@ import os
 import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +21,14 @@ BOXES = {
 }
 KERNELS = ("ib4", "ib6")
 NPOINTS = 60
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1",
-           RAYON_NUM_THREADS="1", OMPI_MCA_rmaps_base_oversubscribe="1")
+ENV = dict(
+    os.environ,
+    OMPI_ALLOW_RUN_AS_ROOT="1",
+    OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+    OMP_NUM_THREADS="1",
+    RAYON_NUM_THREADS="1",
+    OMPI_MCA_rmaps_base_oversubscribe="1",
+)
 
 
 def rel(a, b):
@@ -74,8 +79,9 @@ def test_serial_equals_ib_interpolation(dim, kernel, rng):
     ref = IBInterpolation(s, kernel)
     perm = rng.permutation(s.n_velocity)  # any local DoF order
     inv = np.argsort(perm)
-    ib = DistributedIBInterpolation(s.velocity_grid, kernel, s.velocity_points.T[perm], np.ones(s.n_velocity, bool),
-                                    comm=None, mass=lambda r: s.mass(r[:, inv])[:, perm])
+    ib = DistributedIBInterpolation(
+        s.velocity_grid, kernel, s.velocity_points.T[perm], np.ones(s.n_velocity, bool), comm=None, mass=lambda r: s.mass(r[:, inv])[:, perm]
+    )
     assert ib.kernel == kernel and ib.subgrid.shape == s.velocity_grid.shape
     u = velocity(s.velocity_points)
     U = ib.fluid_to_solid(u[:, perm], X)
@@ -136,8 +142,7 @@ def test_errors():
 def _mpirun(n, out):
     mpirun = shutil.which("mpirun")
     assert mpirun is not None, "mpirun is missing: install mpi-default-bin (make develop-dolfinx does), the MPI test cannot run"
-    proc = subprocess.run([mpirun, "-n", str(n), sys.executable, __file__, str(out)], env=ENV, capture_output=True,
-                          text=True, timeout=300)
+    proc = subprocess.run([mpirun, "-n", str(n), sys.executable, __file__, str(out)], env=ENV, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, f"mpirun -n {n} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
     assert f"ranks={n}" in proc.stdout, proc.stdout[-2000:]
     return dict(np.load(out))

@@ -70,20 +70,36 @@ def disc_node_fibres():
 
 CASES_2D = {
     "valve_neo_hookean_tethers": lambda: (
-        valve(), materials.make("neo_hookean", 2, E=5.6e5, nu=0.4), {"tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8}}, 0.02),
+        valve(),
+        materials.make("neo_hookean", 2, E=5.6e5, nu=0.4),
+        {"tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8}},
+        0.02,
+    ),
     "valve_fibre_cell_fibres": lambda: (
-        valve(), materials.make("valve_fibre", 2, C0=2.0e5, C1=1.0e6, kappa_s=1.0e5),
-        {"fibres": {"f": valve_fibres(valve())}, "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8}}, 0.02),
+        valve(),
+        materials.make("valve_fibre", 2, C0=2.0e5, C1=1.0e6, kappa_s=1.0e5),
+        {"fibres": {"f": valve_fibres(valve())}, "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8}},
+        0.02,
+    ),
     "disc_neo_hookean_pressure": lambda: (
-        meshes.disc(center=(0.5, 0.5), radius=0.2, refinements=4, element="P2"), materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0),
-        {"pressures": {"boundary": 0.3}}, 0.05),
+        meshes.disc(center=(0.5, 0.5), radius=0.2, refinements=4, element="P2"),
+        materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0),
+        {"pressures": {"boundary": 0.3}},
+        0.05,
+    ),
     "disc_node_fibres_callable_pressure": lambda: disc_node_fibres(),
     "rectangle_volumetric_log": lambda: (
-        meshes.rectangle((0.0, 0.0), (1.0, 0.2), (8, 2), "P2"), materials.make("neo_hookean_penalty", 2, mu=10.0, kappa=0.0),
-        {"volumetric": {"kappa": 100.0}, "pressures": {"y+": 0.1}, "tethers": {"x-": 5.0}}, 0.05),
+        meshes.rectangle((0.0, 0.0), (1.0, 0.2), (8, 2), "P2"),
+        materials.make("neo_hookean_penalty", 2, mu=10.0, kappa=0.0),
+        {"volumetric": {"kappa": 100.0}, "pressures": {"y+": 0.1}, "tethers": {"x-": 5.0}},
+        0.05,
+    ),
     "rectangle_volumetric_quadratic_q2": lambda: (
-        meshes.rectangle((0.0, 0.0), (1.0, 0.2), (8, 2), "Q2"), materials.make("neo_hookean_penalty", 2, mu=10.0, kappa=0.0),
-        {"volumetric": {"kappa": 100.0, "penalty": "quadratic"}, "pressures": {"y-": 0.1}}, 0.05),
+        meshes.rectangle((0.0, 0.0), (1.0, 0.2), (8, 2), "Q2"),
+        materials.make("neo_hookean_penalty", 2, mu=10.0, kappa=0.0),
+        {"volumetric": {"kappa": 100.0, "penalty": "quadratic"}, "pressures": {"y-": 0.1}},
+        0.05,
+    ),
 }
 
 
@@ -266,8 +282,7 @@ def test_mpi_two_ranks(tmp_path: Path):
     script = tmp_path / "mpi_solid.py"
     script.write_text(MPI_SCRIPT)
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMPI_MCA_rmaps_base_oversubscribe="1")
-    proc = subprocess.run(["mpirun", "-n", "2", sys.executable, str(script), str(tmp_path)],
-                          capture_output=True, text=True, env=env, timeout=600)
+    proc = subprocess.run(["mpirun", "-n", "2", sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     for rank in (0, 1):
         results = json.loads((tmp_path / f"results_{rank}.json").read_text())

@@ -8,7 +8,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 AFSI = os.path.join(os.path.dirname(sys.executable), "afsi")
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1", RAYON_NUM_THREADS="1")
@@ -18,15 +17,16 @@ VALVE = ["--set", "fluid.cells=[64,16]", "--set", "time.dt=1e-4", "--set", "time
 def _mpirun(n, *args, out):
     mpirun = shutil.which("mpirun")
     assert mpirun is not None, "mpirun is missing: install mpi-default-bin (make test-dolfinx does)"
-    proc = subprocess.run([mpirun, "-n", str(n), AFSI, "run", *args, "--backend", "dolfinx", "--out", str(out)],
-                          env=ENV, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [mpirun, "-n", str(n), AFSI, "run", *args, "--backend", "dolfinx", "--out", str(out)], env=ENV, capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 
 
 def test_two_ranks_equal_one_rank(tmp_path):
     one = _mpirun(1, "valve2d", *VALVE, out=tmp_path / "n1")
-    two = _mpirun(2, "valve2d", *VALVE, out=tmp_path / "n2")
+    _mpirun(2, "valve2d", *VALVE, out=tmp_path / "n2")
     assert "dolfinx on 2 MPI processes" not in one.stdout  # (the plan line is not printed in a run)
     a, b = np.load(tmp_path / "n1" / "checkpoint.npz"), np.load(tmp_path / "n2" / "checkpoint.npz")
     assert int(a["step"]) == int(b["step"]) == 50
@@ -46,8 +46,13 @@ def test_two_ranks_equal_one_rank(tmp_path):
 
 def test_two_ranks_plan_names_the_processes(tmp_path):
     mpirun = shutil.which("mpirun")
-    proc = subprocess.run([mpirun, "-n", "2", AFSI, "run", "valve2d", "--backend", "dolfinx", "--set", "fluid.cells=[64,16]", "--plan"],
-                          env=ENV, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [mpirun, "-n", "2", AFSI, "run", "valve2d", "--backend", "dolfinx", "--set", "fluid.cells=[64,16]", "--plan"],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.count("scene:") == 1  # printed once, by rank 0
     assert "dolfinx on 2 MPI processes" in proc.stdout

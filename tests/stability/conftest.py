@@ -15,8 +15,9 @@ from __future__ import annotations
 import csv
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any
 
 import numpy as np
 import pytest
@@ -27,7 +28,7 @@ from afsi.solid import SolidError
 
 COLUMNS = ("t", "step", "kinetic", "elastic", "total", "volume", "max_u")
 
-_RESULTS: List[str] = []  # one line per case, for the terminal summary
+_RESULTS: list[str] = []  # one line per case, for the terminal summary
 
 
 class History:
@@ -35,8 +36,8 @@ class History:
 
     def __init__(self, sim, every: int = 1) -> None:
         self.sim, self.every = sim, max(int(every), 1)
-        self.rows: List[tuple] = []
-        self.path: Optional[Path] = None
+        self.rows: list[tuple] = []
+        self.path: Path | None = None
 
     def __call__(self, sim) -> None:  # progress(sim), after every step
         if sim.step_count % self.every == 0 or sim.step_count == sim.total_steps:
@@ -72,7 +73,7 @@ class History:
         v = self["volume"]
         return float(np.abs(v / v[0] - 1).max()) if np.isfinite(v[0]) else 0.0
 
-    def check(self, energy_bound: float, volume_drift: Optional[float], what: str = "") -> Dict[str, float]:
+    def check(self, energy_bound: float, volume_drift: float | None, what: str = "") -> dict[str, float]:
         """Asserts a finite history, ``total <= energy_bound`` throughout and (with a solid)
         ``|V/V0 - 1| <= volume_drift``; returns the margins (also listed in the summary)."""
         data = np.array(self.rows, dtype=float)
@@ -82,17 +83,27 @@ class History:
         assert np.isfinite(data).all(), "non-finite energy, volume or velocity" + where
         total = self["total"]
         drift = self.volume_drift()
-        out = {"max_total": float(total.max()), "energy_bound": float(energy_bound), "energy_ratio": float(total.max() / energy_bound),
-               "volume_drift": drift, "drift_bound": float(volume_drift) if volume_drift is not None else float("nan"),
-               "t_end": float(self["t"][-1]), "steps": int(self["step"][-1])}
-        line = (f"{self.path.stem if self.path else '?'}: t {out['t_end']:g} ({out['steps']} steps), max total energy {out['max_total']:.4g} "
-                f"= {out['energy_ratio']:.3g} x bound {energy_bound:.4g}{' (' + what + ')' if what else ''}; volume drift {drift:.3g}"
-                + (f" (bound {volume_drift:g})" if volume_drift is not None else ""))
+        out = {
+            "max_total": float(total.max()),
+            "energy_bound": float(energy_bound),
+            "energy_ratio": float(total.max() / energy_bound),
+            "volume_drift": drift,
+            "drift_bound": float(volume_drift) if volume_drift is not None else float("nan"),
+            "t_end": float(self["t"][-1]),
+            "steps": int(self["step"][-1]),
+        }
+        line = (
+            f"{self.path.stem if self.path else '?'}: t {out['t_end']:g} ({out['steps']} steps), max total energy {out['max_total']:.4g} "
+            f"= {out['energy_ratio']:.3g} x bound {energy_bound:.4g}{' (' + what + ')' if what else ''}; volume drift {drift:.3g}"
+            + (f" (bound {volume_drift:g})" if volume_drift is not None else "")
+        )
         _RESULTS.append(line)
         print(line)
         imax = int(total.argmax())
-        assert total.max() <= energy_bound, (f"total energy {total.max():.6g} at t = {self['t'][imax]:.6g} exceeds the bound "
-                                             f"{energy_bound:.6g}{' (' + what + ')' if what else ''}" + where)
+        assert total.max() <= energy_bound, (
+            f"total energy {total.max():.6g} at t = {self['t'][imax]:.6g} exceeds the bound "
+            f"{energy_bound:.6g}{' (' + what + ')' if what else ''}" + where
+        )
         if volume_drift is not None:
             assert drift <= volume_drift, f"solid volume drift {drift:.3g} exceeds {volume_drift:g}" + where
         return out
@@ -112,7 +123,7 @@ def stability_run(request, tmp_path):
     """``stability_run(scene, overrides, every=1) -> History``: runs the scene to its
     ``time.end`` recording the energies; a :class:`SimulationError` fails the test."""
 
-    def run(scene: str, overrides: Optional[Mapping[str, Any]] = None, every: int = 1) -> History:
+    def run(scene: str, overrides: Mapping[str, Any] | None = None, every: int = 1) -> History:
         sim = afsi.Simulation.from_scene(scene, overrides)
         h = History(sim, every)
         h.record(sim)

@@ -18,7 +18,6 @@ Short forms run in ``make test``; the ``long`` ones (deselected by default) in `
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 CLOSED_SLACK = 1.01  # closed, undriven box: total(t) <= 1.01 total(0)
@@ -54,8 +53,9 @@ def test_structure_touching_a_no_slip_wall(stability_run):
     is on y = 0, where the kernel's stencil is truncated): it relaxes to its circle, which
     touches the wall. To t = 0.5. Closed box: total <= 1.01 total(0) (measured: never above
     its start); area drift <= 1% (measured 0.02%)."""
-    h = stability_run("ellipse_relaxation", {"solid.mesh.center": [0.5, 0.2], "solid.initial": {"center": [0.5, 0.0], "stretch": [1.25, 0.8]},
-                                             "time.end": 0.5})
+    h = stability_run(
+        "ellipse_relaxation", {"solid.mesh.center": [0.5, 0.2], "solid.initial": {"center": [0.5, 0.0], "stretch": [1.25, 0.8]}, "time.end": 0.5}
+    )
     h.check(closed_box_bound(h), 0.01, "closed box")
 
 
@@ -89,8 +89,10 @@ def test_nearly_incompressible_solid(stability_run, nu):
     The solid and the fluid are incompressible: the area may drift only by the interpolated
     velocity's divergence; bound 0.5% (measured 0.08% and 0.03%). To t = 0.5. Closed box:
     total <= 1.01 total(0)."""
-    h = stability_run("ellipse_relaxation", {"solid.material": {"name": "neo_hookean", "E": 2 * (1 + nu), "nu": nu},
-                                             "solid.initial.stretch": [1.6, 0.625], "time.end": 0.5})
+    h = stability_run(
+        "ellipse_relaxation",
+        {"solid.material": {"name": "neo_hookean", "E": 2 * (1 + nu), "nu": nu}, "solid.initial.stretch": [1.6, 0.625], "time.end": 0.5},
+    )
     h.check(closed_box_bound(h), 0.005, "closed box")
 
 

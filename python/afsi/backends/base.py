@@ -17,8 +17,9 @@ apart by name.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, Optional, Protocol, Sequence, Tuple, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -43,12 +44,12 @@ class FluidSpaces(Protocol):
 
     dim: int
     order: int
-    lower: Tuple[float, ...]
-    upper: Tuple[float, ...]
-    cells: Tuple[int, ...]
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    cells: tuple[int, ...]
     n_velocity: int
     n_pressure: int
-    SOLVERS: Tuple[str, ...]
+    SOLVERS: tuple[str, ...]
     AUTO_SOLVER: str
     comm: Any  # an mpi4py communicator, or None when serial
 
@@ -65,7 +66,7 @@ class FluidSpaces(Protocol):
     def pressure_points(self) -> FloatArray: ...  # (dim, n_pressure)
 
     @property
-    def faces(self) -> Tuple[str, ...]: ...
+    def faces(self) -> tuple[str, ...]: ...
 
     def face_dofs(self, face: str, space: str = "velocity") -> IntArray: ...
 
@@ -79,8 +80,7 @@ class FluidSpaces(Protocol):
 
     def convection(self, w: FloatArray, u: FloatArray) -> FloatArray: ...
 
-    def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str,
-                  lift: bool, pin: bool = False) -> Any:
+    def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str, lift: bool, pin: bool = False) -> Any:
         """A solver of ``(alpha M + beta K) x = b`` with Dirichlet values ``g`` on ``dirichlet_faces``:
         an object with ``solve(b, g=None)``."""
         ...
@@ -101,8 +101,6 @@ class FluidSpaces(Protocol):
     def to_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray: ...
 
     def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray: ...
-
-
 
 
 @runtime_checkable
@@ -206,7 +204,7 @@ class Backend:
     label: Callable[[Any], str]
 
 
-BACKENDS: Dict[str, Backend] = {}
+BACKENDS: dict[str, Backend] = {}
 DEFAULT = "skfem"  # the back end of a scene without a ``backend`` key
 
 
@@ -229,18 +227,20 @@ def get(name: str) -> Backend:
 def _skfem_communicator() -> None:
     n = mpi_size_from_environment()
     if n > 1:
-        raise SceneError(f"backend: this is one of {n} MPI processes, but the skfem back end "
-                         "runs on one; use --backend dolfinx (set backend = \"dolfinx\") for MPI runs")
+        raise SceneError(
+            f"backend: this is one of {n} MPI processes, but the skfem back end "
+            'runs on one; use --backend dolfinx (set backend = "dolfinx") for MPI runs'
+        )
     return None
 
 
-def _skfem_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
+def _skfem_fluid(lower, upper, cells, order: int, comm: Any | None = None) -> FluidSpaces:
     from afsi.backends.skfem import BoxFluidSpaces
 
     return BoxFluidSpaces(lower, upper, cells, order)
 
 
-def _skfem_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
+def _skfem_solid(mesh, material, comm: Any | None = None, **options: Any) -> Any:
     from afsi.solid import Solid
 
     return Solid(mesh, material, **options)
@@ -257,18 +257,20 @@ def _dolfinx_communicator() -> Any:
         import dolfinx  # noqa: F401
         from mpi4py import MPI
     except ImportError as e:
-        raise SceneError(f"backend: dolfinx is not importable here ({e}); run with the dolfinx environment "
-                         "(.venv-dolfinx/bin/afsi, built by `make develop-dolfinx`)") from None
+        raise SceneError(
+            f"backend: dolfinx is not importable here ({e}); run with the dolfinx environment "
+            "(.venv-dolfinx/bin/afsi, built by `make develop-dolfinx`)"
+        ) from None
     return MPI.COMM_WORLD
 
 
-def _dolfinx_fluid(lower, upper, cells, order: int, comm: Optional[Any] = None) -> FluidSpaces:
+def _dolfinx_fluid(lower, upper, cells, order: int, comm: Any | None = None) -> FluidSpaces:
     from afsi.backends.dolfinx import DolfinxFluidSpaces
 
     return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm)
 
 
-def _dolfinx_solid(mesh, material, comm: Optional[Any] = None, **options: Any) -> Any:
+def _dolfinx_solid(mesh, material, comm: Any | None = None, **options: Any) -> Any:
     from afsi.backends.dolfinx.solid import DolfinxSolid
 
     return DolfinxSolid(mesh, material, comm=comm, **options)

@@ -21,8 +21,8 @@ immersed-boundary coupling.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
-from typing import Dict, Iterable, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -33,7 +33,7 @@ __all__ = ["ELEMENTS", "SolidMesh"]
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-ELEMENTS: Tuple[str, ...] = ("P1", "P2", "Q1", "Q2")
+ELEMENTS: tuple[str, ...] = ("P1", "P2", "Q1", "Q2")
 """Element names: P1/P2 on triangles and tetrahedra, Q1/Q2 on quadrilaterals and hexahedra."""
 
 # (cell kind, order) -> scalar skfem element; cell kind -> linear skfem mesh class
@@ -64,7 +64,7 @@ def _names(keys: Iterable[str]) -> str:
     return ", ".join(repr(k) for k in keys)
 
 
-def _parse_element(element: Union[str, int], kind: Optional[str] = None) -> Tuple[str, int]:
+def _parse_element(element: str | int, kind: str | None = None) -> tuple[str, int]:
     """``("P"|"Q", order)`` from an element name or an order; check it against a cell kind."""
     if isinstance(element, (int, np.integer)) and not isinstance(element, bool):
         if int(element) not in (1, 2):
@@ -77,10 +77,7 @@ def _parse_element(element: Union[str, int], kind: Optional[str] = None) -> Tupl
     family, order = element.upper()[0], int(element[1])
     if kind is not None and _FAMILY[kind] != family:
         valid = [e for e in ELEMENTS if e[0] == _FAMILY[kind]]
-        raise ValueError(
-            f"element {element!r} does not fit a mesh of {_CELL_WORDS[kind]}: use one of {_names(valid)} "
-            f"(or an order 1 or 2)"
-        )
+        raise ValueError(f"element {element!r} does not fit a mesh of {_CELL_WORDS[kind]}: use one of {_names(valid)} (or an order 1 or 2)")
     return family, order
 
 
@@ -88,8 +85,7 @@ def _cell_kind(mesh: skfem.Mesh) -> str:
     kind = _LINEAR_GEOMETRY.get(mesh.elem)
     if kind is None or mesh.doflocs.shape[1] != mesh.p.shape[1]:
         raise ValueError(
-            f"a SolidMesh needs a scikit-fem mesh with linear geometry (MeshTri, MeshTet, MeshQuad or MeshHex), "
-            f"got {type(mesh).__name__}"
+            f"a SolidMesh needs a scikit-fem mesh with linear geometry (MeshTri, MeshTet, MeshQuad or MeshHex), got {type(mesh).__name__}"
         )
     return kind
 
@@ -131,8 +127,10 @@ def _check_cells(mesh: skfem.Mesh, kind: str) -> None:
     bad = np.flatnonzero(size <= 1e-10 * scale) if scale > 0 else np.arange(jac.shape[0])
     if bad.size:
         measure = {"tri": "area", "quad": "area"}.get(kind, "volume")
-        raise ValueError(f"degenerate input: {bad.size} of {jac.shape[0]} cell(s) of zero {measure} (zero measure), "
-                         f"e.g. cell(s) {bad[:5].tolist()}, the first with corners {np.round(mesh.p[:, mesh.t[:, bad[0]]].T, 6).tolist()}")
+        raise ValueError(
+            f"degenerate input: {bad.size} of {jac.shape[0]} cell(s) of zero {measure} (zero measure), "
+            f"e.g. cell(s) {bad[:5].tolist()}, the first with corners {np.round(mesh.p[:, mesh.t[:, bad[0]]].T, 6).tolist()}"
+        )
     if kind in ("quad", "hex"):
         twisted = np.flatnonzero(~(np.all(jac > 0, axis=1) | np.all(jac < 0, axis=1)))
         if twisted.size:
@@ -161,9 +159,9 @@ class SolidMesh:
     def __init__(
         self,
         mesh: skfem.Mesh,
-        element: Union[str, int] = "P2",
-        boundaries: Optional[Mapping[str, npt.ArrayLike]] = None,
-        subdomains: Optional[Mapping[str, npt.ArrayLike]] = None,
+        element: str | int = "P2",
+        boundaries: Mapping[str, npt.ArrayLike] | None = None,
+        subdomains: Mapping[str, npt.ArrayLike] | None = None,
         *,
         check: bool = True,
     ) -> None:
@@ -183,8 +181,8 @@ class SolidMesh:
         self.order: int = order
         self.dim: int = int(mesh.dim())
         self.element: skfem.Element = _ELEMENT_CLASSES[(kind, order)]()
-        self.boundaries: Dict[str, IntArray] = bnd
-        self.subdomains: Dict[str, IntArray] = sub
+        self.boundaries: dict[str, IntArray] = bnd
+        self.subdomains: dict[str, IntArray] = sub
         # the same sets in skfem's own slots, so get_dofs("name") and facets="name" work there too
         self.mesh: skfem.Mesh = replace(mesh, _boundaries=dict(bnd), _subdomains=dict(sub))
 
@@ -207,7 +205,7 @@ class SolidMesh:
     def nvertices(self) -> int:
         return int(self.mesh.p.shape[1])
 
-    def default_intorder(self, intorder: Optional[int] = None) -> int:
+    def default_intorder(self, intorder: int | None = None) -> int:
         """The quadrature order to use: ``intorder`` itself when given (a positive integer, else
         :class:`ValueError`), otherwise ``2 * order``.
 
@@ -217,7 +215,7 @@ class SolidMesh:
         nonlinear terms of hyperelastic laws use (F is not constant on P2 cells). P1: 2, P2: 4."""
         return self._intorder(intorder)
 
-    def facets(self, name: Union[str, Sequence[str]]) -> IntArray:
+    def facets(self, name: str | Sequence[str]) -> IntArray:
         """The facet indices of a named boundary (or the sorted union of several)."""
         names = [name] if isinstance(name, str) else list(name)
         if not names:
@@ -238,7 +236,7 @@ class SolidMesh:
         """``ElementVector(element)``: the displacement element, ``dim`` interleaved components."""
         return skfem.ElementVector(self.element, self.dim)
 
-    def basis(self, intorder: Optional[int] = None, subdomain: Optional[str] = None) -> skfem.CellBasis:
+    def basis(self, intorder: int | None = None, subdomain: str | None = None) -> skfem.CellBasis:
         """The vector displacement basis ``Basis(mesh, ElementVector(element), intorder=...)``.
 
         ``intorder`` defaults to :meth:`default_intorder` (``2 * order``). With ``subdomain`` the
@@ -247,20 +245,18 @@ class SolidMesh:
         kw = {} if subdomain is None else {"elements": self.elements(subdomain)}
         return skfem.Basis(self.mesh, self.vector_element(), intorder=self._intorder(intorder), **kw)
 
-    def scalar_basis(self, intorder: Optional[int] = None) -> skfem.CellBasis:
+    def scalar_basis(self, intorder: int | None = None) -> skfem.CellBasis:
         """The scalar basis ``Basis(mesh, element)`` (its DoFs are the nodes of :meth:`nodes`)."""
         return skfem.Basis(self.mesh, self.element, intorder=self._intorder(intorder))
 
-    def facet_basis(
-        self, name: Union[str, Sequence[str]], intorder: Optional[int] = None, vector: bool = True
-    ) -> skfem.FacetBasis:
+    def facet_basis(self, name: str | Sequence[str], intorder: int | None = None, vector: bool = True) -> skfem.FacetBasis:
         """A ``FacetBasis`` on the named boundary (or union of boundaries): the vector displacement
         element by default (surface loads), the scalar one with ``vector=False``. Normals point out
         of the solid. ``intorder`` defaults to :meth:`default_intorder`."""
         elem = self.vector_element() if vector else self.element
         return skfem.FacetBasis(self.mesh, elem, facets=self.facets(name), intorder=self._intorder(intorder))
 
-    def _intorder(self, intorder: Optional[int]) -> int:
+    def _intorder(self, intorder: int | None) -> int:
         if intorder is None:
             return 2 * self.order
         if int(intorder) < 1:
@@ -280,14 +276,10 @@ class SolidMesh:
                 )
             return True
         if type(elem) is not type(self.element):
-            raise ValueError(
-                f"the basis element {type(elem).__name__} is neither {type(self.element).__name__} nor its ElementVector"
-            )
+            raise ValueError(f"the basis element {type(elem).__name__} is neither {type(self.element).__name__} nor its ElementVector")
         return False
 
-    def boundary_dofs(
-        self, basis: skfem.AbstractBasis, name: Union[str, Sequence[str]], component: Optional[int] = None
-    ) -> IntArray:
+    def boundary_dofs(self, basis: skfem.AbstractBasis, name: str | Sequence[str], component: int | None = None) -> IntArray:
         """The sorted DoFs of ``basis`` on a named boundary (or union): all vector components by
         default, only component ``component`` (0, 1, 2) if given. Works for scalar bases too."""
         vector = self._check_basis(basis)
@@ -300,7 +292,7 @@ class SolidMesh:
             raise ValueError(f"component must be in [0, {self.dim}), got {component}")
         return np.sort(np.asarray(dofs.all([f"u^{int(component) + 1}"]), dtype=np.int64))
 
-    def nodes(self, basis: Optional[skfem.AbstractBasis] = None) -> FloatArray:
+    def nodes(self, basis: skfem.AbstractBasis | None = None) -> FloatArray:
         """The DoF points of the scalar space, shape (n, dim), in scalar DoF order.
 
         For a vector ``basis`` the vector DoF ``dim * k + c`` is component ``c`` at ``nodes[k]``.
@@ -312,7 +304,7 @@ class SolidMesh:
             return np.ascontiguousarray(basis.doflocs[:, :: self.dim].T)
         return np.ascontiguousarray(basis.doflocs.T)
 
-    def with_element(self, element: Union[str, int]) -> "SolidMesh":
+    def with_element(self, element: str | int) -> SolidMesh:
         """The same mesh, boundaries and subdomains with another element (``"P1"``/``"P2"`` on
         simplices, ``"Q1"``/``"Q2"`` on quads/hexes, or an order 1 or 2)."""
         return SolidMesh(self.mesh, element, self.boundaries, self.subdomains, check=False)
@@ -324,12 +316,12 @@ class SolidMesh:
         basis = skfem.Basis(self.mesh, _ELEMENT_CLASSES[(self._kind, 1)](), intorder=2, elements=elems)
         return float(basis.dx.sum())
 
-    def boundary_measure(self, name: Union[str, Sequence[str]]) -> float:
+    def boundary_measure(self, name: str | Sequence[str]) -> float:
         """Length (2D) or area (3D) of a named boundary (or union)."""
         fb = skfem.FacetBasis(self.mesh, _ELEMENT_CLASSES[(self._kind, 1)](), facets=self.facets(name), intorder=2)
         return float(fb.dx.sum())
 
-    def facet_midpoints(self, name: Union[str, Sequence[str]]) -> FloatArray:
+    def facet_midpoints(self, name: str | Sequence[str]) -> FloatArray:
         """Vertex means of the facets of a named boundary, shape (n, dim)."""
         f = self.mesh.facets[:, self.facets(name)]
         return np.ascontiguousarray(self.mesh.p[:, f].mean(axis=1).T)
@@ -354,7 +346,7 @@ class SolidMesh:
             t = t[np.argsort(_HEX_FROM_MESHIO)]
         named = sorted(k for k in self.subdomains if k != "all")
         cell_tag = np.zeros(self.nelements, dtype=np.int64)
-        field: Dict[str, np.ndarray] = {}
+        field: dict[str, np.ndarray] = {}
         for i, name in enumerate(named, start=1):
             els = self.subdomains[name]
             if np.any(cell_tag[els]):
@@ -377,7 +369,7 @@ class SolidMesh:
             field_data=field,
         )
 
-    def write(self, path: Union[str, os.PathLike], file_format: Optional[str] = None) -> None:
+    def write(self, path: str | os.PathLike, file_format: str | None = None) -> None:
         """Write :meth:`to_meshio` with meshio (``.msh`` is written as gmsh 2.2, which keeps names)."""
         import meshio  # noqa: PLC0415
 
@@ -434,9 +426,8 @@ def _match_facets(mesh: skfem.Mesh, facet_vertices: np.ndarray, name: str) -> In
     inv = inv.ravel()
     lookup = np.full(inv.max() + 1, -1, dtype=np.int64)
     lookup[inv[: a.shape[0]]] = np.arange(a.shape[0])
-    found = lookup[inv[a.shape[0]:]]
+    found = lookup[inv[a.shape[0] :]]
     if np.any(found < 0):
         missing = int(np.sum(found < 0))
         raise ValueError(f"boundary {name!r}: {missing} facet cell(s) are not facets of the mesh")
     return np.unique(found)
-

@@ -3,7 +3,7 @@ problem 1, and a disc."""
 
 from __future__ import annotations
 
-from typing import Dict, List, Sequence, Tuple
+from collections.abc import Sequence
 
 import numpy as np
 import skfem
@@ -12,11 +12,11 @@ from .mesh import _MESH_CLASSES, FloatArray, IntArray, SolidMesh, _parse_element
 
 __all__ = ["LAND_BEAM_PROBE", "box", "disc", "land_beam", "rectangle"]
 
-LAND_BEAM_PROBE: Tuple[float, float, float] = (10.0, 0.5, 1.0)
+LAND_BEAM_PROBE: tuple[float, float, float] = (10.0, 0.5, 1.0)
 """The point of Land et al. (2015) problem 1 whose deformed z is reported (4.17 mm)."""
 
 
-def _check_box(lower, upper, cells, dim: int, what: str) -> Tuple[FloatArray, FloatArray, List[int]]:
+def _check_box(lower, upper, cells, dim: int, what: str) -> tuple[FloatArray, FloatArray, list[int]]:
     lo = np.asarray(lower, dtype=np.float64).ravel()
     hi = np.asarray(upper, dtype=np.float64).ravel()
     cs = np.asarray(cells).ravel()
@@ -29,7 +29,7 @@ def _check_box(lower, upper, cells, dim: int, what: str) -> Tuple[FloatArray, Fl
     return lo, hi, [int(c) for c in cs]
 
 
-def _face_boundaries(mesh: skfem.Mesh, lo: FloatArray, hi: FloatArray) -> Dict[str, IntArray]:
+def _face_boundaries(mesh: skfem.Mesh, lo: FloatArray, hi: FloatArray) -> dict[str, IntArray]:
     """The boundary facets on each face of the box [lo, hi], named "x-", "x+", ..."""
     mid = mesh.p[:, mesh.facets].mean(axis=1)
     bf = mesh.boundary_facets()
@@ -42,7 +42,7 @@ def _face_boundaries(mesh: skfem.Mesh, lo: FloatArray, hi: FloatArray) -> Dict[s
     return out
 
 
-def _structured(lower, upper, cells, element: str, dim: int, what: str) -> Tuple[skfem.Mesh, str, int, FloatArray, FloatArray]:
+def _structured(lower, upper, cells, element: str, dim: int, what: str) -> tuple[skfem.Mesh, str, int, FloatArray, FloatArray]:
     lo, hi, cs = _check_box(lower, upper, cells, dim, what)
     family, order = _parse_element(element)
     kind = {("P", 2): "tri", ("P", 3): "tet", ("Q", 2): "quad", ("Q", 3): "hex"}[(family, dim)]
@@ -51,9 +51,7 @@ def _structured(lower, upper, cells, element: str, dim: int, what: str) -> Tuple
     return mesh, kind, order, lo, hi
 
 
-def rectangle(
-    lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], element: str = "P2"
-) -> SolidMesh:
+def rectangle(lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], element: str = "P2") -> SolidMesh:
     """The structured mesh of a rectangle with ``cells = (nx, ny)``: 2 nx ny triangles (each
     square cut along the same diagonal) for P1/P2, nx ny quadrilaterals for Q1/Q2.
     Boundaries ``"x-"``, ``"x+"``, ``"y-"``, ``"y+"``."""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from typing import Tuple
 
 import numpy as np
 
@@ -12,13 +11,11 @@ from .structured import _structured
 
 __all__ = ["VALVE_TIP_PROBE", "valve_leaflets", "valve_tip_probe"]
 
-VALVE_TIP_PROBE: Tuple[float, float] = (2.0 - 0.0106, 0.91)
+VALVE_TIP_PROBE: tuple[float, float] = (2.0 - 0.0106, 0.91)
 """The tip of the top leaflet of the 2D valve (mid-thickness, lower edge), in cm."""
 
 
-def valve_tip_probe(
-    thickness: float = 0.0212, length: float = 0.7, x_right: float = 2.0, channel_height: float = 1.61
-) -> Tuple[float, float]:
+def valve_tip_probe(thickness: float = 0.0212, length: float = 0.7, x_right: float = 2.0, channel_height: float = 1.61) -> tuple[float, float]:
     """The probe point of the top-leaflet tip: (x_right - thickness / 2, channel_height - length)."""
     return (x_right - 0.5 * thickness, channel_height - length)
 
@@ -51,14 +48,10 @@ def valve_leaflets(
         if not (math.isfinite(val) and val > 0):
             raise ValueError(f"degenerate input: valve_leaflets needs {key} > 0, got {val}")
     if not 2 * length < channel_height:
-        raise ValueError(
-            f"degenerate input: the leaflets overlap (2 * length = {2 * length} >= channel_height = {channel_height})"
-        )
+        raise ValueError(f"degenerate input: the leaflets overlap (2 * length = {2 * length} >= channel_height = {channel_height})")
     xl = x_right - thickness
     lower = _structured((xl, 0.0), (x_right, length), (cells_through, cells_along), element, 2, "valve_leaflets")[0]
-    upper = _structured(
-        (xl, channel_height - length), (x_right, channel_height), (cells_through, cells_along), element, 2, "valve_leaflets"
-    )[0]
+    upper = _structured((xl, channel_height - length), (x_right, channel_height), (cells_through, cells_along), element, 2, "valve_leaflets")[0]
     family, order = _parse_element(element)
     p = np.hstack([lower.p, upper.p])
     t = np.hstack([lower.t, upper.t + lower.p.shape[1]])

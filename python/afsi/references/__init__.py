@@ -17,7 +17,6 @@ comma-separated columns). :func:`path` resolves a name, :func:`load` reads the c
 from __future__ import annotations
 
 import os
-from typing import Dict, List, Union
 
 import numpy as np
 
@@ -30,7 +29,7 @@ VALVE2D_SOURCES = ("kamensky2015_ale", "black2025_m3", "black2025_m2")
 """The published sources of the 2D valve's tip curves, ``data/valve2d/tip_{x,y}_{source}.csv``."""
 
 
-def path(name: Union[str, os.PathLike]) -> str:
+def path(name: str | os.PathLike) -> str:
     """The file of a reference curve: ``name`` itself when that file exists (a user's CSV),
     otherwise the packaged ``DATA/<name>.csv``. The packaged path is returned whether or not it
     exists, so callers that skip missing references test it with ``os.path.exists``."""
@@ -38,20 +37,17 @@ def path(name: Union[str, os.PathLike]) -> str:
     return src if os.path.exists(src) else os.path.join(DATA, src + ".csv")
 
 
-def load(name: Union[str, os.PathLike]) -> np.ndarray:
+def load(name: str | os.PathLike) -> np.ndarray:
     """The ``(n, 2)`` rows of the reference curve ``name`` (see :func:`path`): the CSV without its
     header line, as floats (``(n, k)`` for a CSV of ``k`` columns). ``FileNotFoundError`` when
     it is neither an existing file nor a packaged name (the message lists the packaged names)."""
     file = path(name)
     if not os.path.isfile(file):
-        raise FileNotFoundError(
-            f"no reference curve {os.fspath(name)!r}: neither a CSV file nor a packaged name; "
-            f"packaged: {', '.join(names())}"
-        )
+        raise FileNotFoundError(f"no reference curve {os.fspath(name)!r}: neither a CSV file nor a packaged name; packaged: {', '.join(names())}")
     return np.loadtxt(file, delimiter=",", skiprows=1, ndmin=2)
 
 
-def names() -> List[str]:
+def names() -> list[str]:
     """The packaged reference names (paths under :data:`DATA` without ``.csv``), sorted."""
     out = []
     for root, _, files in os.walk(DATA):
@@ -69,6 +65,6 @@ def valve2d_curve(component: str, source: str = "kamensky2015_ale") -> np.ndarra
     return load(f"valve2d/tip_{component}_{source}")
 
 
-def valve2d_curves() -> Dict[str, np.ndarray]:
+def valve2d_curves() -> dict[str, np.ndarray]:
     """All the 2D valve's reference curves, keyed ``"tip_x_kamensky2015_ale"`` etc."""
     return {f"tip_{c}_{s}": valve2d_curve(c, s) for c in ("x", "y") for s in VALVE2D_SOURCES}

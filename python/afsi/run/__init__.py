@@ -19,7 +19,8 @@ from __future__ import annotations
 import os
 import sys
 import time
-from typing import Any, Dict, List, Mapping, Optional
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -46,14 +47,16 @@ class Run:
     :meth:`start` or :meth:`resume`; :meth:`execute` runs it to ``time.end``. Messages (the
     guards' warnings, the progress line) go to ``stream`` on MPI rank 0."""
 
-    def __init__(self, sim: Simulation, out: Optional[str] = None, resumed_from: Optional[int] = None,
-                 title: Optional[str] = None, stream: Any = "stderr") -> None:
+    def __init__(
+        self, sim: Simulation, out: str | None = None, resumed_from: int | None = None, title: str | None = None, stream: Any = "stderr"
+    ) -> None:
         self.sim, self.out, self.resumed_from, self.title = sim, out, resumed_from, title
         self.stream = sys.stderr if stream == "stderr" else stream
 
     @classmethod
-    def start(cls, scene: str, overrides: Optional[Mapping[str, Any]] = None, out: Optional[str] = None,
-              force: bool = False, stream: Any = "stderr") -> "Run":
+    def start(
+        cls, scene: str, overrides: Mapping[str, Any] | None = None, out: str | None = None, force: bool = False, stream: Any = "stderr"
+    ) -> Run:
         """A new run of ``scene`` (a built-in name or a TOML file). An ``out`` that is a file, or
         a folder that is not empty (unless ``force``), is refused before anything is built."""
         if out and os.path.exists(out) and not os.path.isdir(out):
@@ -64,7 +67,7 @@ class Run:
         return cls(_simulation(scene, dict(overrides or {})), out, None, title, stream)
 
     @classmethod
-    def resume(cls, out: str, overrides: Optional[Mapping[str, Any]] = None, stream: Any = "stderr") -> "Run":
+    def resume(cls, out: str, overrides: Mapping[str, Any] | None = None, stream: Any = "stderr") -> Run:
         """The run in ``out`` (a finished or failed run's folder) from its last checkpoint;
         ``overrides`` may change e.g. ``time.end`` or, after a failure, ``time.dt``."""
         scene_file, ckpt = os.path.join(out, "scene.toml"), os.path.join(out, CHECKPOINT)
@@ -84,7 +87,7 @@ class Run:
         if self.sim.rank == 0 and self.stream is not None:
             print(line, file=self.stream)
 
-    def plan(self) -> List[str]:
+    def plan(self) -> list[str]:
         """What will run (every rank computes it: the time-step estimate reduces over the ranks)."""
         return self.sim.plan()
 
@@ -103,7 +106,7 @@ class Run:
         if sim.comm is not None:
             sim.comm.barrier()
 
-    def execute(self, progress: bool = True) -> Dict[str, Any]:
+    def execute(self, progress: bool = True) -> dict[str, Any]:
         """Runs to ``time.end`` and returns the summary (also written to ``summary.json``). The
         guards run first (a refused time step raises before anything is written); a run that
         cannot go on raises :class:`SimulationError`, with its last good state saved as the
@@ -129,8 +132,10 @@ class Run:
                 outputs.close()
                 if sim.last_good is not None:
                     sim.save(outputs.checkpoint, sim.last_good)
-                    raise SimulationError(f"{e}. The last good state (step {sim.last_good['step']}) is in {outputs.checkpoint}: "
-                                          f"afsi run --resume {out} --set time.dt=...") from None
+                    raise SimulationError(
+                        f"{e}. The last good state (step {sim.last_good['step']}) is in {outputs.checkpoint}: "
+                        f"afsi run --resume {out} --set time.dt=..."
+                    ) from None
             raise
         bar.close()
         if outputs is not None:

@@ -11,8 +11,9 @@ the plan).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -21,19 +22,39 @@ from afsi import scene as scenes
 from afsi.backends import base as backends
 from afsi.errors import OutsideBoxError, SceneError
 
-__all__ = ["EFFECT_KEYS", "KNOWN_EFFECTS", "Context", "body_force", "check_inside_box", "effects", "fibres", "fluid", "fsi", "mesh_builders", "probes", "solid"]
+__all__ = [
+    "EFFECT_KEYS",
+    "KNOWN_EFFECTS",
+    "Context",
+    "body_force",
+    "check_inside_box",
+    "effects",
+    "fibres",
+    "fluid",
+    "fsi",
+    "mesh_builders",
+    "probes",
+    "solid",
+]
 
 KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "body_force", "solid", "elasticity", "fibres", "pressure", "tethers")
 # "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
 EFFECT_KEYS = {"body_force": "fluid.body_force", "fibres": "solid.fibres", "pressure": "solid.pressure", "tethers": "solid.tethers"}
 
 
-def mesh_builders() -> Dict[str, Callable[..., Any]]:
+def mesh_builders() -> dict[str, Callable[..., Any]]:
     """The solid meshes a scene names by ``solid.mesh.kind``."""
     from afsi import meshes
 
-    return {"land_beam": meshes.land_beam, "ventricle": meshes.ventricle, "box": meshes.box, "rectangle": meshes.rectangle,
-            "disc": meshes.disc, "valve_leaflets": meshes.valve_leaflets, "file": meshes.read}
+    return {
+        "land_beam": meshes.land_beam,
+        "ventricle": meshes.ventricle,
+        "box": meshes.box,
+        "rectangle": meshes.rectangle,
+        "disc": meshes.disc,
+        "valve_leaflets": meshes.valve_leaflets,
+        "file": meshes.read,
+    }
 
 
 @dataclass
@@ -41,14 +62,14 @@ class Context:
     """What every builder of one scene shares: the scene, its effects, the back end and its
     communicator, and the plan's lines (``built``) that the builders add to."""
 
-    scene: Dict[str, Any]
-    effects: Tuple[str, ...]
+    scene: dict[str, Any]
+    effects: tuple[str, ...]
     backend: backends.Backend
     comm: Any = None
-    built: Dict[str, str] = field(default_factory=dict)
+    built: dict[str, str] = field(default_factory=dict)
 
 
-def effects(scene: Mapping[str, Any]) -> Tuple[str, ...]:
+def effects(scene: Mapping[str, Any]) -> tuple[str, ...]:
     """The scene's effects, checked: known names, a fluid or a solid, a solid with elasticity,
     and every listed effect's table present."""
     effects = scene.get("effects", ["fluid", "viscosity", "convection"])
@@ -69,7 +90,7 @@ def effects(scene: Mapping[str, Any]) -> Tuple[str, ...]:
 # -- the fluid ---------------------------------------------------------------------------------
 
 
-def _boundary_conditions(fl: Mapping[str, Any], dim: int) -> Dict[str, tuple]:
+def _boundary_conditions(fl: Mapping[str, Any], dim: int) -> dict[str, tuple]:
     bcs = {}
     for face, spec in fl.get("boundary", {}).items():
         key = f"fluid.boundary.{face}"
@@ -78,7 +99,7 @@ def _boundary_conditions(fl: Mapping[str, Any], dim: int) -> Dict[str, tuple]:
         elif isinstance(spec, dict) and set(spec) == {"velocity"}:
             bcs[face] = ("velocity", scenes.velocity_expression(spec["velocity"], dim, key + ".velocity"))
         else:
-            raise SceneError(f"{key}: expected \"noslip\", \"traction\" or {{velocity = [...]}}, got {spec!r}")
+            raise SceneError(f'{key}: expected "noslip", "traction" or {{velocity = [...]}}, got {spec!r}')
     return bcs
 
 
@@ -94,9 +115,17 @@ def fluid(ctx: Context):
         raise SceneError(f"fluid: {e}") from None
     bcs = _boundary_conditions(fl, dim)
     try:
-        fluid = ProjectionFluid(spaces, rho=fl["density"], mu=fl["viscosity"], dt=dt, bcs=bcs, scheme=fl.get("scheme", "chorin"),
-                                convection="convection" in ctx.effects, viscosity="viscosity" in ctx.effects,
-                                solver=fl.get("solver", "auto"))
+        fluid = ProjectionFluid(
+            spaces,
+            rho=fl["density"],
+            mu=fl["viscosity"],
+            dt=dt,
+            bcs=bcs,
+            scheme=fl.get("scheme", "chorin"),
+            convection="convection" in ctx.effects,
+            viscosity="viscosity" in ctx.effects,
+            solver=fl.get("solver", "auto"),
+        )
     except ValueError as e:
         raise SceneError(str(e)) from None
     if fl.get("initial") is not None:  # fluid.initial: the velocity at t = 0, expressions in x, y, z
@@ -105,11 +134,17 @@ def fluid(ctx: Context):
         ctx.built["fluid start"] = f"velocity {fl['initial']}"
     cells = " x ".join(map(str, fl["cells"]))
     ext = " x ".join(f"{hi - lo:g}" for lo, hi in zip(fl["lower"], fl["upper"]))
-    ctx.built["fluid"] = (f"Q{k}/Q1 on {cells} cells ({ext}), {spaces.velocity_grid.num_nodes} velocity points per component, "
-                          f"{fluid.scheme} projection, {fluid.solver} solver, density {fluid.rho:g}, dt {dt:g} "
-                          f"({ctx.backend.label(ctx.comm)})")
-    terms = ["mass"] + (["convection (explicit, sum-factorized)"] if fluid.convection else []) \
-        + ([f"viscosity {fluid.mu:g} (implicit)"] if "viscosity" in ctx.effects else []) + ["pressure Poisson", "velocity correction"]
+    ctx.built["fluid"] = (
+        f"Q{k}/Q1 on {cells} cells ({ext}), {spaces.velocity_grid.num_nodes} velocity points per component, "
+        f"{fluid.scheme} projection, {fluid.solver} solver, density {fluid.rho:g}, dt {dt:g} "
+        f"({ctx.backend.label(ctx.comm)})"
+    )
+    terms = (
+        ["mass"]
+        + (["convection (explicit, sum-factorized)"] if fluid.convection else [])
+        + ([f"viscosity {fluid.mu:g} (implicit)"] if "viscosity" in ctx.effects else [])
+        + ["pressure Poisson", "velocity correction"]
+    )
     ctx.built["fluid step"] = ", ".join(terms)
     ctx.built["fluid boundary"] = ", ".join(f"{f} {bc[0]}" for f, bc in fluid.bcs.items())
     return fluid
@@ -144,10 +179,10 @@ def _mesh(spec: Mapping[str, Any]):
         raise SceneError(f"solid.mesh: {e}") from None
 
 
-def fibres(mesh, spec: Mapping[str, Any]) -> Dict[str, Any]:
+def fibres(mesh, spec: Mapping[str, Any]) -> dict[str, Any]:
     """Fibre fields from the scene: a vector, ``{subdomain = vector, ...}``, or (2D)
     ``{angle = degrees from the x axis, mirrored = [subdomains with -angle]}``."""
-    out: Dict[str, Any] = {}
+    out: dict[str, Any] = {}
     nel = mesh.nelements
     for fname, v in spec.items():
         key = f"solid.fibres.{fname}"
@@ -177,7 +212,7 @@ def fibres(mesh, spec: Mapping[str, Any]) -> Dict[str, Any]:
     return out
 
 
-def _pressures(ctx: Context) -> Tuple[Optional[Dict[str, Any]], bool]:
+def _pressures(ctx: Context) -> tuple[dict[str, Any] | None, bool]:
     """The follower pressures (numbers or functions) and whether the loads are functions of
     time: pressures given as expressions in t are of time in FSI, of the load factor (0 to 1) in
     quasi-static scenes."""
@@ -189,11 +224,11 @@ def _pressures(ctx: Context) -> Tuple[Optional[Dict[str, Any]], bool]:
         if isinstance(v, str):
             pressures[part] = scenes.scalar_expression(v, f"solid.pressure.{part}")
         elif in_time:
-            pressures[part] = (lambda t, v=float(v): v)
+            pressures[part] = lambda t, v=float(v): v
     return pressures, in_time
 
 
-def solid(ctx: Context) -> Tuple[Any, bool]:
+def solid(ctx: Context) -> tuple[Any, bool]:
     """The :class:`afsi.solid.Solid` of ``scene.solid`` on the back end, and whether its loads
     are functions of time (for :func:`fsi`)."""
     from afsi import materials
@@ -213,13 +248,23 @@ def solid(ctx: Context) -> Tuple[Any, bool]:
         raise SceneError(f"effects: 'fibres' is listed but the material {name} uses no fibre directions")
     pressures, in_time = _pressures(ctx)
     try:
-        s = ctx.backend.solid(mesh, material, ctx.comm, fibres=fibres(mesh, sd.get("fibres", {})) if needs else None,
-                              tethers=sd.get("tethers") if "tethers" in ctx.effects else None, pressures=pressures,
-                              clamped=sd.get("clamped", []), volumetric=sd.get("volumetric"), intorder=sd.get("intorder"))
+        s = ctx.backend.solid(
+            mesh,
+            material,
+            ctx.comm,
+            fibres=fibres(mesh, sd.get("fibres", {})) if needs else None,
+            tethers=sd.get("tethers") if "tethers" in ctx.effects else None,
+            pressures=pressures,
+            clamped=sd.get("clamped", []),
+            volumetric=sd.get("volumetric"),
+            intorder=sd.get("intorder"),
+        )
     except ValueError as e:
         raise SceneError(str(e) if str(e).startswith("solid") else f"solid: {e}") from None
-    ctx.built["solid"] = (f"{kind} mesh, {mesh.element_name}, {s.n_nodes} nodes, {mesh.nelements} elements; "
-                          f"material {name} ({', '.join(f'{k} {v:g}' for k, v in params.items() if isinstance(v, (int, float)))})")
+    ctx.built["solid"] = (
+        f"{kind} mesh, {mesh.element_name}, {s.n_nodes} nodes, {mesh.nelements} elements; "
+        f"material {name} ({', '.join(f'{k} {v:g}' for k, v in params.items() if isinstance(v, (int, float)))})"
+    )
     forces = ["elastic stress from the strain energy"] + ([f"fibres {', '.join(needs)}"] if needs else [])
     if s.volumetric:
         forces.append(f"mean-dilatation volumetric penalty ({s.volumetric['penalty']}, kappa {s.volumetric['kappa']:g})")
@@ -246,11 +291,13 @@ def check_inside_box(X: np.ndarray, fluid, key: str) -> None:
     except OutsideBoxError as e:
         i = e.index
         box = " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(grid.lower, grid.upper))
-        raise SceneError(f"{key}: the solid's node {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the fluid box {box} "
-                         f"({e.count} of {X.shape[0]} nodes are); move the solid or enlarge fluid.lower/fluid.upper") from None
+        raise SceneError(
+            f"{key}: the solid's node {i} at ({', '.join(f'{v:g}' for v in X[i])}) is outside the fluid box {box} "
+            f"({e.count} of {X.shape[0]} nodes are); move the solid or enlarge fluid.lower/fluid.upper"
+        ) from None
 
 
-def _initial_positions(ctx: Context, s) -> Optional[np.ndarray]:
+def _initial_positions(ctx: Context, s) -> np.ndarray | None:
     """``solid.initial``: an affine start about a centre, ``x = c + diag(stretch) (X - c)``."""
     init = ctx.scene["solid"].get("initial")
     if init is None:
@@ -274,31 +321,40 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
     c, scene = ctx.scene.get("coupling", {}), ctx.scene
     fdim = len(scene["fluid"]["cells"])
     if fdim != s.dim:
-        raise SceneError(f"solid.mesh: a {s.dim}D solid ({scene['solid']['mesh'].get('kind')} mesh) cannot be immersed in the "
-                         f"{fdim}D fluid box (fluid.cells {scene['fluid']['cells']}): give both the same dimension")
+        raise SceneError(
+            f"solid.mesh: a {s.dim}D solid ({scene['solid']['mesh'].get('kind')} mesh) cannot be immersed in the "
+            f"{fdim}D fluid box (fluid.cells {scene['fluid']['cells']}): give both the same dimension"
+        )
     try:
-        coupled = ImmersedSolid(fluid, s, kernel=c.get("kernel", "ib4"), integrator=c.get("integrator", "euler"),
-                                load_of_time=(lambda t: t) if load_in_time else (lambda t: 1.0))
+        coupled = ImmersedSolid(
+            fluid,
+            s,
+            kernel=c.get("kernel", "ib4"),
+            integrator=c.get("integrator", "euler"),
+            load_of_time=(lambda t: t) if load_in_time else (lambda t: 1.0),
+        )
     except ValueError as e:
         raise SceneError(str(e) if str(e).startswith("coupling") else f"coupling: {e}") from None
     start = _initial_positions(ctx, s)
     if start is not None:
         coupled.set_positions(start)
     check_inside_box(np.asarray(coupled.X), fluid, "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
-    ctx.built["coupling"] = (f"kernel {coupled.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
-                             f"every step, {integrators.INTEGRATORS[coupled.integrator].description}")
+    ctx.built["coupling"] = (
+        f"kernel {coupled.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
+        f"every step, {integrators.INTEGRATORS[coupled.integrator].description}"
+    )
     return coupled
 
 
 # -- probes ------------------------------------------------------------------------------------
 
 
-def probes(ctx: Context, fluid, s) -> Tuple[Dict[str, Any], List[str]]:
+def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
     """``probes``: ``name = {point = [...]}`` (a solid material point, reference coordinates:
     its displacement) or ``name = {velocity = [...]}`` (the fluid velocity at a point). Returns
     the probes built and the keys of those the scene leaves out what they probe."""
-    out: Dict[str, Any] = {}
-    unbuilt: List[str] = []
+    out: dict[str, Any] = {}
+    unbuilt: list[str] = []
     for name, p in ctx.scene.get("probes", {}).items():
         key = f"probes.{name}"
         if not isinstance(p, dict) or len(p) != 1 or next(iter(p)) not in ("point", "velocity"):
@@ -321,4 +377,3 @@ def probes(ctx: Context, fluid, s) -> Tuple[Dict[str, Any], List[str]]:
             raise SceneError(f"{key}: {e}") from None
         out[name] = (kind, pt)
     return out, unbuilt
-

@@ -22,8 +22,6 @@ times it), ``"warn"`` (never refuse) or ``"off"``.
 
 from __future__ import annotations
 
-from typing import List, Optional, Tuple
-
 import numpy as np
 
 from afsi.errors import SceneError
@@ -63,7 +61,7 @@ def _max_boundary_speed(fluid, end: float) -> float:
     return max([u0] + [fluid.spaces.max_abs(fluid.boundary_velocity(float(t))) for t in ts])
 
 
-def estimated_limits(sim) -> List[Tuple[str, float, str]]:
+def estimated_limits(sim) -> list[tuple[str, float, str]]:
     """``(kind, limit, why)`` of each explicit time-step limit that applies to ``sim``."""
     f = sim.fluid
     if f is None:
@@ -80,7 +78,7 @@ def estimated_limits(sim) -> List[Tuple[str, float, str]]:
     return limits
 
 
-def check_time_step(sim) -> Tuple[List[str], Optional[str]]:
+def check_time_step(sim) -> tuple[list[str], str | None]:
     """``(warnings, refusal)`` for the run of ``sim`` (a :class:`afsi.run.Simulation`):
     lines to print, and the message of a refusal (None: the run may go on)."""
     mode = sim.scene["time"].get("stability_check", "refuse")
@@ -93,11 +91,12 @@ def check_time_step(sim) -> Tuple[List[str], Optional[str]]:
     for kind, limit, why in estimated_limits(sim):
         if dt <= limit:
             continue
-        text = (f"time.dt = {dt:g} is {dt / limit:.2g}x the estimated {kind} stability limit {limit:.3g} ({why}); "
-                f"suggested time.dt <= {_round_down(limit):g}")
+        text = (
+            f"time.dt = {dt:g} is {dt / limit:.2g}x the estimated {kind} stability limit {limit:.3g} ({why}); "
+            f"suggested time.dt <= {_round_down(limit):g}"
+        )
         if mode == "refuse" and dt > REFUSE * limit and refusal is None:
-            refusal = (text + f". Refused (more than {REFUSE:g}x the estimate): set time.dt, or time.stability_check = \"warn\" "
-                       "to run anyway")
+            refusal = text + f'. Refused (more than {REFUSE:g}x the estimate): set time.dt, or time.stability_check = "warn" to run anyway'
         else:
             warnings.append(f"warning: {text}")
     return warnings, refusal

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from typing import Any, Dict, Optional
+from typing import Any
 
 __all__ = ["CHECKPOINT", "Outputs", "cost_table", "write_summary"]
 
@@ -23,7 +23,7 @@ class Outputs:
     (its series go to new files, its probes append); ``title``: the probe plot's title. Their cost
     is booked as the ``output`` phase."""
 
-    def __init__(self, sim, out: str, resumed_from: Optional[int] = None, title: Optional[str] = None) -> None:
+    def __init__(self, sim, out: str, resumed_from: int | None = None, title: str | None = None) -> None:
         from afsi import output
 
         self.sim, self.out, self.title = sim, out, title
@@ -86,20 +86,19 @@ class Outputs:
         if self.probes is not None:
             self.plot()
 
-    def plot(self) -> Optional[str]:
+    def plot(self) -> str | None:
         """``probes.png``: the probe curves with the scene's reference curves."""
         from afsi import output, references
 
-        refs: Dict[str, list] = {}
+        refs: dict[str, list] = {}
         for column, sources in self.sim.scene.get("reference", {}).items():
             for src in sources:
                 if os.path.exists(references.path(src)):  # a reference that is not there is left out of the plot
                     refs.setdefault(column, []).append((os.path.basename(src), references.load(src)))
-        return output.plot_probes(os.path.join(self.out, "probes.csv"), os.path.join(self.out, "probes.png"),
-                                  references=refs, title=self.title)
+        return output.plot_probes(os.path.join(self.out, "probes.csv"), os.path.join(self.out, "probes.png"), references=refs, title=self.title)
 
 
-def cost_table(summary: Dict[str, Any]) -> str:
+def cost_table(summary: dict[str, Any]) -> str:
     """The per-phase cost of a run summary as a text table."""
     rows = [f"{'phase':16s} {'total [s]':>10s} {'ms/step':>9s} {'share':>7s}"]
     for k, v in summary.get("cost", {}).items():
@@ -107,7 +106,7 @@ def cost_table(summary: Dict[str, Any]) -> str:
     return "\n".join(rows)
 
 
-def write_summary(out: str, scene: Dict[str, Any], summary: Dict[str, Any]) -> None:
+def write_summary(out: str, scene: dict[str, Any], summary: dict[str, Any]) -> None:
     """``summary.json``: the resolved scene and the run summary."""
     with open(os.path.join(out, "summary.json"), "w") as fh:
         json.dump({"scene": scene, "summary": summary}, fh, indent=2)

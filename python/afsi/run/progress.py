@@ -32,8 +32,9 @@ class Progress:
     time per unit since the reporter started (or since ``start``, for a resumed run) times what is
     left."""
 
-    def __init__(self, total: int, stream: Any = "stderr", interval: float = 0.5, pipe_interval: float = 30.0,
-                 width: int = 20, start: int = 0) -> None:
+    def __init__(
+        self, total: int, stream: Any = "stderr", interval: float = 0.5, pipe_interval: float = 30.0, width: int = 20, start: int = 0
+    ) -> None:
         # (sys.stderr now, not at import: pytest swaps it)
         self.stream = sys.stderr if stream == "stderr" else stream
         self.total, self.width, self.start = max(int(total), 1), width, start

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Any, Dict, Mapping, Optional
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,7 +33,7 @@ PHASES = ("fluid solve", "force", "spreading", "interpolation", "solid solve", "
 class Simulation:
     """A simulation of a resolved scene; :meth:`from_scene` is the usual way in."""
 
-    def __init__(self, scene: Dict[str, Any]) -> None:
+    def __init__(self, scene: dict[str, Any]) -> None:
         self.scene = scene
         self.effects = build.effects(scene)
         self.backend = scene.get("backend", backends.DEFAULT)
@@ -49,16 +50,16 @@ class Simulation:
         self.probes, self._unbuilt_probes = build.probes(ctx, self.fluid, self.solid)
         self.step_count = 0
         self.wall_time = 0.0
-        self.timers: Dict[str, float] = self.fsi.timers if self.fsi is not None else {}
+        self.timers: dict[str, float] = self.fsi.timers if self.fsi is not None else {}
         for phase in PHASES:
             self.timers.setdefault(phase, 0.0)
         self.newton_iterations: list = []  # per load step, quasi-static runs
-        self.last_good: Optional[Dict[str, Any]] = None  # the state before a step that failed
+        self.last_good: dict[str, Any] | None = None  # the state before a step that failed
         self.max_velocity = 0.0  # max |u| over the box after the last step (all ranks)
-        self._checked: Optional[list] = None  # the guards' warnings, once checked
+        self._checked: list | None = None  # the guards' warnings, once checked
 
     @classmethod
-    def from_scene(cls, name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> "Simulation":
+    def from_scene(cls, name_or_path: str, overrides: Mapping[str, Any] | None = None) -> Simulation:
         return cls(scenes.resolve(name_or_path, overrides))
 
     @property
@@ -101,7 +102,11 @@ class Simulation:
                 lines.append("time step: " + "; ".join(f"estimated {kind} limit {lim:.3g} ({why})" for kind, lim, why in limits))
         if self.probes:
             lines.append(f"probes: {', '.join(self.probe_columns)}")
-        unbuilt = [key for effect, key in build.EFFECT_KEYS.items() if effect not in self.effects and self.scene.get(key.split('.')[0], {}).get(key.split('.')[1])]
+        unbuilt = [
+            key
+            for effect, key in build.EFFECT_KEYS.items()
+            if effect not in self.effects and self.scene.get(key.split(".")[0], {}).get(key.split(".")[1])
+        ]
         if self.fluid is not None and "convection" not in self.effects:
             unbuilt.append("convection")
         if self.fluid is not None and "viscosity" not in self.effects:
@@ -111,10 +116,10 @@ class Simulation:
             lines.append(f"not built (effect not listed): {', '.join(unbuilt)}")
         return lines
 
-    def state(self) -> Dict[str, Any]:
+    def state(self) -> dict[str, Any]:
         """The state a run resumes from, in the back end's own layout (arrays are not copied:
         steps replace them); :meth:`save` writes it in lattice order, which both back ends read."""
-        st: Dict[str, Any] = {"step": self.step_count}
+        st: dict[str, Any] = {"step": self.step_count}
         if self.fluid is not None:
             st.update(t=self.fluid.t, u=self.fluid.u, p=self.fluid.p)
         if self.fsi is not None:
@@ -134,8 +139,10 @@ class Simulation:
             # written are lattice order too)
             if bool(st.get("lattice", False)) or sp.comm is None:
                 if u.shape != (sp.dim, sp.velocity_grid.num_nodes) or p.shape != (sp.pressure_grid.num_nodes,):
-                    raise SimulationError(f"checkpoint: its velocity has shape {u.shape}, this scene's fluid "
-                                          f"{(sp.dim, sp.velocity_grid.num_nodes)}; resume with the same fluid.cells")
+                    raise SimulationError(
+                        f"checkpoint: its velocity has shape {u.shape}, this scene's fluid "
+                        f"{(sp.dim, sp.velocity_grid.num_nodes)}; resume with the same fluid.cells"
+                    )
                 u, p = sp.from_lattice(u), sp.from_lattice(p, "pressure")
             self.fluid.u, self.fluid.p = u, p
         if self.fsi is not None:
@@ -143,7 +150,7 @@ class Simulation:
         elif self.solid is not None and "solid_u" in st:
             self.solid.u = np.array(st["solid_u"], dtype=float)
 
-    def save(self, path: str, st: Optional[Mapping[str, Any]] = None) -> None:
+    def save(self, path: str, st: Mapping[str, Any] | None = None) -> None:
         """Writes a checkpoint (``.npz``) of ``st`` (default: the current state), fluid fields in
         lattice order. Every rank calls it (the fields are gathered); rank 0 writes."""
         st = dict(self.state() if st is None else st)
@@ -155,7 +162,7 @@ class Simulation:
             np.savez(tmp, **st)
             os.replace(tmp, path)
 
-    def run(self, progress: Optional[Any] = None) -> Dict[str, Any]:
+    def run(self, progress: Any | None = None) -> dict[str, Any]:
         """Steps to ``time.end``; returns the run summary. ``progress(sim)`` is called every step.
 
         A solid-only scene is quasi-static: its loads ramp over ``time.end / time.dt`` load steps.
@@ -193,8 +200,10 @@ class Simulation:
                 if bad:
                     self.last_good = good
                     self.restore(good)
-                    raise SimulationError(f"non-finite fluid {' and '.join(bad)} at t = {f.t + f.dt:.6g} (step {self.step_count + 1}); "
-                                          f"reduce time.dt (now {f.dt:g}) or refine fluid.cells")
+                    raise SimulationError(
+                        f"non-finite fluid {' and '.join(bad)} at t = {f.t + f.dt:.6g} (step {self.step_count + 1}); "
+                        f"reduce time.dt (now {f.dt:g}) or refine fluid.cells"
+                    )
                 self.max_velocity = sp.max_abs(f.u)
                 if progress is not None:
                     progress(self)
@@ -217,7 +226,7 @@ class Simulation:
     def warnings(self) -> list:
         return list(self._checked or [])
 
-    def _run_static(self, progress: Optional[Any]) -> Dict[str, Any]:
+    def _run_static(self, progress: Any | None) -> dict[str, Any]:
         steps = self.total_steps
         t0 = time.perf_counter()
 
@@ -239,7 +248,7 @@ class Simulation:
             self.timers["solid solve"] += dt
         return self.summary()
 
-    def cost(self) -> Dict[str, Dict[str, float]]:
+    def cost(self) -> dict[str, dict[str, float]]:
         """Seconds, milliseconds per step and share of the wall time of each phase that ran."""
         n = max(self.step_count, 1)
         total = max(self.wall_time + self.timers.get("output", 0.0), 1e-12)
@@ -249,7 +258,7 @@ class Simulation:
             out["other"] = {"s": rest, "ms_per_step": 1e3 * rest / n, "share": rest / total}
         return out
 
-    def summary(self) -> Dict[str, Any]:
+    def summary(self) -> dict[str, Any]:
         if self.fluid is None:
             s = self.solid
             return {

@@ -18,7 +18,7 @@ boundary coupling (:meth:`~DolfinxFluidSpaces.coupling`) keeps the Eulerian data
 from __future__ import annotations
 
 import functools
-from typing import Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -37,10 +37,10 @@ __all__ = ["DolfinxFluidSpaces", "DolfinxHelmholtz", "FACES", "SOLVERS"]
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-FACES: Tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
+FACES: tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
 """Face names: axis letter and the side (``-`` lower, ``+`` upper), as scikit-fem's."""
 
-SOLVERS: Tuple[str, ...] = ("auto", "cg", "amg", "direct")
+SOLVERS: tuple[str, ...] = ("auto", "cg", "amg", "direct")
 """Linear-solver strategies of :meth:`DolfinxFluidSpaces.helmholtz`: ``"cg"`` (CG, Jacobi
 preconditioner), ``"amg"`` (CG, hypre BoomerAMG, else GAMG), ``"direct"`` (LU, MUMPS when PETSc
 has it), ``"auto"`` (per system: ``"cg"`` for mass-dominated ones, ``alpha M + beta K`` with
@@ -50,7 +50,7 @@ RTOL = 1e-13
 """Relative residual tolerance of the Krylov solves (the two back ends agree to it)."""
 
 
-def _rows(x: npt.ArrayLike, n: int, name: str) -> Tuple[FloatArray, bool]:
+def _rows(x: npt.ArrayLike, n: int, name: str) -> tuple[FloatArray, bool]:
     """``x`` as rows ``(m, n)`` and whether it was one vector ``(n,)``."""
     a = np.asarray(x, dtype=float)
     one = a.ndim == 1
@@ -95,11 +95,22 @@ class DolfinxHelmholtz:
     """Solves ``(alpha M + beta K) x = b`` on the DoFs off the Dirichlet faces, ``x = g`` on them
     (built by :meth:`DolfinxFluidSpaces.helmholtz`; see there)."""
 
-    def __init__(self, spaces: "DolfinxFluidSpaces", space: str, alpha: float, beta: float,
-                 dirichlet_faces: Sequence[str], strategy: str, lift: bool, pin: bool = False) -> None:
+    def __init__(
+        self,
+        spaces: DolfinxFluidSpaces,
+        space: str,
+        alpha: float,
+        beta: float,
+        dirichlet_faces: Sequence[str],
+        strategy: str,
+        lift: bool,
+        pin: bool = False,
+    ) -> None:
         if strategy == "fastdiag":
-            raise ValueError("solver 'fastdiag' (fast diagonalization) exists on the scikit-fem back end only; "
-                             f"the dolfinx back end's solvers: {', '.join(SOLVERS)}")
+            raise ValueError(
+                "solver 'fastdiag' (fast diagonalization) exists on the scikit-fem back end only; "
+                f"the dolfinx back end's solvers: {', '.join(SOLVERS)}"
+            )
         if strategy not in SOLVERS:
             raise ValueError(f"unknown solver {strategy!r}; valid for the dolfinx back end: {', '.join(SOLVERS)}")
         if strategy == "auto":
@@ -127,7 +138,7 @@ class DolfinxHelmholtz:
         self._bc = fem.dirichletbc(zero, bc_dofs, sp.V)
         self.A = fem_petsc.assemble_matrix(form, bcs=[self._bc])
         self.A.assemble()
-        self._A_full: Optional[PETSc.Mat] = None
+        self._A_full: PETSc.Mat | None = None
         if lift and D.size:
             self._A_full = fem_petsc.assemble_matrix(form)
             self._A_full.assemble()
@@ -167,9 +178,9 @@ class DolfinxHelmholtz:
         self._b = fem.Function(sp.V)
         self._g = fem.Function(sp.V)
         self._r = fem.Function(sp.V)
-        self._previous: Dict[int, FloatArray] = {}  # row -> its last solution (Krylov start)
+        self._previous: dict[int, FloatArray] = {}  # row -> its last solution (Krylov start)
 
-    def solve(self, b: FloatArray, g: Optional[FloatArray] = None) -> FloatArray:
+    def solve(self, b: FloatArray, g: FloatArray | None = None) -> FloatArray:
         """``b``: load vector ``(n,)`` or rows ``(m, n)`` (local, consistent; ignored on the
         Dirichlet DoFs); ``g``: the Dirichlet values, same shape (or None: 0). Lifted when built
         with ``lift``: the right-hand side is ``b - A[:, D] g_D``."""
@@ -197,9 +208,11 @@ class DolfinxHelmholtz:
             self.ksp.solve(self._b.vector, self._x.vector)
             reason = self.ksp.getConvergedReason()
             if reason <= 0:
-                raise RuntimeError(f"dolfinx {self.strategy} solve of the {self.space} system did not converge "
-                                   f"(PETSc reason {reason}, {self.ksp.getIterationNumber()} iterations, "
-                                   f"residual {self.ksp.getResidualNorm():.3e})")
+                raise RuntimeError(
+                    f"dolfinx {self.strategy} solve of the {self.space} system did not converge "
+                    f"(PETSc reason {reason}, {self.ksp.getIterationNumber()} iterations, "
+                    f"residual {self.ksp.getResidualNorm():.3e})"
+                )
             self._x.x.scatter_forward()
             x = self._x.x.array.copy()
             if self.pin:
@@ -222,8 +235,7 @@ class DolfinxFluidSpaces:
     SOLVERS = SOLVERS
     AUTO_SOLVER = "auto"  # chosen per system (see SOLVERS)
 
-    def __init__(self, lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], order: int = 2,
-                 comm: Optional[MPI.Comm] = None) -> None:
+    def __init__(self, lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], order: int = 2, comm: MPI.Comm | None = None) -> None:
         dim = len(cells)
         if dim not in (2, 3) or len(lower) != dim or len(upper) != dim:
             raise ValueError(f"fluid box: lower, upper and cells must all have length 2 or 3, got {lower}, {upper}, {cells}")
@@ -237,11 +249,13 @@ class DolfinxFluidSpaces:
         self.velocity_grid = core.Grid(self.lower, self.upper, self.cells, order)
         self.pressure_grid = core.Grid(self.lower, self.upper, self.cells, 1)
         if dim == 2:
-            self.mesh = dmesh.create_rectangle(self.comm, [np.array(self.lower), np.array(self.upper)], list(self.cells),
-                                               cell_type=dmesh.CellType.quadrilateral)
+            self.mesh = dmesh.create_rectangle(
+                self.comm, [np.array(self.lower), np.array(self.upper)], list(self.cells), cell_type=dmesh.CellType.quadrilateral
+            )
         else:
-            self.mesh = dmesh.create_box(self.comm, [np.array(self.lower), np.array(self.upper)], list(self.cells),
-                                         cell_type=dmesh.CellType.hexahedron)
+            self.mesh = dmesh.create_box(
+                self.comm, [np.array(self.lower), np.array(self.upper)], list(self.cells), cell_type=dmesh.CellType.hexahedron
+            )
         self.V = fem.FunctionSpace(self.mesh, ("Lagrange", self.order))
         self.Q = fem.FunctionSpace(self.mesh, ("Lagrange", 1))
         self._v = _Space(self.V, self.velocity_grid, dim)
@@ -250,15 +264,15 @@ class DolfinxFluidSpaces:
         self.n_pressure, self.n_owned_pressure = self._q.n, self._q.n_owned
         self.velocity_points: FloatArray = self._v.points
         self.pressure_points: FloatArray = self._q.points
-        self._face_dofs: Dict[Tuple[str, str], IntArray] = {}
-        self._mats: Dict[str, PETSc.Mat] = {}
+        self._face_dofs: dict[tuple[str, str], IntArray] = {}
+        self._mats: dict[str, PETSc.Mat] = {}
         self._alpha = {s: fem.Constant(self.mesh, PETSc.ScalarType(0.0)) for s in ("velocity", "pressure")}
         self._beta = {s: fem.Constant(self.mesh, PETSc.ScalarType(0.0)) for s in ("velocity", "pressure")}
 
     # -- layout ---------------------------------------------------------------------------------
 
     @property
-    def faces(self) -> Tuple[str, ...]:
+    def faces(self) -> tuple[str, ...]:
         return FACES[: 2 * self.dim]
 
     def _space(self, space: str) -> _Space:
@@ -320,8 +334,7 @@ class DolfinxFluidSpaces:
             self._mats[name] = A
         return self._mats[name]
 
-    def _apply(self, name: str, x: FloatArray, src: _Space, dst: _Space, transpose: bool = False,
-               scale: float = 1.0) -> FloatArray:
+    def _apply(self, name: str, x: FloatArray, src: _Space, dst: _Space, transpose: bool = False, scale: float = 1.0) -> FloatArray:
         A = self._matrix(name)
         xx, one = _rows(x, src.n, "x")
         out = np.empty((xx.shape[0], dst.n))
@@ -365,7 +378,7 @@ class DolfinxFluidSpaces:
         return np.stack([self._apply(f"div{c}", p, self._q, self._v, transpose=True, scale=-1.0) for c in range(self.dim)])
 
     @functools.cached_property
-    def _convection(self) -> Tuple[List[fem.Function], List[fem.Function], List[fem.FormMetaClass], List[PETSc.Vec]]:
+    def _convection(self) -> tuple[list[fem.Function], list[fem.Function], list[fem.FormMetaClass], list[PETSc.Vec]]:
         w = [fem.Function(self.V) for _ in range(self.dim)]
         u = [fem.Function(self.V) for _ in range(self.dim)]
         v = ufl.TestFunction(self.V)
@@ -401,8 +414,9 @@ class DolfinxFluidSpaces:
 
     # -- solvers --------------------------------------------------------------------------------
 
-    def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str,
-                  lift: bool, pin: bool = False) -> DolfinxHelmholtz:
+    def helmholtz(
+        self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str, lift: bool, pin: bool = False
+    ) -> DolfinxHelmholtz:
         """A solver of ``(alpha M + beta K) x = b`` on the velocity (or ``"pressure"``) DoFs off the
         ``dirichlet_faces``, ``x = g`` on them (:meth:`DolfinxHelmholtz.solve`).
 
@@ -415,7 +429,7 @@ class DolfinxFluidSpaces:
 
     # -- global reductions ----------------------------------------------------------------------
 
-    def _owned(self, x: FloatArray, space: Optional[str] = None) -> FloatArray:
+    def _owned(self, x: FloatArray, space: str | None = None) -> FloatArray:
         x = np.asarray(x)
         if space is None:
             n = x.shape[-1]
@@ -515,5 +529,4 @@ class DolfinxFluidSpaces:
     def coupling(self, kernel: str = "ib4") -> DistributedIBInterpolation:
         """The immersed-boundary coupling with Lagrangian points on this rank's velocity DoFs."""
         owned = np.arange(self.n_velocity) < self.n_owned_velocity
-        return DistributedIBInterpolation(self.velocity_grid, kernel, self.velocity_points.T, owned,
-                                          comm=self.comm, mass=self.mass)
+        return DistributedIBInterpolation(self.velocity_grid, kernel, self.velocity_points.T, owned, comm=self.comm, mass=self.mass)

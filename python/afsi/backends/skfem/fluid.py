@@ -23,7 +23,7 @@ asked for.
 from __future__ import annotations
 
 import functools
-from typing import Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -37,10 +37,10 @@ __all__ = ["BoxFluidSpaces", "FACES", "SOLVERS", "box_mesh", "lagrange_element",
 
 FloatArray = npt.NDArray[np.float64]
 
-FACES: Tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
+FACES: tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
 """Face names: axis letter and the side (``-`` lower, ``+`` upper)."""
 
-SOLVERS: Tuple[str, ...] = ("auto", "fastdiag", "direct", "amg")
+SOLVERS: tuple[str, ...] = ("auto", "fastdiag", "direct", "amg")
 """Linear-solver strategies of :meth:`BoxFluidSpaces.helmholtz` (``"auto"``: fast diagonalization)."""
 
 
@@ -112,16 +112,31 @@ class _Helmholtz:
     mean (fast diagonalization does so itself; the sparse strategies fix one DoF, then shift).
     """
 
-    def __init__(self, spaces: BoxFluidSpaces, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str],
-                 strategy: str, lift: bool, pin: bool = False) -> None:
+    def __init__(
+        self,
+        spaces: BoxFluidSpaces,
+        space: str,
+        alpha: float,
+        beta: float,
+        dirichlet_faces: Sequence[str],
+        strategy: str,
+        lift: bool,
+        pin: bool = False,
+    ) -> None:
         grid = spaces.velocity_grid if space == "velocity" else spaces.pressure_grid
         n = grid.num_nodes
         self.spaces, self.space, self.pin = spaces, space, pin
-        self.D, self.A_D = spaces.assembled_columns(alpha, beta, dirichlet_faces, space) if lift else (
-            np.unique(np.concatenate([spaces.face_dofs(f, space) for f in dirichlet_faces])) if dirichlet_faces else np.zeros(0, np.int64), None)
+        self.D, self.A_D = (
+            spaces.assembled_columns(alpha, beta, dirichlet_faces, space)
+            if lift
+            else (
+                np.unique(np.concatenate([spaces.face_dofs(f, space) for f in dirichlet_faces])) if dirichlet_faces else np.zeros(0, np.int64),
+                None,
+            )
+        )
         if strategy == "fastdiag":
             kinds = [tuple("dirichlet" if f"{ax}{side}" in dirichlet_faces else "neumann" for side in "-+") for ax in "xyz"[: spaces.dim]]
-            self._fd: Optional[core.FastDiagSolver] = core.FastDiagSolver(grid, kinds, alpha, beta)
+            self._fd: core.FastDiagSolver | None = core.FastDiagSolver(grid, kinds, alpha, beta)
             self._sparse = None
         else:
             from afsi import solvers
@@ -135,7 +150,7 @@ class _Helmholtz:
             if pin:  # (1, phi_i): the zero-mean shift after the pinned solve
                 self._mean_weights = (spaces.pressure_mass if space == "pressure" else spaces.mass)(np.ones(n))
 
-    def solve(self, b: FloatArray, g: Optional[FloatArray] = None) -> FloatArray:
+    def solve(self, b: FloatArray, g: FloatArray | None = None) -> FloatArray:
         """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
         lifted = g is not None and self.A_D is not None and bool(np.any(g[..., self.D]))
         rhs = b - (self.A_D @ g[..., self.D].T).T if lifted else b
@@ -176,8 +191,8 @@ class BoxFluidSpaces:
         self.axes = [_Axis(lo, hi, n, order) for lo, hi, n in zip(self.lower, self.upper, self.cells)]
         self.n_velocity = self.velocity_grid.num_nodes
         self.n_pressure = self.pressure_grid.num_nodes
-        self._face_dofs: Dict[Tuple[str, str], npt.NDArray[np.int64]] = {}
-        self._basis_of_lattice: Dict[str, npt.NDArray[np.int64]] = {}
+        self._face_dofs: dict[tuple[str, str], npt.NDArray[np.int64]] = {}
+        self._basis_of_lattice: dict[str, npt.NDArray[np.int64]] = {}
 
         ax = self.axes
         K = core.KronOperator
@@ -199,7 +214,7 @@ class BoxFluidSpaces:
         return self.pressure_grid.node_coordinates().T
 
     @property
-    def faces(self) -> Tuple[str, ...]:
+    def faces(self) -> tuple[str, ...]:
         return FACES[: 2 * self.dim]
 
     def face_dofs(self, face: str, space: str = "velocity") -> npt.NDArray[np.int64]:
@@ -227,7 +242,7 @@ class BoxFluidSpaces:
         return self._mass_p.apply(p)
 
     @functools.cached_property
-    def _stiffness_v(self) -> List[core.KronOperator]:
+    def _stiffness_v(self) -> list[core.KronOperator]:
         return [core.KronOperator([a.Kv if b == c else a.Mv for b, a in enumerate(self.axes)]) for c in range(self.dim)]
 
     def stiffness(self, u: FloatArray) -> FloatArray:
@@ -262,7 +277,9 @@ class BoxFluidSpaces:
                 out = term if out is None else out + term
         return out.tocsr()
 
-    def assembled_columns(self, alpha: float, beta: float, dofs_of_faces: Sequence[str], space: str = "velocity") -> Tuple[npt.NDArray[np.int64], sp.csr_matrix]:
+    def assembled_columns(
+        self, alpha: float, beta: float, dofs_of_faces: Sequence[str], space: str = "velocity"
+    ) -> tuple[npt.NDArray[np.int64], sp.csr_matrix]:
         """The DoFs ``D`` of the given faces (sorted) and the columns ``(alpha M + beta K)[:, D]``,
         built face by face from the 1D matrices (never the whole matrix): for lifting Dirichlet data."""
         v = space == "velocity"
@@ -287,14 +304,15 @@ class BoxFluidSpaces:
         return D, sp.hstack(blocks, format="csc")[:, first].tocsr()
 
     @property
-    def divergence_matrices(self) -> List[sp.csr_matrix]:
+    def divergence_matrices(self) -> list[sp.csr_matrix]:
         """The sparse ``B_c`` (``n_pressure x n_velocity``), lattice order."""
         return [_kron_all([a.D if b == c else a.N for b, a in enumerate(self.axes)]) for c in range(self.dim)]
 
     # -- what the back-end-agnostic fluid and coupling use --------------------------------------
 
-    def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str,
-                  lift: bool, pin: bool = False) -> _Helmholtz:
+    def helmholtz(
+        self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str, lift: bool, pin: bool = False
+    ) -> _Helmholtz:
         """A solver of ``(alpha M + beta K) x = b`` with ``x = g`` on the ``dirichlet_faces``
         (:class:`_Helmholtz`); ``strategy`` one of :data:`SOLVERS` but ``"auto"``."""
         return _Helmholtz(self, space, alpha, beta, dirichlet_faces, strategy, lift, pin)
