@@ -1,21 +1,8 @@
 """The :class:`SolidMesh`: a Lagrangian solid mesh on scikit-fem, with named boundary parts and
 subdomains, and the private helpers the constructors of :mod:`afsi.meshes` share.
 
-A :class:`SolidMesh` is a scikit-fem mesh with **linear geometry** (``MeshTri``, ``MeshTet``,
-``MeshQuad`` or ``MeshHex``), the scalar Lagrange element of the displacement on it (P1/P2 on
-simplices, Q1/Q2 on quadrilaterals and hexahedra), and two dictionaries of named index sets:
-
-- ``boundaries``: name -> sorted facet indices of ``mesh`` (columns of ``mesh.facets``);
-- ``subdomains``: name -> sorted element indices (columns of ``mesh.t``); ``"all"`` is always there.
-
-The same sets are attached to the skfem mesh (``mesh.boundaries``, ``mesh.subdomains``), so
-skfem's own ``basis.get_dofs("x-")`` and ``FacetBasis(mesh, e, facets="x-")`` work as well.
-
-DoF layout (scikit-fem's, checked by the tests): in the vector space ``ElementVector(element)`` the
-components are interleaved, vector DoF ``dim * k + c`` is component ``c`` at scalar DoF ``k``, and
-:meth:`SolidMesh.nodes` lists the scalar DoF points ``k`` in that order (vertices first, then edge,
-facet and interior points for P2/Q2). These points are the Lagrangian nodes of the
-immersed-boundary coupling.
+What a :class:`SolidMesh` holds (linear geometry, the displacement element, named boundary parts
+and subdomains) and its DoF layout are described in :mod:`afsi.meshes`.
 """
 
 from __future__ import annotations
