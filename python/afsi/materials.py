@@ -177,6 +177,7 @@ Govindjee S. (2010) Int. J. Solids Struct. 47:2056-2061.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -208,6 +209,7 @@ __all__ = [
     "register",
     "symbolic",
     "volumetric",
+    "volumetric_penalty",
 ]
 
 PsiFunction = Callable[[Any, Mapping[str, Any], Mapping[str, Any], Any], Any]
@@ -413,6 +415,23 @@ def volumetric(J: Any, kappa: Any, penalty: str, m: Any) -> Any:
     if penalty == "simo_taylor":
         return kappa / 4 * (J**2 - 1 - 2 * m.ln(J))
     raise ValueError(f"unknown penalty {penalty!r} (expected one of: {', '.join(PENALTIES)})")
+
+
+@functools.cache
+def volumetric_penalty(kappa: float, penalty: str) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``J -> (U(J), U'(J), U''(J))`` on numpy arrays, for the penalty ``U`` of :func:`volumetric`
+    (differentiated by symengine, never by hand; compiled like the materials' kernels)."""
+    J = se.Symbol("J")
+    U = volumetric(J, kappa, penalty, symbolic)
+    dU = se.diff(U, J)
+    kernel = _lambdify([J], [[U, dU, se.diff(dU, J)]])
+
+    def evaluate(Jv: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = np.asarray(Jv, dtype=float)
+        out = np.asarray(kernel(a.reshape(-1, 1)), dtype=float).reshape(a.size, 3)
+        return out[:, 0].reshape(a.shape), out[:, 1].reshape(a.shape), out[:, 2].reshape(a.shape)
+
+    return evaluate
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,7 +30,6 @@ spaces is a :class:`afsi.backends.base.SolidAssembler`: scikit-fem's batched num
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -40,29 +39,10 @@ import numpy.typing as npt
 from afsi import materials
 from afsi.errors import InvertedElementError, SolidError
 
-__all__ = ["InvertedElementError", "Solid", "SolidError", "ramp_loads", "volumetric_penalty"]
+__all__ = ["InvertedElementError", "Solid", "SolidError", "ramp_loads"]
 
 FloatArray = npt.NDArray[np.float64]
 Pressure = float | Callable[[float], float]
-
-
-@functools.cache
-def volumetric_penalty(kappa: float, penalty: str) -> Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]]:
-    """``J -> (U(J), U'(J), U''(J))`` on numpy arrays, for the penalty ``U`` of
-    :func:`afsi.materials.volumetric` (differentiated by symengine, never by hand)."""
-    import symengine as se
-
-    J = se.Symbol("J")
-    U = materials.volumetric(J, kappa, penalty, materials.symbolic)
-    dU = se.diff(U, J)
-    kernel = se.Lambdify([J], [U, dU, se.diff(dU, J)], backend="lambda")
-
-    def evaluate(Jv: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        a = np.asarray(Jv, dtype=float)
-        out = np.asarray(kernel(a.reshape(-1, 1)), dtype=float).reshape(a.size, 3)
-        return out[:, 0].reshape(a.shape), out[:, 1].reshape(a.shape), out[:, 2].reshape(a.shape)
-
-    return evaluate
 
 
 def _nearest(X: FloatArray, pts: FloatArray):
@@ -194,7 +174,7 @@ class Solid:
             clamped=self.clamped,
             volumetric=self.volumetric,
             comm=comm,
-            penalty=None if self.volumetric is None else volumetric_penalty(**self.volumetric),
+            penalty=None if self.volumetric is None else materials.volumetric_penalty(**self.volumetric),
         )
         self.comm = self.assembler.comm
         self.u: FloatArray = np.zeros(self.n_nodes * d)  # displacement, node-major flat

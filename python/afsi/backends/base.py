@@ -116,7 +116,7 @@ class SolidAssembler(Protocol):
     quadrature points of ``scalar``, ``tethers`` part -> beta, ``pressures`` the loaded parts'
     names (their values come with every call, part -> pressure), ``clamped`` the clamped parts,
     ``volumetric`` ``{"kappa", "penalty"}`` or None with ``penalty`` its ``J -> (U, U', U'')`` on
-    numpy arrays (:func:`afsi.solid.volumetric_penalty`), ``comm`` an MPI communicator or None.
+    numpy arrays (:func:`afsi.materials.volumetric_penalty`), ``comm`` an MPI communicator or None.
 
     Displacements ``u`` and forces are replicated flat node-major arrays ``(n_nodes * dim,)``.
     Newton's method works on the assembler's own *Newton vectors*: :meth:`newton_start` maps a

@@ -38,7 +38,7 @@ class SkfemSolidAssembler:
     those :class:`afsi.solid.Solid` has checked; ``fibres`` raw, ``fibres_q`` at the quadrature
     points of ``scalar``, ``pressures`` the loaded parts' names). Serial: ``comm`` is None and
     the Newton vector is the full displacement. ``penalty``: ``J -> (U, U', U'')`` of the
-    volumetric penalty (:func:`afsi.solid.volumetric_penalty`), with ``volumetric``."""
+    volumetric penalty (:func:`afsi.materials.volumetric_penalty`), with ``volumetric``."""
 
     comm = None
 
