@@ -45,8 +45,7 @@ class Progress:
 
     def eta(self, done: int) -> float:
         """Seconds left, from the pace so far (``nan`` before the first unit)."""
-        n = done - self.start
-        return (time.perf_counter() - self.t0) / n * (self.total - done) if n > 0 else float("nan")
+        return self.per_unit(done) * (self.total - done)
 
     def per_unit(self, done: int) -> float:
         """Seconds per unit so far (``nan`` before the first unit)."""

@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 
 from afsi import materials
 from afsi.errors import InvertedElementError
-from afsi.solid import Pressure, Solid
+from afsi.solid import Solid
 
 __all__ = ["DolfinxSolid", "DolfinxSolidAssembler"]
 
@@ -69,37 +69,16 @@ def _match(reference: FloatArray, points: FloatArray, tol: float) -> tuple[IntAr
     return i.astype(np.int64), d <= tol
 
 
-def DolfinxSolid(
-    mesh,
-    material,
-    fibres: Mapping[str, npt.ArrayLike] | None = None,
-    tethers: Mapping[str, float] | None = None,
-    pressures: Mapping[str, Pressure] | None = None,
-    clamped: Sequence[str] = (),
-    intorder: int | None = None,
-    volumetric: Mapping[str, object] | None = None,
-    comm: MPI.Comm | None = None,
-) -> Solid:
+def DolfinxSolid(mesh, material, comm: MPI.Comm | None = None, **options: Any) -> Solid:
     """A :class:`afsi.solid.Solid` on ``mesh`` with ``material``, assembled by dolfinx
-    (:class:`DolfinxSolidAssembler`); the arguments mean what they mean for
-    :class:`afsi.solid.Solid`.
+    (:class:`DolfinxSolidAssembler`); ``options`` are :class:`afsi.solid.Solid`'s (fibres,
+    tethers, pressures, clamped, intorder, volumetric).
 
     ``comm`` (default ``MPI.COMM_WORLD``) distributes the dolfinx mesh; every rank passes the
     same arguments and gets the same (replicated) positions, displacements and forces.
     Boundary parts must be exterior facets.
     """
-    return Solid(
-        mesh,
-        material,
-        fibres=fibres,
-        tethers=tethers,
-        pressures=pressures,
-        clamped=clamped,
-        intorder=intorder,
-        volumetric=volumetric,
-        assembler=DolfinxSolidAssembler,
-        comm=MPI.COMM_WORLD if comm is None else comm,
-    )
+    return Solid(mesh, material, assembler=DolfinxSolidAssembler, comm=MPI.COMM_WORLD if comm is None else comm, **options)
 
 
 class DolfinxSolidAssembler:
