@@ -33,6 +33,27 @@ def test_interpolation_and_spreading_are_adjoint_and_exact_on_linear_fields(dim)
     np.testing.assert_allclose(ib.solid_to_fluid(F).sum(axis=1), F.sum(axis=0), rtol=1e-12)
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_overlap_is_interpolation_after_spreading(dim):
+    """``S* S F = G F / |cell|`` for the kernel overlap ``G``, at the walls too (truncated
+    stencils; points on the walls and in the corner); ``G`` symmetric, positive semi-definite,
+    and in 2D with ib4 its diagonal is (3/8)^2 away from the walls (the kernel's sum of squares)."""
+    s = BoxFluidSpaces((0.0,) * dim, (1.0,) * dim, (6,) * dim, 2)
+    ib = IBInterpolation(s, "ib4")
+    rng = np.random.default_rng(7 + dim)
+    X = np.vstack([rng.random((40, dim)), np.zeros((1, dim)), np.r_[0.5, np.ones(dim - 1)][None]])
+    G = ib.overlap(X)
+    assert G.shape == (len(X), len(X)) and abs(G - G.T).max() < 1e-15
+    F = rng.standard_normal((len(X), dim))
+    cell = s.velocity_grid.lattice_cell_volume
+    np.testing.assert_allclose(ib.fluid_to_solid(ib.force_density(F)), G @ F / cell, rtol=1e-12, atol=1e-12)
+    assert np.linalg.eigvalsh(G.toarray()).min() > -1e-12
+    h = s.velocity_grid.spacing[0]
+    inside = np.all((X > 2 * h) & (X < 1 - 2 * h), axis=1)
+    np.testing.assert_allclose(G.diagonal()[inside], (3 / 8) ** dim, rtol=1e-12)
+    assert G.diagonal()[~inside].min() < (3 / 8) ** dim  # truncated at the walls
+
+
 def test_solid_forces_reach_the_fluid():
     fluid = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (16, 16), 2)
     disc = meshes.rectangle((0.3, 0.4), (0.7, 0.6), (8, 4))

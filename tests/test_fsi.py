@@ -16,9 +16,10 @@ def boundary_radii(sim):
     return np.linalg.norm(X - X.mean(axis=0), axis=1)
 
 
-@pytest.mark.parametrize("integrator", ["euler", "midpoint"])
-def test_ellipse_relaxes_to_the_circle_of_equal_area(integrator):
-    sim = afsi.Simulation.from_scene("ellipse_relaxation", overrides={"coupling.integrator": integrator})
+@pytest.mark.parametrize("integrator, dt", [("euler", 1e-3), ("midpoint", 1e-3), ("semi_implicit", 1e-2)])
+def test_ellipse_relaxes_to_the_circle_of_equal_area(integrator, dt):
+    # semi_implicit at 10x the scene's step (its other cost: the Lagrangian solve of a bulky disc)
+    sim = afsi.Simulation.from_scene("ellipse_relaxation", overrides={"coupling.integrator": integrator, "time.dt": dt})
     r0 = boundary_radii(sim)
     assert r0.min() < 0.161 and r0.max() > 0.249  # started as the 0.25 x 0.16 ellipse
     area0 = sim.solid.volume()
@@ -32,7 +33,7 @@ def test_ellipse_relaxes_to_the_circle_of_equal_area(integrator):
 
 
 def test_fsi_scene_errors():
-    with pytest.raises(SceneError, match="coupling: fsi: unknown integrator 'rk4'; valid: euler, midpoint"):
+    with pytest.raises(SceneError, match="coupling: fsi: unknown integrator 'rk4'; valid: euler, midpoint, semi_implicit"):
         afsi.Simulation.from_scene("ellipse_relaxation", overrides={"coupling.integrator": "rk4", "time.end": 0.01})
     with pytest.raises(SceneError, match="solid.initial: center and stretch need 2 numbers"):
         afsi.Simulation.from_scene("ellipse_relaxation", overrides={"solid.initial.stretch": [1.0, 1.0, 1.0]})

@@ -18,30 +18,58 @@ def test_elastic_wave_speed_is_the_p_wave_speed_of_neo_hookean():
     assert guards.elastic_wave_speed(sim.solid, 4.0) == pytest.approx(np.sqrt(lmbda + 2 * mu) / 2, rel=1e-12)
 
 
+def _limits(cells, integrator="euler", dt=1e-4):
+    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": list(cells), "time.dt": dt, "coupling.integrator": integrator})
+    return dict((kind, limit) for kind, limit, _ in guards.estimated_limits(sim))
+
+
 def test_the_estimate_separates_the_measured_stable_and_unstable_valve_steps():
-    # Measured (README): 256 x 64 cells stable at dt 4e-5, unstable at 5e-5 and 1e-4.
+    # Calibration (forward Euler, measured to t = 1 or beyond): 256 x 64 cells stable at 4e-5,
+    # unstable at 4.5e-5; 128 x 32 stable at 1.1e-4, unstable at 1.25e-4.
     def check(dt, cells=(256, 64)):
         return guards.check_time_step(afsi.Simulation.from_scene("valve2d", {"fluid.cells": list(cells), "time.dt": dt}))
 
     assert check(4e-5) == ([], None)
-    warnings, refusal = check(5e-5)
-    assert refusal is None and len(warnings) == 1 and "suggested time.dt <= 4e-05" in warnings[0]
+    warnings, refusal = check(4.5e-5)
+    assert refusal is None and len(warnings) == 1 and "suggested time.dt <= 4.1e-05" in warnings[0]
     assert check(1e-4)[1] is not None
-    assert check(1e-4, (64, 16)) == ([], None)
+    assert 1.1e-4 <= _limits((128, 32))["elastic"] < 1.25e-4
+
+
+def test_the_elastic_estimate_follows_the_thin_leaflet_law_at_a_third_resolution():
+    """h^1.5 on the thin leaflets: refining by 2 divides the limit by about 2.8. Checked at 64 x 16
+    cells, not used in the calibration: measured (forward Euler to t = 1) stable at 2.75e-4,
+    unstable at 3e-4 (an element inverts at t = 0.39, at peak inflow); the estimate is 3.3e-4,
+    10% above the first unstable step."""
+    e = {cells: _limits(cells)["elastic"] for cells in ((64, 16), (128, 32), (256, 64))}
+    assert e[(64, 16)] / e[(128, 32)] == pytest.approx(2**1.5, rel=0.03)
+    assert e[(128, 32)] / e[(256, 64)] == pytest.approx(2**1.5, rel=0.03)
+    assert 2.75e-4 <= e[(64, 16)] <= 1.15 * 3e-4
+
+
+def test_the_semi_implicit_integrator_has_the_convective_limit_only():
+    explicit, implicit = _limits((256, 64)), _limits((256, 64), "semi_implicit")
+    assert set(explicit) == {"elastic", "convective"} and set(implicit) == {"convective"}
+    assert implicit["convective"] == explicit["convective"]
+    w, refusal = guards.check_time_step(afsi.Simulation.from_scene("valve2d", {"time.dt": 2.5e-4, "coupling.integrator": "semi_implicit"}))
+    assert (w, refusal) == ([], None)
 
 
 def test_a_refused_time_step_is_one_line_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "v"
     assert main(["run", "valve2d", "--set", "time.dt=1e-4", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("afsi: error: time.dt = 0.0001 is 2.5x the estimated elastic stability limit")
-    assert "suggested time.dt <= 4e-05" in err[0] and 'time.stability_check = "warn"' in err[0]
+    assert len(err) == 1 and err[0].startswith("afsi: error: time.dt = 0.0001 is 2.4x the estimated elastic stability limit")
+    assert "suggested time.dt <= 4.1e-05" in err[0] and 'time.stability_check = "warn"' in err[0]
     assert not out.exists()
 
 
 def test_the_plan_shows_the_estimated_limits(capsys):
     assert main(["run", "valve2d", "--plan"]) == 0
-    assert "time step: estimated elastic limit 4.02e-05" in capsys.readouterr().out
+    assert "time step: estimated elastic limit 4.1e-05" in capsys.readouterr().out
+    assert main(["run", "valve2d", "--plan", "--set", 'coupling.integrator="semi_implicit"']) == 0
+    out = capsys.readouterr().out
+    assert "time step: estimated convective limit 0.00185" in out and "elastic limit" not in out
 
 
 def test_convective_limit_from_the_boundary_data():

@@ -224,6 +224,14 @@ class Plan:
         """
         self._native.set_points(_rows(points, self.grid.dim, "points"), _threads(threads))
 
+    def stencils(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        """The interpolation weights as rows, one per point in the caller's order: ``(nodes,
+        weights)``, each ``(m, width^dim)``, with ``U_A = sum_j weights[A, j] u[nodes[A, j]]``
+        (spreading is the transpose over the lattice cell volume). Stencil nodes off the lattice
+        (truncation at a wall) have weight 0. For products of the coupling with itself, e.g. the
+        kernel overlap :func:`afsi.coupling.overlap`."""
+        return self._native.stencils()
+
     def interpolate(self, u: ArrayLike, threads: int | None = None, out: FloatArray | None = None) -> FloatArray:
         """Lattice values ``(num_nodes, k)`` (or ``(num_nodes,)``) to the points: ``(m, k)`` (or ``(m,)``).
 

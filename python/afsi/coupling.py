@@ -30,13 +30,34 @@ from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
+import scipy.sparse as sp
 
 from afsi import core
 from afsi.errors import OutsideBoxError
 
-__all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh", "OutsideBoxError"]
+__all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh", "OutsideBoxError", "overlap", "stencil_matrix"]
 
 FloatArray = npt.NDArray[np.float64]
+
+
+def stencil_matrix(plan: core.Plan) -> sp.csr_matrix:
+    """The interpolation of ``plan`` as a sparse matrix ``W`` ``(m, num_nodes)`` over the
+    lattice's scalar nodes: ``U = W u`` for each component; spreading is ``W^T / |cell|``."""
+    nodes, weights = plan.stencils()
+    m, size = weights.shape
+    W = sp.csr_matrix((weights.ravel(), nodes.ravel(), np.arange(0, m * size + 1, size)), shape=(m, plan.grid.num_nodes))
+    W.sum_duplicates()  # the off-lattice slots (node 0, weight 0)
+    W.eliminate_zeros()
+    return W
+
+
+def overlap(plan: core.Plan) -> sp.csr_matrix:
+    """The kernel overlap of the points of ``plan``, ``G_AB = sum_i phi_iA phi_iB`` ``(m, m)``
+    (``phi_iA`` the interpolation weight of lattice node ``i`` at point ``A``): interpolation
+    after spreading, ``S* S = G / |cell|``, the lattice's response between two points. Symmetric
+    and positive semi-definite; nonzero where two stencils share a node."""
+    W = stencil_matrix(plan)
+    return (W @ W.T).tocsr()
 
 
 class IBMesh:
@@ -107,6 +128,10 @@ class IBInterpolation:
             raise ValueError("coupling: no points yet; pass X or call set_points(X)")
         return self._plan
 
+    def overlap(self, X: FloatArray | None = None) -> sp.csr_matrix:
+        """The kernel overlap :func:`overlap` of the nodes ``(m, m)`` (at ``X``, or the current points)."""
+        return overlap(self._points(X))
+
     def fluid_to_solid(self, u: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The velocity field ``u`` (``(dim, n)``, or a back-end DoF vector) at the solid's nodes: ``(m, dim)``."""
         plan = self._points(X)
@@ -173,6 +198,8 @@ class DistributedIBInterpolation:
         self._plan: core.Plan | None = None
         self._mine = np.zeros(0, np.int64)  # indices of the points in this rank's sub-box
         self._num_points: int | None = None
+        self._X = np.zeros((0, dim))
+        self._global_plan: core.Plan | None = None  # for the overlap
         if self.n_local == 0:
             return
         shape = np.asarray(grid.shape)
@@ -201,7 +228,7 @@ class DistributedIBInterpolation:
         if X.ndim != 2 or X.shape[1] != self.dim:
             raise ValueError(f"points must have shape (m, {self.dim}), got shape {X.shape}")
         X = core.clip_to_box(self.grid, X, self.WALL_TOLERANCE)  # every rank sees the same X: all raise alike
-        self._num_points = X.shape[0]
+        self._num_points, self._X = X.shape[0], X
         if self.subgrid is None:
             self._mine = np.zeros(0, np.int64)
             return
@@ -219,6 +246,17 @@ class DistributedIBInterpolation:
         if self._num_points is None:
             raise ValueError("coupling: no points yet; pass X or call set_points(X)")
         return self._num_points
+
+    def overlap(self, X: FloatArray | None = None) -> sp.csr_matrix:
+        """The kernel overlap :func:`overlap` of the nodes ``(m, m)``, the same on every rank: it
+        depends on the global lattice and the (replicated) points only, so each rank builds it
+        whole, without communication."""
+        self._points(X)
+        if self._global_plan is None:
+            self._global_plan = core.Plan(self.grid, self.kernel, self._X)
+        else:
+            self._global_plan.set_points(self._X)
+        return overlap(self._global_plan)
 
     @property
     def num_local_points(self) -> int:

@@ -10,17 +10,27 @@ integrator is one class with a ``name``, a ``description`` and a :meth:`Integrat
   lattice and enter the fluid step as a body force; the new fluid velocity is interpolated to the
   nodes and moves them, ``X^{n+1} = X^n + dt U(u^{n+1}, X^n)``;
 * ``"midpoint"`` (explicit midpoint, as IBAMR): ``X^{n+1/2} = X^n + dt/2 U(u^n, X^n)``, forces at
-  ``X^{n+1/2}``, and ``X^{n+1} = X^n + dt U((u^n + u^{n+1}) / 2, X^{n+1/2})``.
+  ``X^{n+1/2}``, and ``X^{n+1} = X^n + dt U((u^n + u^{n+1}) / 2, X^{n+1/2})``;
+* ``"semi_implicit"``: the elastic force taken at the new positions through the solid's exact
+  tangent, with spreading and interpolation frozen at ``X^n`` (see :class:`SemiImplicit`). The
+  explicit two are stable below an elastic step limit that falls like ``h^1.5`` on thin
+  structures; this one's remaining limit is the fluid's convective one.
 """
 
 from __future__ import annotations
 
+import inspect
 import time
 
 import numpy as np
 import numpy.typing as npt
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 
-__all__ = ["INTEGRATORS", "ExplicitMidpoint", "ForwardEuler", "Integrator", "make", "register"]
+from afsi.errors import SimulationError
+
+__all__ = ["INTEGRATORS", "ExplicitMidpoint", "ForwardEuler", "Integrator", "SemiImplicit", "make", "register"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -30,6 +40,9 @@ class Integrator:
 
     name = ""
     description = ""
+    #: the time-step limits the integrator has (see :mod:`afsi.run.guards`): an explicit
+    #: coupling has an elastic one; the convection is explicit in every fluid step
+    limits: tuple[str, ...] = ("elastic", "convective")
 
     def step(self, fsi, external: FloatArray | None, where: str) -> None:
         """One coupled step of ``fsi`` (an :class:`afsi.fsi.ImmersedSolid`); ``external``: a further
@@ -86,6 +99,162 @@ class ExplicitMidpoint(Integrator):
         tm["interpolation"] += (t1 - t0) + (t5 - t4)
 
 
+class SemiImplicit(Integrator):
+    """The elastic force implicit, one fluid solve per step.
+
+    With ``S`` the spreading and ``S*`` the interpolation, both frozen at ``X^n`` (exact
+    adjoints), ``F0 = F(X^n)`` and ``K = -dF/dX`` the solid's exact tangent there (material,
+    volumetric penalty, tethers and follower pressures), the step wants the force at the new
+    positions, ``F(X^{n+1}) ~ F0 - K dX`` with ``dX = X^{n+1} - X^n = dt S* u^{n+1}``. The fluid's
+    response to a force at the nodes over one step is replaced by the lattice's local mobility
+    ``M0 = c dt / (rho |cell|) G`` (``G`` the kernel overlap :func:`afsi.coupling.overlap`, the
+    response of an unprojected, inviscid lattice; ``c = mobility_scale``), which gives the
+    predicted displacement from a sparse solve over the solid's nodes only:
+
+        (I + dt M0 K) dX = dt S* u^n + dt M0 F0.
+
+    Then one fluid step (the scene's projection scheme) with the body force spread from the
+    linearized implicit force ``F0 - K dX``, and ``X^{n+1} = X^n + dt S* u^{n+1}``.
+
+    ``M0`` over-estimates the true response (viscosity and the projection reduce it); the
+    over-estimate is the stable side: the force the fluid sees is that of a spring stiffened
+    by backward Euler, which does not overshoot. Under-estimating it (``c = 0.5``) inverts the
+    valve's leaflets within a few hundred steps. The remaining limit is the fluid's own
+    (explicit convection, CFL).
+
+    Per step: one force, one tangent, one overlap, the Lagrangian solve over the solid's
+    ``dim * n`` unknowns (:meth:`_solve`), one fluid solve (as forward Euler), two
+    interpolations and one spread.
+    """
+
+    name = "semi_implicit"
+    description = "semi-implicit (implicit elastic force, local-mobility Lagrangian solve)"
+    limits = ("convective",)
+    mobility_scale = 1.0
+
+    #: GMRES's relative tolerance and its most iterations before the direct solve takes over
+    rtol = 1e-9
+    max_iterations = 40
+
+    def __init__(self) -> None:
+        self._order: tuple | None = None  # (pattern, fill-reducing order) of the Lagrangian matrix
+        self.direct: bool | None = None  # None: not decided yet; then whether GMRES gave up
+        self._preconditioner = None  # GMRES's, kept while it serves
+        self.iterations = 0  # GMRES iterations, over the run
+        self.direct_solves = 0
+
+    def _solve(self, G: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray:
+        """``x`` with ``(I + c (G (x) I_d) K) x = b``.
+
+        First by GMRES on the operator (two sparse products an iteration, the product matrix
+        never formed) preconditioned by a sparse LU of ``I + c diag(G) (x) I_d K`` (the pattern
+        of ``K``; kept between steps while GMRES needs at most a quarter of its iterations): a
+        few iterations for a bulky, soft solid, whose ``G K`` is dense (a disc's product has
+        hundreds of entries a row). When GMRES does not converge in
+        ``max_iterations`` (a stiff, thin, tethered leaflet at a large step: the diagonal misses
+        the kernel's coupling along it), the product is formed and factorized (SuperLU) from
+        then on: for thin structures it is nearly banded in reverse Cuthill-McKee order."""
+        n = b.size
+        if not self.direct:
+            x = self._gmres(G, K, c, b, d)
+            if x is not None:
+                self.direct = False
+                return x
+            self.direct = True
+        A = (_vector_operator(G, d) @ K).tocsr()
+        A *= c
+        A.setdiag(A.diagonal() + 1.0)
+        key = (A.shape, A.nnz)
+        if self._order is None or self._order[0] != key:
+            self._order = (key, reverse_cuthill_mckee(A, symmetric_mode=True))
+        p = self._order[1]
+        lu = spla.splu(A[p][:, p].tocsc(), permc_spec="NATURAL")
+        self.direct_solves += 1
+        x = np.empty(n)
+        x[p] = lu.solve(b[p])
+        return x
+
+    def _gmres(self, G: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray | None:
+        n = b.size
+        scale = float(np.linalg.norm(b))
+        if scale == 0.0:
+            return np.zeros(n)
+
+        def apply(x: FloatArray) -> FloatArray:
+            return x + c * (G @ (K @ x).reshape(-1, d)).ravel()
+
+        fresh = self._preconditioner is None
+        if fresh:
+            P = sp.identity(n, format="csr") + sp.diags(c * np.repeat(G.diagonal(), d)) @ K
+            self._preconditioner = spla.splu(P.tocsc())
+        lu = self._preconditioner
+        count = [0]
+
+        def counted(_residual) -> None:
+            count[0] += 1
+
+        x, _ = spla.gmres(
+            spla.LinearOperator((n, n), matvec=apply, dtype=float),
+            b,
+            M=spla.LinearOperator((n, n), matvec=lu.solve, dtype=float),
+            restart=self.max_iterations,
+            maxiter=1,
+            atol=0.0,
+            callback=counted,
+            callback_type="pr_norm",
+            **{_GMRES_RTOL: self.rtol},
+        )
+        self.iterations += count[0]
+        converged = float(np.linalg.norm(b - apply(x))) <= 10.0 * self.rtol * scale
+        if not converged or count[0] > self.max_iterations // 4:
+            self._preconditioner = None  # made afresh at the next call
+            if not converged and not fresh:
+                return self._gmres(G, K, c, b, d)
+        return x if converged else None
+
+    def step(self, fsi, external: FloatArray | None, where: str) -> None:
+        f, ib, solid, tm, clock = fsi.fluid, fsi.ib, fsi.solid, fsi.timers, time.perf_counter
+        dt, X0 = f.dt, fsi.X
+        m, d = X0.shape
+        t0 = clock()
+        load = fsi.load_of_time(f.t + dt)
+        F0 = solid.force(X0, load=load, where=where)
+        K = solid.tangent((X0 - solid.X).ravel(), load=load, where=where)
+        t1 = clock()
+        U0 = ib.fluid_to_solid(f.u, X0)  # sorts the nodes at X^n: S and S* frozen there
+        t2 = clock()
+        G = ib.overlap()
+        c = self.mobility_scale * dt / (f.rho * ib.grid.lattice_cell_volume)  # M0 = c G
+        dX = self._solve(G, K, dt * c, dt * U0.ravel() + dt * c * (G @ F0).ravel(), d)
+        if not np.all(np.isfinite(dX)):
+            raise SimulationError(f"fsi: the semi-implicit system over the solid's nodes is singular {where}")
+        F = F0 - (K @ dX).reshape(m, d)
+        t3 = clock()
+        load_vector = ib.solid_to_fluid(F)
+        t4 = clock()
+        self._fluid_step(fsi, load_vector, external)
+        t5 = clock()
+        fsi.X = X0 + dt * ib.fluid_to_solid(f.u)
+        t6 = clock()
+        tm["force"] += t1 - t0
+        tm["implicit solve"] = tm.get("implicit solve", 0.0) + t3 - t2
+        tm["spreading"] += t4 - t3
+        tm["fluid solve"] += t5 - t4
+        tm["interpolation"] += (t2 - t1) + (t6 - t5)
+
+
+def _vector_operator(G: sp.csr_matrix, d: int) -> sp.csr_matrix:
+    """``G (x) I_d`` on node-major vectors (``kron(G, I_d)``, without scipy's general kron)."""
+    coo = G.tocoo()
+    rows = (coo.row[:, None] * d + np.arange(d)).ravel()
+    cols = (coo.col[:, None] * d + np.arange(d)).ravel()
+    n = G.shape[0] * d
+    return sp.csr_matrix((np.repeat(coo.data, d), (rows, cols)), shape=(n, n))
+
+
+#: scipy's name of GMRES's relative tolerance: ``rtol`` from 1.12 on, ``tol`` before (Debian's 1.10)
+_GMRES_RTOL = "rtol" if "rtol" in inspect.signature(spla.gmres).parameters else "tol"
+
 INTEGRATORS: dict[str, type[Integrator]] = {}
 
 
@@ -104,3 +273,4 @@ def make(name: str) -> Integrator:
 
 register(ForwardEuler)
 register(ExplicitMidpoint)
+register(SemiImplicit)

@@ -497,7 +497,7 @@ VALUE_KINDS: dict[str, tuple] = {
     "solid.clamped": (_is_list(lambda a: isinstance(a, str)), "a list of boundary part names"),
     "solid.intorder": (lambda v: _is_int(v) and v > 0, "a positive integer (a quadrature order)"),
     "coupling.kernel": (lambda v: isinstance(v, str), 'the name of a delta kernel (a string, e.g. "ib4")'),
-    "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler" or "midpoint")'),
+    "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler", "midpoint" or "semi_implicit")'),
     "time.dt": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a time step)"),
     "time.end": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a time)"),
     "time.stability_check": (lambda v: isinstance(v, str), 'the name of a time-step check (a string, e.g. "refuse" or "warn")'),

@@ -117,6 +117,18 @@ def test_force_agrees_2d(case, rng):
         assert relative(d.residual(u, load), s.residual(u, load)) < 1e-12
 
 
+@pytest.mark.parametrize("case", sorted(CASES_2D))
+def test_tangent_agrees_2d(case, rng):
+    """The replicated tangent (for couplings that solve over the solid's nodes): the same
+    matrix, in the same node-major order, as scikit-fem's, clamped rows included."""
+    mesh, material, kw, amplitude = CASES_2D[case]()
+    s, d = pair(mesh, material, **kw)
+    u = smooth_displacement(s.X, rng, amplitude).ravel()
+    Ks, Kd = s.tangent(u, 0.37), d.tangent(u, 0.37)
+    assert Kd.shape == Ks.shape == (u.size, u.size)
+    assert abs(Kd - Ks).max() < 1e-11 * abs(Ks).max()
+
+
 @pytest.mark.parametrize("element", ["P1", "Q1", "Q2"])
 def test_force_agrees_3d_same_rules(element, rng):
     """P1 tetrahedra (degree 2) and hexahedra (Gauss-Legendre products): the same rules."""
@@ -253,6 +265,8 @@ MPI_SCRIPT = textwrap.dedent(
     fs, fd = s.force(chi, load=0.5), d.force(chi, load=0.5)
     report("force2d", float(np.abs(fd - fs).max() / np.abs(fs).max()))
     report("volume2d", abs(d.volume((chi - s.X).ravel()) - s.volume((chi - s.X).ravel())))
+    Ks, Kd = s.tangent((chi - s.X).ravel(), load=0.5), d.tangent((chi - s.X).ravel(), load=0.5)
+    report("tangent2d", abs(Kd - Ks).max() / abs(Ks).max())
     try:
         d.force(s.X * [-1.0, 1.0])
         report("inverted", 0)
@@ -289,6 +303,7 @@ def test_mpi_two_ranks(tmp_path: Path):
         assert results["owned"] > 0, "both ranks own nodes"
         assert results["force2d"] < 1e-12
         assert results["volume2d"] < 1e-12
+        assert results["tangent2d"] < 1e-12  # gathered from both ranks' rows
         assert results["inverted"] == 1  # raised on every rank
         assert results["static"] < 1e-8
     # 3D P2 tets: 2 ranks against 1 rank of the same dolfinx assembly

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 AFSI = os.path.join(os.path.dirname(sys.executable), "afsi")
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", OMP_NUM_THREADS="1", RAYON_NUM_THREADS="1")
@@ -24,9 +25,11 @@ def _mpirun(n, *args, out):
     return proc
 
 
-def test_two_ranks_equal_one_rank(tmp_path):
-    one = _mpirun(1, "valve2d", *VALVE, out=tmp_path / "n1")
-    _mpirun(2, "valve2d", *VALVE, out=tmp_path / "n2")
+@pytest.mark.parametrize("integrator", ["euler", "semi_implicit"])
+def test_two_ranks_equal_one_rank(tmp_path, integrator):
+    args = [*VALVE, "--set", f'coupling.integrator="{integrator}"']
+    one = _mpirun(1, "valve2d", *args, out=tmp_path / "n1")
+    _mpirun(2, "valve2d", *args, out=tmp_path / "n2")
     assert "dolfinx on 2 MPI processes" not in one.stdout  # (the plan line is not printed in a run)
     a, b = np.load(tmp_path / "n1" / "checkpoint.npz"), np.load(tmp_path / "n2" / "checkpoint.npz")
     assert int(a["step"]) == int(b["step"]) == 50

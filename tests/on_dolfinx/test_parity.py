@@ -15,10 +15,21 @@ CASES = {
     "ellipse_relaxation": {"time.end": STEPS * 1e-3},
     # the valve on 64 x 16 cells with the demo's dt: the first 0.02 s of the inflow
     "valve2d": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": STEPS * 1e-4},
+    # the semi-implicit coupling (the replicated tangent and overlap, the Lagrangian solve on
+    # every rank) at 5x the explicit limit of the mesh: the first 0.2 s
+    "valve2d_semi_implicit": {
+        "__scene__": "valve2d",
+        "fluid.cells": [64, 16],
+        "time.dt": 1e-3,
+        "time.end": STEPS * 1e-3,
+        "coupling.integrator": "semi_implicit",
+    },
 }
 
 
 def _run(scene, overrides, backend):
+    overrides = dict(overrides)
+    scene = overrides.pop("__scene__", scene)
     sim = Simulation.from_scene(scene, {**overrides, "backend": backend})
     X0 = sim.fsi.X.copy()
     sim.run()

@@ -18,7 +18,11 @@ Short forms run in ``make test``; the ``long`` ones (deselected by default) in `
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+
+import afsi
+from afsi.errors import SimulationError
 
 CLOSED_SLACK = 1.01  # closed, undriven box: total(t) <= 1.01 total(0)
 
@@ -57,6 +61,133 @@ def test_structure_touching_a_no_slip_wall(stability_run):
         "ellipse_relaxation", {"solid.mesh.center": [0.5, 0.2], "solid.initial": {"center": [0.5, 0.0], "stretch": [1.25, 0.8]}, "time.end": 0.5}
     )
     h.check(closed_box_bound(h), 0.01, "closed box")
+
+
+# -- the integrators' step limits ---------------------------------------------------------------------
+
+
+def perturbation_history(integrator: str, dt: float, cells, steps: int, eps: float = 1e-9) -> np.ndarray:
+    """valve2d with the fluid at rest (no inflow) and the leaflets in their rest shape plus a
+    smooth perturbation of size ``eps`` (cm): ``max_A |X_A - X_A^rest|`` after each of ``steps``
+    steps (``inf`` from the step that inverts an element or leaves the box)."""
+    sim = afsi.Simulation.from_scene(
+        "valve2d",
+        {
+            "fluid.cells": list(cells),
+            "fluid.boundary.x-": {"velocity": ["0", "0"]},
+            "time.dt": dt,
+            "coupling.integrator": integrator,
+            "time.stability_check": "off",
+        },
+    )
+    fsi = sim.fsi
+    rest = fsi.solid.X
+    fsi.set_positions(rest + eps * np.stack([np.sin(rest @ [3.0, 5.0]), np.cos(rest @ [5.0, 3.0])], axis=1))
+    size = [float(np.abs(fsi.X - rest).max())]
+    for _ in range(steps):
+        try:
+            fsi.step()
+        except SimulationError:
+            size.append(np.inf)
+            break
+        size.append(float(np.abs(fsi.X - rest).max()))
+    return np.array(size)
+
+
+# The explicit integrators' measured limit on 64 x 16 cells (forward Euler, the valve to t = 1):
+# stable at 2.75e-4, unstable at 3e-4; on 256 x 64: stable at 4e-5, unstable at 4.5e-5.
+LIMIT_64 = 2.75e-4
+LIMIT_256 = 4e-5
+
+
+def _check_growth_and_bound(cells, limit, steps):
+    dt = 2.5 * limit
+    for integrator in ("euler", "midpoint"):
+        a = perturbation_history(integrator, dt, cells, 8)
+        grown = a[1:] / a[0]
+        print(f"{integrator} at {dt:g}: perturbation / start after each step {np.array2string(grown, precision=3)}")
+        assert np.isinf(grown[-1]) or grown[-1] > 1e3, f"{integrator}: the perturbation did not grow at 2.5x the explicit limit: {grown}"
+        assert np.median(a[1:5] / a[:4]) > 2, f"{integrator}: not a growth per step: {grown}"
+    a = perturbation_history("semi_implicit", dt, cells, steps)
+    print(f"semi_implicit at {dt:g}: largest {a.max() / a[0]:.3g} x the start, last {a[-1] / a[0]:.3g} x")
+    assert np.isfinite(a).all() and a.max() <= 1.5 * a[0] and a[-1] < a[0], f"semi_implicit: {a / a[0]}"
+
+
+def test_a_perturbation_grows_under_the_explicit_integrators_and_not_the_semi_implicit():
+    """Leaflets at rest with a 1e-9 cm perturbation, 64 x 16 cells, at 2.5x the explicit limit
+    (6.9e-4): under forward Euler and explicit midpoint it grows by 5 to 14x per step (measured
+    after 8 steps: 1.1e8 and 5.1e7 times its start); under ``semi_implicit`` it stays at most
+    1.5x its start over 40 steps and ends below it (measured: never above the start, 0.76 of it
+    after 40 steps)."""
+    _check_growth_and_bound((64, 16), LIMIT_64, 40)
+
+
+@pytest.mark.long
+def test_a_perturbation_grows_under_the_explicit_integrators_and_not_the_semi_implicit_at_256():
+    """The same at the valve's own resolution, 256 x 64 cells, dt 1e-4 (2.5x 4e-5), 100 steps."""
+    _check_growth_and_bound((256, 64), LIMIT_256, 100)
+
+
+SEMI_IMPLICIT_CASES = {
+    # name: (scene, overrides, energy bound (a function of the history), volume drift bound, what)
+    "thin_leaflets_4x_the_explicit_limit": (
+        "valve2d",
+        {"fluid.cells": [64, 16], "time.dt": 1e-3, "time.end": 0.3},
+        lambda h: 2 * VALVE_BOX_KE,
+        0.01,
+        "2 x 1/2 rho U_peak^2 |Omega|",
+    ),
+    "structure_touching_a_wall": (
+        "ellipse_relaxation",
+        {"solid.mesh.center": [0.5, 0.2], "solid.initial": {"center": [0.5, 0.0], "stretch": [1.25, 0.8]}, "time.dt": 5e-3, "time.end": 0.5},
+        closed_box_bound,
+        0.01,
+        "closed box",
+    ),
+    "stiff_solid_10x_the_explicit_limit": (
+        "ellipse_relaxation",
+        {"solid.material.mu": 1000.0, "solid.material.lmbda": 1000.0, "time.dt": 9e-3, "time.end": 0.2},
+        closed_box_bound,
+        0.03,
+        "closed box",
+    ),
+    "nearly_incompressible_nu_0.499": (
+        "ellipse_relaxation",
+        {
+            "solid.material": {"name": "neo_hookean", "E": 2 * 1.499, "nu": 0.499},
+            "solid.initial.stretch": [1.6, 0.625],
+            "time.dt": 5e-3,
+            "time.end": 0.5,
+        },
+        closed_box_bound,
+        0.005,
+        "closed box",
+    ),
+    "large_deformation_four_to_one": (
+        "ellipse_relaxation",
+        {"solid.initial.stretch": [2.0, 0.5], "time.end": 1.0},
+        closed_box_bound,
+        0.01,
+        "closed box",
+    ),
+    "convection_dominated_disc_in_cavity": (
+        "disc_in_cavity",
+        {"fluid.viscosity": 1e-3, "time.end": 3.0},
+        lambda h: CAVITY_BOX_KE,
+        0.01,
+        "1/2 rho U_lid^2 |Omega|",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(SEMI_IMPLICIT_CASES))
+def test_semi_implicit_on_the_hard_cases(stability_run, case):
+    """The hard cases of this suite under ``semi_implicit``, with the same energy and volume
+    bounds; the thin leaflets at 4x and the stiff solid at 10x the explicit integrators'
+    measured limits, the discs at 5x the explicit cases' steps, the cavity at its own."""
+    scene, overrides, bound, drift, what = SEMI_IMPLICIT_CASES[case]
+    h = stability_run(scene, {**overrides, "coupling.integrator": "semi_implicit", "time.stability_check": "warn"}, every=5)
+    h.check(bound(h), drift, what)
 
 
 # -- stiffness, incompressibility, large deformation ---------------------------------------------

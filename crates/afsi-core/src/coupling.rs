@@ -312,6 +312,32 @@ impl Plan {
         Ok(())
     }
 
+    /// Number of lattice nodes in one point's stencil: `width^dim`.
+    pub fn stencil_size(&self) -> usize {
+        self.kernel.width().pow(self.grid.dim() as u32)
+    }
+
+    /// The interpolation weights as a sparse matrix, one row per point in the caller's order:
+    /// row `A` holds [`Plan::stencil_size`] pairs `(node, weight)` with
+    /// `U_A = sum_j weight_Aj u_{node_Aj}`, and spreading is its transpose divided by the
+    /// lattice cell volume. A stencil node off the lattice (truncation at a wall) has weight 0
+    /// and node 0. Returns `(nodes, weights)`, each `m * stencil_size` long, row-major.
+    ///
+    /// What this is for: products of the coupling with itself, such as the kernel overlap
+    /// `G_AB = sum_i phi_iA phi_iB` (the lattice's local mobility between two points), built
+    /// with a sparse-matrix library from these rows.
+    pub fn stencils(&self) -> (Vec<u64>, Vec<f64>) {
+        let size = self.stencil_size();
+        let mut nodes = vec![0u64; self.m * size];
+        let mut weights = vec![0.0; self.m * size];
+        if self.grid.dim() == 2 {
+            with_kernel!(self.kernel, |K, W| stencils_impl::<2, W, K>(self, &mut nodes, &mut weights));
+        } else {
+            with_kernel!(self.kernel, |K, W| stencils_impl::<3, W, K>(self, &mut nodes, &mut weights));
+        }
+        (nodes, weights)
+    }
+
     /// Interpolates `u` (`num_nodes * k`) to the points, `m * k` values.
     pub fn interpolate(&self, u: &[f64], k: usize) -> Result<Vec<f64>, CoreError> {
         let mut out = vec![0.0; self.m * k];
@@ -435,6 +461,44 @@ impl<T> SyncPtr<T> {
     #[inline(always)]
     fn get(self) -> *mut T {
         self.0
+    }
+}
+
+/// The rows of [`Plan::stencils`], in the caller's order.
+fn stencils_impl<const D: usize, const W: usize, K: KernelFn<W>>(plan: &Plan, nodes: &mut [u64], weights: &mut [f64]) {
+    let shape = plan.grid.shape();
+    let size = W.pow(D as u32);
+    // In sorted order first (parallel over points), then each row to its caller's place.
+    let mut sn = vec![0u64; plan.m * size];
+    let mut sw = vec![0.0; plan.m * size];
+    sn.par_chunks_mut(size).zip(sw.par_chunks_mut(size)).zip(plan.s.par_chunks(D)).for_each(|((n, w), sj)| {
+        let (i0, wt) = stencil::<D, W, K>(sj);
+        for slot in 0..size {
+            let (mut node, mut weight, mut on, mut rest) = (0usize, 1.0, true, slot);
+            for a in (0..D).rev() {
+                let j = rest % W;
+                rest /= W;
+                let ia = i0[a] + j as isize;
+                on &= ia >= 0 && (ia as usize) < shape[a];
+                weight *= wt[a][j];
+            }
+            rest = slot;
+            let mut stride = 1usize;
+            for a in (0..D).rev() {
+                node += (i0[a] + (rest % W) as isize).max(0) as usize * stride;
+                rest /= W;
+                stride *= shape[a];
+            }
+            if on {
+                n[slot] = node as u64;
+                w[slot] = weight;
+            }
+        }
+    });
+    for (j, &i) in plan.perm.iter().enumerate() {
+        let (src, dst) = (j * size..(j + 1) * size, i as usize * size..(i as usize + 1) * size);
+        nodes[dst.clone()].copy_from_slice(&sn[src.clone()]);
+        weights[dst].copy_from_slice(&sw[src]);
     }
 }
 

@@ -75,6 +75,28 @@ proptest! {
     }
 
     #[test]
+    fn stencil_rows_are_the_interpolation_weights(c in case()) {
+        let x = points(&c);
+        let plan = Plan::new(&c.grid, c.kernel, &x).unwrap();
+        let (nodes, weights) = plan.stencils();
+        let size = plan.stencil_size();
+        prop_assert_eq!(nodes.len(), plan.num_points() * size);
+        let u = plan.interpolate(&c.field, c.nc).unwrap();
+        for (a, (n, w)) in nodes.chunks(size).zip(weights.chunks(size)).enumerate() {
+            for k in 0..c.nc {
+                let by_rows: f64 = n.iter().zip(w).map(|(&i, &wi)| wi * c.field[i as usize * c.nc + k]).sum();
+                prop_assert!((by_rows - u[a * c.nc + k]).abs() <= 1e-13, "{} vs {}", by_rows, u[a * c.nc + k]);
+            }
+            // a node appears at most once with a nonzero weight
+            let mut seen: Vec<u64> = n.iter().zip(w).filter(|(_, &wi)| wi != 0.0).map(|(&i, _)| i).collect();
+            let len = seen.len();
+            seen.sort_unstable();
+            seen.dedup();
+            prop_assert_eq!(seen.len(), len);
+        }
+    }
+
+    #[test]
     fn interior_points_see_a_partition_of_unity(c in case()) {
         let d = c.grid.dim();
         let half = c.kernel.width() as f64 / 2.0;

@@ -283,6 +283,9 @@ fn writable<'py>(out: &Bound<'py, PyArray2<f64>>, shape: [usize; 2]) -> PyResult
     out.try_readwrite().map_err(|e| err(CoreError::Shape(format!("out: {e}"))))
 }
 
+/// Rows of a plan's interpolation weights: (nodes, weights).
+type Stencils<'py> = (Bound<'py, PyArray2<i64>>, Bound<'py, PyArray2<f64>>);
+
 #[pymethods]
 impl PyPlan {
     #[new]
@@ -313,6 +316,14 @@ impl PyPlan {
     /// The sort: entry j is the input index of the j-th point in the plan's order.
     fn order<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
         self.inner.order().iter().map(|&i| i as i64).collect::<Vec<_>>().into_pyarray(py)
+    }
+    /// The interpolation weights, one row per point: (nodes, weights), each (m, width^dim);
+    /// a stencil node off the lattice has weight 0 (and node 0).
+    fn stencils<'py>(&self, py: Python<'py>) -> PyResult<Stencils<'py>> {
+        let (m, size) = (self.inner.num_points(), self.inner.stencil_size());
+        let (nodes, weights) = py.detach(|| self.inner.stencils());
+        let nodes = nodes.into_iter().map(|i| i as i64).collect::<Vec<_>>().into_pyarray(py).reshape([m, size])?;
+        Ok((nodes, matrix(py, weights, m, size)?))
     }
     /// Lattice values u (num_nodes, k) at the points: (m, k), written into `out` when given.
     #[pyo3(signature = (u, threads = None, out = None))]

@@ -1,20 +1,25 @@
-"""Guards of a run: the explicit time-step limits estimated before it starts.
+"""Guards of a run: the time-step limits estimated before it starts.
 
-:func:`check_time_step` estimates two limits of the explicitly coupled scheme and compares the
-scene's ``time.dt`` with them:
+:func:`check_time_step` estimates the limits of the scene's integrator (each integrator names
+the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time.dt`` with them:
 
-* elastic: ``dt_e = C_E h / c`` with ``h`` the smallest velocity-lattice spacing and ``c`` the
-  fastest elastic wave speed of the solid at rest, ``c^2 = max_n lambda_max(Q(n)) / rho``
+* elastic (the explicit integrators ``euler`` and ``midpoint``):
+  ``dt_e = C_E (h / c) sqrt(max(w / t, 1))`` with ``h`` the smallest velocity-lattice spacing,
+  ``c`` the fastest elastic wave speed of the solid at rest, ``c^2 = max_n lambda_max(Q(n)) / rho``
   (``Q_ik = A_iJkL n_J n_L`` the acoustic tensor of the material's tangent ``A`` at ``F = I``, with
   the volumetric penalty's ``kappa`` added, ``rho`` the fluid density: the solid carries none of
-  its own). The solid's forces act on the fluid lattice, whose mass per node is ``rho h^d``: the
-  scheme is a spring-mass system with frequency ``~ c / h``. ``C_E = 3.5`` is calibrated on the
-  valve (c = 1095 cm/s; 256 x 64 cells, h = 0.0126 cm, ``h / c = 1.15e-5`` s): stable at 4e-5
-  (3.5 h/c), unstable at 5e-5 (4.4 h/c) and 1e-4 (8.7 h/c), while 128 x 32 cells run at 1e-4
-  (4.4 h/c). The limit depends on the solid's mesh and shape as well, so it is an estimate: past
-  it the run is warned; past ``REFUSE`` times it, refused.
-* convective: ``dt_c = CFL_MAX h / U`` with ``U`` the largest prescribed boundary velocity over
-  the run (sampled) or the initial velocity, ``CFL_MAX = 1`` (explicit convection).
+  its own), ``w = (2/3) width h`` the kernel's effective width and ``t = 2 V / S`` the solid's
+  thickness (volume over half its surface; a leaflet's thickness). A solid thicker than the
+  kernel is a spring-mass system on the lattice with frequency ``~ c / h``; a thinner one loads
+  fewer lattice nodes per unit stiffness, so the limit goes as ``h^1.5`` on a thin leaflet. The
+  constant ``C_E = 2.8`` is calibrated on the valve (forward Euler, ib4, P2 leaflets) at two
+  resolutions: 256 x 64 cells stable at 4e-5 and unstable at 4.5e-5, 128 x 32 stable at 1.1e-4
+  and unstable at 1.25e-4 (the estimates: 4.1e-5 and 1.16e-4); checked at a third
+  (``tests/test_guards.py``). The limit depends on the solid's mesh and shape as well, so it is an
+  estimate: past it the run is warned; past ``REFUSE`` times it, refused.
+* convective (every integrator: the convection is explicit): ``dt_c = CFL_MAX h / U`` with ``U``
+  the largest prescribed boundary velocity over the run (sampled) or the initial velocity,
+  ``CFL_MAX = 1``. The only limit of ``semi_implicit``.
 
 ``time.stability_check``: ``"refuse"`` (default: warn past the estimate, refuse past ``REFUSE``
 times it), ``"warn"`` (never refuse) or ``"off"``.
@@ -26,9 +31,9 @@ import numpy as np
 
 from afsi.errors import SceneError
 
-__all__ = ["CHECKS", "C_ELASTIC", "CFL_MAX", "REFUSE", "check_time_step", "elastic_wave_speed", "estimated_limits"]
+__all__ = ["CHECKS", "C_ELASTIC", "CFL_MAX", "REFUSE", "check_time_step", "elastic_limit", "elastic_wave_speed", "estimated_limits", "thickness"]
 
-C_ELASTIC = 3.5
+C_ELASTIC = 2.8
 CFL_MAX = 1.0
 REFUSE = 2.0
 CHECKS = ("refuse", "warn", "off")
@@ -53,6 +58,35 @@ def elastic_wave_speed(solid, rho: float) -> float:
     return float(np.sqrt(max(best, 0.0) / rho))
 
 
+def thickness(solid) -> float:
+    """``2 V / S``: the solid's volume (area in 2D) over half its boundary's measure, from its
+    reference mesh's vertices (a thin plate's thickness; a disc's radius)."""
+    m = solid.mesh.mesh
+    p = m.p.T
+    f = m.facets[:, m.boundary_facets()]
+    if m.dim() == 2:
+        S = float(np.linalg.norm(p[f[1]] - p[f[0]], axis=1).sum())
+    else:
+        a, b, c = p[f[0]], p[f[1]], p[f[2]]
+        S = 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+        if f.shape[0] == 4:  # quadrilateral faces: the other half
+            S += 0.5 * float(np.linalg.norm(np.cross(c - a, p[f[3]] - a), axis=1).sum())
+    return 2.0 * solid.volume(np.zeros(solid.n_nodes * solid.dim)) / S
+
+
+def elastic_limit(solid, spacing: float, kernel: str, rho: float) -> tuple[float, str]:
+    """The explicit integrators' elastic limit ``C_E (h / c) sqrt(max(w / t, 1))`` and why."""
+    from afsi import core
+
+    c = elastic_wave_speed(solid, rho)
+    if c <= 0:
+        return float("inf"), "no elastic waves"
+    w = 2.0 / 3.0 * core.kernel_width(kernel) * spacing
+    t = thickness(solid)
+    limit = C_ELASTIC * spacing / c * np.sqrt(max(w / t, 1.0))
+    return float(limit), f"elastic wave speed {c:.4g}, lattice spacing {spacing:.4g}, solid thickness {t:.3g}, kernel width {w:.3g}"
+
+
 def _max_boundary_speed(fluid, end: float) -> float:
     u0 = fluid.spaces.max_abs(fluid.u)
     if not fluid.driven:
@@ -62,16 +96,16 @@ def _max_boundary_speed(fluid, end: float) -> float:
 
 
 def estimated_limits(sim) -> list[tuple[str, float, str]]:
-    """``(kind, limit, why)`` of each explicit time-step limit that applies to ``sim``."""
+    """``(kind, limit, why)`` of each time-step limit that applies to ``sim`` (its integrator's)."""
     f = sim.fluid
     if f is None:
         return []
     h = min(f.spaces.velocity_grid.spacing)
     limits = []
-    if sim.solid is not None:
-        c = elastic_wave_speed(sim.solid, f.rho)
-        if c > 0:
-            limits.append(("elastic", C_ELASTIC * h / c, f"elastic wave speed {c:.4g}, lattice spacing {h:.4g}"))
+    if sim.fsi is not None and "elastic" in sim.fsi.stepper.limits:
+        limit, why = elastic_limit(sim.solid, h, sim.fsi.ib.kernel, f.rho)
+        if np.isfinite(limit):
+            limits.append(("elastic", limit, why))
     U = _max_boundary_speed(f, sim.scene["time"]["end"])
     if U > 0 and f.convection:
         limits.append(("convective", CFL_MAX * h / U, f"velocity up to {U:.4g}, lattice spacing {h:.4g}"))

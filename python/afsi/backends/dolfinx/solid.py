@@ -29,6 +29,7 @@ from dolfinx import mesh as dmesh
 from dolfinx.fem import petsc as fpetsc
 from mpi4py import MPI
 from petsc4py import PETSc
+from scipy import sparse as sp
 from scipy.spatial import cKDTree
 
 from afsi import materials
@@ -122,6 +123,8 @@ class DolfinxSolidAssembler:
         self._owned_cells = np.arange(self._n_owned_cells, dtype=np.int32)
         self._clamped_parts = tuple(clamped)
         self._newton_data: tuple | None = None
+        self._free_tangent: PETSc.Mat | None = None
+        self._block_nodes_global: IntArray | None = None
 
     # -- set-up helpers ---------------------------------------------------------------------
 
@@ -375,8 +378,44 @@ class DolfinxSolidAssembler:
         self._update(pressures, where)
         return self._gather(self._assemble_force().array).ravel()
 
-    def tangent(self, u: FloatArray, pressures: Mapping[str, float], where: str = ""):
-        raise NotImplementedError("solid: the dolfinx assembler keeps its tangent distributed (a PETSc matrix inside Newton's method)")
+    def tangent(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> sp.csr_matrix:
+        """``K = -d b / d u`` with no clamped rows removed, replicated on every rank as a scipy
+        matrix on the flat node-major DoFs (as the scikit-fem assembler's): for a coupling that
+        solves a small system over the solid's nodes on every rank. Each rank assembles its
+        owned rows; they are gathered once per call."""
+        _, K_form, _, _, _ = self._newton_setup()
+        self._set_displacement(u)
+        self._update(pressures, where)
+        if self._free_tangent is None:
+            self._free_tangent = fpetsc.create_matrix(K_form)
+        A = self._free_tangent
+        A.zeroEntries()
+        fpetsc.assemble_matrix(A, K_form)
+        A.assemble()
+        if self._G is not None:
+            A.axpy(1.0, self._mean_dilatation_tangent([]), structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        indptr, cols, vals = A.getValuesCSR()
+        d = self.dim
+        node_of_block = self._global_block_nodes()
+        local_rows = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+        rows = self._owned_node[local_rows // d] * d + local_rows % d
+        cols = node_of_block[cols // d] * d + cols % d
+        if self.comm.size > 1:
+            parts = self.comm.allgather((rows, cols, vals))
+            rows, cols, vals = (np.concatenate([p[i] for p in parts]) for i in range(3))
+        n = self.n_nodes * d
+        return sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+
+    def _global_block_nodes(self) -> IntArray:
+        """The SolidMesh node of every global DoF block of the displacement space."""
+        if self._block_nodes_global is None:
+            start = self.V.dofmap.index_map.local_range[0]
+            parts = self.comm.allgather((start, self._owned_node)) if self.comm.size > 1 else [(start, self._owned_node)]
+            out = np.zeros(self.n_nodes, dtype=np.int64)
+            for first, nodes in parts:
+                out[first : first + len(nodes)] = nodes
+            self._block_nodes_global = out
+        return self._block_nodes_global
 
     def deformation_gradient(self, u: FloatArray, where: str = ""):
         raise NotImplementedError("solid: the dolfinx assembler has no replicated deformation gradient")
@@ -428,13 +467,13 @@ class DolfinxSolidAssembler:
             self._newton_data = (bc, K_form, A, ksp, x)
         return self._newton_data
 
-    def _mean_dilatation_tangent(self, bc) -> PETSc.Mat:
+    def _mean_dilatation_tangent(self, bcs: Sequence) -> PETSc.Mat:
         """The part of the tangent through Jbar: ``G diag(U''(Jbar_e) / V_e) G^T`` with
-        ``G[A, e] = int_e J F^-T : grad phi_A`` (clamped rows zero); ``ufl.derivative`` of the
+        ``G[A, e] = int_e J F^-T : grad phi_A`` (rows of ``bcs`` zero); ``ufl.derivative`` of the
         force form, with Jbar a Function, gives the rest."""
         G_form, G = self._G
         G.zeroEntries()
-        fpetsc.assemble_matrix(G, G_form, bcs=[bc])
+        fpetsc.assemble_matrix(G, G_form, bcs=list(bcs))
         G.assemble()
         n = len(self._cell_volume)
         d2U = self._penalty(self._Jbar.x.array[:n])[2]
@@ -487,7 +526,7 @@ class DolfinxSolidAssembler:
         fpetsc.assemble_matrix(A, K_form, bcs=[bc])
         A.assemble()
         if self._G is not None:
-            A.axpy(1.0, self._mean_dilatation_tangent(bc), structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+            A.axpy(1.0, self._mean_dilatation_tangent([bc]), structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         rvec = self._b_vec
         rvec.array[:] = r
         ksp.setOperators(A)
