@@ -252,7 +252,7 @@ def _label(settings: Mapping[str, Any]) -> str:
     return ", ".join(f"{k.split('.')[-1]}={scenes.toml_value(v) if not isinstance(v, str) else v}" for k, v in settings.items())
 
 
-def _one_run(scene: str, overrides: dict[str, Any], spec: dict[str, Any]) -> dict[str, Any]:
+def _one_run(scene: str, overrides: dict[str, Any], spec: dict[str, Any], keep_probes: bool = False) -> dict[str, Any]:
     row: dict[str, Any] = {"error": None, "wall_time_s": None, "setup_time_s": None, "steps": 0, "status": "ok", "values": {}}
     t0 = time.perf_counter()
     try:
@@ -278,6 +278,8 @@ def _one_run(scene: str, overrides: dict[str, Any], spec: dict[str, Any]) -> dic
             raise SceneError(f"accuracy.measure: unknown error measure {name!r}; known: {', '.join(sorted(MEASURES))}")
         m = MEASURES[name](sim, history, spec)
         row.update(error=m["error"], values=m["values"], unit=m.get("unit", ""))
+        if keep_probes:
+            row["probes"] = (history["columns"], np.asarray(history["probes"], dtype=float))
         if row["error"] is not None and not math.isfinite(row["error"]):
             row["status"] = "failed: non-finite error"
     except (SceneError, SimulationError) as e:
@@ -304,10 +306,14 @@ def run_sweep(
     force: bool = False,
     study: str | None = None,
     stream="stderr",
+    compare_to_finest: bool = False,
 ) -> dict[str, Any]:
     """Runs ``scene`` (with ``overrides``) at every grid point of ``sweeps``; writes
     ``accuracy.csv``, ``accuracy.json`` and ``accuracy.png`` to ``out`` (if given) and returns the
-    JSON's content."""
+    JSON's content. ``compare_to_finest`` (with a ``published`` or ``exact`` reference): each run's
+    probe curves are also compared with the finest run's (the last grid point), the value
+    ``vs_finest``: the RMS difference over the finest run's samples, over its largest |value|,
+    the largest over the probe columns."""
     overrides = dict(overrides or {})
     if not sweeps:
         raise SceneError("accuracy: give at least one --sweep key=v1,v2,...")
@@ -344,12 +350,14 @@ def run_sweep(
     bar.update(0, f"runs 0/{len(points)}", f"{scene}: {len(points)} runs")
     runs = []
     for i, settings in enumerate(points):
-        row = {"settings": settings} | _one_run(scene, overrides | settings, spec)
+        row = {"settings": settings} | _one_run(scene, overrides | settings, spec, keep_probes=compare_to_finest)
         row["total_time_s"] = (row["wall_time_s"] or 0.0) + (row["setup_time_s"] or 0.0)
         runs.append(row)
         err = f"error {row['error']:.3g}" if row["error"] is not None else row["status"][:60]
         bar.update(i + 1, f"runs {i + 1}/{len(points)}", f"last: {_label(settings)}: {err} ({row['total_time_s']:.1f} s)")
     bar.close()
+    if compare_to_finest:
+        _compare_to_finest(runs)
     if kind == "finest":
         ref = runs[-1]
         for row in runs[:-1]:
@@ -375,6 +383,23 @@ def run_sweep(
     if out is not None:
         write_outputs(result, out)
     return result
+
+
+def _compare_to_finest(runs: list[dict[str, Any]]) -> None:
+    """Adds ``values["vs_finest"]`` to each finished run (see :func:`run_sweep`); drops the curves."""
+    finest = runs[-1].get("probes")
+    for row in runs:
+        mine = row.pop("probes", None)
+        if finest is None or mine is None or row["status"] != "ok" or row is runs[-1]:
+            continue
+        (cols, ref), (_, ours) = finest, mine
+        if len(ref) < 2 or len(ours) < 2:
+            continue
+        diffs = [
+            float(np.sqrt(np.mean((np.interp(ref[:, 0], ours[:, 0], ours[:, c]) - ref[:, c]) ** 2)) / max(np.abs(ref[:, c]).max(), 1e-300))
+            for c in range(1, len(cols) + 1)
+        ]
+        row["values"]["vs_finest"] = max(diffs)
 
 
 def write_outputs(result: dict[str, Any], out: str) -> None:
@@ -511,6 +536,22 @@ STUDIES: dict[str, dict[str, Any]] = {
             {"fluid.cells": [[128, 32]], "coupling.kernel": ["ib3", "bspline3", "bspline4"], "time.dt": [5.0e-5]},
         ],
     },
+    "valve_integrators": {
+        "scene": "valve2d",
+        "about": "the 2D valve's tip over the first cycle on 128 x 32 cells with each coupled integrator over dt, against "
+        "Kamensky et al. 2015 (the error) and against forward Euler at the finest step (`vs_finest`)",
+        "note": "The explicit integrators are stable below about 1.1e-4 on these cells (forward Euler; midpoint the same), "
+        "`semi_implicit` to the convective limit (about 3.7e-3 here). Against the published curve the error is the "
+        "spatial one (these cells are half the paper's) and the figure's digitizing: it does not fall with dt. "
+        "`vs_finest` is the time error alone.",
+        "overrides": {"time.end": 1.0, "fluid.cells": [128, 32], "time.stability_check": "off", "accuracy.probe_every": 1},
+        "compare_to_finest": True,
+        "sweeps": [
+            {"time.dt": [1.0e-3, 5.0e-4, 2.5e-4, 1.0e-4], "coupling.integrator": ["semi_implicit"]},
+            {"time.dt": [1.0e-4, 5.0e-5], "coupling.integrator": ["midpoint"]},
+            {"time.dt": [1.0e-4, 5.0e-5, 2.5e-5], "coupling.integrator": ["euler"]},
+        ],
+    },
 }
 """The built-in studies: a scene, its sweeps (coarse to fine) and fixed overrides."""
 
@@ -522,7 +563,14 @@ def run_study(
         raise SceneError(f"unknown accuracy study {name!r}; built-in studies: {', '.join(STUDIES)}")
     st = STUDIES[name]
     return run_sweep(
-        st["scene"], st["sweeps"], out, overrides=dict(st.get("overrides", {})) | dict(extra_overrides or {}), force=force, study=name, stream=stream
+        st["scene"],
+        st["sweeps"],
+        out,
+        overrides=dict(st.get("overrides", {})) | dict(extra_overrides or {}),
+        force=force,
+        study=name,
+        stream=stream,
+        compare_to_finest=bool(st.get("compare_to_finest")),
     )
 
 
@@ -657,7 +705,7 @@ def write_markdown(folder: str, path: str) -> str:
         "```sh",
         "afsi accuracy taylor_green --sweep fluid.cells=[8,8],[16,16],[32,32] --sweep time.dt=0.01,0.005 --out DIR",
         "afsi accuracy ellipse_relaxation --sweep coupling.kernel=ib3,ib4,ib6,bspline3,bspline4 --set time.end=0.5",
-        "afsi accuracy --study valve_tip --out DIR      # a built-in study (taylor_green, land_ventricle, ellipse_relaxation, valve_tip)",
+        "afsi accuracy --study valve_tip --out DIR      # a built-in study (" + ", ".join(STUDIES) + ")",
         "```",
         "",
         "Each study writes `accuracy.csv`, `accuracy.json` (settings, error, stepping and set-up time, steps, status) and "
