@@ -89,3 +89,31 @@ def test_a_new_integrator_is_one_class_and_one_registration(monkeypatch):
     ref.run()
     assert Recorded.steps == ref.step_count > 0
     np.testing.assert_array_equal(sim.fsi.X, ref.fsi.X)
+
+
+def test_the_semi_implicit_lagrangian_solve_both_ways():
+    """The Lagrangian system ``(I + c (G (x) I_d) K) x = b`` solved by preconditioned GMRES and by
+    the direct factorization gives the dense solution, on a valve's tangent and overlap: at a
+    thousandth of the step's ``c`` GMRES converges; at the step's own it gives up (the diagonal
+    preconditioner misses the overlap along the thin leaflet) and the direct solve takes over."""
+    import scipy.sparse as sp
+
+    from afsi import integrators
+
+    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": [64, 16], "time.dt": 1e-3, "coupling.integrator": "semi_implicit"})
+    fsi = sim.fsi
+    G, K = fsi.ib.overlap(fsi.X), sim.solid.tangent()
+    assert abs(integrators._vector_operator(G, 2) - sp.kron(G, sp.identity(2))).max() == 0
+    b = np.random.default_rng(3).standard_normal(K.shape[0])
+    c_scene = 1e-3**2 / (sim.fluid.rho * fsi.ib.grid.lattice_cell_volume)  # dt^2 / (rho |cell|) at dt 1e-3
+    for c in (1e-3 * c_scene, c_scene):
+        A = np.eye(K.shape[0]) + c * (sp.kron(G, sp.identity(2)) @ K).toarray()
+        want = np.linalg.solve(A, b)
+        stepper = integrators.SemiImplicit()
+        x = stepper._solve(G, K, c, b, 2)
+        assert np.abs(x - want).max() <= 1e-7 * np.abs(want).max()
+        direct = integrators.SemiImplicit()
+        direct.direct = True
+        assert np.abs(direct._solve(G, K, c, b, 2) - want).max() <= 1e-9 * np.abs(want).max()
+        print(f"c = {c:g}: GMRES {'gave up' if stepper.direct else f'in {stepper.iterations} iterations'}")
+        assert stepper.direct == (c == c_scene)  # the leaflets at the scene's step: the direct solve

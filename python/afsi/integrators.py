@@ -244,12 +244,19 @@ class SemiImplicit(Integrator):
 
 
 def _vector_operator(G: sp.csr_matrix, d: int) -> sp.csr_matrix:
-    """``G (x) I_d`` on node-major vectors (``kron(G, I_d)``, without scipy's general kron)."""
-    coo = G.tocoo()
-    rows = (coo.row[:, None] * d + np.arange(d)).ravel()
-    cols = (coo.col[:, None] * d + np.arange(d)).ravel()
-    n = G.shape[0] * d
-    return sp.csr_matrix((np.repeat(coo.data, d), (rows, cols)), shape=(n, n))
+    """``G (x) I_d`` on node-major vectors: row ``A d + i`` holds ``G``'s row ``A`` at the columns
+    ``B d + i``. Built from ``G``'s CSR arrays directly (scipy's ``kron`` goes through COO and
+    sorts)."""
+    G = G.tocsr()
+    G.sort_indices()
+    m = G.shape[0]
+    lengths = np.repeat(np.diff(G.indptr), d)  # of the new rows
+    first = np.repeat(G.indptr[:-1], d)
+    indptr = np.concatenate([[0], np.cumsum(lengths)])
+    within = np.arange(indptr[-1]) - np.repeat(indptr[:-1], lengths)
+    source = np.repeat(first, lengths) + within
+    component = np.repeat(np.tile(np.arange(d), m), lengths)
+    return sp.csr_matrix((G.data[source], G.indices[source] * d + component, indptr), shape=(m * d, m * d))
 
 
 #: scipy's name of GMRES's relative tolerance: ``rtol`` from 1.12 on, ``tol`` before (Debian's 1.10)

@@ -161,7 +161,8 @@ BUILTIN: dict[str, dict[str, Any]] = {
     "ventricle3d": {
         "description": (
             "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid: Guccione C = 10 kPa, base tethered, "
-            "endocardial pressure ramped to 10 kPa over 0.1 s"
+            "endocardial pressure ramped to 10 kPa over 0.1 s; fluid viscosity 1 g/(cm s), not the AFSI paper's 0.04, "
+            "at which the flow grows until an element inverts near t = 0.025 s with every integrator"
         ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "pressure", "tethers"],
         # Units cm, g, s (1 kPa = 1e4 dyn/cm^2). Coarse default; the paper's resolution:
