@@ -3,8 +3,9 @@
 :class:`ImmersedSolid` holds a solid immersed in a fluid: the nodes' positions ``X``, the
 coupling between the fluid's velocity lattice and the nodes, and an integrator from
 :mod:`afsi.integrators` (``"euler"``, as the AFSI code; ``"midpoint"``, as IBAMR;
-``"semi_implicit"``, the elastic force implicit) that makes each step. The solid carries no mass of its own (its density is the fluid's): its elastic forces act on
-the fluid, and it moves with the fluid's velocity.
+``"semi_implicit"``, the elastic force implicit) that makes each step. The solid carries no
+mass of its own (its density is the fluid's): its elastic forces act on the fluid, and it moves
+with the fluid's velocity.
 
 The coupling is the fluid back end's (``spaces.coupling(kernel)``): on scikit-fem the whole
 lattice (:class:`afsi.coupling.IBInterpolation`); on dolfinx each MPI rank's own part of it
