@@ -137,7 +137,7 @@ class SemiImplicit(Integrator):
     max_iterations = 40
 
     def __init__(self) -> None:
-        self._order: tuple | None = None  # (pattern, fill-reducing order) of the Lagrangian matrix
+        self._order: tuple | None = None  # (tangent's pattern, node order, DoF order) of the direct solve
         self.direct: bool | None = None  # None: not decided yet; then whether GMRES gave up
         self._preconditioner = None  # GMRES's, kept while it serves
         self.iterations = 0  # GMRES iterations, over the run
@@ -153,7 +153,8 @@ class SemiImplicit(Integrator):
         hundreds of entries a row). When GMRES does not converge in
         ``max_iterations`` (a stiff, thin, tethered leaflet at a large step: the diagonal misses
         the kernel's coupling along it), the product is formed and factorized (SuperLU) from
-        then on: for thin structures it is nearly banded in reverse Cuthill-McKee order."""
+        then on, with the nodes in the reverse Cuthill-McKee order of the solid's mesh (once):
+        for thin structures the matrix is then nearly banded."""
         n = b.size
         if not self.direct:
             x = self._gmres(G, K, c, b, d)
@@ -161,14 +162,15 @@ class SemiImplicit(Integrator):
                 self.direct = False
                 return x
             self.direct = True
-        A = (_vector_operator(G, d) @ K).tocsr()
+        key = (K.shape, K.nnz)
+        if self._order is None or self._order[0] != key:  # the nodes in the RCM order of the mesh
+            nodes = reverse_cuthill_mckee(sp.csr_matrix(K[0::d, 0::d]), symmetric_mode=True)
+            self._order = (key, nodes, (nodes[:, None] * d + np.arange(d)).ravel())
+        nodes, p = self._order[1], self._order[2]
+        A = (_vector_operator(G[nodes][:, nodes], d) @ K[p][:, p]).tocsr()  # in that order
         A *= c
         A.setdiag(A.diagonal() + 1.0)
-        key = (A.shape, A.nnz)
-        if self._order is None or self._order[0] != key:
-            self._order = (key, reverse_cuthill_mckee(A, symmetric_mode=True))
-        p = self._order[1]
-        lu = spla.splu(A[p][:, p].tocsc(), permc_spec="NATURAL")
+        lu = spla.splu(A.tocsc(), permc_spec="NATURAL")
         self.direct_solves += 1
         x = np.empty(n)
         x[p] = lu.solve(b[p])
