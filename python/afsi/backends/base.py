@@ -137,8 +137,9 @@ class SolidAssembler(Protocol):
         ...
 
     def tangent(self, u: FloatArray, pressures: dict[str, float], where: str = "") -> Any:
-        """``K = -d b / d u`` as a scipy sparse matrix on the replicated DoFs (a distributed
-        back end may raise NotImplementedError)."""
+        """``K = -d b / d u`` (no rows removed for clamped parts) as a scipy sparse matrix on the
+        flat node-major DoFs, the same on every rank (the semi-implicit coupling's Lagrangian
+        solve is replicated)."""
         ...
 
     def deformation_gradient(self, u: FloatArray, where: str = "") -> FloatArray:
