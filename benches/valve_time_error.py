@@ -38,7 +38,7 @@ def load(folder: str) -> tuple[dict, np.ndarray]:
         scene = tomllib.load(fh)
     with open(os.path.join(folder, "summary.json")) as fh:
         summary = json.load(fh)
-    info = {"scene": scene, "wall_time_s": summary["wall_time_s"], "failed": None}
+    info = {"scene": scene, "wall_time_s": summary["summary"]["wall_time_s"], "failed": None}
     return info, np.loadtxt(os.path.join(folder, "probes.csv"), delimiter=",", skiprows=1)
 
 
