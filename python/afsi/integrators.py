@@ -116,11 +116,12 @@ class SemiImplicit(Integrator):
     Then one fluid step (the scene's projection scheme) with the body force spread from the
     linearized implicit force ``F0 - K dX``, and ``X^{n+1} = X^n + dt S* u^{n+1}``.
 
-    ``M0`` over-estimates the true response (viscosity and the projection reduce it); the
-    over-estimate is the stable side: the force the fluid sees is that of a spring stiffened
-    by backward Euler, which does not overshoot. Under-estimating it (``c = 0.5``) inverts the
-    valve's leaflets within a few hundred steps. The remaining limit is the fluid's own
-    (explicit convection, CFL).
+    ``M0`` over-estimates the true response (viscosity and the projection reduce it), which is
+    the stable side (a heuristic, not a proof: the predicted motion is then too large, and the
+    force the fluid sees too small, rather than overshooting). Under-estimating it (``c = 0.5``)
+    inverts an element of the valve's leaflets at t = 0.0028 (256 x 64 cells, dt 1e-4). The
+    remaining limit is the fluid's own (explicit convection, CFL): on the valve at 256 x 64 the
+    full 3 s run at 1.5e-3 and fails at 2e-3 (docs/coupling.md).
 
     Per step: one force, one tangent, one overlap, the Lagrangian solve over the solid's
     ``dim * n`` unknowns (:meth:`_solve`), one fluid solve (as forward Euler), two
