@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from afsi import core
 from afsi.errors import SceneError
 
 __all__ = ["CHECKS", "C_ELASTIC", "CFL_MAX", "REFUSE", "check_time_step", "elastic_limit", "elastic_wave_speed", "estimated_limits", "thickness"]
@@ -76,8 +77,6 @@ def thickness(solid) -> float:
 
 def elastic_limit(solid, spacing: float, kernel: str, rho: float) -> tuple[float, str]:
     """The explicit integrators' elastic limit ``C_E (h / c) sqrt(max(w / t, 1))`` and why."""
-    from afsi import core
-
     c = elastic_wave_speed(solid, rho)
     if c <= 0:
         return float("inf"), "no elastic waves"
