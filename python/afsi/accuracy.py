@@ -541,9 +541,12 @@ STUDIES: dict[str, dict[str, Any]] = {
         "about": "the 2D valve's tip over the first cycle on 128 x 32 cells with each coupled integrator over dt, against "
         "Kamensky et al. 2015 (the error) and against forward Euler at the finest step (`vs_finest`)",
         "note": "The explicit integrators are stable below about 1.1e-4 on these cells (forward Euler; midpoint the same), "
-        "`semi_implicit` to the convective limit (about 3.7e-3 here). Against the published curve the error is the "
+        "`semi_implicit` up to the convective limit (estimated 3.7e-3 here). Against the published curve the error is the "
         "spatial one (these cells are half the paper's) and the figure's digitizing: it does not fall with dt. "
-        "`vs_finest` is the time error alone.",
+        "`vs_finest` is the time error alone: first order for every integrator. On this coarse lattice a semi-implicit "
+        "step costs several explicit ones (the kernel overlap couples each leaflet node with the hundreds in its reach), "
+        "so forward Euler at its limit is the cheaper way to a given time error here; on the paper's 256 x 64 and finer, "
+        "where the explicit limit falls like h^1.5, it is the other way round (docs/coupling.md).",
         "overrides": {"time.end": 1.0, "fluid.cells": [128, 32], "time.stability_check": "off", "accuracy.probe_every": 1},
         "compare_to_finest": True,
         "sweeps": [
