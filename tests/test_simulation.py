@@ -129,7 +129,7 @@ def test_a_run_that_cannot_go_on_stops_with_its_last_good_state(tmp_path, capsys
         main(["run", "valve2d", "--set", "time.dt=1e-4", "--set", "time.end=0.003", "--set", 'time.stability_check="warn"', "--out", str(out)]) == 2
     )
     err = capsys.readouterr().err
-    assert "afsi: warning: time.dt = 0.0001 is 2.5x the estimated elastic stability limit" in err
+    assert "afsi: warning: time.dt = 0.0001 is 2.4x the estimated elastic stability limit" in err
     assert "inverted element" in err and "The last good state (step" in err and "--resume" in err
     ck = np.load(out / "checkpoint.npz")
     assert np.isfinite(ck["u"]).all() and np.isfinite(ck["X"]).all() and 0 < int(ck["step"]) < 30

@@ -132,9 +132,9 @@ def test_a_perturbation_grows_under_the_explicit_integrators_and_not_the_semi_im
 
 SEMI_IMPLICIT_CASES = {
     # name: (scene, overrides, energy bound (a function of the history), volume drift bound, what)
-    "thin_leaflets_4x_the_explicit_limit": (
+    "thin_leaflets_9x_the_explicit_limit": (
         "valve2d",
-        {"fluid.cells": [64, 16], "time.dt": 1e-3, "time.end": 0.3},
+        {"fluid.cells": [128, 32], "time.dt": 1e-3, "time.end": 0.3},
         lambda h: 2 * VALVE_BOX_KE,
         0.01,
         "2 x 1/2 rho U_peak^2 |Omega|",
@@ -182,11 +182,16 @@ SEMI_IMPLICIT_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", list(SEMI_IMPLICIT_CASES))
+# A stiff or nearly incompressible disc sends the Lagrangian solve to its direct fallback, with the
+# dense product of a bulky solid's overlap and tangent: seconds a step (make stability).
+SEMI_IMPLICIT_LONG = ("stiff_solid_10x_the_explicit_limit", "nearly_incompressible_nu_0.499")
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.long) if c in SEMI_IMPLICIT_LONG else c for c in SEMI_IMPLICIT_CASES])
 def test_semi_implicit_on_the_hard_cases(stability_run, case):
     """The hard cases of this suite under ``semi_implicit``, with the same energy and volume
-    bounds; the thin leaflets at 4x and the stiff solid at 10x the explicit integrators'
-    measured limits, the discs at 5x the explicit cases' steps, the cavity at its own."""
+    bounds; the thin leaflets (128 x 32 cells) at 9x and the stiff solid at 10x the explicit
+    integrators' measured limits, the discs at 5x the explicit cases' steps, the cavity at its own."""
     scene, overrides, bound, drift, what = SEMI_IMPLICIT_CASES[case]
     h = stability_run(scene, {**overrides, "coupling.integrator": "semi_implicit", "time.stability_check": "warn"}, every=5)
     h.check(bound(h), drift, what)
