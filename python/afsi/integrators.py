@@ -19,7 +19,6 @@ integrator is one class with a ``name``, a ``description`` and a :meth:`Integrat
 
 from __future__ import annotations
 
-import inspect
 import time
 
 import numpy as np
@@ -29,6 +28,7 @@ import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from afsi.errors import SimulationError
+from afsi.solvers import rtol_keyword
 
 __all__ = ["INTEGRATORS", "ExplicitMidpoint", "ForwardEuler", "Integrator", "SemiImplicit", "make", "register"]
 
@@ -142,7 +142,6 @@ class SemiImplicit(Integrator):
         self.direct: bool | None = None  # None: not decided yet; then whether GMRES gave up
         self._preconditioner = None  # GMRES's, kept while it serves
         self.iterations = 0  # GMRES iterations, over the run
-        self.direct_solves = 0
 
     def _solve(self, G: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray:
         """``x`` with ``(I + c (G (x) I_d) K) x = b``.
@@ -172,7 +171,6 @@ class SemiImplicit(Integrator):
         A *= c
         A.setdiag(A.diagonal() + 1.0)
         lu = spla.splu(A.tocsc(), permc_spec="NATURAL")
-        self.direct_solves += 1
         x = np.empty(n)
         x[p] = lu.solve(b[p])
         return x
@@ -262,8 +260,7 @@ def _vector_operator(G: sp.csr_matrix, d: int) -> sp.csr_matrix:
     return sp.csr_matrix((G.data[source], G.indices[source] * d + component, indptr), shape=(m * d, m * d))
 
 
-#: scipy's name of GMRES's relative tolerance: ``rtol`` from 1.12 on, ``tol`` before (Debian's 1.10)
-_GMRES_RTOL = "rtol" if "rtol" in inspect.signature(spla.gmres).parameters else "tol"
+_GMRES_RTOL = rtol_keyword(spla.gmres)
 
 INTEGRATORS: dict[str, type[Integrator]] = {}
 

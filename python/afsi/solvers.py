@@ -69,7 +69,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["AMGCG", "SparseDirect"]
+__all__ = ["AMGCG", "SparseDirect", "rtol_keyword"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -188,8 +188,13 @@ class SparseDirect:
         return X[0] if one else X
 
 
-# SciPy renamed cg's ``tol`` to ``rtol`` in 1.12 (and dropped ``tol`` in 1.14).
-_CG_RTOL = "rtol" if "rtol" in inspect.signature(spla.cg).parameters else "tol"
+def rtol_keyword(krylov) -> str:
+    """The name of a scipy Krylov solver's relative tolerance (``spla.cg``, ``spla.gmres``):
+    SciPy renamed ``tol`` to ``rtol`` in 1.12 (and dropped ``tol`` in 1.14); Debian's is 1.10."""
+    return "rtol" if "rtol" in inspect.signature(krylov).parameters else "tol"
+
+
+_CG_RTOL = rtol_keyword(spla.cg)
 
 
 class AMGCG:
