@@ -29,8 +29,28 @@ def test_interpolation_and_spreading_are_adjoint_and_exact_on_linear_fields(dim)
     assert abs((f * v).sum() * cell - (F * ib.fluid_to_solid(v)).sum()) < 1e-12 * np.abs(F).sum()
     # Total force is kept (partition of unity away from the walls).
     np.testing.assert_allclose(f.sum(axis=1) * cell, F.sum(axis=0), rtol=1e-12)
-    # The load vector integrates the density: its sum is the total force too.
-    np.testing.assert_allclose(ib.solid_to_fluid(F).sum(axis=1), F.sum(axis=0), rtol=1e-12)
+    # Both kinds of load vector keep the total force.
+    for load in ("adjoint", "mass"):
+        np.testing.assert_allclose(IBInterpolation(s, "ib4", load).solid_to_fluid(F, X).sum(axis=1), F.sum(axis=0), rtol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_adjoint_load_keeps_the_power_balance_and_the_mass_load_does_not(dim):
+    """``b . v = sum_A F_A . V_A`` for the adjoint load ``b = |cell| f``, to round-off, at the
+    walls too; the consistent-mass load ``M f`` (the default) misses it by percents (Q2's unequal
+    node masses)."""
+    s = BoxFluidSpaces((0.0,) * dim, (1.0,) * dim, (6,) * dim, 2)
+    rng = np.random.default_rng(11 + dim)
+    X = np.vstack([rng.random((30, dim)), np.zeros((1, dim))])
+    F = rng.standard_normal(X.shape)
+    v = rng.standard_normal((dim, s.n_velocity))
+    adjoint, mass = IBInterpolation(s, "ib4", "adjoint"), IBInterpolation(s, "ib4")
+    assert mass.load == "mass"
+    power = (F * adjoint.fluid_to_solid(v, X)).sum()
+    assert abs((adjoint.solid_to_fluid(F, X) * v).sum() - power) < 1e-12 * np.abs(F).sum() * np.abs(v).max()
+    assert abs((mass.solid_to_fluid(F, X) * v).sum() - power) > 1e-2 * abs(power)
+    with pytest.raises(ValueError, match="unknown load 'lumped'; valid: adjoint, mass"):
+        IBInterpolation(s, "ib4", "lumped")
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -52,6 +72,31 @@ def test_the_overlap_is_interpolation_after_spreading(dim):
     inside = np.all((X > 2 * h) & (X < 1 - 2 * h), axis=1)
     np.testing.assert_allclose(G.diagonal()[inside], (3 / 8) ** dim, rtol=1e-12)
     assert G.diagonal()[~inside].min() < (3 / 8) ** dim  # truncated at the walls
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_response_is_one_inviscid_step_of_the_load(dim):
+    """``R F`` is the interpolated velocity change (times ``rho / dt``) of the load of ``F``: for
+    the mass load exactly ``W M^-1 (M f) = G F / |cell|``; for the adjoint load with the mass
+    matrix lumped by rows (the node masses ``w``, whose sum is the box's volume)."""
+    from afsi.coupling import DistributedIBInterpolation, node_masses
+
+    s = BoxFluidSpaces((0.0,) * dim, (1.0, 2.0, 1.5)[:dim], (4, 6, 3)[:dim], 2)
+    w = node_masses(s.velocity_grid)
+    np.testing.assert_allclose(w, s.mass(np.ones(s.n_velocity)), rtol=1e-13)
+    assert abs(w.sum() - np.prod((1.0, 2.0, 1.5)[:dim])) < 1e-12
+    rng = np.random.default_rng(3 + dim)
+    X = rng.random((25, dim)) * np.array((1.0, 2.0, 1.5)[:dim])
+    F = rng.standard_normal(X.shape)
+    cell = s.velocity_grid.lattice_cell_volume
+    mass, adjoint = IBInterpolation(s, "ib4", "mass"), IBInterpolation(s, "ib4", "adjoint")
+    np.testing.assert_allclose(mass.response(X) @ F, mass.overlap(X) @ F / cell, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(adjoint.response(X) @ F, adjoint.fluid_to_solid(adjoint.solid_to_fluid(F, X) / w), rtol=1e-12, atol=1e-12)
+    owned = np.ones(s.velocity_grid.num_nodes, bool)
+    for load in ("mass", "adjoint"):
+        dist = DistributedIBInterpolation(s.velocity_grid, "ib4", s.velocity_grid.node_coordinates(), owned, load=load)
+        ref = IBInterpolation(s, "ib4", load).response(X)
+        assert abs(dist.response(X) - ref).max() < 1e-13 * abs(ref).max()
 
 
 def test_solid_forces_reach_the_fluid():
@@ -127,5 +172,7 @@ def test_ibmesh_maps_a_back_ends_own_dof_order():
     f_native = ib.solid_to_fluid(F, X).reshape(-1, 2)  # back-end order
     f_lattice = lattice.force_density(F, X)  # (2, n) lattice order
     np.testing.assert_allclose(f_native, spaces.to_basis_order(f_lattice).T, atol=1e-12)
+    with pytest.raises(ValueError, match="takes no load"):
+        IBInterpolation(mesh, "ib4", "adjoint")
     with pytest.raises(ValueError, match="do not cover every velocity lattice point"):
         IBMesh((0.0, 0.0), (2.0, 1.0), (8, 4), 2).build_map(np.repeat(xy[:-1], 2, axis=0))

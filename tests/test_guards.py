@@ -18,8 +18,8 @@ def test_elastic_wave_speed_is_the_p_wave_speed_of_neo_hookean():
     assert guards.elastic_wave_speed(sim.solid, 4.0) == pytest.approx(np.sqrt(lmbda + 2 * mu) / 2, rel=1e-12)
 
 
-def _limits(cells, integrator="euler", dt=1e-4):
-    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": list(cells), "time.dt": dt, "coupling.integrator": integrator})
+def _limits(cells, integrator="euler", dt=1e-4, load="mass"):
+    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": list(cells), "time.dt": dt, "coupling.integrator": integrator, "coupling.load": load})
     return dict((kind, limit) for kind, limit, _ in guards.estimated_limits(sim))
 
 
@@ -45,6 +45,17 @@ def test_the_elastic_estimate_follows_the_thin_leaflet_law_at_a_third_resolution
     assert e[(64, 16)] / e[(128, 32)] == pytest.approx(2**1.5, rel=0.03)
     assert e[(128, 32)] / e[(256, 64)] == pytest.approx(2**1.5, rel=0.03)
     assert 2.75e-4 <= e[(64, 16)] <= 1.15 * 3e-4
+
+
+def test_the_adjoint_load_lowers_the_elastic_estimate():
+    """The adjoint load's velocity change goes through ``M^-1``: measured on 64 x 16 cells (forward
+    Euler to t = 1) stable at 2e-4, unstable at 2.25e-4 (an element inverts at t = 0.13); the
+    estimate 0.7 x 3.3e-4 = 2.3e-4 is 3% above the first unstable step, as the mass load's is 10%
+    above its own."""
+    mass, adjoint = _limits((64, 16)), _limits((64, 16), load="adjoint")
+    assert adjoint["elastic"] == pytest.approx(guards.ADJOINT_LOAD * mass["elastic"], rel=1e-12)
+    assert adjoint["convective"] == mass["convective"]
+    assert 2e-4 <= adjoint["elastic"] <= 1.15 * 2.25e-4
 
 
 def test_the_semi_implicit_integrator_has_the_convective_limit_only():

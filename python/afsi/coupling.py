@@ -6,12 +6,22 @@ of the background mesh (the core's lattice), the Lagrangian ones the solid's nod
 * :meth:`IBInterpolation.fluid_to_solid`: ``U_A = sum_i u_i prod_a phi((x_i - X_A)_a / h_a)``,
   the velocity at the solid's nodes;
 * :meth:`IBInterpolation.solid_to_fluid`: the force density ``f_i = sum_A F_A delta_h(x_i - X_A)``
-  of the nodal forces ``F_A``, and the fluid's load vector ``(f_h, v) = M f`` (``f_h`` the Q_k field
-  with nodal values ``f``, ``M`` the velocity mass matrix), as AFSI assembles it.
+  of the nodal forces ``F_A``, and from it the fluid's load vector, of one of two kinds (``load``):
+
+  - ``"mass"`` (the default): ``b = M f``, the Q_k field ``f_h`` with nodal values ``f``
+    integrated against the test functions (``M`` the velocity mass matrix), as the AFSI code
+    assembles it. The velocity change it makes in one (unprojected, inviscid) step is the spread
+    density itself, local; but on Q2 the consistent mass weighs the lattice's vertex, edge, face
+    and cell nodes unequally, so the power balance fails by the difference between ``M`` and
+    ``|cell| I``: a loaded solid nearly at rest in a fluid of low viscosity (the pressurized
+    ventricle) gains energy from the coupling until an element inverts;
+  - ``"adjoint"``: ``b = |cell| f``, ``b_i = sum_A phi_iA F_A``, the transpose of interpolation.
+    The power the fluid takes is exactly what the solid gives, ``b . u = sum_A F_A . U_A``; the
+    velocity change it makes goes through ``M^-1``, larger at the lattice's scale, so an explicit
+    coupling's elastic step limit is about 0.7 of the mass load's (docs/coupling.md).
 
 The two core operations are exact adjoints (``sum_A F_A . U_A = sum_i f_i . u_i * |cell|``, with
-``|cell|`` the lattice cell volume); the load vector uses the consistent mass, so the power balance
-``load . u = sum_A F_A . U_A`` holds up to the difference between ``M`` and its lumped form.
+``|cell|`` the lattice cell volume).
 The point sort is kept between calls (:class:`afsi.core.Plan`) and redone when the solid moves.
 
 Two faces, one core:
@@ -35,7 +45,27 @@ import scipy.sparse as sp
 from afsi import core
 from afsi.errors import OutsideBoxError
 
-__all__ = ["DistributedIBInterpolation", "IBInterpolation", "IBMesh", "OutsideBoxError", "overlap", "stencil_matrix"]
+__all__ = [
+    "LOADS",
+    "DistributedIBInterpolation",
+    "IBInterpolation",
+    "IBMesh",
+    "OutsideBoxError",
+    "node_masses",
+    "overlap",
+    "response",
+    "stencil_matrix",
+]
+
+#: the kinds of load vector a coupling gives the fluid (see the module's description)
+LOADS = ("adjoint", "mass")
+
+
+def _check_load(load: str) -> str:
+    if load not in LOADS:
+        raise ValueError(f"coupling: unknown load {load!r}; valid: {', '.join(LOADS)}")
+    return load
+
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -49,6 +79,34 @@ def stencil_matrix(plan: core.Plan) -> sp.csr_matrix:
     W.sum_duplicates()  # the off-lattice slots (node 0, weight 0)
     W.eliminate_zeros()
     return W
+
+
+def node_masses(grid: core.Grid) -> FloatArray:
+    """The row sums of the Q_k mass matrix on the box's lattice ``(num_nodes,)``, C order: the
+    product over the axes of the 1D row sums (per element of size ``H``: ``H/2, H/2`` for Q1;
+    ``H/6, 2H/3, H/6`` for Q2)."""
+    k = grid.order
+    per_element = {1: np.array([0.5, 0.5]), 2: np.array([1.0, 4.0, 1.0]) / 6.0}[k]
+    w = np.ones(1)
+    for n, H in zip(grid.cells, np.asarray(grid.spacing) * k):
+        axis = np.zeros(k * n + 1)
+        for j in range(k + 1):
+            axis[j : j + k * n : k] += H * per_element[j]
+        w = np.multiply.outer(w, axis).ravel()
+    return w
+
+
+def response(plan: core.Plan, load: str) -> sp.csr_matrix:
+    """The lattice's response between the points of ``plan`` ``R`` ``(m, m)``: nodal forces ``F``
+    spread as the load vector of the kind ``load`` change the interpolated velocity of an
+    unprojected, inviscid fluid of density ``rho`` by ``(dt / rho) R F`` in one step. With the
+    mass load it is exact, ``R = G / |cell|`` (:func:`overlap`: the velocity change is the spread
+    density itself); with the adjoint load ``R = W M^-1 W^T`` (``W`` the interpolation), taken
+    with the mass matrix lumped by rows, ``W diag(1 / w) W^T`` (:func:`node_masses`)."""
+    if _check_load(load) == "mass":
+        return overlap(plan) / plan.grid.lattice_cell_volume
+    W = stencil_matrix(plan)
+    return (W @ sp.diags(1.0 / node_masses(plan.grid)) @ W.T).tocsr()
 
 
 def overlap(plan: core.Plan) -> sp.csr_matrix:
@@ -86,11 +144,14 @@ class IBMesh:
 class IBInterpolation:
     """Coupling of a fluid with Lagrangian points (solid nodes) ``(m, dim)``, by ``kernel``: on
     :class:`afsi.backends.skfem.BoxFluidSpaces` (lattice-ordered velocity fields ``(dim, n)``) or on
-    an :class:`IBMesh` with a DoF map (back-end DoF vectors ``(n_dofs,)``)."""
+    an :class:`IBMesh` with a DoF map (back-end DoF vectors ``(n_dofs,)``). ``load``: the kind of
+    load vector :meth:`solid_to_fluid` gives on the box spaces (:data:`LOADS`, default
+    ``"mass"``); an IBMesh gives the force density, which its back end integrates, and takes
+    no ``load``."""
 
     WALL_TOLERANCE = 0.1
 
-    def __init__(self, spaces, kernel: str = "ib4") -> None:
+    def __init__(self, spaces, kernel: str = "ib4", load: str | None = None) -> None:
         if kernel not in core.KERNELS:
             raise ValueError(f"coupling: unknown kernel {kernel!r}; valid: {', '.join(core.KERNELS)}")
         self.spaces = spaces
@@ -98,7 +159,10 @@ class IBInterpolation:
         if isinstance(spaces, IBMesh):
             if spaces.dofmap is None:
                 raise ValueError("coupling: call IBMesh.build_map(dof coordinates) before IBInterpolation(ibmesh)")
+            if load is not None:
+                raise ValueError("coupling: an IBMesh coupling gives the force density (its back end assembles the load) and takes no load")
             self.dofmap = spaces.dofmap
+        self.load = None if self.dofmap is not None else _check_load(load or "mass")
         self.grid = spaces.grid if isinstance(spaces, IBMesh) else spaces.velocity_grid
         self.kernel = kernel
         self._plan: core.Plan | None = None
@@ -132,6 +196,11 @@ class IBInterpolation:
         """The kernel overlap :func:`overlap` of the nodes ``(m, m)`` (at ``X``, or the current points)."""
         return overlap(self._points(X))
 
+    def response(self, X: FloatArray | None = None) -> sp.csr_matrix:
+        """The lattice's response :func:`response` between the nodes ``(m, m)``, for this coupling's
+        :attr:`load` (at ``X``, or the current points)."""
+        return response(self._points(X), self.load or "mass")
+
     def fluid_to_solid(self, u: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The velocity field ``u`` (``(dim, n)``, or a back-end DoF vector) at the solid's nodes: ``(m, dim)``."""
         plan = self._points(X)
@@ -148,10 +217,12 @@ class IBInterpolation:
 
     def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """What the fluid takes of nodal forces ``F``: on the box spaces its body-force load vector
-        ``(f_h, v)`` ``(dim, n)``; on an :class:`IBMesh` the force density's DoF vector."""
+        ``(dim, n)`` of the kind :attr:`load` (``|cell| f`` or ``M f``); on an :class:`IBMesh` the
+        force density's DoF vector."""
         if self.dofmap is not None:
             return self.force_density(F, X)
-        return self.spaces.mass(self.force_density(F, X))
+        f = self.force_density(F, X)
+        return self.grid.lattice_cell_volume * f if self.load == "adjoint" else self.spaces.mass(f)
 
 
 class DistributedIBInterpolation:
@@ -160,8 +231,9 @@ class DistributedIBInterpolation:
     ``grid``: the global velocity lattice; ``coords`` ``(n_local, dim)``: this rank's scalar
     velocity DoF coordinates (owned and ghost); ``owned`` ``(n_local,)``: which of them this rank
     owns; ``comm``: an mpi4py communicator (``None``: serial, no reduction); ``mass``: applies the
-    velocity mass matrix to rows ``(m, n_local)`` (for :meth:`solid_to_fluid`). Velocity fields are
-    local arrays ``(dim, n_local)`` with consistent ghosts; Lagrangian arrays ``(m, dim)`` are
+    velocity mass matrix to rows ``(m, n_local)`` (for :meth:`solid_to_fluid` with ``load="mass"``);
+    ``load``: the kind of load vector (:data:`LOADS`, as :class:`IBInterpolation`). Velocity fields
+    are local arrays ``(dim, n_local)`` with consistent ghosts; Lagrangian arrays ``(m, dim)`` are
     replicated on every rank.
 
     The Eulerian data never leave the rank. Each rank works on a sub-lattice: the lattice index box
@@ -182,9 +254,11 @@ class DistributedIBInterpolation:
         owned: npt.ArrayLike,
         comm=None,
         mass: Callable[[FloatArray], FloatArray] | None = None,
+        load: str = "mass",
     ) -> None:
         if kernel not in core.KERNELS:
             raise ValueError(f"coupling: unknown kernel {kernel!r}; valid: {', '.join(core.KERNELS)}")
+        self.load = _check_load(load)
         coords = np.ascontiguousarray(coords, dtype=float)
         owned = np.asarray(owned, dtype=bool)
         dim = grid.dim
@@ -251,12 +325,21 @@ class DistributedIBInterpolation:
         """The kernel overlap :func:`overlap` of the nodes ``(m, m)``, the same on every rank: it
         depends on the global lattice and the (replicated) points only, so each rank builds it
         whole, without communication."""
+        return overlap(self._whole_plan(X))
+
+    def response(self, X: FloatArray | None = None) -> sp.csr_matrix:
+        """The lattice's response :func:`response` between the nodes ``(m, m)``, for this coupling's
+        :attr:`load`; like :meth:`overlap`, the same on every rank, without communication."""
+        return response(self._whole_plan(X), self.load)
+
+    def _whole_plan(self, X: FloatArray | None) -> core.Plan:
+        """The points on the global lattice (for :meth:`overlap` and :meth:`response`)."""
         self._points(X)
         if self._global_plan is None:
             self._global_plan = core.Plan(self.grid, self.kernel, self._X)
         else:
             self._global_plan.set_points(self._X)
-        return overlap(self._global_plan)
+        return self._global_plan
 
     @property
     def num_local_points(self) -> int:
@@ -291,7 +374,10 @@ class DistributedIBInterpolation:
         return self.dofmap.from_lattice(f).reshape(self.dim, self.n_local)
 
     def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
-        """The fluid's body-force load vector ``(f_h, v)`` of nodal forces ``F``: local ``(dim, n_local)``."""
+        """The fluid's body-force load vector of nodal forces ``F``, of the kind :attr:`load`
+        (``|cell| f`` or ``M f``): local ``(dim, n_local)``, ghosts consistent."""
+        if self.load == "adjoint":
+            return self.grid.lattice_cell_volume * self.force_density(F, X)
         if self.mass is None:
-            raise ValueError("coupling: solid_to_fluid needs the velocity mass matrix (pass mass=...)")
+            raise ValueError("coupling: solid_to_fluid with load 'mass' needs the velocity mass matrix (pass mass=...)")
         return self.mass(self.force_density(F, X))

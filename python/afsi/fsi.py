@@ -36,14 +36,24 @@ class ImmersedSolid:
     """A :class:`afsi.solid.Solid` immersed in a :class:`afsi.fluid.ProjectionFluid`.
 
     ``load_of_time(t)``: the solid's load factor at time ``t`` (1 by default; ``t`` itself for
-    loads given as functions of time)."""
+    loads given as functions of time). ``load``: the kind of load vector the nodal forces give the
+    fluid (:data:`afsi.coupling.LOADS`: ``"mass"``, as the AFSI code; ``"adjoint"``, the transpose
+    of interpolation, which keeps the power balance exact)."""
 
-    def __init__(self, fluid, solid, kernel: str = "ib4", integrator: str = "euler", load_of_time: Callable[[float], float] = _constant_load) -> None:
+    def __init__(
+        self,
+        fluid,
+        solid,
+        kernel: str = "ib4",
+        integrator: str = "euler",
+        load_of_time: Callable[[float], float] = _constant_load,
+        load: str = "mass",
+    ) -> None:
         self.stepper = integrators.make(integrator)
         if fluid.spaces.dim != solid.dim:
             raise ValueError(f"fsi: the fluid is {fluid.spaces.dim}D but the solid is {solid.dim}D")
         self.fluid, self.solid, self.integrator = fluid, solid, integrator
-        self.ib = fluid.spaces.coupling(kernel)  # the back end's: serial, or distributed over its ranks
+        self.ib = fluid.spaces.coupling(kernel, load)  # the back end's: serial, or distributed over its ranks
         self.X: FloatArray = solid.positions()
         self.load_of_time = load_of_time
         self.timers = {"fluid solve": 0.0, "force": 0.0, "spreading": 0.0, "interpolation": 0.0}

@@ -107,9 +107,11 @@ class SemiImplicit(Integrator):
     volumetric penalty, tethers and follower pressures), the step wants the force at the new
     positions, ``F(X^{n+1}) ~ F0 - K dX`` with ``dX = X^{n+1} - X^n = dt S* u^{n+1}``. The fluid's
     response to a force at the nodes over one step is replaced by the lattice's local mobility
-    ``M0 = c dt / (rho |cell|) G`` (``G`` the kernel overlap :func:`afsi.coupling.overlap`, the
-    response of an unprojected, inviscid lattice; ``c = mobility_scale``), which gives the
-    predicted displacement from a sparse solve over the solid's nodes only:
+    ``M0 = c dt / rho R`` (``R`` the response of an unprojected, inviscid lattice,
+    :func:`afsi.coupling.response`: ``G / |cell|`` with ``G`` the kernel overlap for the mass load,
+    ``W diag(1 / w) W^T`` with the lattice's node masses ``w`` for the adjoint one;
+    ``c = mobility_scale``), which gives the predicted displacement from a sparse solve over the
+    solid's nodes only:
 
         (I + dt M0 K) dX = dt S* u^n + dt M0 F0.
 
@@ -143,13 +145,13 @@ class SemiImplicit(Integrator):
         self._preconditioner = None  # GMRES's, kept while it serves
         self.iterations = 0  # GMRES iterations, over the run
 
-    def _solve(self, G: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray:
-        """``x`` with ``(I + c (G (x) I_d) K) x = b``.
+    def _solve(self, R: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray:
+        """``x`` with ``(I + c (R (x) I_d) K) x = b``.
 
         First by GMRES on the operator (two sparse products an iteration, the product matrix
-        never formed) preconditioned by a sparse LU of ``I + c diag(G) (x) I_d K`` (the pattern
+        never formed) preconditioned by a sparse LU of ``I + c diag(R) (x) I_d K`` (the pattern
         of ``K``; kept between steps while GMRES needs at most a quarter of its iterations): a
-        few iterations for a bulky, soft solid, whose ``G K`` is dense (a disc's product has
+        few iterations for a bulky, soft solid, whose ``R K`` is dense (a disc's product has
         hundreds of entries a row). When GMRES does not converge in
         ``max_iterations`` (a stiff, thin, tethered leaflet at a large step: the diagonal misses
         the kernel's coupling along it), the product is formed and factorized (SuperLU) from
@@ -157,7 +159,7 @@ class SemiImplicit(Integrator):
         for thin structures the matrix is then nearly banded."""
         n = b.size
         if not self.direct:
-            x = self._gmres(G, K, c, b, d)
+            x = self._gmres(R, K, c, b, d)
             if x is not None:
                 self.direct = False
                 return x
@@ -167,7 +169,7 @@ class SemiImplicit(Integrator):
             nodes = reverse_cuthill_mckee(sp.csr_matrix(K[0::d, 0::d]), symmetric_mode=True)
             self._order = (key, nodes, (nodes[:, None] * d + np.arange(d)).ravel())
         nodes, p = self._order[1], self._order[2]
-        A = (_vector_operator(G[nodes][:, nodes], d) @ K[p][:, p]).tocsr()  # in that order
+        A = (_vector_operator(R[nodes][:, nodes], d) @ K[p][:, p]).tocsr()  # in that order
         A *= c
         A.setdiag(A.diagonal() + 1.0)
         lu = spla.splu(A.tocsc(), permc_spec="NATURAL")
@@ -175,18 +177,18 @@ class SemiImplicit(Integrator):
         x[p] = lu.solve(b[p])
         return x
 
-    def _gmres(self, G: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray | None:
+    def _gmres(self, R: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray | None:
         n = b.size
         scale = float(np.linalg.norm(b))
         if scale == 0.0:
             return np.zeros(n)
 
         def apply(x: FloatArray) -> FloatArray:
-            return x + c * (G @ (K @ x).reshape(-1, d)).ravel()
+            return x + c * (R @ (K @ x).reshape(-1, d)).ravel()
 
         fresh = self._preconditioner is None
         if fresh:
-            P = sp.identity(n, format="csr") + sp.diags(c * np.repeat(G.diagonal(), d)) @ K
+            P = sp.identity(n, format="csr") + sp.diags(c * np.repeat(R.diagonal(), d)) @ K
             self._preconditioner = spla.splu(P.tocsc())
         lu = self._preconditioner
         count = [0]
@@ -210,7 +212,7 @@ class SemiImplicit(Integrator):
         if not converged or count[0] > self.max_iterations // 4:
             self._preconditioner = None  # made afresh at the next call
             if not converged and not fresh:
-                return self._gmres(G, K, c, b, d)
+                return self._gmres(R, K, c, b, d)
         return x if converged else None
 
     def step(self, fsi, external: FloatArray | None, where: str) -> None:
@@ -224,9 +226,9 @@ class SemiImplicit(Integrator):
         t1 = clock()
         U0 = ib.fluid_to_solid(f.u, X0)  # sorts the nodes at X^n: S and S* frozen there
         t2 = clock()
-        G = ib.overlap()
-        c = self.mobility_scale * dt / (f.rho * ib.grid.lattice_cell_volume)  # M0 = c G
-        dX = self._solve(G, K, dt * c, dt * U0.ravel() + dt * c * (G @ F0).ravel(), d)
+        R = ib.response()
+        c = self.mobility_scale * dt / f.rho  # M0 = c R
+        dX = self._solve(R, K, dt * c, dt * U0.ravel() + dt * c * (R @ F0).ravel(), d)
         if not np.all(np.isfinite(dX)):
             raise SimulationError(f"fsi: the semi-implicit system over the solid's nodes is singular {where}")
         F = F0 - (K @ dX).reshape(m, d)

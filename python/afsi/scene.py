@@ -161,12 +161,13 @@ BUILTIN: dict[str, dict[str, Any]] = {
     "ventricle3d": {
         "description": (
             "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid: Guccione C = 10 kPa, base tethered, "
-            "endocardial pressure ramped to 10 kPa over 0.1 s; fluid viscosity 1 g/(cm s), not the AFSI paper's 0.04, "
-            "at which the flow grows until an element inverts near t = 0.025 s with every integrator"
+            "endocardial pressure ramped to 10 kPa over 0.1 s; fluid viscosity 1 g/(cm s), not the AFSI paper's 0.04: "
+            "there the mass load makes energy (an element inverts at t = 0.023), and with the adjoint load the explicit "
+            "convection grows once the cavity's inflow is fast (lattice Reynolds number near 1,500, t = 0.11; docs/coupling.md)"
         ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "pressure", "tethers"],
         # Units cm, g, s (1 kPa = 1e4 dyn/cm^2). Coarse default; the paper's resolution:
-        # --set fluid.cells=[64,64,64] --set solid.mesh.h=0.15 (about 18,000 tetrahedra).
+        # --set fluid.cells=[64,64,64] --set solid.mesh.h=0.1 (17,958 tetrahedra; the paper has 17,879).
         "fluid": {
             "lower": [-2.0, -2.0, -3.6],
             "upper": [2.0, 2.0, 0.8],
@@ -182,6 +183,9 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": "noslip", "z-": "noslip", "z+": "noslip"},
         },
         "solid": {
+            # At h 0.3 one tetrahedron spans the wall at the equator, and the quasi-static solve of this
+            # solid inverts it at 85% of the load; h 0.2 (2,260 tetrahedra, two or more through the
+            # wall) reaches the full load.
             "mesh": {"kind": "ventricle", "h": 0.3, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
             "material": {"name": "guccione", "C": 1.0e5, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
             "volumetric": {"kappa": 1.0e6, "penalty": "log"},
@@ -287,7 +291,7 @@ SCHEMA: dict[str, Any] = {
         "clamped": None,
         "intorder": None,
     },
-    "coupling": {"kernel": None, "integrator": None},
+    "coupling": {"kernel": None, "integrator": None, "load": None},
     "probes": FREE,
     "reference": FREE,
     "time": {"dt": None, "end": None, "stability_check": None},
@@ -499,6 +503,7 @@ VALUE_KINDS: dict[str, tuple] = {
     "solid.intorder": (lambda v: _is_int(v) and v > 0, "a positive integer (a quadrature order)"),
     "coupling.kernel": (lambda v: isinstance(v, str), 'the name of a delta kernel (a string, e.g. "ib4")'),
     "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler", "midpoint" or "semi_implicit")'),
+    "coupling.load": (lambda v: v in ("adjoint", "mass"), 'the kind of load vector (a string: "adjoint" or "mass")'),
     "time.dt": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a time step)"),
     "time.end": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a time)"),
     "time.stability_check": (lambda v: isinstance(v, str), 'the name of a time-step check (a string, e.g. "refuse" or "warn")'),

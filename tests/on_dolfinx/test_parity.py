@@ -25,6 +25,8 @@ CASES = {
         "coupling.integrator": "semi_implicit",
     },
 }
+# the same with the adjoint load vector (the transpose of interpolation) and its lumped response
+CASES["valve2d_semi_implicit_adjoint"] = {**CASES["valve2d_semi_implicit"], "coupling.load": "adjoint"}
 
 
 def _run(scene, overrides, backend):

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import afsi
-from afsi.errors import SimulationError
+from afsi.errors import SimulationError, SolidError
 
 CLOSED_SLACK = 1.01  # closed, undriven box: total(t) <= 1.01 total(0)
 
@@ -87,7 +87,7 @@ def perturbation_history(integrator: str, dt: float, cells, steps: int, eps: flo
     for _ in range(steps):
         try:
             fsi.step()
-        except SimulationError:
+        except (SimulationError, SolidError):  # an element inverts, a node leaves the box
             size.append(np.inf)
             break
         size.append(float(np.abs(fsi.X - rest).max()))
@@ -243,6 +243,39 @@ def test_large_deformation_four_to_one(stability_run):
 
 
 # -- flow ------------------------------------------------------------------------------------------
+
+
+def ventricle_energy_budget(load: str, end: float) -> np.ndarray:
+    """ventricle3d at the fluid viscosity 0.04 (the AFSI paper's) on 12^3 cells with the coupling's
+    ``load``, forward Euler at dt 1e-4 to ``end``: the budget ``KE + Psi - W`` after every step,
+    ``W`` the work of the endocardial pressure on the nodes' moves (``F_p(X^n) . (X^{n+1} - X^n)``)."""
+    sim = afsi.Simulation.from_scene(
+        "ventricle3d",
+        {"fluid.viscosity": 0.04, "fluid.cells": [12, 12, 12], "solid.mesh.h": 0.3, "coupling.load": load, "time.dt": 1e-4, "time.end": end},
+    )
+    fsi, fluid, solid = sim.fsi, sim.fluid, sim.solid
+    work, budget = 0.0, []
+    for _ in range(sim.total_steps):
+        X, factor = fsi.X.copy(), fsi.load_of_time(fluid.t)
+        pressure_force = solid.force(X, load=factor) - solid.force(X, load=0.0)
+        fsi.step()
+        work += float((pressure_force * (fsi.X - X)).sum())
+        budget.append(fluid.kinetic_energy() + solid.energy() - work)
+    return np.array(budget)
+
+
+def test_the_pressurized_ventricle_keeps_its_energy_budget():
+    """The solid is loaded and nearly at rest in a fluid of low viscosity: with the adjoint load
+    (the transpose of interpolation; the scene's) the power the fluid takes is what the solid
+    gives, and the budget ``KE + Psi - W`` falls at every step (viscosity; measured: to -371 by
+    t = 0.02); with the consistent-mass load (the default, as the AFSI code) the coupling makes energy: the
+    budget falls to -188, then rises to +698 by t = 0.02 (on 16^3 cells an element then inverts
+    at t = 0.023)."""
+    adjoint = ventricle_energy_budget("adjoint", 0.02)
+    assert np.all(np.isfinite(adjoint)) and adjoint.max() <= 1e-9 * np.abs(adjoint).max()
+    assert np.all(np.diff(adjoint) <= 1e-9 * np.abs(adjoint).max())
+    mass = ventricle_energy_budget("mass", 0.02)
+    assert mass.max() > 0.1 * np.abs(adjoint).max()
 
 
 def test_convection_dominated_disc_in_cavity(stability_run):

@@ -85,9 +85,10 @@ class FluidSpaces(Protocol):
         an object with ``solve(b, g=None)``."""
         ...
 
-    def coupling(self, kernel: str) -> Any:
+    def coupling(self, kernel: str, load: str = "mass") -> Any:
         """The immersed-boundary coupling of this back end's velocity lattice (``fluid_to_solid``,
-        ``solid_to_fluid``, ``set_points``; :mod:`afsi.coupling`)."""
+        ``solid_to_fluid``, ``set_points``; :mod:`afsi.coupling`), its load vector of the kind
+        ``load`` (:data:`afsi.coupling.LOADS`)."""
         ...
 
     def evaluate(self, u: FloatArray, points: FloatArray) -> FloatArray: ...

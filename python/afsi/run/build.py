@@ -313,6 +313,12 @@ def _initial_positions(ctx: Context, s) -> np.ndarray | None:
     return centre + (s.X - centre) * stretch
 
 
+_LOAD_KINDS = {
+    "adjoint": "the transpose of interpolation (exact power balance)",
+    "mass": "the mass matrix times the force density (as the AFSI code)",
+}
+
+
 def fsi(ctx: Context, fluid, s, load_in_time: bool):
     """The :class:`afsi.fsi.ImmersedSolid` of the solid in the fluid (``scene.coupling``)."""
     from afsi import integrators
@@ -332,6 +338,7 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
             kernel=c.get("kernel", "ib4"),
             integrator=c.get("integrator", "euler"),
             load_of_time=(lambda t: t) if load_in_time else (lambda t: 1.0),
+            load=c.get("load", "mass"),
         )
     except ValueError as e:
         raise SceneError(str(e) if str(e).startswith("coupling") else f"coupling: {e}") from None
@@ -341,7 +348,7 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
     check_inside_box(np.asarray(coupled.X), fluid, "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
     ctx.built["coupling"] = (
         f"kernel {coupled.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
-        f"every step, {integrators.INTEGRATORS[coupled.integrator].description}"
+        f"every step, {integrators.INTEGRATORS[coupled.integrator].description}; load {_LOAD_KINDS[coupled.ib.load]}"
     )
     return coupled
 

@@ -15,8 +15,12 @@ the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time
   constant ``C_E = 2.8`` is calibrated on the valve (forward Euler, ib4, P2 leaflets) at two
   resolutions: 256 x 64 cells stable at 4e-5 and unstable at 4.5e-5, 128 x 32 stable at 1.1e-4
   and unstable at 1.25e-4 (the estimates: 4.1e-5 and 1.16e-4); checked at a third
-  (``tests/test_guards.py``). The limit depends on the solid's mesh and shape as well, so it is an
-  estimate: past it the run is warned; past ``REFUSE`` times it, refused.
+  (``tests/test_guards.py``), with the default (mass) load vector; the adjoint load
+  (``coupling.load``) takes ``ADJOINT_LOAD = 0.7`` of it (measured: the valve on 64 x 16 cells
+  stable at 2e-4 and unstable at 2.25e-4, against 2.75e-4 and 3e-4 with the mass load; the stiff
+  disc stable at 6e-4 and unstable at 7e-4, against 9e-4 and 9.5e-4). The limit depends on the
+  solid's mesh and shape as well, so it is an estimate: past it the run is warned; past
+  ``REFUSE`` times it, refused.
 * convective (every integrator: the convection is explicit): ``dt_c = CFL_MAX h / U`` with ``U``
   the largest prescribed boundary velocity over the run (sampled) or the initial velocity,
   ``CFL_MAX = 1``. The only limit of ``semi_implicit``.
@@ -32,9 +36,21 @@ import numpy as np
 from afsi import core
 from afsi.errors import SceneError
 
-__all__ = ["CHECKS", "C_ELASTIC", "CFL_MAX", "REFUSE", "check_time_step", "elastic_limit", "elastic_wave_speed", "estimated_limits", "thickness"]
+__all__ = [
+    "ADJOINT_LOAD",
+    "CHECKS",
+    "C_ELASTIC",
+    "CFL_MAX",
+    "REFUSE",
+    "check_time_step",
+    "elastic_limit",
+    "elastic_wave_speed",
+    "estimated_limits",
+    "thickness",
+]
 
 C_ELASTIC = 2.8
+ADJOINT_LOAD = 0.7
 CFL_MAX = 1.0
 REFUSE = 2.0
 CHECKS = ("refuse", "warn", "off")
@@ -103,6 +119,8 @@ def estimated_limits(sim) -> list[tuple[str, float, str]]:
     limits = []
     if sim.fsi is not None and "elastic" in sim.fsi.stepper.limits:
         limit, why = elastic_limit(sim.solid, h, sim.fsi.ib.kernel, f.rho)
+        if sim.fsi.ib.load == "adjoint":
+            limit, why = ADJOINT_LOAD * limit, f"{why}, adjoint load"
         if np.isfinite(limit):
             limits.append(("elastic", limit, why))
     U = _max_boundary_speed(f, sim.scene["time"]["end"])

@@ -526,7 +526,8 @@ class DolfinxFluidSpaces:
 
     # -- coupling -------------------------------------------------------------------------------
 
-    def coupling(self, kernel: str = "ib4") -> DistributedIBInterpolation:
-        """The immersed-boundary coupling with Lagrangian points on this rank's velocity DoFs."""
+    def coupling(self, kernel: str = "ib4", load: str = "mass") -> DistributedIBInterpolation:
+        """The immersed-boundary coupling with Lagrangian points on this rank's velocity DoFs, its
+        load vector of the kind ``load``."""
         owned = np.arange(self.n_velocity) < self.n_owned_velocity
-        return DistributedIBInterpolation(self.velocity_grid, kernel, self.velocity_points.T, owned, comm=self.comm, mass=self.mass)
+        return DistributedIBInterpolation(self.velocity_grid, kernel, self.velocity_points.T, owned, comm=self.comm, mass=self.mass, load=load)

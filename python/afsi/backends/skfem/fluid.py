@@ -317,11 +317,12 @@ class BoxFluidSpaces:
         (:class:`_Helmholtz`); ``strategy`` one of :data:`SOLVERS` but ``"auto"``."""
         return _Helmholtz(self, space, alpha, beta, dirichlet_faces, strategy, lift, pin)
 
-    def coupling(self, kernel: str):
-        """The immersed-boundary coupling of this box with Lagrangian points, by ``kernel``."""
+    def coupling(self, kernel: str, load: str = "mass"):
+        """The immersed-boundary coupling of this box with Lagrangian points, by ``kernel``, its
+        load vector of the kind ``load``."""
         from afsi.coupling import IBInterpolation
 
-        return IBInterpolation(self, kernel)
+        return IBInterpolation(self, kernel, load)
 
     def evaluate(self, u: FloatArray, points: FloatArray) -> FloatArray:
         """The velocity field ``u`` ``(dim, n_velocity)`` at ``points`` ``(n, dim)``: ``(n, dim)``."""
