@@ -96,17 +96,19 @@ def node_masses(grid: core.Grid) -> FloatArray:
     return w
 
 
-def response(plan: core.Plan, load: str) -> sp.csr_matrix:
+def response(plan: core.Plan, load: str, masses: FloatArray | None = None) -> sp.csr_matrix:
     """The lattice's response between the points of ``plan`` ``R`` ``(m, m)``: nodal forces ``F``
     spread as the load vector of the kind ``load`` change the interpolated velocity of an
     unprojected, inviscid fluid of density ``rho`` by ``(dt / rho) R F`` in one step. With the
     mass load it is exact, ``R = G / |cell|`` (:func:`overlap`: the velocity change is the spread
     density itself); with the adjoint load ``R = W M^-1 W^T`` (``W`` the interpolation), taken
-    with the mass matrix lumped by rows, ``W diag(1 / w) W^T`` (:func:`node_masses`)."""
+    with the mass matrix lumped by rows, ``W diag(1 / w) W^T`` (``masses``: ``w``, by default
+    :func:`node_masses`)."""
     if _check_load(load) == "mass":
         return overlap(plan) / plan.grid.lattice_cell_volume
     W = stencil_matrix(plan)
-    return (W @ sp.diags(1.0 / node_masses(plan.grid)) @ W.T).tocsr()
+    w = node_masses(plan.grid) if masses is None else masses
+    return (W @ sp.diags(1.0 / w) @ W.T).tocsr()
 
 
 def overlap(plan: core.Plan) -> sp.csr_matrix:
@@ -166,6 +168,7 @@ class IBInterpolation:
         self.grid = spaces.grid if isinstance(spaces, IBMesh) else spaces.velocity_grid
         self.kernel = kernel
         self._plan: core.Plan | None = None
+        self._node_masses: FloatArray | None = None
 
     def evaluate_current_points(self, X: FloatArray) -> None:
         """The AFSI name of :meth:`set_points`."""
@@ -199,7 +202,15 @@ class IBInterpolation:
     def response(self, X: FloatArray | None = None) -> sp.csr_matrix:
         """The lattice's response :func:`response` between the nodes ``(m, m)``, for this coupling's
         :attr:`load` (at ``X``, or the current points)."""
-        return response(self._points(X), self.load or "mass")
+        return response(self._points(X), self.load or "mass", self._masses())
+
+    def _masses(self) -> FloatArray | None:
+        """The lattice's node masses (:func:`node_masses`), once, for the adjoint load's response."""
+        if self.load != "adjoint":
+            return None
+        if self._node_masses is None:
+            self._node_masses = node_masses(self.grid)
+        return self._node_masses
 
     def fluid_to_solid(self, u: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The velocity field ``u`` (``(dim, n)``, or a back-end DoF vector) at the solid's nodes: ``(m, dim)``."""
@@ -273,7 +284,8 @@ class DistributedIBInterpolation:
         self._mine = np.zeros(0, np.int64)  # indices of the points in this rank's sub-box
         self._num_points: int | None = None
         self._X = np.zeros((0, dim))
-        self._global_plan: core.Plan | None = None  # for the overlap
+        self._global_plan: core.Plan | None = None  # for the overlap and the response
+        self._node_masses: FloatArray | None = None
         if self.n_local == 0:
             return
         shape = np.asarray(grid.shape)
@@ -330,7 +342,9 @@ class DistributedIBInterpolation:
     def response(self, X: FloatArray | None = None) -> sp.csr_matrix:
         """The lattice's response :func:`response` between the nodes ``(m, m)``, for this coupling's
         :attr:`load`; like :meth:`overlap`, the same on every rank, without communication."""
-        return response(self._whole_plan(X), self.load)
+        return response(self._whole_plan(X), self.load, self._masses())
+
+    _masses = IBInterpolation._masses
 
     def _whole_plan(self, X: FloatArray | None) -> core.Plan:
         """The points on the global lattice (for :meth:`overlap` and :meth:`response`)."""
