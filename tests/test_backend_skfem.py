@@ -90,6 +90,22 @@ def test_convection_matches_direct_assembly(lower, upper, cells, order):
         np.testing.assert_allclose(got[c], want, rtol=0, atol=1e-12 * np.abs(want).max())
 
 
+@pytest.mark.parametrize("lower, upper, cells, order", CASES)
+def test_skew_convection_makes_no_energy_and_is_the_convection_where_they_agree(lower, upper, cells, order):
+    """``u . N(w, u) = 0`` to round-off for any fields; for a constant ``w`` (divergence-free) and
+    a ``u`` that vanishes on the walls (no boundary term) it is the convective form."""
+    s = BoxFluidSpaces(lower, upper, cells, order)
+    rng = np.random.default_rng(5)
+    w, u = rng.standard_normal((2, s.dim, s.n_velocity))
+    skew = s.skew_convection(w, u)
+    assert abs((u * skew).sum()) < 1e-12 * np.abs(u).sum() * np.abs(skew).max()
+    assert abs((u * s.convection(w, u)).sum()) > 1e-3 * np.abs(u).sum() * np.abs(skew).max()
+    walls = np.unique(np.concatenate([s.face_dofs(f) for f in s.faces]))
+    u[:, walls] = 0.0
+    w = np.ones_like(w) * np.arange(1.0, s.dim + 1.0)[:, None]
+    np.testing.assert_allclose(s.skew_convection(w, u), s.convection(w, u), rtol=0, atol=1e-12 * np.abs(s.convection(w, u)).max())
+
+
 def test_point_evaluation_in_lattice_order():
     s = BoxFluidSpaces((0.0, 0.0), (2.0, 1.0), (4, 3), 2)
     X = s.velocity_points

@@ -90,3 +90,39 @@ def test_projection_removes_the_divergence_of_a_bad_start(scheme):
     for _ in range(4):
         f.step()
     assert f.divergence() < 0.02 * before, (before, f.divergence())
+
+
+def _closed_box_vortex(convection_scheme, dt, form="convective", nu=1e-4, end=2.0):
+    """The Taylor-Green field in a closed no-slip unit box (16 x 16 cells) at viscosity ``nu``:
+    the kinetic energy after each step over that after the first (which puts the walls in)."""
+    s = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (16, 16), 2)
+    walls = {face: ("noslip",) for face in s.faces}
+    f = ProjectionFluid(s, 1.0, nu, dt, walls, convection_scheme=convection_scheme, convection_form=form)
+    f.set_velocity(lambda x: taylor_green(x, 0.0))
+    f.step()
+    start, energy = f.kinetic_energy(), []
+    for _ in range(int(round(end / dt)) - 1):
+        f.step()
+        energy.append(f.kinetic_energy() / start)
+    return np.array(energy)
+
+
+def test_ab3_convection_is_stable_where_forward_euler_is_not():
+    """Lattice spacing 1/32, speed 1, viscosity 1e-4, dt 0.01: CFL 0.32 but ``dt U^2 / (2 nu)``
+    = 50. Forward Euler convection makes energy in a closed, unforced box (measured: 1.26x its
+    start at t = 2, rising; in the skew form, which has no energy of its own, it overflows); the
+    Adams-Bashforth extrapolation only loses energy in either form, and at t = 2 has that of half
+    the step to 1% (measured 0.607 and 0.607 convective, 0.546 and 0.541 skew)."""
+    euler = _closed_box_vortex("euler", 0.01)
+    assert euler.max() > 1.1
+    with np.errstate(all="ignore"):
+        skew_euler = _closed_box_vortex("euler", 0.01, "skew")
+    assert not np.all(np.isfinite(skew_euler)) or skew_euler.max() > 1.1
+    for form in ("convective", "skew"):
+        ab3, ab3_half = _closed_box_vortex("ab3", 0.01, form), _closed_box_vortex("ab3", 0.005, form)
+        assert ab3.max() <= 1.0 and np.all(np.diff(ab3) <= 1e-12), form
+        assert ab3[-1] == pytest.approx(ab3_half[-1], rel=0.015), form
+    with pytest.raises(ValueError, match="unknown convection scheme 'ab2'; valid: euler, ab3"):
+        _closed_box_vortex("ab2", 0.01)
+    with pytest.raises(ValueError, match="unknown convection form 'rotational'; valid: convective, skew"):
+        _closed_box_vortex("ab3", 0.01, "rotational")

@@ -108,8 +108,11 @@ def test_scenes_show_prints_a_complete_toml_file(tmp_path, capsys, name):
     assert resolve(str(path)) == resolve(name)
 
 
-def test_resume_continues_exactly_where_the_run_stopped(tmp_path):
+@pytest.mark.parametrize("scheme, form", [("euler", "convective"), ("ab3", "skew")])
+def test_resume_continues_exactly_where_the_run_stopped(tmp_path, scheme, form):
+    # ab3: the two previous velocities are in the checkpoint, the convection terms made again
     base = ["--set", "fluid.cells=[16,16]", "--set", "solid.mesh.refinements=2", "--set", "output.checkpoint_every=5"]
+    base += ["--set", f'fluid.convection_scheme="{scheme}"', "--set", f'fluid.convection_form="{form}"']
     assert main(["run", "ellipse_relaxation", *base, "--set", "time.end=0.01", "--out", str(tmp_path / "a")]) == 0
     assert main(["run", "--resume", str(tmp_path / "a"), "--set", "time.end=0.02"]) == 0
     assert main(["run", "ellipse_relaxation", *base, "--set", "time.end=0.02", "--out", str(tmp_path / "b")]) == 0

@@ -13,6 +13,24 @@ holds the scheme. One time step of density ``rho``, viscosity ``mu``, time step 
 * ``ipcs`` (incremental pressure correction): the tentative step carries ``- grad p^n``, the
   Poisson problem is for the increment ``p^{n+1} - p^n``, the correction uses the increment.
 
+The explicit convection term (``convection_scheme``):
+
+* ``euler`` (the default): ``(u^n . grad) u^n``. With the implicit viscosity it is stable only
+  while ``dt U^2 / (2 nu) < 1`` (von Neumann on the model problem: forward Euler's amplification
+  on the imaginary axis against the viscosity's damping), which a flow of low viscosity and high
+  speed (a lattice Reynolds number ``U h / nu`` of hundreds or more) breaks;
+* ``ab3``: the third-order Adams-Bashforth extrapolation ``(23 N^n - 16 N^{n-1} + 5 N^{n-2}) / 12``
+  of ``N^k = (u^k . grad) u^k`` (the first two steps of a run: forward Euler, then the second-order
+  ``(3 N^n - N^{n-1}) / 2``), stable on the imaginary axis up to ``|dt lambda| < 0.72``, a CFL
+  condition without the viscosity in it. One convection evaluation a step, as ``euler``; the two
+  previous velocities are part of the state (:meth:`ProjectionFluid.history`).
+
+and its form (``convection_form``): ``convective`` (the default), ``((u . grad) u, v)``, or ``skew``,
+``1/2 [((u . grad) u, v) - ((u . grad) v, u)]``, which neither makes nor takes kinetic energy
+whatever the discrete divergence of ``u`` (the projected velocity is divergence-free only
+approximately; the convective form then feeds the flow where ``div u < 0``). The two agree for a
+divergence-free ``u`` that vanishes on the walls.
+
 Boundary conditions per face (every face needs one): ``("noslip",)``, ``("velocity", g)`` with
 ``g(x, t)`` returning the velocity at points ``x`` of shape ``(dim, n)`` as ``(dim, n)``, or
 ``("traction",)``: traction free (do nothing) with the pressure fixed to 0 there. Without a
@@ -39,12 +57,16 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["ProjectionFluid", "SCHEMES", "BC_KINDS"]
+__all__ = ["ProjectionFluid", "SCHEMES", "CONVECTION_SCHEMES", "CONVECTION_FORMS", "BC_KINDS"]
 
 FloatArray = npt.NDArray[np.float64]
 VelocityFn = Callable[[FloatArray, float], FloatArray]
 
 SCHEMES = ("chorin", "ipcs")
+CONVECTION_SCHEMES = ("euler", "ab3")
+CONVECTION_FORMS = ("convective", "skew")
+#: Adams-Bashforth weights of N^n, N^{n-1}, ... by how many previous steps there are
+_AB = {0: (1.0,), 1: (1.5, -0.5), 2: (23.0 / 12.0, -16.0 / 12.0, 5.0 / 12.0)}
 BC_KINDS = ("noslip", "velocity", "traction")
 
 
@@ -68,6 +90,8 @@ class ProjectionFluid:
         convection: bool = True,
         viscosity: bool = True,
         solver: str = "auto",
+        convection_scheme: str = "euler",
+        convection_form: str = "convective",
     ) -> None:
         for name, v in (("density", rho), ("time step", dt)):
             if not (np.isfinite(v) and v > 0):
@@ -76,11 +100,16 @@ class ProjectionFluid:
             raise ValueError(f"fluid: viscosity must be a finite number >= 0, got {mu!r}")
         if scheme not in SCHEMES:
             raise ValueError(f"fluid: unknown scheme {scheme!r}; valid: {', '.join(SCHEMES)}")
+        if convection_scheme not in CONVECTION_SCHEMES:
+            raise ValueError(f"fluid: unknown convection scheme {convection_scheme!r}; valid: {', '.join(CONVECTION_SCHEMES)}")
+        if convection_form not in CONVECTION_FORMS:
+            raise ValueError(f"fluid: unknown convection form {convection_form!r}; valid: {', '.join(CONVECTION_FORMS)}")
         if solver not in spaces.SOLVERS:
             raise ValueError(f"fluid: unknown solver {solver!r}; valid: {', '.join(spaces.SOLVERS)}")
         self.spaces = s = spaces
         self.rho, self.mu, self.dt = float(rho), float(mu) if viscosity else 0.0, float(dt)
-        self.scheme, self.convection = scheme, bool(convection)
+        self.scheme, self.convection, self.convection_scheme = scheme, bool(convection), convection_scheme
+        self.convection_form = convection_form
         self.solver = spaces.AUTO_SOLVER if solver == "auto" else solver
         self.bcs = self._check_bcs(bcs)
 
@@ -99,6 +128,8 @@ class ProjectionFluid:
         self.u: FloatArray = np.zeros((s.dim, s.n_velocity))
         self.p: FloatArray = np.zeros(s.n_pressure)
         self.t = 0.0
+        self._previous: list[FloatArray] = []  # ab3: u^{n-1}, u^{n-2} (newest first)
+        self._convected: list[FloatArray] = []  # ab3: N^{n-1}, N^{n-2} of those
 
     def _check_bcs(self, bcs: dict[str, tuple]) -> dict[str, tuple]:
         faces = self.spaces.faces
@@ -151,7 +182,7 @@ class ProjectionFluid:
         g = self.boundary_velocity(t1)
         rhs = (rho / dt) * s.mass(self.u)
         if self.convection:
-            rhs -= rho * s.convection(self.u, self.u)
+            rhs -= rho * self._explicit_convection()
         if body_force is not None:
             rhs += body_force
         if self.scheme == "ipcs":
@@ -162,6 +193,34 @@ class ProjectionFluid:
         self.u = ustar - (dt / rho) * self._mass.solve(s.gradient(phi))
         self.p = self.p + phi if self.scheme == "ipcs" else phi
         self.t = t1
+
+    def _explicit_convection(self) -> FloatArray:
+        """The convection term of this step's right-hand side (its load vector) by
+        :attr:`convection_scheme`; for ``ab3`` keeps this step's velocity and term for the next two."""
+        N = self._convection_term(self.u)
+        if self.convection_scheme == "euler":
+            return N
+        terms = [N, *self._convected]
+        out = sum(w * term for w, term in zip(_AB[len(terms) - 1], terms))
+        self._previous = [self.u, *self._previous][:2]
+        self._convected = terms[:2]
+        return out
+
+    def history(self) -> list[FloatArray]:
+        """The previous velocities the ``ab3`` convection extrapolates from (``u^{n-1}``, then
+        ``u^{n-2}``; fewer at a run's start, none for ``euler``): part of the state to resume from."""
+        return list(self._previous)
+
+    def set_history(self, previous: list[FloatArray]) -> None:
+        """Restores :meth:`history` (the convection terms are evaluated again from it)."""
+        if self.convection_scheme == "euler" or not self.convection:
+            return
+        self._previous = [np.asarray(u, dtype=float) for u in previous][:2]
+        self._convected = [self._convection_term(u) for u in self._previous]
+
+    def _convection_term(self, u: FloatArray) -> FloatArray:
+        s = self.spaces
+        return s.skew_convection(u, u) if self.convection_form == "skew" else s.convection(u, u)
 
     def kinetic_energy(self) -> float:
         """``1/2 rho sum_c u_c . (M u_c)`` (``M`` the velocity mass matrix), over all ranks."""

@@ -83,6 +83,7 @@ def test_operators_equal_scikit_fem(pair, rng):
         "divergence": (d.divergence(u[:, pv]), s.divergence(u)[pp]),
         "gradient": (d.gradient(p[pp]), s.gradient(p)[:, pv]),
         "convection": (d.convection(w[:, pv], u[:, pv]), s.convection(w, u)[:, pv]),
+        "skew convection": (d.skew_convection(w[:, pv], u[:, pv]), s.skew_convection(w, u)[:, pv]),
     }
     for name, (a, b) in checks.items():
         assert a.shape == b.shape, name

@@ -80,6 +80,8 @@ class FluidSpaces(Protocol):
 
     def convection(self, w: FloatArray, u: FloatArray) -> FloatArray: ...
 
+    def skew_convection(self, w: FloatArray, u: FloatArray) -> FloatArray: ...
+
     def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str, lift: bool, pin: bool = False) -> Any:
         """A solver of ``(alpha M + beta K) x = b`` with Dirichlet values ``g`` on ``dirichlet_faces``:
         an object with ``solve(b, g=None)``."""

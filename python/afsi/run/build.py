@@ -103,6 +103,9 @@ def _boundary_conditions(fl: Mapping[str, Any], dim: int) -> dict[str, tuple]:
     return bcs
 
 
+_CONVECTION_KINDS = {"euler": "forward Euler", "ab3": "third-order Adams-Bashforth"}
+
+
 def fluid(ctx: Context):
     """The :class:`afsi.fluid.ProjectionFluid` of ``scene.fluid`` on the back end's box spaces."""
     from afsi.fluid import ProjectionFluid
@@ -125,6 +128,8 @@ def fluid(ctx: Context):
             convection="convection" in ctx.effects,
             viscosity="viscosity" in ctx.effects,
             solver=fl.get("solver", "auto"),
+            convection_scheme=fl.get("convection_scheme", "euler"),
+            convection_form=fl.get("convection_form", "convective"),
         )
     except ValueError as e:
         raise SceneError(str(e)) from None
@@ -141,7 +146,11 @@ def fluid(ctx: Context):
     )
     terms = (
         ["mass"]
-        + (["convection (explicit, sum-factorized)"] if fluid.convection else [])
+        + (
+            [f"convection ({fluid.convection_form} form, explicit, {_CONVECTION_KINDS[fluid.convection_scheme]}, sum-factorized)"]
+            if fluid.convection
+            else []
+        )
         + ([f"viscosity {fluid.mu:g} (implicit)"] if "viscosity" in ctx.effects else [])
         + ["pressure Poisson", "velocity correction"]
     )

@@ -122,6 +122,8 @@ class Simulation:
         st: dict[str, Any] = {"step": self.step_count}
         if self.fluid is not None:
             st.update(t=self.fluid.t, u=self.fluid.u, p=self.fluid.p)
+            for k, u in enumerate(self.fluid.history()):  # the ab3 convection's previous velocities
+                st[f"u_previous{k}"] = u
         if self.fsi is not None:
             st["X"] = self.fsi.X
         elif self.solid is not None:
@@ -137,6 +139,7 @@ class Simulation:
             u, p = np.array(st["u"], dtype=float), np.array(st["p"], dtype=float)
             # (scikit-fem's own layout is lattice order: its checkpoints from before the key was
             # written are lattice order too)
+            previous = [np.array(st[k], dtype=float) for k in ("u_previous0", "u_previous1") if k in st]
             if bool(st.get("lattice", False)) or sp.comm is None:
                 if u.shape != (sp.dim, sp.velocity_grid.num_nodes) or p.shape != (sp.pressure_grid.num_nodes,):
                     raise SimulationError(
@@ -144,7 +147,9 @@ class Simulation:
                         f"{(sp.dim, sp.velocity_grid.num_nodes)}; resume with the same fluid.cells"
                     )
                 u, p = sp.from_lattice(u), sp.from_lattice(p, "pressure")
+                previous = [sp.from_lattice(v) for v in previous]
             self.fluid.u, self.fluid.p = u, p
+            self.fluid.set_history(previous)
         if self.fsi is not None:
             self.fsi.set_positions(np.array(st["X"], dtype=float))
         elif self.solid is not None and "solid_u" in st:
@@ -157,6 +162,7 @@ class Simulation:
         if self.fluid is not None:
             sp = self.fluid.spaces
             st.update(u=sp.to_lattice(st["u"]), p=sp.to_lattice(st["p"], "pressure"), lattice=True)
+            st.update({k: sp.to_lattice(v) for k, v in st.items() if k.startswith("u_previous")})
         if self.rank == 0:
             tmp = path + ".tmp.npz"
             np.savez(tmp, **st)

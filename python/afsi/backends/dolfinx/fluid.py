@@ -388,13 +388,30 @@ class DolfinxFluidSpaces:
         vecs = [fem_petsc.create_vector(f) for f in forms]
         return w, u, forms, vecs
 
+    @functools.cached_property
+    def _skew_convection(self) -> tuple[list[fem.Function], list[fem.Function], list[fem.FormMetaClass], list[PETSc.Vec]]:
+        w, u, _, vecs = self._convection  # the same coefficients and vectors
+        v = ufl.TestFunction(self.V)
+        dx = self._dx(3 * self.order)
+        wv = ufl.as_vector(w)
+        forms = [fem.form(0.5 * (ufl.dot(wv, ufl.grad(uc)) * v - ufl.dot(wv, ufl.grad(v)) * uc) * dx) for uc in u]
+        return w, u, forms, vecs
+
     def convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """Load vectors ``((w . grad) u_c, v_i)`` for each component c: ``(dim, n_velocity)``."""
+        return self._assemble_convection(self._convection, w, u)
+
+    def skew_convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
+        """The skew-symmetric form ``1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)]`` (as the
+        scikit-fem spaces'): ``u . N = 0`` for any ``w``."""
+        return self._assemble_convection(self._skew_convection, w, u)
+
+    def _assemble_convection(self, parts, w: FloatArray, u: FloatArray) -> FloatArray:
         shape = (self.dim, self.n_velocity)
         w, u = np.asarray(w, dtype=float), np.asarray(u, dtype=float)
         if w.shape != shape or u.shape != shape:
             raise ValueError(f"w and u must have shape {shape}, got {w.shape} and {u.shape}")
-        wf, uf, forms, vecs = self._convection
+        wf, uf, forms, vecs = parts
         for c in range(self.dim):
             wf[c].x.array[:] = w[c]
             uf[c].x.array[:] = u[c]
