@@ -160,10 +160,10 @@ BUILTIN: dict[str, dict[str, Any]] = {
     },
     "ventricle3d": {
         "description": (
-            "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid: Guccione C = 10 kPa, base tethered, "
-            "endocardial pressure ramped to 10 kPa over 0.1 s; fluid viscosity 1 g/(cm s), not the AFSI paper's 0.04: "
-            "there the mass load makes energy (an element inverts at t = 0.023), and with the adjoint load the explicit "
-            "convection grows once the cavity's inflow is fast (lattice Reynolds number near 1,500, t = 0.11; docs/coupling.md)"
+            "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid of the AFSI paper's density 1 and "
+            "viscosity 0.04 g/(cm s): Guccione C = 10 kPa, base tethered, endocardial pressure ramped to 10 kPa over 0.1 s; "
+            "the adjoint load vector, skew-symmetric Adams-Bashforth convection and dt 5e-5 (each of the AFSI code's "
+            "choices fails here: docs/coupling.md); volumetric penalty kappa 100 kPa, not Land et al.'s 1000 kPa"
         ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "pressure", "tethers"],
         # Units cm, g, s (1 kPa = 1e4 dyn/cm^2). Coarse default; the paper's resolution:
@@ -174,8 +174,12 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "cells": [16, 16, 16],
             "order": 2,
             "density": 1.0,
-            "viscosity": 1.0,
+            "viscosity": 0.04,
             "scheme": "chorin",
+            # forward Euler's convective form makes energy here (the projected velocity is
+            # divergence-free only approximately) and is unstable at dt U^2 / (2 nu) > 1
+            "convection_scheme": "ab3",
+            "convection_form": "skew",
             "solver": "auto",
             # A closed box: the cavity fills from the fluid around the ventricle through the base
             # opening. (A traction-free face takes in fluid as the ventricle inflates, and with
@@ -183,19 +187,20 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": "noslip", "z-": "noslip", "z+": "noslip"},
         },
         "solid": {
-            # At h 0.3 one tetrahedron spans the wall at the equator, and the quasi-static solve of this
-            # solid inverts it at 85% of the load; h 0.2 (2,260 tetrahedra, two or more through the
-            # wall) reaches the full load.
-            "mesh": {"kind": "ventricle", "h": 0.3, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
+            # h 0.2: 2,260 tetrahedra, two or more through the wall. At h 0.3 one spans the wall at the
+            # equator, and the quasi-static solve of this solid inverts it at 85% of the load.
+            "mesh": {"kind": "ventricle", "h": 0.2, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
             "material": {"name": "guccione", "C": 1.0e5, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
             "volumetric": {"kappa": 1.0e6, "penalty": "log"},
             "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
             "tethers": {"base": 1.0e7},
             "pressure": {"endocardium": "1e5 * minimum(t / 0.1, 1)"},
         },
-        "coupling": {"kernel": "ib4", "integrator": "euler"},
+        # the adjoint load: the mass load makes energy in this loaded, nearly resting solid
+        "coupling": {"kernel": "ib4", "integrator": "euler", "load": "adjoint"},
         "probes": {"endocardial_apex": {"point": [0.0, 0.0, -1.7]}, "epicardial_apex": {"point": [0.0, 0.0, -2.0]}},
-        "time": {"dt": 1.0e-4, "end": 0.3},
+        # dt 5e-5: at 1e-4 the wall stiffened at full load is past the explicit elastic limit
+        "time": {"dt": 5.0e-5, "end": 0.3},
         "output": {"frames": 30, "probe_every": 10},
     },
     "land_beam": {
@@ -278,7 +283,9 @@ SCHEMA: dict[str, Any] = {
     "description": None,
     "effects": None,
     "backend": None,
-    "fluid": {k: None for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "solver")}
+    "fluid": {
+        k: None for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "convection_scheme", "convection_form", "solver")
+    }
     | {"boundary": FREE, "body_force": None, "initial": None},
     "solid": {
         "mesh": FREE,
@@ -490,6 +497,8 @@ VALUE_KINDS: dict[str, tuple] = {
     "fluid.density": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a mass density)"),
     "fluid.viscosity": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a dynamic viscosity)"),
     "fluid.scheme": (lambda v: isinstance(v, str), 'the name of a projection scheme (a string: "chorin" or "ipcs")'),
+    "fluid.convection_scheme": (lambda v: isinstance(v, str), 'the name of a convection scheme (a string: "euler" or "ab3")'),
+    "fluid.convection_form": (lambda v: isinstance(v, str), 'the form of the convection term (a string: "convective" or "skew")'),
     "fluid.solver": (lambda v: isinstance(v, str), 'the name of a linear solver (a string, e.g. "auto")'),
     "fluid.body_force": (
         _is_list(lambda a: isinstance(a, str) or _is_number(a)),

@@ -247,11 +247,21 @@ def test_large_deformation_four_to_one(stability_run):
 
 def ventricle_energy_budget(load: str, end: float) -> np.ndarray:
     """ventricle3d at the fluid viscosity 0.04 (the AFSI paper's) on 12^3 cells with the coupling's
-    ``load``, forward Euler at dt 1e-4 to ``end``: the budget ``KE + Psi - W`` after every step,
-    ``W`` the work of the endocardial pressure on the nodes' moves (``F_p(X^n) . (X^{n+1} - X^n)``)."""
+    ``load``, forward Euler (coupling and convection, in the convective form) at dt 1e-4 to
+    ``end``: the budget ``KE + Psi - W`` after every step, ``W`` the work of the endocardial
+    pressure on the nodes' moves (``F_p(X^n) . (X^{n+1} - X^n)``)."""
     sim = afsi.Simulation.from_scene(
         "ventricle3d",
-        {"fluid.viscosity": 0.04, "fluid.cells": [12, 12, 12], "solid.mesh.h": 0.3, "coupling.load": load, "time.dt": 1e-4, "time.end": end},
+        {
+            "fluid.viscosity": 0.04,
+            "fluid.cells": [12, 12, 12],
+            "fluid.convection_scheme": "euler",
+            "fluid.convection_form": "convective",
+            "solid.mesh.h": 0.3,
+            "coupling.load": load,
+            "time.dt": 1e-4,
+            "time.end": end,
+        },
     )
     fsi, fluid, solid = sim.fsi, sim.fluid, sim.solid
     work, budget = 0.0, []
