@@ -271,7 +271,7 @@ class BoxFluidSpaces:
         (``k + 2`` Gauss points per axis, exact)."""
         val, test_grad, weights = self._convection_tables
         wq = val.apply(np.asarray(w, dtype=float))
-        uq = val.apply(np.asarray(u, dtype=float))
+        uq = wq if u is w else val.apply(np.asarray(u, dtype=float))  # the fluid convects itself: N(u, u)
         transposed = np.stack([sum(test_grad[d].apply(weights * wq[d] * uq[c]) for d in range(self.dim)) for c in range(self.dim)])
         return 0.5 * (self.convection(w, u) - transposed)
 
