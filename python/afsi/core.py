@@ -419,12 +419,14 @@ class KronOperator:
     __matmul__ = apply
 
 
-def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = None) -> FloatArray:
+def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = None, skew: bool = False) -> FloatArray:
     """The convection load ``((w . grad) u_c, v_i)`` of Q_k fields on the grid's lattice (k =
     ``grid.order``): ``w`` ``(dim, num_nodes)``, ``u`` ``(nc, num_nodes)``, result like ``u``.
-    Matrix-free by sum factorization, exact Gauss quadrature (``k + 2`` points per axis)."""
+    Matrix-free by sum factorization, exact Gauss quadrature (``k + 2`` points per axis). With
+    ``skew``, the skew-symmetric form ``1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)]``,
+    which does no work on ``u`` (``sum_c u_c . out_c = 0`` to round-off) whatever ``w``."""
     uu = _floats(u)
     ww = _floats(w)
     if uu.ndim != 2 or ww.ndim != 2:
         raise ShapeError(f"w and u must be 2D arrays (components, num_nodes), got shapes {ww.shape} and {uu.shape}")
-    return _core.convection(grid._native, ww, uu, out)
+    return _core.convection(grid._native, ww, uu, out, skew)

@@ -1,5 +1,6 @@
 //! The convection load `((w . grad) u_c, v_i)` of Q_k fields on the uniform box lattice, matrix-free
-//! by sum factorization.
+//! by sum factorization; and its skew-symmetric form
+//! `1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)]`, which does no work on `u` for any `w`.
 //!
 //! The velocity fields are lattice vectors (the Q_k DoF points of [`Grid`]); per element, the nodal
 //! values are contracted one axis at a time with the 1D tables of the Lagrange basis (values and
@@ -161,6 +162,17 @@ fn from_points_3d<const P: usize, const Q: usize>(a: [&[[f64; P]; Q]; 3], y: &[f
 /// `out_c = ((w . grad) u_c, v)` for the lattice fields `w` (`dim` components) and `u` (`nc`
 /// components), each component a full lattice vector, component-major; `out` like `u`.
 pub fn convection(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]) -> Result<(), CoreError> {
+    convection_form(grid, w, u, nc, out, false)
+}
+
+/// `out_c = 1/2 [((w . grad) u_c, v) - ((w . grad) v, u_c)]`, the skew-symmetric convection load:
+/// `sum_c u_c . out_c = 0` to round-off for any `w` (the second term's quadrature is the first's,
+/// transposed). Arguments as [`convection`].
+pub fn skew_convection(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]) -> Result<(), CoreError> {
+    convection_form(grid, w, u, nc, out, true)
+}
+
+fn convection_form(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) -> Result<(), CoreError> {
     let (d, n) = (grid.dim(), grid.num_nodes());
     if w.len() != d * n || u.len() != nc * n || out.len() != nc * n {
         return Err(CoreError::Shape(format!(
@@ -171,14 +183,14 @@ pub fn convection(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64])
         )));
     }
     match grid.order() {
-        1 => run::<2, 3>(grid, w, u, nc, out),
-        2 => run::<3, 4>(grid, w, u, nc, out),
+        1 => run::<2, 3>(grid, w, u, nc, out, skew),
+        2 => run::<3, 4>(grid, w, u, nc, out, skew),
         k => return Err(CoreError::Shape(format!("convection: order {k} is not supported (1 or 2)"))),
     }
     Ok(())
 }
 
-fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]) {
+fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) {
     let d = grid.dim();
     let k = P - 1;
     let n = grid.num_nodes();
@@ -207,16 +219,16 @@ fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: us
         }
         windows.into_par_iter().for_each(|(e0, mut win)| {
             if d == 2 {
-                element_row_2d::<P, Q>(&tab, shape, e0, cells[1], w, u, nc, n, &mut win);
+                element_row_2d::<P, Q>(&tab, shape, e0, cells[1], w, u, nc, n, skew, &mut win);
             } else {
-                element_row_3d::<P, Q>(&tab, shape, e0, [cells[1], cells[2]], w, u, nc, n, &mut win);
+                element_row_3d::<P, Q>(&tab, shape, e0, [cells[1], cells[2]], w, u, nc, n, skew, &mut win);
             }
         });
     }
 }
 
 #[allow(clippy::too_many_arguments)]
-fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, win: &mut [&mut [f64]]) {
+fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
     let k = P - 1;
     let n1 = shape[1];
     let (b0, b1, g0, g1) = (&tab.b[0], &tab.b[1], &tab.g[0], &tab.g[1]);
@@ -228,6 +240,7 @@ fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
     }
     let mut x = [0.0; 9];
     let (mut wq, mut du, mut adv, mut loc) = ([[0.0; 16]; 2], [0.0; 16], [0.0; 16], [0.0; 9]);
+    let (mut uq, mut tr) = ([0.0; 16], [0.0; 9]);
     for e1 in 0..cells1 {
         let node = |j0: usize, j1: usize| (k * e0 + j0) * n1 + k * e1 + j1;
         let gather = |f: &[f64], x: &mut [f64; 9]| {
@@ -252,6 +265,22 @@ fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
                 adv[q] = (adv[q] + wq[1][q] * du[q]) * wt[q];
             }
             from_points_2d::<P, Q>(b0, b1, &adv, &mut loc);
+            if skew {
+                // 1/2 [loc - sum_d (w_d u_c, d v / d x_d)]
+                to_points_2d::<P, Q>(b0, b1, &x, &mut uq);
+                for (dd, (ga, gb)) in [(g0, b1), (b0, g1)].into_iter().enumerate() {
+                    for q in 0..Q * Q {
+                        adv[q] = wq[dd][q] * uq[q] * wt[q];
+                    }
+                    from_points_2d::<P, Q>(ga, gb, &adv, &mut tr);
+                    for (l, t) in loc.iter_mut().zip(&tr) {
+                        *l -= t;
+                    }
+                }
+                for l in loc.iter_mut() {
+                    *l *= 0.5;
+                }
+            }
             for j0 in 0..P {
                 for j1 in 0..P {
                     win_c[j0 * n1 + k * e1 + j1] += loc[j0 * P + j1];
@@ -262,7 +291,7 @@ fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
 }
 
 #[allow(clippy::too_many_arguments)]
-fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, win: &mut [&mut [f64]]) {
+fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
     let k = P - 1;
     let (n1, n2) = (shape[1], shape[2]);
     let b = [&tab.b[0], &tab.b[1], &tab.b[2]];
@@ -276,6 +305,7 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
     }
     let mut x = [0.0; 27];
     let (mut wq, mut du, mut adv, mut loc) = ([[0.0; 64]; 3], [0.0; 64], [0.0; 64], [0.0; 27]);
+    let (mut uq, mut tr) = ([0.0; 64], [0.0; 27]);
     let nq = Q * Q * Q;
     for e1 in 0..cells[0] {
         for e2 in 0..cells[1] {
@@ -308,6 +338,24 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
                     adv[q] *= wt[q];
                 }
                 from_points_3d::<P, Q>(b, &adv, &mut loc);
+                if skew {
+                    // 1/2 [loc - sum_d (w_d u_c, d v / d x_d)]
+                    to_points_3d::<P, Q>(b, &x, &mut uq);
+                    for (dd, wqd) in wq.iter().enumerate() {
+                        let mut a = b;
+                        a[dd] = &tab.g[dd];
+                        for q in 0..nq {
+                            adv[q] = wqd[q] * uq[q] * wt[q];
+                        }
+                        from_points_3d::<P, Q>(a, &adv, &mut tr);
+                        for (l, t) in loc.iter_mut().zip(&tr) {
+                            *l -= t;
+                        }
+                    }
+                    for l in loc.iter_mut() {
+                        *l *= 0.5;
+                    }
+                }
                 for j0 in 0..P {
                     for j1 in 0..P {
                         for j2 in 0..P {
@@ -325,7 +373,7 @@ mod tests {
     use super::*;
 
     /// Brute-force reference: tensor Gauss quadrature with 5 points per axis, basis by direct formula.
-    fn reference(grid: &Grid, w: &[f64], u: &[f64], nc: usize) -> Vec<f64> {
+    fn reference(grid: &Grid, w: &[f64], u: &[f64], nc: usize, skew: bool) -> Vec<f64> {
         let d = grid.dim();
         let k = grid.order();
         let n = grid.num_nodes();
@@ -377,8 +425,10 @@ mod tests {
                 let wv: Vec<f64> = (0..d).map(|c| (0..nl).map(|l| vals[l] * w[c * n + nodes[l]]).sum()).collect();
                 for c in 0..nc {
                     let adv: f64 = (0..d).map(|g| wv[g] * (0..nl).map(|l| grads[l][g] * u[c * n + nodes[l]]).sum::<f64>()).sum();
+                    let uv: f64 = (0..nl).map(|l| vals[l] * u[c * n + nodes[l]]).sum();
                     for l in 0..nl {
-                        out[c * n + nodes[l]] += wt * adv * vals[l];
+                        let wdv: f64 = (0..d).map(|g| wv[g] * grads[l][g]).sum();
+                        out[c * n + nodes[l]] += if skew { 0.5 * wt * (adv * vals[l] - uv * wdv) } else { wt * adv * vals[l] };
                     }
                 }
             }
@@ -399,17 +449,38 @@ mod tests {
             Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0], &[2, 3, 2], 1).unwrap(),
         ] {
             let (d, n) = (grid.dim(), grid.num_nodes());
-            for nc in [1, d] {
+            for (nc, skew) in [(1, false), (d, false), (1, true), (d, true)] {
                 let w = field(d * n, 3);
                 let u = field(nc * n, 11);
                 let mut got = vec![0.0; nc * n];
-                convection(&grid, &w, &u, nc, &mut got).unwrap();
-                let want = reference(&grid, &w, &u, nc);
+                if skew {
+                    skew_convection(&grid, &w, &u, nc, &mut got).unwrap();
+                } else {
+                    convection(&grid, &w, &u, nc, &mut got).unwrap();
+                }
+                let want = reference(&grid, &w, &u, nc, skew);
                 let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
                 for (g, r) in got.iter().zip(&want) {
-                    assert!((g - r).abs() < 1e-12 * scale, "{:?} nc {nc}: {g} vs {r}", grid.cells());
+                    assert!((g - r).abs() < 1e-12 * scale, "{:?} nc {nc} skew {skew}: {g} vs {r}", grid.cells());
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_skew_form_does_no_work_on_u() {
+        for grid in [Grid::new(&[0.0, 0.0], &[1.0, 1.0], &[5, 4], 2).unwrap(), Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 2.0], &[3, 2, 4], 2).unwrap()] {
+            let (d, n) = (grid.dim(), grid.num_nodes());
+            let (w, u) = (field(d * n, 5), field(d * n, 8));
+            let (mut skew, mut conv) = (vec![0.0; d * n], vec![0.0; d * n]);
+            skew_convection(&grid, &w, &u, d, &mut skew).unwrap();
+            convection(&grid, &w, &u, d, &mut conv).unwrap();
+            let power = |f: &[f64]| f.iter().zip(&u).map(|(a, b)| a * b).sum::<f64>();
+            let scale: f64 = conv.iter().zip(&u).map(|(a, b)| (a * b).abs()).sum();
+            // the convective form's own power is not zero for this w (not divergence free) ...
+            assert!(power(&conv).abs() > 1e-3 * scale);
+            // ... the skew form's is, to round-off
+            assert!(power(&skew).abs() < 1e-13 * scale, "{} vs {scale}", power(&skew));
         }
     }
 
@@ -418,15 +489,17 @@ mod tests {
         let grid = Grid::new(&[0.0, 0.0], &[1.0, 1.0], &[9, 5], 2).unwrap();
         let n = grid.num_nodes();
         let (w, u) = (field(2 * n, 1), field(2 * n, 2));
-        let run = |t: usize| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
-            let mut out = vec![0.0; 2 * n];
-            pool.install(|| convection(&grid, &w, &u, 2, &mut out)).unwrap();
-            out
-        };
-        let one = run(1);
-        for t in [2, 3] {
-            assert!(one.iter().zip(run(t)).all(|(a, b)| a.to_bits() == b.to_bits()));
+        for form in [convection, skew_convection] {
+            let run = |t: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
+                let mut out = vec![0.0; 2 * n];
+                pool.install(|| form(&grid, &w, &u, 2, &mut out)).unwrap();
+                out
+            };
+            let one = run(1);
+            for t in [2, 3] {
+                assert!(one.iter().zip(run(t)).all(|(a, b)| a.to_bits() == b.to_bits()));
+            }
         }
     }
 

@@ -8,7 +8,8 @@
 //! * [`FastDiag`]: exact structured-grid solves of `(alpha M + beta K) x = b` by fast diagonalization;
 //! * [`Kron`]: Kronecker products of banded 1D operators on lattice tensors (the fluid's matrix-free
 //!   mass, divergence and quadrature operators);
-//! * [`convection`]: the matrix-free, sum-factorized convection load of Q_k lattice fields.
+//! * [`convection`], [`skew_convection`]: the matrix-free, sum-factorized convection load of Q_k
+//!   lattice fields, in convective and skew-symmetric form.
 //!
 //! The core knows nothing of Python or of finite-element libraries: back ends hand it flat arrays.
 
@@ -83,7 +84,7 @@ mod grid;
 pub mod kernel;
 pub mod tensor;
 
-pub use convection::convection;
+pub use convection::{convection, skew_convection};
 pub use coupling::Plan;
 pub use dofmap::DofMap;
 pub use error::CoreError;

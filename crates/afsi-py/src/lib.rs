@@ -562,17 +562,19 @@ impl PyKron {
     }
 }
 
-/// The convection load ((w . grad) u_c, v_i) of lattice fields w (dim, n) and u (nc, n): (nc, n).
+/// The convection load ((w . grad) u_c, v_i) of lattice fields w (dim, n) and u (nc, n): (nc, n);
+/// with `skew`, its skew-symmetric form 1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)].
 #[pyfunction]
-#[pyo3(signature = (grid, w, u, out = None))]
-fn convection<'py>(py: Python<'py>, grid: &PyGrid, w: PyReadonlyArray2<'py, f64>, u: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+#[pyo3(signature = (grid, w, u, out = None, skew = false))]
+fn convection<'py>(py: Python<'py>, grid: &PyGrid, w: PyReadonlyArray2<'py, f64>, u: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>, skew: bool) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (wd, ud) = (data(&w), data(&u));
     let nc = u.shape()[0];
     let n = grid.inner.num_nodes();
     if w.shape() != [grid.inner.dim(), n] || u.shape()[1] != n {
         return Err(err(CoreError::Shape(format!("w must have shape ({}, {n}) and u (nc, {n}); got {:?} and {:?}", grid.inner.dim(), w.shape(), u.shape()))));
     }
-    into_out(py, out, [nc, n], None, |dst, _| afsi_core::convection(&grid.inner, &wd, &ud, nc, dst))
+    let form = if skew { afsi_core::skew_convection } else { afsi_core::convection };
+    into_out(py, out, [nc, n], None, |dst, _| form(&grid.inner, &wd, &ud, nc, dst))
 }
 
 /// The points (m, d) with those at most `tolerance` lattice spacings outside the box moved onto

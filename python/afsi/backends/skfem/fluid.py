@@ -266,42 +266,9 @@ class BoxFluidSpaces:
     def skew_convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """The convection load in skew-symmetric form, ``1/2 [((w . grad) u_c, v) - ((w . grad) v, u_c)]``
         for each component c: ``u . N = 0`` exactly for any ``w`` (the convection neither makes nor
-        takes energy, whatever the discrete divergence of ``w``). The transposed term by sum
-        factorization over the axes (:class:`afsi.core.KronOperator`) with the core's quadrature
-        (``k + 2`` Gauss points per axis, exact)."""
-        val, test_grad, weights = self._convection_tables
-        wq = val.apply(np.asarray(w, dtype=float))
-        uq = wq if u is w else val.apply(np.asarray(u, dtype=float))  # the fluid convects itself: N(u, u)
-        transposed = np.stack([sum(test_grad[d].apply(weights * wq[d] * uq[c]) for d in range(self.dim)) for c in range(self.dim)])
-        return 0.5 * (self.convection(w, u) - transposed)
-
-    @functools.cached_property
-    def _convection_tables(self) -> tuple[core.KronOperator, list[core.KronOperator], FloatArray]:
-        """Per axis, the Q_k basis (values and derivatives) at ``k + 2`` Gauss points of every cell;
-        as Kronecker products: lattice values to the points, point values against each test
-        function's derivative along axis d, and the points' weights."""
-        k = self.order
-        xg, wg = np.polynomial.legendre.leggauss(k + 2)
-        xq, wq = 0.5 * (xg + 1.0), 0.5 * wg
-        x, one = xq, np.ones_like(xq)
-        if k == 1:  # the Lagrange basis on [0, 1] and its derivative at the points: (points, k + 1)
-            phi, dphi = np.stack([1.0 - x, x], 1), np.stack([-one, one], 1)
-        else:
-            phi = np.stack([2.0 * (x - 0.5) * (x - 1.0), -4.0 * x * (x - 1.0), 2.0 * x * (x - 0.5)], 1)
-            dphi = np.stack([4.0 * x - 3.0, 4.0 - 8.0 * x, 4.0 * x - 1.0], 1)
-        values, derivatives, weights = [], [], np.ones(1)
-        for lo, hi, n in zip(self.lower, self.upper, self.cells):
-            H = (hi - lo) / n
-            rows = np.repeat(np.arange(n * (k + 2)), k + 1)
-            cols = np.broadcast_to(np.arange(n)[:, None, None] * k + np.arange(k + 1), (n, k + 2, k + 1)).ravel()
-            shape = (n * (k + 2), k * n + 1)
-            values.append(sp.csr_matrix((np.tile(phi, (n, 1)).ravel(), (rows, cols)), shape=shape))
-            derivatives.append(sp.csr_matrix((np.tile(dphi / H, (n, 1)).ravel(), (rows, cols)), shape=shape))
-            weights = np.multiply.outer(weights, np.tile(wq * H, n)).ravel()
-        K = core.KronOperator
-        val = K(values)
-        test_grad = [K([(derivatives[a] if a == d else values[a]).T for a in range(self.dim)]) for d in range(self.dim)]
-        return val, test_grad, weights
+        takes energy, whatever the discrete divergence of ``w``). Matrix-free in the core, both terms
+        with the same quadrature as :meth:`convection`."""
+        return core.convection(self.velocity_grid, w, u, skew=True)
 
     # -- assembled matrices (lattice order), for sparse solvers and tests ------------------------
 
