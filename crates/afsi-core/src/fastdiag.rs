@@ -153,16 +153,143 @@ struct BandedAxis {
 /// once (LDL^T) at set-up. A solve is two dense contractions per diagonalized axis and one banded
 /// forward/back substitution: for a 2D grid of n0 x n1 unknowns (n0 >= n1), about
 /// `4 n0 n1^2 + 4 (2k + 1) n0 n1` flops instead of the `4 n0 n1 (n0 + n1)` of full diagonalization.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct FastDiag {
     grid: Grid,
     alpha: f64,
     beta: f64,
     axes: Vec<AxisBasis>,
     banded: BandedAxis,
+    /// A pure mass operator (`beta = 0`) is a Kronecker product, `alpha Mx (x) My (x) Mz`, whose
+    /// inverse is the product of the 1D inverses: then the LDL^T factors of each axis' free mass
+    /// matrix (the first scaled by `alpha`), and a solve is one banded substitution per axis.
+    kron: Option<Vec<LineFactors>>,
     /// Lattice index of each unknown, C order over the free nodes.
     unknowns: Vec<usize>,
+    /// For each lattice node, its unknown's index, or `usize::MAX` on a Dirichlet face.
+    unknown_of: Vec<usize>,
     singular: bool,
+    /// Work tensors kept between solves (the gathered unknowns, a second tensor, the banded
+    /// solves' blocks): fresh large allocations cost a page fault per page.
+    scratch: std::sync::Mutex<[Vec<f64>; 3]>,
+}
+
+/// LDL^T factors of one banded SPD matrix of half bandwidth `p`: `l[k - 1][i] = L[i, i - k]`,
+/// `dinv[i] = 1 / D[i]`.
+#[derive(Debug, Clone)]
+struct LineFactors {
+    l: Vec<Vec<f64>>,
+    dinv: Vec<f64>,
+}
+
+/// The LDL^T factors of the symmetric banded matrix with lower entries `a(i, k) = A[i, i - k]`
+/// (`k = 0 ..= p`), `n` rows.
+fn ldl_banded(n: usize, p: usize, a: impl Fn(usize, usize) -> f64) -> LineFactors {
+    let mut l = vec![vec![0.0; n]; p]; // l[k - 1][i] = L[i, i - k]
+    let mut dg = vec![0.0; n];
+    for i in 0..n {
+        for k in (1..=p.min(i)).rev() {
+            let j = i - k;
+            let mut s = a(i, k);
+            // l from i - p to j - 1, within the band of both rows.
+            for ll in i.saturating_sub(p)..j {
+                s -= l[i - ll - 1][i] * l[j - ll - 1][j] * dg[ll];
+            }
+            l[k - 1][i] = s / dg[j];
+        }
+        let mut s = a(i, 0);
+        for ll in i.saturating_sub(p)..i {
+            s -= l[i - ll - 1][i] * l[i - ll - 1][i] * dg[ll];
+        }
+        dg[i] = s;
+    }
+    LineFactors { l, dinv: dg.iter().map(|v| 1.0 / v).collect() }
+}
+
+/// Banded LDL^T substitutions along the middle extent `n` of a C-order tensor `(pre, n, post)`, one
+/// system per line `(pre, q)`: `output = A^-1 input`. The factors of line `(pi, q0 .. q0 + w)` at row
+/// `i` are `lk(k, pi, q0, i, w)` (sub-diagonal `k`) and `dk(pi, q0, i, w)`, `w` values each. Blocks
+/// of up to 64 lines are solved in parallel in contiguous slices of `work` (resized here), then
+/// copied back in parallel by rows.
+#[allow(clippy::too_many_arguments)]
+fn banded_lines<'f>(
+    input: &[f64],
+    output: &mut [f64],
+    work: &mut Vec<f64>,
+    (pre, n, post): (usize, usize, usize),
+    p: usize,
+    lk: impl Fn(usize, usize, usize, usize, usize) -> &'f [f64] + Sync,
+    dk: impl Fn(usize, usize, usize, usize) -> &'f [f64] + Sync,
+) {
+    const BLOCK: usize = 64;
+    if post == 1 {
+        // Contiguous lines: solved in place in the output, many lines a task.
+        output.par_chunks_mut(n * 64).zip(input.par_chunks(n * 64)).enumerate().for_each(|(t, (out, inp))| {
+            for (j, (y, x)) in out.chunks_mut(n).zip(inp.chunks(n)).enumerate() {
+                let pi = t * 64 + j;
+                for i in 0..n {
+                    let mut r = x[i];
+                    for k in 1..=p.min(i) {
+                        r -= lk(k, pi, 0, i, 1)[0] * y[i - k];
+                    }
+                    y[i] = r;
+                }
+                for i in (0..n).rev() {
+                    let mut r = y[i] * dk(pi, 0, i, 1)[0];
+                    for k in 1..=p.min(n - 1 - i) {
+                        r -= lk(k, pi, 0, i + k, 1)[0] * y[i + k];
+                    }
+                    y[i] = r;
+                }
+            }
+        });
+        return;
+    }
+    let wmax = BLOCK.min(post);
+    let nblk = post.div_ceil(wmax);
+    work.resize(pre * nblk * n * wmax, 0.0);
+    work.par_chunks_mut(n * wmax).enumerate().for_each(|(task, y)| {
+        let (pi, q0) = (task / nblk, (task % nblk) * wmax);
+        let w = wmax.min(post - q0);
+        let at = |i: usize| (pi * n + i) * post + q0;
+        for i in 0..n {
+            let (done, row) = y.split_at_mut(i * w);
+            let row = &mut row[..w];
+            row.copy_from_slice(&input[at(i)..at(i) + w]);
+            for k in 1..=p.min(i) {
+                let prev = &done[(i - k) * w..(i - k + 1) * w];
+                for ((r, &lv), &pv) in row.iter_mut().zip(lk(k, pi, q0, i, w)).zip(prev) {
+                    *r -= lv * pv;
+                }
+            }
+        }
+        for i in (0..n).rev() {
+            let (row, later) = y[..n * w].split_at_mut((i + 1) * w);
+            let row = &mut row[i * w..];
+            for (r, &dv) in row.iter_mut().zip(dk(pi, q0, i, w)) {
+                *r *= dv;
+            }
+            for k in 1..=p.min(n - 1 - i) {
+                let next = &later[(k - 1) * w..k * w];
+                for ((r, &lv), &nv) in row.iter_mut().zip(lk(k, pi, q0, i + k, w)).zip(next) {
+                    *r -= lv * nv;
+                }
+            }
+        }
+    });
+    let work = &*work;
+    let rows = (4096 / post).max(1);
+    output.par_chunks_mut(rows * post).enumerate().for_each(|(t, chunk)| {
+        for (j, row) in chunk.chunks_mut(post).enumerate() {
+            let (pi, i) = ((t * rows + j) / n, (t * rows + j) % n);
+            for blk in 0..nblk {
+                let q0 = blk * wmax;
+                let w = wmax.min(post - q0);
+                let y = &work[(pi * nblk + blk) * n * wmax..];
+                row[q0..q0 + w].copy_from_slice(&y[i * w..(i + 1) * w]);
+            }
+        }
+    });
 }
 
 /// Extents of a C-order tensor before, at and after `axis`.
@@ -214,6 +341,37 @@ impl FastDiag {
         // Scale of the operator's eigenvalues, for the singularity test.
         let lmax: f64 = axes.iter().map(|ax| ax.lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()))).sum();
         let tiny = 1e-10 * (alpha + beta * lmax);
+        let shape = grid.shape();
+        let total = pre * n * post;
+        let unknowns: Vec<usize> = (0..total)
+            .into_par_iter()
+            .map(|j| {
+                let mut rem = j;
+                let mut idx = [0usize; 3];
+                for a in (0..d).rev() {
+                    idx[a] = axes[a].free[rem % nf[a]];
+                    rem /= nf[a];
+                }
+                idx[..d].iter().zip(shape).fold(0, |acc, (&i, &s)| acc * s + i)
+            })
+            .collect();
+        let mut unknown_of = vec![usize::MAX; grid.num_nodes()];
+        for (j, &l) in unknowns.iter().enumerate() {
+            unknown_of[l] = j;
+        }
+        let scratch = Default::default();
+        if beta == 0.0 {
+            let kron = (0..d)
+                .map(|a| {
+                    let (m1, _) = mass_stiffness_1d(grid.cells()[a], p, h[a])?;
+                    let fr = &axes[a].free;
+                    let s = if a == 0 { alpha } else { 1.0 };
+                    Ok(ldl_banded(fr.len(), p, |i, k| if i >= k { s * m1[(fr[i], fr[i - k])] } else { 0.0 }))
+                })
+                .collect::<Result<Vec<_>, CoreError>>()?;
+            let banded = BandedAxis { axis: b, p, l: vec![], dinv: vec![], eig_lines: vec![] };
+            return Ok(FastDiag { grid: grid.clone(), alpha, beta, axes, banded, kron: Some(kron), unknowns, unknown_of, singular: false, scratch });
+        }
         let modes: Vec<(usize, usize)> = (0..pre).flat_map(|pi| (0..post).map(move |q| (pi, q))).collect();
         // Per mode: the factors, or the eigen-line for a singular mode.
         type Factors = (Vec<Vec<f64>>, Vec<f64>, Option<Vec<f64>>);
@@ -230,29 +388,10 @@ impl FastDiag {
                     return (vec![vec![0.0; n]; p], vec![0.0; n], Some(inv.collect()));
                 }
                 let c = alpha + beta * lt;
-                let a = |i: usize, k: usize| c * mband[k][i] + beta * kband[k][i];
-                let mut l = vec![vec![0.0; n]; p]; // l[k - 1][i] = L[i, i - k]
-                let mut dg = vec![0.0; n];
-                for i in 0..n {
-                    for k in (1..=p.min(i)).rev() {
-                        let j = i - k;
-                        let mut s = a(i, k);
-                        // l from i - p to j - 1, within the band of both rows.
-                        for ll in i.saturating_sub(p)..j {
-                            s -= l[i - ll - 1][i] * l[j - ll - 1][j] * dg[ll];
-                        }
-                        l[k - 1][i] = s / dg[j];
-                    }
-                    let mut s = a(i, 0);
-                    for ll in i.saturating_sub(p)..i {
-                        s -= l[i - ll - 1][i] * l[i - ll - 1][i] * dg[ll];
-                    }
-                    dg[i] = s;
-                }
-                (l, dg.iter().map(|v| 1.0 / v).collect(), None)
+                let f = ldl_banded(n, p, |i, k| c * mband[k][i] + beta * kband[k][i]);
+                (f.l, f.dinv, None)
             })
             .collect();
-        let total = pre * n * post;
         let mut l = vec![vec![0.0; total]; p];
         let mut dinv = vec![0.0; total];
         let mut eig_lines = Vec::new();
@@ -269,21 +408,8 @@ impl FastDiag {
             }
         }
         let singular = eig_lines.iter().any(|(_, _, inv)| inv.contains(&0.0));
-        let shape = grid.shape();
-        let unknowns = (0..total)
-            .into_par_iter()
-            .map(|j| {
-                let mut rem = j;
-                let mut idx = [0usize; 3];
-                for a in (0..d).rev() {
-                    idx[a] = axes[a].free[rem % nf[a]];
-                    rem /= nf[a];
-                }
-                idx[..d].iter().zip(shape).fold(0, |acc, (&i, &s)| acc * s + i)
-            })
-            .collect();
         let banded = BandedAxis { axis: b, p, l, dinv, eig_lines };
-        Ok(FastDiag { grid: grid.clone(), alpha, beta, axes, banded, unknowns, singular })
+        Ok(FastDiag { grid: grid.clone(), alpha, beta, axes, banded, kron: None, unknowns, unknown_of, singular, scratch })
     }
 
     /// Whether the operator has a null space (pure Neumann Poisson); see the module notes.
@@ -302,6 +428,21 @@ impl FastDiag {
     pub fn banded_axis(&self) -> usize {
         self.banded.axis
     }
+    /// The floating-point operations of one [`FastDiag::solve_many`] with `m` right-hand sides:
+    /// `2 n_a` per unknown and right-hand side for each of the two contractions along each
+    /// diagonalized axis `a`, and `4 k + 1` per unknown for a banded substitution (one along the
+    /// banded axis; one along every axis for a pure mass operator). Gathers and copies are not
+    /// counted: this is the work a dense matrix product would be measured by.
+    pub fn solve_flops(&self, m: usize) -> f64 {
+        let total = (m * self.unknowns.len()) as f64;
+        let substitution = (4 * self.banded.p + 1) as f64 * total;
+        if self.kron.is_some() {
+            return self.grid.dim() as f64 * substitution;
+        }
+        let contractions: f64 = (0..self.grid.dim()).filter(|&a| a != self.banded.axis).map(|a| 4.0 * self.axes[a].free.len() as f64 * total).sum();
+        contractions + substitution
+    }
+
     /// Whether the lattice node with flat index `i` is an unknown (not on a Dirichlet face).
     pub fn is_free(&self, flat: usize) -> bool {
         let shape = self.grid.shape();
@@ -337,81 +478,67 @@ impl FastDiag {
         let nf: Vec<usize> = std::iter::once(m).chain(self.axes.iter().map(|ax| ax.free.len())).collect();
         let nu = self.unknowns.len();
         let bax = self.banded.axis;
+        let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let [t, u, work] = &mut *scratch;
         // Gather the unknowns (free nodes) into a dense tensor (rhs, free nodes...).
-        let mut t: Vec<f64> = (0..m * nu).into_par_iter().map(|j| b[(j / nu) * n + self.unknowns[j % nu]]).collect();
-        let mut u = vec![0.0; t.len()];
-        // Forward: V^T along every diagonalized axis; banded solves; backward: V along them.
-        for a in (0..d).filter(|&a| a != bax) {
-            contract(&t, &mut u, &nf, a + 1, self.axes[a].v.transpose());
-            std::mem::swap(&mut t, &mut u);
-        }
-        self.banded_solve(&t, &mut u, &nf[1..], m);
-        std::mem::swap(&mut t, &mut u);
-        for a in (0..d).filter(|&a| a != bax) {
-            contract(&t, &mut u, &nf, a + 1, self.axes[a].v.as_ref());
-            std::mem::swap(&mut t, &mut u);
-        }
-        x.fill(0.0);
-        for (xr, tr) in x.chunks_mut(n).zip(t.chunks(nu)) {
-            for (&l, &v) in self.unknowns.iter().zip(tr) {
-                xr[l] = v;
+        t.resize(m * nu, 0.0);
+        u.resize(m * nu, 0.0);
+        t.par_chunks_mut(4096).enumerate().for_each(|(c, tc)| {
+            for (jj, v) in tc.iter_mut().enumerate() {
+                let j = c * 4096 + jj;
+                *v = b[(j / nu) * n + self.unknowns[j % nu]];
+            }
+        });
+        if let Some(kron) = &self.kron {
+            // One banded substitution per axis with that axis' 1D factors.
+            for (a, f) in kron.iter().enumerate() {
+                let ext = split_dims(&nf, a + 1);
+                let wmax = 64.min(ext.2);
+                // The factors broadcast over a block of lines: row i's value repeated wmax times.
+                let wide = |v: &[f64]| v.iter().flat_map(|&x| std::iter::repeat(x).take(wmax)).collect::<Vec<f64>>();
+                let (lw, dw): (Vec<Vec<f64>>, Vec<f64>) = (f.l.iter().map(|v| wide(v)).collect(), wide(&f.dinv));
+                banded_lines(t, u, work, ext, self.banded.p, |k, _, _, i, w| &lw[k - 1][i * wmax..i * wmax + w], |_, _, i, w| &dw[i * wmax..i * wmax + w]);
+                std::mem::swap(t, u);
+            }
+        } else {
+            // Forward: V^T along every diagonalized axis; banded solves; backward: V along them.
+            for a in (0..d).filter(|&a| a != bax) {
+                contract(t, u, &nf, a + 1, self.axes[a].v.transpose());
+                std::mem::swap(t, u);
+            }
+            self.banded_solve(t, u, work, &nf[1..], m);
+            std::mem::swap(t, u);
+            for a in (0..d).filter(|&a| a != bax) {
+                contract(t, u, &nf, a + 1, self.axes[a].v.as_ref());
+                std::mem::swap(t, u);
             }
         }
+        // Scatter back, zero on the Dirichlet faces.
+        x.par_chunks_mut(n).zip(t.par_chunks(nu)).for_each(|(xr, tr)| {
+            xr.par_chunks_mut(4096).zip(self.unknown_of.par_chunks(4096)).for_each(|(xc, jc)| {
+                for (xv, &j) in xc.iter_mut().zip(jc) {
+                    *xv = if j == usize::MAX { 0.0 } else { tr[j] };
+                }
+            });
+        });
         Ok(())
     }
 
     /// `output = A_m^-1 input` along the banded axis, for every transverse mode m.
-    fn banded_solve(&self, input: &[f64], output: &mut [f64], nf: &[usize], batch: usize) {
-        const BLOCK: usize = 64;
+    fn banded_solve(&self, input: &[f64], output: &mut [f64], work: &mut Vec<f64>, nf: &[usize], batch: usize) {
         let bd = &self.banded;
         let (pre, n, post) = split_dims(nf, bd.axis);
-        let p = bd.p;
-        let nblk = post.div_ceil(BLOCK);
-        // Each task: one (rhs, pre) index and a block of columns, solved in a contiguous buffer;
-        // `at` indexes the factors (per mode), `off` the batch.
-        let blocks: Vec<(usize, usize, usize, Vec<f64>)> = (0..batch * pre * nblk)
-            .into_par_iter()
-            .map(|task| {
-                let (bp, q0) = (task / nblk, (task % nblk) * BLOCK);
-                let (pi, off) = (bp % pre, (bp / pre) * pre * n * post);
-                let w = BLOCK.min(post - q0);
-                let at = |i: usize| (pi * n + i) * post + q0;
-                let mut y = vec![0.0; n * w];
-                for i in 0..n {
-                    let (done, row) = y.split_at_mut(i * w);
-                    let row = &mut row[..w];
-                    row.copy_from_slice(&input[off + at(i)..off + at(i) + w]);
-                    for k in 1..=p.min(i) {
-                        let lk = &bd.l[k - 1][at(i)..at(i) + w];
-                        let prev = &done[(i - k) * w..(i - k + 1) * w];
-                        for ((r, &lv), &pv) in row.iter_mut().zip(lk).zip(prev) {
-                            *r -= lv * pv;
-                        }
-                    }
-                }
-                for i in (0..n).rev() {
-                    let (row, later) = y.split_at_mut((i + 1) * w);
-                    let row = &mut row[i * w..];
-                    for (r, &dv) in row.iter_mut().zip(&bd.dinv[at(i)..at(i) + w]) {
-                        *r *= dv;
-                    }
-                    for k in 1..=p.min(n - 1 - i) {
-                        let lk = &bd.l[k - 1][at(i + k)..at(i + k) + w];
-                        let next = &later[(k - 1) * w..k * w];
-                        for ((r, &lv), &nv) in row.iter_mut().zip(lk).zip(next) {
-                            *r -= lv * nv;
-                        }
-                    }
-                }
-                (bp, q0, w, y)
-            })
-            .collect();
-        for (bp, q0, w, y) in blocks {
-            for i in 0..n {
-                let at = (bp * n + i) * post + q0;
-                output[at..at + w].copy_from_slice(&y[i * w..(i + 1) * w]);
-            }
-        }
+        // Lines (batch, pre): the factors are per mode (pre, q), the same for every right-hand side.
+        let at = |pi: usize, q0: usize, i: usize| ((pi % pre) * n + i) * post + q0;
+        banded_lines(
+            input,
+            output,
+            work,
+            (batch * pre, n, post),
+            bd.p,
+            |k, pi, q0, i, w| &bd.l[k - 1][at(pi, q0, i)..at(pi, q0, i) + w],
+            |pi, q0, i, w| &bd.dinv[at(pi, q0, i)..at(pi, q0, i) + w],
+        );
         // Singular modes: the pseudo-inverse in the axis' eigenbasis.
         let v = &self.axes[bd.axis].v;
         for r in 0..batch {
@@ -529,6 +656,9 @@ mod tests {
             (Grid::new(&[0.0, 0.0], &[2.0, 1.0], &[4, 3], 2).unwrap(), vec![[D, N], [N, D]], 3.0, 0.01),
             (Grid::new(&[0.0, -1.0], &[1.0, 1.0], &[5, 4], 1).unwrap(), vec![[N, N], [N, N]], 1.0, 0.5),
             (Grid::new(&[0.0, 0.0], &[1.0, 1.0], &[3, 3], 2).unwrap(), vec![[N, N], [D, N]], 1.0, 0.0),
+            // Pure mass operators: the Kronecker path.
+            (Grid::new(&[0.0, 0.0, 0.0], &[1.0, 0.5, 2.0], &[3, 2, 4], 2).unwrap(), vec![[D, D], [N, D], [N, N]], 2.5, 0.0),
+            (Grid::new(&[0.0, 0.0], &[2.0, 1.0], &[4, 3], 1).unwrap(), vec![[D, N], [D, D]], 0.3, 0.0),
             (Grid::new(&[0.0, 0.0, 0.0], &[1.0, 0.5, 2.0], &[3, 2, 2], 2).unwrap(), vec![[D, D], [N, D], [N, N]], 0.7, 1.3),
             (Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0], &[3, 4, 2], 1).unwrap(), vec![[D, D], [D, D], [D, D]], 0.0, 1.0),
             // The banded axis last (no vectorization along it) and in the middle.
@@ -589,11 +719,12 @@ mod tests {
 
     #[test]
     fn batched_solves_equal_single_solves() {
-        for (g, bcs, alpha) in [
-            (Grid::new(&[0.0, 0.0], &[2.0, 1.0], &[6, 3], 2).unwrap(), vec![[D, N], [D, D]], 1.0),
-            (Grid::new(&[0.0; 3], &[1.0, 2.0, 1.0], &[2, 4, 3], 1).unwrap(), vec![[N, N]; 3], 0.0),
+        for (g, bcs, alpha, beta) in [
+            (Grid::new(&[0.0, 0.0], &[2.0, 1.0], &[6, 3], 2).unwrap(), vec![[D, N], [D, D]], 1.0, 1.0),
+            (Grid::new(&[0.0; 3], &[1.0, 2.0, 1.0], &[2, 4, 3], 1).unwrap(), vec![[N, N]; 3], 0.0, 1.0),
+            (Grid::new(&[0.0; 3], &[1.0, 2.0, 1.0], &[2, 4, 3], 2).unwrap(), vec![[D, D], [N, D], [N, N]], 3.0, 0.0),
         ] {
-            let fd = FastDiag::new(&g, &bcs, alpha, 1.0).unwrap();
+            let fd = FastDiag::new(&g, &bcs, alpha, beta).unwrap();
             let n = g.num_nodes();
             let b: Vec<f64> = (0..3 * n).map(|i| ((i * 31) % 17) as f64 - 8.0).collect();
             let mut x = vec![0.0; 3 * n];
