@@ -24,6 +24,7 @@ from afsi import scene as scenes
 from afsi.backends import base as backends
 from afsi.errors import SimulationError, SolidError
 from afsi.run import build, guards
+from afsi.run.memory import keep_freed_memory
 
 __all__ = ["PHASES", "Simulation", "SimulationError"]
 
@@ -34,6 +35,7 @@ class Simulation:
     """A simulation of a resolved scene; :meth:`from_scene` is the usual way in."""
 
     def __init__(self, scene: dict[str, Any]) -> None:
+        keep_freed_memory()  # each step reuses the previous one's pages (afsi.run.memory)
         self.scene = scene
         self.effects = build.effects(scene)
         self.backend = scene.get("backend", backends.DEFAULT)
