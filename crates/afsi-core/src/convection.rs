@@ -103,62 +103,6 @@ fn from_points_2d<const P: usize, const Q: usize>(a0: &[[f64; P]; Q], a1: &[[f64
     }
 }
 
-/// 3D version of [`to_points_2d`].
-#[inline(always)]
-fn to_points_3d<const P: usize, const Q: usize>(a: [&[[f64; P]; Q]; 3], x: &[f64], out: &mut [f64]) {
-    let mut t2 = [[[0.0; Q]; P]; P]; // [j0][j1][q2]
-    for j0 in 0..P {
-        for j1 in 0..P {
-            for q2 in 0..Q {
-                t2[j0][j1][q2] = (0..P).map(|j2| a[2][q2][j2] * x[(j0 * P + j1) * P + j2]).sum();
-            }
-        }
-    }
-    let mut t1 = [[[0.0; Q]; Q]; P]; // [j0][q1][q2]
-    for j0 in 0..P {
-        for q1 in 0..Q {
-            for q2 in 0..Q {
-                t1[j0][q1][q2] = (0..P).map(|j1| a[1][q1][j1] * t2[j0][j1][q2]).sum();
-            }
-        }
-    }
-    for q0 in 0..Q {
-        for q1 in 0..Q {
-            for q2 in 0..Q {
-                out[(q0 * Q + q1) * Q + q2] = (0..P).map(|j0| a[0][q0][j0] * t1[j0][q1][q2]).sum();
-            }
-        }
-    }
-}
-
-/// 3D version of [`from_points_2d`].
-#[inline(always)]
-fn from_points_3d<const P: usize, const Q: usize>(a: [&[[f64; P]; Q]; 3], y: &[f64], out: &mut [f64]) {
-    let mut t2 = [[[0.0; P]; Q]; Q]; // [q0][q1][j2]
-    for q0 in 0..Q {
-        for q1 in 0..Q {
-            for j2 in 0..P {
-                t2[q0][q1][j2] = (0..Q).map(|q2| a[2][q2][j2] * y[(q0 * Q + q1) * Q + q2]).sum();
-            }
-        }
-    }
-    let mut t1 = [[[0.0; P]; P]; Q]; // [q0][j1][j2]
-    for q0 in 0..Q {
-        for j1 in 0..P {
-            for j2 in 0..P {
-                t1[q0][j1][j2] = (0..Q).map(|q1| a[1][q1][j1] * t2[q0][q1][j2]).sum();
-            }
-        }
-    }
-    for j0 in 0..P {
-        for j1 in 0..P {
-            for j2 in 0..P {
-                out[(j0 * P + j1) * P + j2] = (0..Q).map(|q0| a[0][q0][j0] * t1[q0][j1][j2]).sum();
-            }
-        }
-    }
-}
-
 /// `out_c = ((w . grad) u_c, v)` for the lattice fields `w` (`dim` components) and `u` (`nc`
 /// components), each component a full lattice vector, component-major; `out` like `u`.
 pub fn convection(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]) -> Result<(), CoreError> {
@@ -190,6 +134,40 @@ fn convection_form(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]
     Ok(())
 }
 
+// The element rows run compiled for AVX2 where the processor has it (detected at run time), else
+// as built: the same operations in the same order (no fused multiply-adds), only on wider vectors,
+// so the results are bitwise the same either way.
+
+#[allow(clippy::too_many_arguments)]
+fn row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[target_feature(enable = "avx2")]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn wide<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+            element_row_2d::<P, Q>(tab, shape, e0, cells1, w, u, nc, n, skew, win)
+        }
+        // SAFETY: the processor has AVX2 (checked just above).
+        return unsafe { wide::<P, Q>(tab, shape, e0, cells1, w, u, nc, n, skew, win) };
+    }
+    element_row_2d::<P, Q>(tab, shape, e0, cells1, w, u, nc, n, skew, win)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[target_feature(enable = "avx2")]
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn wide<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+            element_row_3d::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win)
+        }
+        // SAFETY: the processor has AVX2 (checked just above).
+        return unsafe { wide::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win) };
+    }
+    element_row_3d::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win)
+}
+
 fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) {
     let d = grid.dim();
     let k = P - 1;
@@ -219,15 +197,16 @@ fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: us
         }
         windows.into_par_iter().for_each(|(e0, mut win)| {
             if d == 2 {
-                element_row_2d::<P, Q>(&tab, shape, e0, cells[1], w, u, nc, n, skew, &mut win);
+                row_2d::<P, Q>(&tab, shape, e0, cells[1], w, u, nc, n, skew, &mut win);
             } else {
-                element_row_3d::<P, Q>(&tab, shape, e0, [cells[1], cells[2]], w, u, nc, n, skew, &mut win);
+                row_3d::<P, Q>(&tab, shape, e0, [cells[1], cells[2]], w, u, nc, n, skew, &mut win);
             }
         });
     }
 }
 
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
     let k = P - 1;
     let n1 = shape[1];
@@ -290,11 +269,175 @@ fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
     }
 }
 
+/// Elements handled together in 3D (consecutive along the last axis): every operation below is
+/// one per lane, so the compiler's vector instructions work on `L` elements at once.
+const L: usize = 4;
+type Lanes = [f64; L];
+
+#[inline(always)]
+fn fma(acc: &mut Lanes, c: f64, x: &Lanes) {
+    for l in 0..L {
+        acc[l] += c * x[l];
+    }
+}
+
+/// The value and the three derivatives at the points of the element fields `x` (one per lane),
+/// sharing the partial contractions: 1,416 multiply-adds for P = 3, Q = 4, instead of the 4 x 444
+/// of four separate tensor contractions.
+#[inline(always)]
+fn values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; 64], grad: &mut [[Lanes; 64]; 3]) {
+    let (b, g) = (&tab.b, &tab.g);
+    let mut xb = [[[[0.0; L]; Q]; P]; P]; // [j0][j1][q2], along axis 2 with values
+    let mut xg = [[[[0.0; L]; Q]; P]; P]; // ... with derivatives
+    for j0 in 0..P {
+        for j1 in 0..P {
+            for q2 in 0..Q {
+                let (mut sb, mut sg) = ([0.0; L], [0.0; L]);
+                for j2 in 0..P {
+                    let v = &x[(j0 * P + j1) * P + j2];
+                    fma(&mut sb, b[2][q2][j2], v);
+                    fma(&mut sg, g[2][q2][j2], v);
+                }
+                xb[j0][j1][q2] = sb;
+                xg[j0][j1][q2] = sg;
+            }
+        }
+    }
+    let mut bb = [[[[0.0; L]; Q]; Q]; P]; // [j0][q1][q2]: (b1, b2)
+    let mut gb = [[[[0.0; L]; Q]; Q]; P]; // (g1, b2)
+    let mut bg = [[[[0.0; L]; Q]; Q]; P]; // (b1, g2)
+    for j0 in 0..P {
+        for q1 in 0..Q {
+            for q2 in 0..Q {
+                let (mut s0, mut s1, mut s2) = ([0.0; L], [0.0; L], [0.0; L]);
+                for j1 in 0..P {
+                    fma(&mut s0, b[1][q1][j1], &xb[j0][j1][q2]);
+                    fma(&mut s1, g[1][q1][j1], &xb[j0][j1][q2]);
+                    fma(&mut s2, b[1][q1][j1], &xg[j0][j1][q2]);
+                }
+                bb[j0][q1][q2] = s0;
+                gb[j0][q1][q2] = s1;
+                bg[j0][q1][q2] = s2;
+            }
+        }
+    }
+    for q0 in 0..Q {
+        for q1 in 0..Q {
+            for q2 in 0..Q {
+                let q = (q0 * Q + q1) * Q + q2;
+                let (mut v, mut dx, mut dy, mut dz) = ([0.0; L], [0.0; L], [0.0; L], [0.0; L]);
+                for j0 in 0..P {
+                    fma(&mut v, b[0][q0][j0], &bb[j0][q1][q2]);
+                    fma(&mut dx, g[0][q0][j0], &bb[j0][q1][q2]);
+                    fma(&mut dy, b[0][q0][j0], &gb[j0][q1][q2]);
+                    fma(&mut dz, b[0][q0][j0], &bg[j0][q1][q2]);
+                }
+                val[q] = v;
+                grad[0][q] = dx;
+                grad[1][q] = dy;
+                grad[2][q] = dz;
+            }
+        }
+    }
+}
+
+/// The values alone at the points (a convecting field other than the convected one).
+#[inline(always)]
+fn values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; 64]) {
+    let b = &tab.b;
+    let mut t2 = [[[[0.0; L]; Q]; P]; P];
+    for j0 in 0..P {
+        for j1 in 0..P {
+            for q2 in 0..Q {
+                for j2 in 0..P {
+                    fma(&mut t2[j0][j1][q2], b[2][q2][j2], &x[(j0 * P + j1) * P + j2]);
+                }
+            }
+        }
+    }
+    let mut t1 = [[[[0.0; L]; Q]; Q]; P];
+    for j0 in 0..P {
+        for q1 in 0..Q {
+            for q2 in 0..Q {
+                for j1 in 0..P {
+                    fma(&mut t1[j0][q1][q2], b[1][q1][j1], &t2[j0][j1][q2]);
+                }
+            }
+        }
+    }
+    for q0 in 0..Q {
+        for q1 in 0..Q {
+            for q2 in 0..Q {
+                let mut v = [0.0; L];
+                for j0 in 0..P {
+                    fma(&mut v, b[0][q0][j0], &t1[j0][q1][q2]);
+                }
+                val[(q0 * Q + q1) * Q + q2] = v;
+            }
+        }
+    }
+}
+
+/// The transpose of [`values_and_gradient_3d`]: `out_j = sum_q [y_q phi_j + sum_d z_dq d phi_j / d x_d]`
+/// over the points, with the same sharing; without `z`, against the values alone.
+#[inline(always)]
+fn against_values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[Lanes; 64], z: Option<&[[Lanes; 64]; 3]>, out: &mut [Lanes; 27]) {
+    let (b, g) = (&tab.b, &tab.g);
+    let mut s = [[[[0.0; L]; Q]; Q]; P]; // [j0][q1][q2]: still to go against (b1, b2)
+    let mut t = [[[[0.0; L]; Q]; Q]; P]; // against (g1, b2)
+    let mut r = [[[[0.0; L]; Q]; Q]; P]; // against (b1, g2)
+    for j0 in 0..P {
+        for q1 in 0..Q {
+            for q2 in 0..Q {
+                for q0 in 0..Q {
+                    let q = (q0 * Q + q1) * Q + q2;
+                    fma(&mut s[j0][q1][q2], b[0][q0][j0], &y[q]);
+                    if let Some(z) = z {
+                        fma(&mut s[j0][q1][q2], g[0][q0][j0], &z[0][q]);
+                        fma(&mut t[j0][q1][q2], b[0][q0][j0], &z[1][q]);
+                        fma(&mut r[j0][q1][q2], b[0][q0][j0], &z[2][q]);
+                    }
+                }
+            }
+        }
+    }
+    let mut sb = [[[[0.0; L]; Q]; P]; P]; // [j0][j1][q2]: against b2
+    let mut rg = [[[[0.0; L]; Q]; P]; P]; // against g2
+    for j0 in 0..P {
+        for j1 in 0..P {
+            for q2 in 0..Q {
+                for q1 in 0..Q {
+                    fma(&mut sb[j0][j1][q2], b[1][q1][j1], &s[j0][q1][q2]);
+                    if z.is_some() {
+                        fma(&mut sb[j0][j1][q2], g[1][q1][j1], &t[j0][q1][q2]);
+                        fma(&mut rg[j0][j1][q2], b[1][q1][j1], &r[j0][q1][q2]);
+                    }
+                }
+            }
+        }
+    }
+    for j0 in 0..P {
+        for j1 in 0..P {
+            for j2 in 0..P {
+                let mut o = [0.0; L];
+                for q2 in 0..Q {
+                    fma(&mut o, b[2][q2][j2], &sb[j0][j1][q2]);
+                    if z.is_some() {
+                        fma(&mut o, g[2][q2][j2], &rg[j0][j1][q2]);
+                    }
+                }
+                out[(j0 * P + j1) * P + j2] = o;
+            }
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
     let k = P - 1;
     let (n1, n2) = (shape[1], shape[2]);
-    let b = [&tab.b[0], &tab.b[1], &tab.b[2]];
+    let nq = Q * Q * Q;
     let mut wt = [0.0; 64];
     for q0 in 0..Q {
         for q1 in 0..Q {
@@ -303,63 +446,74 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
             }
         }
     }
-    let mut x = [0.0; 27];
-    let (mut wq, mut du, mut adv, mut loc) = ([[0.0; 64]; 3], [0.0; 64], [0.0; 64], [0.0; 27]);
-    let (mut uq, mut tr) = ([0.0; 64], [0.0; 27]);
-    let nq = Q * Q * Q;
+    // The fluid convecting itself (N(u, u)): w's values at the points are u's, computed once.
+    let itself = nc == 3 && std::ptr::eq(w.as_ptr(), u.as_ptr());
+    let mut x = [[0.0; L]; 27];
+    let mut wq = [[[0.0; L]; 64]; 3];
+    let mut val = [[[0.0; L]; 64]; 3];
+    let mut grad = [[[[0.0; L]; 64]; 3]; 3];
+    let (mut adv, mut z, mut loc) = ([[0.0; L]; 64], [[[0.0; L]; 64]; 3], [[0.0; L]; 27]);
     for e1 in 0..cells[0] {
-        for e2 in 0..cells[1] {
-            let node = |j0: usize, j1: usize, j2: usize| ((k * e0 + j0) * n1 + k * e1 + j1) * n2 + k * e2 + j2;
-            let gather = |f: &[f64], x: &mut [f64; 27]| {
+        // L elements along the last axis at a time; past the row's end the last element is
+        // repeated in the unused lanes, which are not scattered.
+        for e2s in (0..cells[1]).step_by(L) {
+            let lanes = L.min(cells[1] - e2s);
+            let node = |j0: usize, j1: usize, j2: usize, l: usize| ((k * e0 + j0) * n1 + k * e1 + j1) * n2 + k * (e2s + l.min(lanes - 1)) + j2;
+            let gather = |f: &[f64], x: &mut [Lanes; 27]| {
                 for j0 in 0..P {
                     for j1 in 0..P {
                         for j2 in 0..P {
-                            x[(j0 * P + j1) * P + j2] = f[node(j0, j1, j2)];
+                            for (l, xv) in x[(j0 * P + j1) * P + j2].iter_mut().enumerate() {
+                                *xv = f[node(j0, j1, j2, l)];
+                            }
                         }
                     }
                 }
             };
-            for (dd, wqd) in wq.iter_mut().enumerate() {
-                gather(&w[dd * n..(dd + 1) * n], &mut x);
-                to_points_3d::<P, Q>(b, &x, wqd);
+            if itself {
+                for c in 0..3 {
+                    gather(&u[c * n..(c + 1) * n], &mut x);
+                    values_and_gradient_3d::<P, Q>(tab, &x, &mut val[c], &mut grad[c]);
+                }
+                wq = val;
+            } else {
+                for (dd, wqd) in wq.iter_mut().enumerate() {
+                    gather(&w[dd * n..(dd + 1) * n], &mut x);
+                    values_3d::<P, Q>(tab, &x, wqd);
+                }
             }
             for (c, win_c) in win.iter_mut().enumerate().take(nc) {
-                gather(&u[c * n..(c + 1) * n], &mut x);
-                adv[..nq].fill(0.0);
-                for (dd, wqd) in wq.iter().enumerate() {
-                    let mut a = b;
-                    a[dd] = &tab.g[dd];
-                    to_points_3d::<P, Q>(a, &x, &mut du);
-                    for q in 0..nq {
-                        adv[q] += wqd[q] * du[q];
-                    }
+                let s = if itself { c } else { 0 };
+                if !itself {
+                    gather(&u[c * n..(c + 1) * n], &mut x);
+                    values_and_gradient_3d::<P, Q>(tab, &x, &mut val[0], &mut grad[0]);
                 }
                 for q in 0..nq {
-                    adv[q] *= wt[q];
+                    for l in 0..L {
+                        adv[q][l] = (wq[0][q][l] * grad[s][0][q][l] + wq[1][q][l] * grad[s][1][q][l] + wq[2][q][l] * grad[s][2][q][l]) * wt[q];
+                    }
                 }
-                from_points_3d::<P, Q>(b, &adv, &mut loc);
                 if skew {
-                    // 1/2 [loc - sum_d (w_d u_c, d v / d x_d)]
-                    to_points_3d::<P, Q>(b, &x, &mut uq);
-                    for (dd, wqd) in wq.iter().enumerate() {
-                        let mut a = b;
-                        a[dd] = &tab.g[dd];
-                        for q in 0..nq {
-                            adv[q] = wqd[q] * uq[q] * wt[q];
-                        }
-                        from_points_3d::<P, Q>(a, &adv, &mut tr);
-                        for (l, t) in loc.iter_mut().zip(&tr) {
-                            *l -= t;
+                    // 1/2 [(w . grad u_c, v) - sum_d (w_d u_c, d v / d x_d)]
+                    for q in 0..nq {
+                        for l in 0..L {
+                            adv[q][l] *= 0.5;
+                            let h = -0.5 * val[s][q][l] * wt[q];
+                            for dd in 0..3 {
+                                z[dd][q][l] = h * wq[dd][q][l];
+                            }
                         }
                     }
-                    for l in loc.iter_mut() {
-                        *l *= 0.5;
-                    }
+                    against_values_and_gradient_3d::<P, Q>(tab, &adv, Some(&z), &mut loc);
+                } else {
+                    against_values_and_gradient_3d::<P, Q>(tab, &adv, None, &mut loc);
                 }
-                for j0 in 0..P {
-                    for j1 in 0..P {
-                        for j2 in 0..P {
-                            win_c[(j0 * n1 + k * e1 + j1) * n2 + k * e2 + j2] += loc[(j0 * P + j1) * P + j2];
+                for l in 0..lanes {
+                    for j0 in 0..P {
+                        for j1 in 0..P {
+                            for j2 in 0..P {
+                                win_c[(j0 * n1 + k * e1 + j1) * n2 + k * (e2s + l) + j2] += loc[(j0 * P + j1) * P + j2][l];
+                            }
                         }
                     }
                 }
@@ -447,6 +601,8 @@ mod tests {
             Grid::new(&[0.0, 0.0], &[1.0, 1.0], &[4, 3], 1).unwrap(),
             Grid::new(&[0.0, 0.0, 0.0], &[1.0, 2.0, 0.5], &[3, 2, 2], 2).unwrap(),
             Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0], &[2, 3, 2], 1).unwrap(),
+            // a full group of elements along the last axis and a part one
+            Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 2.0], &[2, 2, 5], 2).unwrap(),
         ] {
             let (d, n) = (grid.dim(), grid.num_nodes());
             for (nc, skew) in [(1, false), (d, false), (1, true), (d, true)] {
@@ -463,6 +619,23 @@ mod tests {
                 for (g, r) in got.iter().zip(&want) {
                     assert!((g - r).abs() < 1e-12 * scale, "{:?} nc {nc} skew {skew}: {g} vs {r}", grid.cells());
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn a_field_convecting_itself_matches_brute_force_quadrature() {
+        // w and u the same slice: the values at the points are computed once (3D).
+        for grid in [Grid::new(&[0.0, 0.0, 0.0], &[1.0, 2.0, 0.5], &[3, 2, 2], 2).unwrap(), Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0], &[2, 3, 2], 1).unwrap()] {
+            let n = grid.num_nodes();
+            let u = field(3 * n, 7);
+            for skew in [false, true] {
+                let mut got = vec![0.0; 3 * n];
+                let form = if skew { skew_convection } else { convection };
+                form(&grid, &u, &u, 3, &mut got).unwrap();
+                let want = reference(&grid, &u, &u, 3, skew);
+                let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                assert!(got.iter().zip(&want).all(|(g, r)| (g - r).abs() < 1e-12 * scale), "skew {skew}");
             }
         }
     }
