@@ -181,12 +181,15 @@ def test_two_ranks_equal_one_rank_and_scikit_fem(mpi_results, dim):
         "divergence": s.divergence(u),
         "gradient": s.gradient(p),
         "convection": s.convection(u, u),
+        "convection_assembled": s.convection(u, u),
+        "skew_convection": s.skew_convection(u, u),
+        "skew_convection_assembled": s.skew_convection(u, u),
         "evaluate": s.probes(np.clip(X, lo, hi)) @ u.T,
     }
     for name, want in refs.items():
         for res in (one, two):
             assert rel(res[f"{dim}d_{name}"], want) < 1e-12, name
-    for name in ("momentum", "momentum_direct", "poisson", "poisson_cg", "poisson_direct"):
+    for name in ("momentum", "momentum_cg", "momentum_direct", "poisson", "poisson_cg", "poisson_direct"):
         r = rel(two[f"{dim}d_{name}"], one[f"{dim}d_{name}"])
         print(f"{dim}D {name}: 2 ranks vs 1 rank {r:.1e}")
         assert r < 1e-11, name
@@ -195,7 +198,8 @@ def test_two_ranks_equal_one_rank_and_scikit_fem(mpi_results, dim):
     H = s.helmholtz if hasattr(s, "helmholtz") else None
     if H is not None:
         want = H("velocity", 100.0, 0.1, faces, "fastdiag", lift=True).solve(b, g)
-        assert rel(two[f"{dim}d_momentum"], want) < 1e-11
+        for name in ("momentum", "momentum_cg", "momentum_direct"):
+            assert rel(two[f"{dim}d_{name}"], want) < 1e-11, name
         q = s.divergence(u)
         want = H("pressure", 0.0, 1.0, [], "fastdiag", lift=False, pin=True).solve(q)
         for name in ("poisson", "poisson_cg", "poisson_direct"):
@@ -237,11 +241,17 @@ def _worker(out: str) -> None:
         res[f"{dim}d_divergence"] = d.to_lattice(d.divergence(u), "pressure")
         res[f"{dim}d_gradient"] = d.to_lattice(d.gradient(p))
         res[f"{dim}d_convection"] = d.to_lattice(d.convection(u, u))
+        res[f"{dim}d_skew_convection"] = d.to_lattice(d.skew_convection(u, u))
+        da = DolfinxFluidSpaces(lo, hi, cells, comm=comm, kernels="assembled")  # UFL convection, Krylov solves
+        ua = velocity(da.velocity_points)
+        res[f"{dim}d_convection_assembled"] = da.to_lattice(da.convection(ua, ua))
+        res[f"{dim}d_skew_convection_assembled"] = da.to_lattice(da.skew_convection(ua, ua))
         res[f"{dim}d_evaluate"] = d.evaluate(u, np.clip(X, lo, hi))
         faces = ["x-"] + [f for f in d.faces if f[0] != "x"]
         g = _inflow(d, u)
         res[f"{dim}d_momentum"] = d.to_lattice(d.helmholtz("velocity", 100.0, 0.1, faces, "auto", lift=True).solve(d.mass(u), g))
         res[f"{dim}d_momentum_direct"] = d.to_lattice(d.helmholtz("velocity", 100.0, 0.1, faces, "direct", lift=True).solve(d.mass(u), g))
+        res[f"{dim}d_momentum_cg"] = d.to_lattice(d.helmholtz("velocity", 100.0, 0.1, faces, "cg", lift=True).solve(d.mass(u), g))
         q = d.divergence(u)
         for strategy in ("auto", "cg", "direct"):
             pinned = d.helmholtz("pressure", 0.0, 1.0, [], strategy, lift=False, pin=True)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from afsi.backends.dolfinx import SOLVERS, DolfinxFluidSpaces
+from afsi.backends.dolfinx import KERNELS, SOLVERS, DolfinxFluidSpaces
 from afsi.backends.skfem import BoxFluidSpaces
 
 BOXES = {
@@ -31,18 +31,18 @@ def skfem_helmholtz(s, *args, **kw):
 
 
 class Pair:
-    def __init__(self, dim):
+    def __init__(self, dim, kernels):
         lo, hi, cells = BOXES[dim]
         self.dim = dim
-        self.d = DolfinxFluidSpaces(lo, hi, cells)
+        self.d = DolfinxFluidSpaces(lo, hi, cells, kernels=kernels)
         self.s = BoxFluidSpaces(lo, hi, cells)
         self.pv = self.d.velocity_grid.locate(self.d.velocity_points.T)  # lattice index of each dolfinx DoF
         self.pp = self.d.pressure_grid.locate(self.d.pressure_points.T)
 
 
-@pytest.fixture(scope="module", params=[2, 3], ids=["2d", "3d"])
+@pytest.fixture(scope="module", params=[(dim, k) for k in KERNELS for dim in (2, 3)], ids=lambda p: f"{p[0]}d-{p[1]}")
 def pair(request):
-    return Pair(request.param)
+    return Pair(*request.param)
 
 
 def test_layout(pair):
@@ -158,13 +158,17 @@ def test_helmholtz_equals_scikit_fem(pair, rng, strategy):
     assert rel(hd.solve(pc[pp]), skfem_helmholtz(s, "pressure", 0.0, 1.0, [], "direct", lift=False, pin=True).solve(pc)[pp]) < SOLVE_TOL
 
 
-def test_solver_names(pair):
+def test_solver_and_kernel_names(pair):
     d = pair.d
-    with pytest.raises(ValueError, match="fastdiag.*scikit-fem back end only"):
-        d.helmholtz("velocity", 1.0, 1.0, list(d.faces), "fastdiag", lift=False)
-    with pytest.raises(ValueError, match="unknown solver 'lu'.*auto, cg, amg, direct"):
+    with pytest.raises(ValueError, match="unknown solver 'lu'.*auto, fastdiag, cg, amg, direct"):
         d.helmholtz("velocity", 1.0, 1.0, list(d.faces), "lu", lift=False)
     assert DolfinxFluidSpaces.SOLVERS == SOLVERS and DolfinxFluidSpaces.AUTO_SOLVER in SOLVERS
+    # "auto": the exact lattice solver with the lattice kernels, PETSc's Krylov solvers without
+    auto = d.helmholtz("velocity", 1.0, 1e-3, list(d.faces), "auto", lift=False)
+    assert auto.strategy == ("fastdiag" if d.kernels == "lattice" else "cg")
+    assert (auto.ksp is None) == (d.kernels == "lattice")
+    with pytest.raises(ValueError, match="unknown kernels 'ufl'; valid: lattice, assembled"):
+        DolfinxFluidSpaces(*BOXES[2], kernels="ufl")
 
 
 def test_evaluate_at_points(pair, rng):

@@ -32,7 +32,7 @@ from petsc4py import PETSc
 from afsi import core
 from afsi.coupling import DistributedIBInterpolation
 
-__all__ = ["DolfinxFluidSpaces", "DolfinxHelmholtz", "FACES", "SOLVERS"]
+__all__ = ["DolfinxFluidSpaces", "DolfinxHelmholtz", "FACES", "KERNELS", "SOLVERS"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -40,11 +40,28 @@ IntArray = npt.NDArray[np.int64]
 FACES: tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
 """Face names: axis letter and the side (``-`` lower, ``+`` upper), as scikit-fem's."""
 
-SOLVERS: tuple[str, ...] = ("auto", "cg", "amg", "direct")
-"""Linear-solver strategies of :meth:`DolfinxFluidSpaces.helmholtz`: ``"cg"`` (CG, Jacobi
-preconditioner), ``"amg"`` (CG, hypre BoomerAMG, else GAMG), ``"direct"`` (LU, MUMPS when PETSc
-has it), ``"auto"`` (per system: ``"cg"`` for mass-dominated ones, ``alpha M + beta K`` with
+SOLVERS: tuple[str, ...] = ("auto", "fastdiag", "cg", "amg", "direct")
+"""Linear-solver strategies of :meth:`DolfinxFluidSpaces.helmholtz`: ``"fastdiag"`` (the core's exact
+fast diagonalization on the whole lattice, gathered on every rank: see :data:`KERNELS`), ``"cg"``
+(CG, Jacobi preconditioner), ``"amg"`` (CG, hypre BoomerAMG, else GAMG), ``"direct"`` (LU, MUMPS
+when PETSc has it), ``"auto"`` (``"fastdiag"`` with the ``"lattice"`` kernels; with the
+``"assembled"`` ones per system: ``"cg"`` for mass-dominated ones, ``alpha M + beta K`` with
 ``beta <= alpha h^2``; ``"amg"`` for the others when hypre is there, else ``"cg"``)."""
+
+KERNELS: tuple[str, ...] = ("lattice", "assembled")
+"""Where :class:`DolfinxFluidSpaces` evaluates the convection load and the ``"auto"`` linear solves:
+
+* ``"lattice"`` (the default): on the whole velocity lattice, by the tensor-product kernels of the
+  structured box (the core's sum-factorized convection and fast diagonalization, as the scikit-fem
+  spaces apply them). Each rank gathers the owned entries of every rank (one ``Allgatherv`` per
+  vector), evaluates on the whole lattice and keeps its local DoFs: exact, and 5-10x cheaper than
+  assembly and Krylov solves, but the work and the lattice-sized memory are the same on every rank
+  (they do not shrink with more ranks);
+* ``"assembled"``: the convection assembled from its UFL form on each rank's cells, the solves by
+  PETSc Krylov methods on the assembled, distributed matrices (``"auto"`` as in :data:`SOLVERS`):
+  the work and memory are split over the ranks.
+
+The mass, divergence and gradient products are the assembled PETSc matrices' in both."""
 
 RTOL = 1e-13
 """Relative residual tolerance of the Krylov solves (the two back ends agree to it)."""
@@ -85,6 +102,35 @@ class _Space:
         self.lattice = grid.locate(self.points.T)  # lattice index of each local DoF
         self.work = fem.Function(V)  # scratch for mat-vecs
         self.out = fem.Function(V)
+        self.comm: MPI.Comm = V.mesh.comm
+        owned = np.ascontiguousarray(self.lattice[: self.n_owned], dtype=np.int64)
+        self._counts = np.array(self.comm.allgather(self.n_owned), dtype=np.int64)
+        if int(self._counts.sum()) != grid.num_nodes:
+            raise RuntimeError(f"the ranks own {int(self._counts.sum())} DoFs of a lattice of {grid.num_nodes} nodes")
+        if self.comm.size == 1:
+            everyone = owned
+        else:
+            everyone = np.empty(grid.num_nodes, dtype=np.int64)
+            self.comm.Allgatherv(owned, [everyone, self._counts])
+        # the lattice from every rank's owned entries, in rank order: lattice[order] = gathered
+        self._order = np.argsort(everyone)
+        self._recv = np.empty(grid.num_nodes) if self.comm.size > 1 else None
+
+    def gather(self, x: FloatArray) -> FloatArray:
+        """Rows ``(m, n)`` of local consistent arrays as the rows ``(m, num_nodes)`` of the whole
+        lattice, the same on every rank (collective)."""
+        out = np.empty((x.shape[0], self.grid.num_nodes))
+        for k in range(x.shape[0]):
+            if self._recv is None:
+                np.take(x[k], self._order, out=out[k])
+            else:
+                self.comm.Allgatherv(np.ascontiguousarray(x[k, : self.n_owned]), [self._recv, self._counts])
+                np.take(self._recv, self._order, out=out[k])
+        return out
+
+    def local(self, x: FloatArray) -> FloatArray:
+        """Rows ``(m, num_nodes)`` of the whole lattice as local arrays ``(m, n)``."""
+        return np.take(x, self.lattice, axis=1)
 
     def result(self, vec: PETSc.Vec, f: fem.Function) -> FloatArray:
         vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -106,13 +152,10 @@ class DolfinxHelmholtz:
         lift: bool,
         pin: bool = False,
     ) -> None:
-        if strategy == "fastdiag":
-            raise ValueError(
-                "solver 'fastdiag' (fast diagonalization) exists on the scikit-fem back end only; "
-                f"the dolfinx back end's solvers: {', '.join(SOLVERS)}"
-            )
         if strategy not in SOLVERS:
             raise ValueError(f"unknown solver {strategy!r}; valid for the dolfinx back end: {', '.join(SOLVERS)}")
+        if strategy == "auto" and spaces.kernels == "lattice":
+            strategy = "fastdiag"
         if strategy == "auto":
             # A mass-dominated system (alpha M + beta K with beta <= alpha h^2, h the smallest
             # lattice spacing: the momentum and mass solves of a time step) is well conditioned
@@ -127,6 +170,13 @@ class DolfinxHelmholtz:
         faces = list(dirichlet_faces)
         D = np.unique(np.concatenate([spaces.face_dofs(f, space) for f in faces])) if faces else np.zeros(0, np.int64)
         self.D = D
+        self._fd = None
+        if strategy == "fastdiag":
+            # exact on the whole lattice (KERNELS): the scikit-fem spaces' fast diagonalization,
+            # its lifting by the Dirichlet faces' columns and its zero-mean pinning
+            self._fd = spaces.lattice_spaces.helmholtz(space, alpha, beta, faces, "fastdiag", lift=lift, pin=pin)
+            self.A = self.ksp = None  # no assembled matrix, no Krylov solve
+            return
         pinned = np.zeros(0, np.int64)
         if pin and strategy == "direct":  # LU needs a regular matrix: fix the DoF of global index 0
             glob = sp.V.dofmap.index_map.local_to_global(np.arange(sp.n, dtype=np.int32))
@@ -189,6 +239,9 @@ class DolfinxHelmholtz:
         gg = None if g is None else _rows(g, sp.n, "g")[0]
         if gg is not None and gg.shape[0] != bb.shape[0]:
             raise ValueError(f"g must have the shape of b, got {np.shape(g)} and {np.shape(b)}")
+        if self._fd is not None:
+            x = sp.local(self._fd.solve(sp.gather(bb), None if gg is None else sp.gather(gg)))
+            return x[0] if one else x
         out = np.empty_like(bb)
         for k in range(bb.shape[0]):
             rhs = bb[k].copy()
@@ -235,7 +288,18 @@ class DolfinxFluidSpaces:
     SOLVERS = SOLVERS
     AUTO_SOLVER = "auto"  # chosen per system (see SOLVERS)
 
-    def __init__(self, lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], order: int = 2, comm: MPI.Comm | None = None) -> None:
+    def __init__(
+        self,
+        lower: Sequence[float],
+        upper: Sequence[float],
+        cells: Sequence[int],
+        order: int = 2,
+        comm: MPI.Comm | None = None,
+        kernels: str = "lattice",
+    ) -> None:
+        if kernels not in KERNELS:
+            raise ValueError(f"fluid box: unknown kernels {kernels!r}; valid: {', '.join(KERNELS)}")
+        self.kernels = kernels
         dim = len(cells)
         if dim not in (2, 3) or len(lower) != dim or len(upper) != dim:
             raise ValueError(f"fluid box: lower, upper and cells must all have length 2 or 3, got {lower}, {upper}, {cells}")
@@ -399,18 +463,28 @@ class DolfinxFluidSpaces:
 
     def convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """Load vectors ``((w . grad) u_c, v_i)`` for each component c: ``(dim, n_velocity)``."""
-        return self._assemble_convection(self._convection, w, u)
+        return self._convect(w, u, skew=False)
 
     def skew_convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """The skew-symmetric form ``1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)]`` (as the
         scikit-fem spaces'): ``u . N = 0`` for any ``w``."""
-        return self._assemble_convection(self._skew_convection, w, u)
+        return self._convect(w, u, skew=True)
 
-    def _assemble_convection(self, parts, w: FloatArray, u: FloatArray) -> FloatArray:
+    def _convect(self, w: FloatArray, u: FloatArray, skew: bool) -> FloatArray:
         shape = (self.dim, self.n_velocity)
+        same = u is w  # the fluid convects itself, N(u, u): one gather, one evaluation at the points
         w, u = np.asarray(w, dtype=float), np.asarray(u, dtype=float)
         if w.shape != shape or u.shape != shape:
             raise ValueError(f"w and u must have shape {shape}, got {w.shape} and {u.shape}")
+        if self.kernels == "assembled":
+            return self._assemble_convection(self._skew_convection if skew else self._convection, w, u)
+        lat = self.lattice_spaces  # KERNELS: on the whole lattice, the same on every rank
+        W = self._v.gather(w)
+        U = W if same else self._v.gather(u)
+        return self._v.local(lat.skew_convection(W, U) if skew else lat.convection(W, U))
+
+    def _assemble_convection(self, parts, w: FloatArray, u: FloatArray) -> FloatArray:
+        shape = (self.dim, self.n_velocity)
         wf, uf, forms, vecs = parts
         for c in range(self.dim):
             wf[c].x.array[:] = w[c]
@@ -428,6 +502,14 @@ class DolfinxFluidSpaces:
             with b.localForm() as loc:
                 out[c] = loc.getArray(readonly=True)[: self.n_velocity]
         return out
+
+    @functools.cached_property
+    def lattice_spaces(self):
+        """The scikit-fem spaces of the same box (:class:`afsi.backends.skfem.BoxFluidSpaces`, lattice
+        order, the same on every rank): the tensor-product kernels of :data:`KERNELS` ``"lattice"``."""
+        from afsi.backends.skfem import BoxFluidSpaces
+
+        return BoxFluidSpaces(self.lower, self.upper, self.cells, self.order)
 
     # -- solvers --------------------------------------------------------------------------------
 
@@ -527,11 +609,7 @@ class DolfinxFluidSpaces:
         (``(num_nodes,)`` or ``(m, num_nodes)``), the same on every rank (collective)."""
         sp = self._space(space)
         xx, one = _rows(x, sp.n, "x")
-        idx = sp.lattice[: sp.n_owned]
-        parts = self.comm.allgather((idx, np.ascontiguousarray(xx[:, : sp.n_owned])))
-        out = np.zeros((xx.shape[0], sp.grid.num_nodes))
-        for i, vals in parts:
-            out[:, i] = vals
+        out = sp.gather(xx)
         return out[0] if one else out
 
     def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
