@@ -2,12 +2,16 @@
 and on dolfinx, and the coupling and total cost per step of dolfinx on 1 and 2 MPI ranks.
 
     .venv-dolfinx/bin/python benches/backends.py [--scene valve2d] [--set KEY=VALUE ...] [--steps 200]
+        [--skfem-afsi PATH] [--dolfinx-afsi PATH]
 
 Every case is an ``afsi run`` in a subprocess (``mpirun -n N`` for the dolfinx cases) with no
 time-series output (``output.frames=0``); the cost per phase is rank 0's, read from the run's
 summary.json (the phases that include an MPI reduction also hold the waiting for the slower
 rank). The set-up (meshes, assembly, JIT compilation) is excluded: the figures are the run's
-time-stepping loop only. Writes the table to stdout and, with ``--json FILE``, as JSON.
+time-stepping loop only. Writes the table to stdout and, with ``--json FILE``, as JSON, and the
+ratios of the fluid step (the ``fluid solve`` phase) and of the whole step of dolfinx on 1 and 2
+ranks to scikit-fem's. The ``afsi`` executables default to the repository's ``.venv`` and
+``.venv-dolfinx``; the subprocesses inherit the environment (``PYTHONPATH`` included).
 """
 
 from __future__ import annotations
@@ -68,20 +72,22 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--dt", type=float, default=4e-5)
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--skfem-afsi", default=SKFEM_AFSI, metavar="PATH", help="the afsi executable of the scikit-fem environment")
+    ap.add_argument("--dolfinx-afsi", default=DOLFINX_AFSI, metavar="PATH", help="the afsi executable of the dolfinx environment")
     args = ap.parse_args()
     mpirun = shutil.which("mpirun")
     if mpirun is None:
         raise SystemExit("mpirun is missing (install mpi-default-bin)")
-    for exe in (SKFEM_AFSI, DOLFINX_AFSI):
+    for exe in (args.skfem_afsi, args.dolfinx_afsi):
         if not os.path.exists(exe):
             raise SystemExit(f"{exe} is missing: run `make develop develop-dolfinx`")
     work = tempfile.mkdtemp(prefix="afsi-backends-")
     # One thread per process in every case, so that 2 ranks use the machine's 2 cores as 2
     # threads would: the comparison is of processes, not of a threaded core against MPI.
     cases = [
-        ("skfem", [SKFEM_AFSI], 1),
-        ("dolfinx 1 rank", [mpirun, "-n", "1", DOLFINX_AFSI], 1),
-        ("dolfinx 2 ranks", [mpirun, "-n", "2", DOLFINX_AFSI], 1),
+        ("skfem", [args.skfem_afsi], 1),
+        ("dolfinx 1 rank", [mpirun, "-n", "1", args.dolfinx_afsi], 1),
+        ("dolfinx 2 ranks", [mpirun, "-n", "2", args.dolfinx_afsi], 1),
     ]
     rows = []
     for label, command, threads in cases:
@@ -94,9 +100,14 @@ def main() -> None:
     print("|---|" + "---:|" * len(cols))
     for r in rows:
         print(f"| {r['case']} | " + " | ".join(f"{r[c]:.2f}" for c in cols) + " |")
-    one, two = rows[1], rows[2]
+    sk, one, two = rows[0], rows[1], rows[2]
     print(
-        f"\n2 ranks / 1 rank (dolfinx): total {two['total_ms'] / one['total_ms']:.2f}x, coupling {two['coupling'] / max(one['coupling'], 1e-12):.2f}x, "
+        f"\ndolfinx / scikit-fem: fluid solve {one['fluid solve'] / max(sk['fluid solve'], 1e-12):.2f}x on 1 rank, "
+        f"{two['fluid solve'] / max(sk['fluid solve'], 1e-12):.2f}x on 2 ranks; whole step {one['total_ms'] / sk['total_ms']:.2f}x on 1 rank, "
+        f"{two['total_ms'] / sk['total_ms']:.2f}x on 2 ranks"
+    )
+    print(
+        f"2 ranks / 1 rank (dolfinx): total {two['total_ms'] / one['total_ms']:.2f}x, coupling {two['coupling'] / max(one['coupling'], 1e-12):.2f}x, "
         f"fluid solve {two['fluid solve'] / max(one['fluid solve'], 1e-12):.2f}x, force {two['force'] / max(one['force'], 1e-12):.2f}x"
     )
     if args.json:

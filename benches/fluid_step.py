@@ -17,11 +17,19 @@ Each strategy is set up, stepped ``--warmup`` times, then timed over ``--steps``
 gives set-up time, best and median step time, and the ratio of the median to fastdiag's. All
 strategies start from the same state; the velocity difference to fastdiag after the timed steps
 shows they solve the same problem. Usage: ``python benches/fluid_step.py [--cases valve box3d]``.
+
+``--backends`` (in the dolfinx environment, ``.venv-dolfinx/bin/python``) compares the back ends
+instead, on one process: scikit-fem (fastdiag), dolfinx with its ``lattice`` kernels (the
+default: the core's convection and fast diagonalization on the gathered lattice) and dolfinx with
+its ``assembled`` kernels (UFL convection, PETSc Krylov solves). The fluids are stepped in turn,
+one step each, so that a noisy machine slows them alike; the table gives the median step and each
+phase's median (the spaces' operators and the three solves), and the step's ratio to scikit-fem's.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import os
 import platform
 import time
@@ -61,6 +69,95 @@ def run(spaces, params, solver, warmup, steps):
     return f, setup, np.array(times)
 
 
+PHASES = {
+    "mass": ("spaces", "mass"),
+    "convection": ("spaces", "convection"),
+    "momentum solve": ("fluid", "_momentum"),
+    "divergence": ("spaces", "divergence"),
+    "Poisson solve": ("fluid", "_poisson"),
+    "gradient": ("spaces", "gradient"),
+    "mass solve": ("fluid", "_mass"),
+}
+
+
+def _timed(fluid, phase_times, clock):
+    """Wraps the spaces' operators and the fluid's solvers to add their time to ``phase_times``."""
+
+    def wrap(fn, name):
+        def timed(*a, **k):
+            t0 = clock()
+            try:
+                return fn(*a, **k)
+            finally:
+                phase_times[name] += clock() - t0
+
+        return timed
+
+    for name, (where, attr) in PHASES.items():
+        if where == "spaces":
+            setattr(fluid.spaces, attr, wrap(getattr(fluid.spaces, attr), name))
+            if attr == "convection":
+                fluid.spaces.skew_convection = wrap(fluid.spaces.skew_convection, name)
+        else:
+            h = getattr(fluid, attr)
+            h.solve = wrap(h.solve, name)
+
+
+def backends(args) -> None:
+    from afsi.backends.dolfinx import DolfinxFluidSpaces
+
+    clock = time.perf_counter if args.clock == "wall" else time.process_time
+    print(
+        f"# fluid step, scikit-fem and dolfinx on one process ({platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"RAYON_NUM_THREADS={os.environ.get('RAYON_NUM_THREADS', 'unset')}); {args.clock} time, ms, medians over {args.steps} steps (3D: {args.steps_3d})"
+    )
+    print("| case | back end | set-up s | step | " + " | ".join(PHASES) + " | other | step / scikit-fem | max abs(u - u_skfem) |")
+    print("|---|---|---:|---:|" + "---:|" * (len(PHASES) + 3))
+    for case in args.cases:
+        ref_spaces, params = valve_case() if case == "valve" else box_case(args.box_cells)
+        box = (ref_spaces.lower, ref_spaces.upper, ref_spaces.cells)
+        makers = {
+            "scikit-fem": lambda: ref_spaces,
+            "dolfinx lattice": lambda: DolfinxFluidSpaces(*box, 2, kernels="lattice"),
+            "dolfinx assembled": lambda: DolfinxFluidSpaces(*box, 2, kernels="assembled"),
+        }
+        runs = {}
+        for label, make in makers.items():
+            t0 = time.perf_counter()
+            f = ProjectionFluid(make(), scheme="chorin", solver="auto", convection_form=args.convection_form, **params)
+            runs[label] = {"fluid": f, "setup": time.perf_counter() - t0, "steps": [], "phases": collections.defaultdict(list)}
+        for _ in range(args.warmup):
+            for r in runs.values():
+                r["fluid"].step()
+        acc = {label: collections.defaultdict(float) for label in runs}
+        for r, label in zip(runs.values(), runs):
+            _timed(r["fluid"], acc[label], clock)
+        for _ in range(args.steps if case == "valve" else args.steps_3d):
+            for label, r in runs.items():
+                acc[label].clear()
+                t0 = clock()
+                r["fluid"].step()
+                r["steps"].append(clock() - t0)
+                for name in PHASES:
+                    r["phases"][name].append(acc[label][name])
+        ref = runs["scikit-fem"]
+        base = np.median(ref["steps"])
+        u_ref = ref["fluid"].u
+        for label, r in runs.items():
+            f = r["fluid"]
+            u = f.spaces.to_lattice(f.u) if label != "scikit-fem" else f.u
+            med = np.median(r["steps"])
+            ph = [np.median(r["phases"][n]) for n in PHASES]
+            other = med - sum(ph)
+            cells = "x".join(map(str, box[2]))
+            print(
+                f"| {case} {cells} | {label} | {r['setup']:.2f} | {1e3 * med:.2f} | "
+                + " | ".join(f"{1e3 * v:.2f}" for v in ph)
+                + f" | {1e3 * other:.2f} | {med / base:.2f} | {np.abs(u - u_ref).max():.1e} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cases", nargs="+", default=["valve", "box3d"], choices=["valve", "box3d"])
@@ -69,7 +166,18 @@ def main() -> None:
     ap.add_argument("--steps-3d", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--direct-3d", action="store_true", help="also time the sparse direct solver in 3D (minutes, GBs)")
+    ap.add_argument("--backends", action="store_true", help="compare scikit-fem and dolfinx (run in the dolfinx environment)")
+    ap.add_argument("--convection-form", default="convective", choices=["convective", "skew"], help="with --backends")
+    ap.add_argument(
+        "--clock",
+        default="wall",
+        choices=["wall", "cpu"],
+        help="with --backends: wall time, or the process's CPU time (all its threads; on a busy machine)",
+    )
     args = ap.parse_args()
+    if args.backends:
+        backends(args)
+        return
 
     print(
         f"# fluid step benchmark  ({platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
