@@ -3,7 +3,11 @@
 :class:`DolfinxFluidSpaces` is the dolfinx (0.5) counterpart of
 :class:`afsi.backends.skfem.BoxFluidSpaces`: the same discrete operators (UFL forms with exact
 quadrature on the affine box cells, assembled once into PETSc matrices; convection assembled per
-call), PETSc Krylov or direct solvers, and MPI.
+call), PETSc Krylov or direct solvers or the exact fast diagonalization, and MPI.
+
+The operators are applied by one of two :data:`KERNELS`: on the gathered lattice by the box's
+tensor-product kernels (``"lattice"``, the default: fast, the same work on every rank), or by the
+assembled PETSc matrices and UFL forms (``"assembled"``: the work split over the ranks).
 
 Layout: a velocity component or a pressure is a numpy array over this rank's **local DoFs** of the
 scalar space ``V`` (Q_k) or ``Q`` (Q1), dolfinx's local order: the owned DoFs first
@@ -49,19 +53,19 @@ when PETSc has it), ``"auto"`` (``"fastdiag"`` with the ``"lattice"`` kernels; w
 ``beta <= alpha h^2``; ``"amg"`` for the others when hypre is there, else ``"cg"``)."""
 
 KERNELS: tuple[str, ...] = ("lattice", "assembled")
-"""Where :class:`DolfinxFluidSpaces` evaluates the convection load and the ``"auto"`` linear solves:
+"""How :class:`DolfinxFluidSpaces` applies its operators (mass, stiffness, divergence, gradient,
+convection) and the ``"auto"`` linear solves:
 
-* ``"lattice"`` (the default): on the whole velocity lattice, by the tensor-product kernels of the
-  structured box (the core's sum-factorized convection and fast diagonalization, as the scikit-fem
-  spaces apply them). Each rank gathers the owned entries of every rank (one ``Allgatherv`` per
-  vector), evaluates on the whole lattice and keeps its local DoFs: exact, and 5-10x cheaper than
-  assembly and Krylov solves, but the work and the lattice-sized memory are the same on every rank
-  (they do not shrink with more ranks);
-* ``"assembled"``: the convection assembled from its UFL form on each rank's cells, the solves by
-  PETSc Krylov methods on the assembled, distributed matrices (``"auto"`` as in :data:`SOLVERS`):
-  the work and memory are split over the ranks.
-
-The mass, divergence and gradient products are the assembled PETSc matrices' in both."""
+* ``"lattice"`` (the default): on the whole velocity (pressure) lattice, by the tensor-product
+  kernels of the structured box, those of :class:`afsi.backends.skfem.BoxFluidSpaces` (Kronecker
+  products of 1D matrices, the core's sum-factorized convection and exact fast diagonalization).
+  Each rank gathers the owned entries of every rank (one ``Allgatherv`` per vector), applies the
+  kernel on the whole lattice and keeps its local DoFs: no fluid matrix is assembled, and a step
+  costs 5-10x less than by assembly and Krylov solves, but the fluid's work and its lattice-sized
+  vectors are the same on every rank (they do not shrink with more ranks);
+* ``"assembled"``: UFL forms assembled into distributed PETSc matrices (the convection assembled per
+  call on each rank's cells), the solves by PETSc's Krylov methods (``"auto"`` as in
+  :data:`SOLVERS`): the work and memory are split over the ranks."""
 
 RTOL = 1e-13
 """Relative residual tolerance of the Krylov solves (the two back ends agree to it)."""
@@ -399,8 +403,11 @@ class DolfinxFluidSpaces:
         return self._mats[name]
 
     def _apply(self, name: str, x: FloatArray, src: _Space, dst: _Space, transpose: bool = False, scale: float = 1.0) -> FloatArray:
-        A = self._matrix(name)
         xx, one = _rows(x, src.n, "x")
+        if self.kernels == "lattice":  # the Kronecker product on the whole lattice (KERNELS)
+            out = dst.local(getattr(self.lattice_spaces, name)(src.gather(xx)))
+            return out[0] if one else out
+        A = self._matrix(name)
         out = np.empty((xx.shape[0], dst.n))
         for k in range(xx.shape[0]):
             src.work.x.array[:] = xx[k]
@@ -432,6 +439,8 @@ class DolfinxFluidSpaces:
         u = np.asarray(u, dtype=float)
         if u.shape != (self.dim, self.n_velocity):
             raise ValueError(f"u must have shape {(self.dim, self.n_velocity)}, got {u.shape}")
+        if self.kernels == "lattice":
+            return self._q.local(self.lattice_spaces.divergence(self._v.gather(u))[None])[0]
         return sum(self._apply(f"div{c}", u[c], self._v, self._q) for c in range(self.dim))
 
     def gradient(self, p: FloatArray) -> FloatArray:
@@ -439,6 +448,8 @@ class DolfinxFluidSpaces:
         p = np.asarray(p, dtype=float)
         if p.shape != (self.n_pressure,):
             raise ValueError(f"p must have shape ({self.n_pressure},), got {p.shape}")
+        if self.kernels == "lattice":
+            return self._v.local(self.lattice_spaces.gradient(self._q.gather(p[None])[0]))
         return np.stack([self._apply(f"div{c}", p, self._q, self._v, transpose=True, scale=-1.0) for c in range(self.dim)])
 
     @functools.cached_property
