@@ -43,7 +43,8 @@ force is only added when one is given.
 Every linear system is ``alpha M + beta K`` with each face wholly Dirichlet or wholly natural.
 Solver strategies (``solver=``) are the back end's: on scikit-fem ``"fastdiag"`` (exact fast
 diagonalization in the Rust core, the ``"auto"`` choice), ``"direct"``, ``"amg"``; on dolfinx
-PETSc's ``"cg"`` (the ``"auto"`` choice), ``"amg"``, ``"direct"`` (see each back end's ``SOLVERS``).
+``"fastdiag"`` on the lattice gathered on every rank (the ``"auto"`` choice with its default
+``"lattice"`` kernels) and PETSc's ``"cg"``, ``"amg"``, ``"direct"`` (see each back end's ``SOLVERS``).
 
 Vectors are in the back end's order (lattice order for :class:`BoxFluidSpaces`; dolfinx's local
 DoF order, owned then ghost, on each rank for :class:`DolfinxFluidSpaces`); a velocity field is

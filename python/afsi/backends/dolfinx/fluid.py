@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -35,6 +36,9 @@ from petsc4py import PETSc
 
 from afsi import core
 from afsi.coupling import DistributedIBInterpolation
+
+if TYPE_CHECKING:
+    from afsi.backends.skfem import BoxFluidSpaces
 
 __all__ = ["DolfinxFluidSpaces", "DolfinxHelmholtz", "FACES", "KERNELS", "SOLVERS"]
 
@@ -515,7 +519,7 @@ class DolfinxFluidSpaces:
         return out
 
     @functools.cached_property
-    def lattice_spaces(self):
+    def lattice_spaces(self) -> BoxFluidSpaces:
         """The scikit-fem spaces of the same box (:class:`afsi.backends.skfem.BoxFluidSpaces`, lattice
         order, the same on every rank): the tensor-product kernels of :data:`KERNELS` ``"lattice"``."""
         from afsi.backends.skfem import BoxFluidSpaces
