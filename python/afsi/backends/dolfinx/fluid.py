@@ -457,24 +457,28 @@ class DolfinxFluidSpaces:
         return np.stack([self._apply(f"div{c}", p, self._q, self._v, transpose=True, scale=-1.0) for c in range(self.dim)])
 
     @functools.cached_property
-    def _convection(self) -> tuple[list[fem.Function], list[fem.Function], list[fem.FormMetaClass], list[PETSc.Vec]]:
-        w = [fem.Function(self.V) for _ in range(self.dim)]
-        u = [fem.Function(self.V) for _ in range(self.dim)]
-        v = ufl.TestFunction(self.V)
-        dx = self._dx(3 * self.order)  # (w . grad) u_c v: degree 3k per axis on the affine cells
-        wv = ufl.as_vector(w)
-        forms = [fem.form(ufl.dot(wv, ufl.grad(uc)) * v * dx) for uc in u]
-        vecs = [fem_petsc.create_vector(f) for f in forms]
-        return w, u, forms, vecs
+    def _vector_space(self) -> fem.FunctionSpace:
+        """The vector Q_k space: one assembly of the convection for all components (its nodes are
+        the scalar space's, DoF ``node * dim + c``; checked by their coordinates)."""
+        W = fem.VectorFunctionSpace(self.mesh, ("Lagrange", self.order))
+        X = W.tabulate_dof_coordinates()
+        if X.shape[0] < self.n_velocity or not np.array_equal(X[: self.n_velocity, : self.dim].T, self.velocity_points):
+            raise RuntimeError("dolfinx numbered the vector Q_k space's nodes unlike the scalar space's")
+        return W
 
-    @functools.cached_property
-    def _skew_convection(self) -> tuple[list[fem.Function], list[fem.Function], list[fem.FormMetaClass], list[PETSc.Vec]]:
-        w, u, _, vecs = self._convection  # the same coefficients and vectors
-        v = ufl.TestFunction(self.V)
-        dx = self._dx(3 * self.order)
-        wv = ufl.as_vector(w)
-        forms = [fem.form(0.5 * (ufl.dot(wv, ufl.grad(uc)) * v - ufl.dot(wv, ufl.grad(v)) * uc) * dx) for uc in u]
-        return w, u, forms, vecs
+    def _convection_form(self, skew: bool) -> tuple[fem.Function, fem.Function, fem.FormMetaClass, PETSc.Vec]:
+        key = "_skew_form" if skew else "_convective_form"
+        if key not in self.__dict__:
+            W = self._vector_space
+            w, u = self.__dict__.setdefault("_convection_coefficients", (fem.Function(W), fem.Function(W)))
+            v = ufl.TestFunction(W)
+            dx = self._dx(3 * self.order)  # (w . grad) u_c v: degree 3k per axis on the affine cells
+            form = ufl.inner(ufl.grad(u) * w, v)
+            if skew:
+                form = 0.5 * (form - ufl.inner(ufl.grad(v) * w, u))
+            compiled = fem.form(form * dx)
+            self.__dict__[key] = (w, u, compiled, fem_petsc.create_vector(compiled))
+        return self.__dict__[key]
 
     def convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """Load vectors ``((w . grad) u_c, v_i)`` for each component c: ``(dim, n_velocity)``."""
@@ -492,31 +496,23 @@ class DolfinxFluidSpaces:
         if w.shape != shape or u.shape != shape:
             raise ValueError(f"w and u must have shape {shape}, got {w.shape} and {u.shape}")
         if self.kernels == "assembled":
-            return self._assemble_convection(self._skew_convection if skew else self._convection, w, u)
+            return self._assemble_convection(self._convection_form(skew), w, u)
         lat = self.lattice_spaces  # KERNELS: on the whole lattice, the same on every rank
         W = self._v.gather(w)
         U = W if same else self._v.gather(u)
         return self._v.local(lat.skew_convection(W, U) if skew else lat.convection(W, U))
 
     def _assemble_convection(self, parts, w: FloatArray, u: FloatArray) -> FloatArray:
-        shape = (self.dim, self.n_velocity)
-        wf, uf, forms, vecs = parts
-        for c in range(self.dim):
-            wf[c].x.array[:] = w[c]
-            uf[c].x.array[:] = u[c]
-            wf[c].x.scatter_forward()
-            uf[c].x.scatter_forward()
-        out = np.empty(shape)
-        for c in range(self.dim):
-            b = vecs[c]
-            with b.localForm() as loc:
-                loc.set(0.0)
-            fem_petsc.assemble_vector(b, forms[c])
-            b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-            b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-            with b.localForm() as loc:
-                out[c] = loc.getArray(readonly=True)[: self.n_velocity]
-        return out
+        wf, uf, form, b = parts
+        wf.x.array.reshape(-1, self.dim)[:] = w.T
+        uf.x.array.reshape(-1, self.dim)[:] = u.T
+        with b.localForm() as loc:
+            loc.set(0.0)
+        fem_petsc.assemble_vector(b, form)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        with b.localForm() as loc:
+            return loc.getArray(readonly=True)[: self.dim * self.n_velocity].reshape(-1, self.dim).T.copy()
 
     @functools.cached_property
     def lattice_spaces(self) -> BoxFluidSpaces:
