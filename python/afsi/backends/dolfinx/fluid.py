@@ -3,7 +3,11 @@
 :class:`DolfinxFluidSpaces` is the dolfinx (0.5) counterpart of
 :class:`afsi.backends.skfem.BoxFluidSpaces`: the same discrete operators (UFL forms with exact
 quadrature on the affine box cells, assembled once into PETSc matrices; convection assembled per
-call), PETSc Krylov or direct solvers, and MPI.
+call), PETSc Krylov or direct solvers or the exact fast diagonalization, and MPI.
+
+The operators are applied by one of two :data:`KERNELS`: on the gathered lattice by the box's
+tensor-product kernels (``"lattice"``, the default: fast, the same work on every rank), or by the
+assembled PETSc matrices and UFL forms (``"assembled"``: the work split over the ranks).
 
 Layout: a velocity component or a pressure is a numpy array over this rank's **local DoFs** of the
 scalar space ``V`` (Q_k) or ``Q`` (Q1), dolfinx's local order: the owned DoFs first
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -32,7 +37,10 @@ from petsc4py import PETSc
 from afsi import core
 from afsi.coupling import DistributedIBInterpolation
 
-__all__ = ["DolfinxFluidSpaces", "DolfinxHelmholtz", "FACES", "SOLVERS"]
+if TYPE_CHECKING:
+    from afsi.backends.skfem import BoxFluidSpaces
+
+__all__ = ["DolfinxFluidSpaces", "DolfinxHelmholtz", "FACES", "KERNELS", "SOLVERS"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -40,11 +48,28 @@ IntArray = npt.NDArray[np.int64]
 FACES: tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
 """Face names: axis letter and the side (``-`` lower, ``+`` upper), as scikit-fem's."""
 
-SOLVERS: tuple[str, ...] = ("auto", "cg", "amg", "direct")
-"""Linear-solver strategies of :meth:`DolfinxFluidSpaces.helmholtz`: ``"cg"`` (CG, Jacobi
-preconditioner), ``"amg"`` (CG, hypre BoomerAMG, else GAMG), ``"direct"`` (LU, MUMPS when PETSc
-has it), ``"auto"`` (per system: ``"cg"`` for mass-dominated ones, ``alpha M + beta K`` with
+SOLVERS: tuple[str, ...] = ("auto", "fastdiag", "cg", "amg", "direct")
+"""Linear-solver strategies of :meth:`DolfinxFluidSpaces.helmholtz`: ``"fastdiag"`` (the core's exact
+fast diagonalization on the whole lattice, gathered on every rank: see :data:`KERNELS`), ``"cg"``
+(CG, Jacobi preconditioner), ``"amg"`` (CG, hypre BoomerAMG, else GAMG), ``"direct"`` (LU, MUMPS
+when PETSc has it), ``"auto"`` (``"fastdiag"`` with the ``"lattice"`` kernels; with the
+``"assembled"`` ones per system: ``"cg"`` for mass-dominated ones, ``alpha M + beta K`` with
 ``beta <= alpha h^2``; ``"amg"`` for the others when hypre is there, else ``"cg"``)."""
+
+KERNELS: tuple[str, ...] = ("lattice", "assembled")
+"""How :class:`DolfinxFluidSpaces` applies its operators (mass, stiffness, divergence, gradient,
+convection) and the ``"auto"`` linear solves:
+
+* ``"lattice"`` (the default): on the whole velocity (pressure) lattice, by the tensor-product
+  kernels of the structured box, those of :class:`afsi.backends.skfem.BoxFluidSpaces` (Kronecker
+  products of 1D matrices, the core's sum-factorized convection and exact fast diagonalization).
+  Each rank gathers the owned entries of every rank (one ``Allgatherv`` per vector), applies the
+  kernel on the whole lattice and keeps its local DoFs: no fluid matrix is assembled, and a step
+  costs 5-10x less than by assembly and Krylov solves, but the fluid's work and its lattice-sized
+  vectors are the same on every rank (they do not shrink with more ranks);
+* ``"assembled"``: UFL forms assembled into distributed PETSc matrices (the convection assembled per
+  call on each rank's cells), the solves by PETSc's Krylov methods (``"auto"`` as in
+  :data:`SOLVERS`): the work and memory are split over the ranks."""
 
 RTOL = 1e-13
 """Relative residual tolerance of the Krylov solves (the two back ends agree to it)."""
@@ -85,6 +110,35 @@ class _Space:
         self.lattice = grid.locate(self.points.T)  # lattice index of each local DoF
         self.work = fem.Function(V)  # scratch for mat-vecs
         self.out = fem.Function(V)
+        self.comm: MPI.Comm = V.mesh.comm
+        owned = np.ascontiguousarray(self.lattice[: self.n_owned], dtype=np.int64)
+        self._counts = np.array(self.comm.allgather(self.n_owned), dtype=np.int64)
+        if int(self._counts.sum()) != grid.num_nodes:
+            raise RuntimeError(f"the ranks own {int(self._counts.sum())} DoFs of a lattice of {grid.num_nodes} nodes")
+        if self.comm.size == 1:
+            everyone = owned
+        else:
+            everyone = np.empty(grid.num_nodes, dtype=np.int64)
+            self.comm.Allgatherv(owned, [everyone, self._counts])
+        # the lattice from every rank's owned entries, in rank order: lattice[order] = gathered
+        self._order = np.argsort(everyone)
+        self._recv = np.empty(grid.num_nodes) if self.comm.size > 1 else None
+
+    def gather(self, x: FloatArray) -> FloatArray:
+        """Rows ``(m, n)`` of local consistent arrays as the rows ``(m, num_nodes)`` of the whole
+        lattice, the same on every rank (collective)."""
+        out = np.empty((x.shape[0], self.grid.num_nodes))
+        for k in range(x.shape[0]):
+            if self._recv is None:
+                np.take(x[k], self._order, out=out[k])
+            else:
+                self.comm.Allgatherv(np.ascontiguousarray(x[k, : self.n_owned]), [self._recv, self._counts])
+                np.take(self._recv, self._order, out=out[k])
+        return out
+
+    def local(self, x: FloatArray) -> FloatArray:
+        """Rows ``(m, num_nodes)`` of the whole lattice as local arrays ``(m, n)``."""
+        return np.take(x, self.lattice, axis=1)
 
     def result(self, vec: PETSc.Vec, f: fem.Function) -> FloatArray:
         vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -106,13 +160,10 @@ class DolfinxHelmholtz:
         lift: bool,
         pin: bool = False,
     ) -> None:
-        if strategy == "fastdiag":
-            raise ValueError(
-                "solver 'fastdiag' (fast diagonalization) exists on the scikit-fem back end only; "
-                f"the dolfinx back end's solvers: {', '.join(SOLVERS)}"
-            )
         if strategy not in SOLVERS:
             raise ValueError(f"unknown solver {strategy!r}; valid for the dolfinx back end: {', '.join(SOLVERS)}")
+        if strategy == "auto" and spaces.kernels == "lattice":
+            strategy = "fastdiag"
         if strategy == "auto":
             # A mass-dominated system (alpha M + beta K with beta <= alpha h^2, h the smallest
             # lattice spacing: the momentum and mass solves of a time step) is well conditioned
@@ -127,6 +178,13 @@ class DolfinxHelmholtz:
         faces = list(dirichlet_faces)
         D = np.unique(np.concatenate([spaces.face_dofs(f, space) for f in faces])) if faces else np.zeros(0, np.int64)
         self.D = D
+        self._fd = None
+        if strategy == "fastdiag":
+            # exact on the whole lattice (KERNELS): the scikit-fem spaces' fast diagonalization,
+            # its lifting by the Dirichlet faces' columns and its zero-mean pinning
+            self._fd = spaces.lattice_spaces.helmholtz(space, alpha, beta, faces, "fastdiag", lift=lift, pin=pin)
+            self.A = self.ksp = None  # no assembled matrix, no Krylov solve
+            return
         pinned = np.zeros(0, np.int64)
         if pin and strategy == "direct":  # LU needs a regular matrix: fix the DoF of global index 0
             glob = sp.V.dofmap.index_map.local_to_global(np.arange(sp.n, dtype=np.int32))
@@ -189,6 +247,9 @@ class DolfinxHelmholtz:
         gg = None if g is None else _rows(g, sp.n, "g")[0]
         if gg is not None and gg.shape[0] != bb.shape[0]:
             raise ValueError(f"g must have the shape of b, got {np.shape(g)} and {np.shape(b)}")
+        if self._fd is not None:
+            x = sp.local(self._fd.solve(sp.gather(bb), None if gg is None else sp.gather(gg)))
+            return x[0] if one else x
         out = np.empty_like(bb)
         for k in range(bb.shape[0]):
             rhs = bb[k].copy()
@@ -235,7 +296,18 @@ class DolfinxFluidSpaces:
     SOLVERS = SOLVERS
     AUTO_SOLVER = "auto"  # chosen per system (see SOLVERS)
 
-    def __init__(self, lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], order: int = 2, comm: MPI.Comm | None = None) -> None:
+    def __init__(
+        self,
+        lower: Sequence[float],
+        upper: Sequence[float],
+        cells: Sequence[int],
+        order: int = 2,
+        comm: MPI.Comm | None = None,
+        kernels: str = "lattice",
+    ) -> None:
+        if kernels not in KERNELS:
+            raise ValueError(f"fluid box: unknown kernels {kernels!r}; valid: {', '.join(KERNELS)}")
+        self.kernels = kernels
         dim = len(cells)
         if dim not in (2, 3) or len(lower) != dim or len(upper) != dim:
             raise ValueError(f"fluid box: lower, upper and cells must all have length 2 or 3, got {lower}, {upper}, {cells}")
@@ -335,8 +407,11 @@ class DolfinxFluidSpaces:
         return self._mats[name]
 
     def _apply(self, name: str, x: FloatArray, src: _Space, dst: _Space, transpose: bool = False, scale: float = 1.0) -> FloatArray:
-        A = self._matrix(name)
         xx, one = _rows(x, src.n, "x")
+        if self.kernels == "lattice":  # the Kronecker product on the whole lattice (KERNELS)
+            out = dst.local(getattr(self.lattice_spaces, name)(src.gather(xx)))
+            return out[0] if one else out
+        A = self._matrix(name)
         out = np.empty((xx.shape[0], dst.n))
         for k in range(xx.shape[0]):
             src.work.x.array[:] = xx[k]
@@ -368,6 +443,8 @@ class DolfinxFluidSpaces:
         u = np.asarray(u, dtype=float)
         if u.shape != (self.dim, self.n_velocity):
             raise ValueError(f"u must have shape {(self.dim, self.n_velocity)}, got {u.shape}")
+        if self.kernels == "lattice":
+            return self._q.local(self.lattice_spaces.divergence(self._v.gather(u))[None])[0]
         return sum(self._apply(f"div{c}", u[c], self._v, self._q) for c in range(self.dim))
 
     def gradient(self, p: FloatArray) -> FloatArray:
@@ -375,59 +452,75 @@ class DolfinxFluidSpaces:
         p = np.asarray(p, dtype=float)
         if p.shape != (self.n_pressure,):
             raise ValueError(f"p must have shape ({self.n_pressure},), got {p.shape}")
+        if self.kernels == "lattice":
+            return self._v.local(self.lattice_spaces.gradient(self._q.gather(p[None])[0]))
         return np.stack([self._apply(f"div{c}", p, self._q, self._v, transpose=True, scale=-1.0) for c in range(self.dim)])
 
     @functools.cached_property
-    def _convection(self) -> tuple[list[fem.Function], list[fem.Function], list[fem.FormMetaClass], list[PETSc.Vec]]:
-        w = [fem.Function(self.V) for _ in range(self.dim)]
-        u = [fem.Function(self.V) for _ in range(self.dim)]
-        v = ufl.TestFunction(self.V)
-        dx = self._dx(3 * self.order)  # (w . grad) u_c v: degree 3k per axis on the affine cells
-        wv = ufl.as_vector(w)
-        forms = [fem.form(ufl.dot(wv, ufl.grad(uc)) * v * dx) for uc in u]
-        vecs = [fem_petsc.create_vector(f) for f in forms]
-        return w, u, forms, vecs
+    def _vector_space(self) -> fem.FunctionSpace:
+        """The vector Q_k space: one assembly of the convection for all components (its nodes are
+        the scalar space's, DoF ``node * dim + c``; checked by their coordinates)."""
+        W = fem.VectorFunctionSpace(self.mesh, ("Lagrange", self.order))
+        X = W.tabulate_dof_coordinates()
+        if X.shape[0] < self.n_velocity or not np.array_equal(X[: self.n_velocity, : self.dim].T, self.velocity_points):
+            raise RuntimeError("dolfinx numbered the vector Q_k space's nodes unlike the scalar space's")
+        return W
 
-    @functools.cached_property
-    def _skew_convection(self) -> tuple[list[fem.Function], list[fem.Function], list[fem.FormMetaClass], list[PETSc.Vec]]:
-        w, u, _, vecs = self._convection  # the same coefficients and vectors
-        v = ufl.TestFunction(self.V)
-        dx = self._dx(3 * self.order)
-        wv = ufl.as_vector(w)
-        forms = [fem.form(0.5 * (ufl.dot(wv, ufl.grad(uc)) * v - ufl.dot(wv, ufl.grad(v)) * uc) * dx) for uc in u]
-        return w, u, forms, vecs
+    def _convection_form(self, skew: bool) -> tuple[fem.Function, fem.Function, fem.FormMetaClass, PETSc.Vec]:
+        key = "_skew_form" if skew else "_convective_form"
+        if key not in self.__dict__:
+            W = self._vector_space
+            w, u = self.__dict__.setdefault("_convection_coefficients", (fem.Function(W), fem.Function(W)))
+            v = ufl.TestFunction(W)
+            dx = self._dx(3 * self.order)  # (w . grad) u_c v: degree 3k per axis on the affine cells
+            form = ufl.inner(ufl.grad(u) * w, v)
+            if skew:
+                form = 0.5 * (form - ufl.inner(ufl.grad(v) * w, u))
+            compiled = fem.form(form * dx)
+            self.__dict__[key] = (w, u, compiled, fem_petsc.create_vector(compiled))
+        return self.__dict__[key]
 
     def convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """Load vectors ``((w . grad) u_c, v_i)`` for each component c: ``(dim, n_velocity)``."""
-        return self._assemble_convection(self._convection, w, u)
+        return self._convect(w, u, skew=False)
 
     def skew_convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """The skew-symmetric form ``1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)]`` (as the
         scikit-fem spaces'): ``u . N = 0`` for any ``w``."""
-        return self._assemble_convection(self._skew_convection, w, u)
+        return self._convect(w, u, skew=True)
 
-    def _assemble_convection(self, parts, w: FloatArray, u: FloatArray) -> FloatArray:
+    def _convect(self, w: FloatArray, u: FloatArray, skew: bool) -> FloatArray:
         shape = (self.dim, self.n_velocity)
+        same = u is w  # the fluid convects itself, N(u, u): one gather, one evaluation at the points
         w, u = np.asarray(w, dtype=float), np.asarray(u, dtype=float)
         if w.shape != shape or u.shape != shape:
             raise ValueError(f"w and u must have shape {shape}, got {w.shape} and {u.shape}")
-        wf, uf, forms, vecs = parts
-        for c in range(self.dim):
-            wf[c].x.array[:] = w[c]
-            uf[c].x.array[:] = u[c]
-            wf[c].x.scatter_forward()
-            uf[c].x.scatter_forward()
-        out = np.empty(shape)
-        for c in range(self.dim):
-            b = vecs[c]
-            with b.localForm() as loc:
-                loc.set(0.0)
-            fem_petsc.assemble_vector(b, forms[c])
-            b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-            b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-            with b.localForm() as loc:
-                out[c] = loc.getArray(readonly=True)[: self.n_velocity]
-        return out
+        if self.kernels == "assembled":
+            return self._assemble_convection(self._convection_form(skew), w, u)
+        lat = self.lattice_spaces  # KERNELS: on the whole lattice, the same on every rank
+        W = self._v.gather(w)
+        U = W if same else self._v.gather(u)
+        return self._v.local(lat.skew_convection(W, U) if skew else lat.convection(W, U))
+
+    def _assemble_convection(self, parts, w: FloatArray, u: FloatArray) -> FloatArray:
+        wf, uf, form, b = parts
+        wf.x.array.reshape(-1, self.dim)[:] = w.T
+        uf.x.array.reshape(-1, self.dim)[:] = u.T
+        with b.localForm() as loc:
+            loc.set(0.0)
+        fem_petsc.assemble_vector(b, form)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        with b.localForm() as loc:
+            return loc.getArray(readonly=True)[: self.dim * self.n_velocity].reshape(-1, self.dim).T.copy()
+
+    @functools.cached_property
+    def lattice_spaces(self) -> BoxFluidSpaces:
+        """The scikit-fem spaces of the same box (:class:`afsi.backends.skfem.BoxFluidSpaces`, lattice
+        order, the same on every rank): the tensor-product kernels of :data:`KERNELS` ``"lattice"``."""
+        from afsi.backends.skfem import BoxFluidSpaces
+
+        return BoxFluidSpaces(self.lower, self.upper, self.cells, self.order)
 
     # -- solvers --------------------------------------------------------------------------------
 
@@ -527,11 +620,7 @@ class DolfinxFluidSpaces:
         (``(num_nodes,)`` or ``(m, num_nodes)``), the same on every rank (collective)."""
         sp = self._space(space)
         xx, one = _rows(x, sp.n, "x")
-        idx = sp.lattice[: sp.n_owned]
-        parts = self.comm.allgather((idx, np.ascontiguousarray(xx[:, : sp.n_owned])))
-        out = np.zeros((xx.shape[0], sp.grid.num_nodes))
-        for i, vals in parts:
-            out[:, i] = vals
+        out = sp.gather(xx)
         return out[0] if one else out
 
     def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
