@@ -15,7 +15,7 @@ all: develop
 $(DEPS): pyproject.toml Makefile
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "ruff>=0.17,<0.18"
+	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "ruff>=0.17,<0.18"
 	touch $@
 
 # Builds the extension (release, abi3) and installs afsi into .venv in editable form.
@@ -41,7 +41,7 @@ $(DDEPS): pyproject.toml Makefile
 	test -x $(DPY) || $(SYSPY) -m venv --system-site-packages $(DVENV)
 	$(SYSPY) -c "import numpy, scipy, h5py; print(f'numpy=={numpy.__version__}\nscipy=={scipy.__version__}\nh5py=={h5py.__version__}')" > $(DVENV)/constraints.txt
 	printf 'petsc4py<0\nmpi4py<0\nfenics-ufl<0\n' >> $(DVENV)/constraints.txt
-	$(DPY) -m pip install --quiet --constraint $(DVENV)/constraints.txt "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "matplotlib>=3.6" "maturin>=1.5,<2"
+	$(DPY) -m pip install --quiet --constraint $(DVENV)/constraints.txt "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "matplotlib>=3.6" "maturin>=1.5,<2"
 	touch $@
 
 # Debian's h5py has no pip metadata, so afsi goes in without pip's dependency resolution (they are

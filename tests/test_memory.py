@@ -1,4 +1,5 @@
-"""The allocator setting of the run layer: large arrays freed and allocated again reuse their pages."""
+"""The time loop's process settings: large arrays freed and allocated again reuse their pages, and
+numpy's BLAS runs on one thread."""
 
 from __future__ import annotations
 
@@ -34,3 +35,16 @@ def _faults(mode: str) -> int:
 def test_freed_large_arrays_are_reused_without_page_faults():
     default, kept = _faults("default"), _faults("set")
     assert kept * 5 < default, (kept, default)
+
+
+def test_the_time_loop_setting_puts_numpy_blas_on_one_thread():
+    import numpy as np
+    from threadpoolctl import threadpool_info
+
+    from afsi.run.memory import single_threaded_blas
+
+    np.ones((4, 4)) @ np.ones((4, 4))  # BLAS loaded
+    blas = [p for p in threadpool_info() if p["user_api"] == "blas"]
+    assert blas, "threadpoolctl does not see numpy's BLAS"
+    with single_threaded_blas():
+        assert all(p["num_threads"] == 1 for p in threadpool_info() if p["user_api"] == "blas")

@@ -1,4 +1,4 @@
-"""The process' memory allocator, set for time stepping.
+"""The process' memory allocator and BLAS threads, set for time stepping.
 
 A step allocates and frees arrays of tens of megabytes (a 64^3 Q2 velocity field is 51 MB), and
 glibc serves blocks that large with fresh ``mmap`` pages, each of which costs a page fault (and
@@ -7,14 +7,21 @@ and 0.47 s of system time a step, the same order as the fluid solve itself. :fun
 makes the allocator serve large blocks from its heap and keep what is freed (``mallopt``), so each
 step reuses the previous step's pages. Memory freed during a run is then returned to the system only
 at exit (the peak use of a run is not changed).
+
+The parallel work of a step is the core's (rayon's threads). numpy's BLAS keeps threads of its own,
+which after a multithreaded product spin, waiting for the next one, and take the cores from the
+core's threads: the 64^3 momentum solve of the paper-scale ventricle costs 0.48 s of CPU a call
+inside a step, 0.22 s with BLAS on one thread. :func:`single_threaded_blas` (threadpoolctl) is the
+time loop's setting.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+from typing import Any
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["keep_freed_memory", "single_threaded_blas"]
 
 # mallopt(3) parameters of glibc
 _M_TRIM_THRESHOLD = -1
@@ -37,3 +44,10 @@ def keep_freed_memory() -> bool:
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     _done = bool(mallopt(_M_MMAP_THRESHOLD, 1 << 30)) and bool(mallopt(_M_TRIM_THRESHOLD, (1 << 31) - 1))
     return _done
+
+
+def single_threaded_blas() -> Any:
+    """A context in which numpy's (and SciPy's) BLAS runs on one thread."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")

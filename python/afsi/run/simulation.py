@@ -24,7 +24,7 @@ from afsi import scene as scenes
 from afsi.backends import base as backends
 from afsi.errors import SimulationError, SolidError
 from afsi.run import build, guards
-from afsi.run.memory import keep_freed_memory
+from afsi.run.memory import keep_freed_memory, single_threaded_blas
 
 __all__ = ["PHASES", "Simulation", "SimulationError"]
 
@@ -178,6 +178,10 @@ class Simulation:
         :class:`SimulationError` and leaves the state before it in :attr:`last_good`."""
         if self.fluid is None:
             return self._run_static(progress)
+        with single_threaded_blas():
+            return self._run_in_time(progress)
+
+    def _run_in_time(self, progress: Any | None) -> dict[str, Any]:
         self.check()
         f = self.fluid
         steps = self.total_steps
