@@ -80,6 +80,8 @@ def test_misspelled_scene_name_and_section(capsys):
         (CAVITY, "fluid.cells=[4.5,4]", ["fluid.cells must be 2 or 3 positive integers", "[4.5, 4]"]),
         (CAVITY, "fluid.scheme=7", ["fluid.scheme must be the name of a projection scheme", "got 7"]),
         (CAVITY, "fluid.solver=[1]", ["fluid.solver must be the name of a linear solver"]),
+        (CAVITY, 'fluid.kernels="fast"', ['fluid.kernels must be "lattice" or "assembled"', "'fast'"]),
+        (CAVITY, 'fluid.kernels="assembled"', ["the skfem back end has the lattice kernels only"]),
         (CAVITY, "description=3", ["description must be a string, got 3"]),
         (CAVITY, 'effects="fluid"', ["effects must be a list of names"]),
         (CAVITY, "output.frames=1.5", ["output.frames must be a whole number >= 0, got 1.5"]),

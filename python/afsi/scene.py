@@ -284,7 +284,8 @@ SCHEMA: dict[str, Any] = {
     "effects": None,
     "backend": None,
     "fluid": {
-        k: None for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "convection_scheme", "convection_form", "solver")
+        k: None
+        for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "convection_scheme", "convection_form", "solver", "kernels")
     }
     | {"boundary": FREE, "body_force": None, "initial": None},
     "solid": {
@@ -500,6 +501,7 @@ VALUE_KINDS: dict[str, tuple] = {
     "fluid.convection_scheme": (lambda v: isinstance(v, str), 'the name of a convection scheme (a string: "euler" or "ab3")'),
     "fluid.convection_form": (lambda v: isinstance(v, str), 'the form of the convection term (a string: "convective" or "skew")'),
     "fluid.solver": (lambda v: isinstance(v, str), 'the name of a linear solver (a string, e.g. "auto")'),
+    "fluid.kernels": (lambda v: v in ("lattice", "assembled"), '"lattice" or "assembled" (the dolfinx back end\'s fluid kernels)'),
     "fluid.body_force": (
         _is_list(lambda a: isinstance(a, str) or _is_number(a)),
         "a list of one expression in x, y, z, t (or finite number) per component",

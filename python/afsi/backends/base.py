@@ -197,7 +197,7 @@ def mpi_size_from_environment() -> int:
 @dataclass(frozen=True)
 class Backend:
     """A back end by name: ``communicator()`` (the MPI communicator it runs on, or None),
-    ``fluid_spaces(lower, upper, cells, order, comm)``, ``solid(mesh, material, comm, **options)``
+    ``fluid_spaces(lower, upper, cells, order, comm, kernels=None)``, ``solid(mesh, material, comm, **options)``
     (a :class:`afsi.solid.Solid` on this back end's assembler) and ``label(comm)`` for the plan.
     The factories import the back end when called."""
 
@@ -238,9 +238,11 @@ def _skfem_communicator() -> None:
     return None
 
 
-def _skfem_fluid(lower, upper, cells, order: int, comm: Any | None = None) -> FluidSpaces:
+def _skfem_fluid(lower, upper, cells, order: int, comm: Any | None = None, kernels: str | None = None) -> FluidSpaces:
     from afsi.backends.skfem import BoxFluidSpaces
 
+    if kernels not in (None, "lattice"):
+        raise ValueError(f'kernels {kernels!r}: the skfem back end has the lattice kernels only ("assembled" is dolfinx\'s)')
     return BoxFluidSpaces(lower, upper, cells, order)
 
 
@@ -268,10 +270,10 @@ def _dolfinx_communicator() -> Any:
     return MPI.COMM_WORLD
 
 
-def _dolfinx_fluid(lower, upper, cells, order: int, comm: Any | None = None) -> FluidSpaces:
+def _dolfinx_fluid(lower, upper, cells, order: int, comm: Any | None = None, kernels: str | None = None) -> FluidSpaces:
     from afsi.backends.dolfinx import DolfinxFluidSpaces
 
-    return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm)
+    return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm, kernels=kernels or "lattice")
 
 
 def _dolfinx_solid(mesh, material, comm: Any | None = None, **options: Any) -> Any:

@@ -113,7 +113,7 @@ def fluid(ctx: Context):
     fl, dt = ctx.scene["fluid"], ctx.scene["time"]["dt"]
     dim, k = len(fl["cells"]), fl.get("order", 2)
     try:
-        spaces = ctx.backend.fluid_spaces(fl["lower"], fl["upper"], fl["cells"], k, ctx.comm)
+        spaces = ctx.backend.fluid_spaces(fl["lower"], fl["upper"], fl["cells"], k, ctx.comm, kernels=fl.get("kernels"))
     except ValueError as e:
         raise SceneError(f"fluid: {e}") from None
     bcs = _boundary_conditions(fl, dim)
@@ -142,7 +142,7 @@ def fluid(ctx: Context):
     ctx.built["fluid"] = (
         f"Q{k}/Q1 on {cells} cells ({ext}), {spaces.velocity_grid.num_nodes} velocity points per component, "
         f"{fluid.scheme} projection, {fluid.solver} solver, density {fluid.rho:g}, dt {dt:g} "
-        f"({ctx.backend.label(ctx.comm)})"
+        f"({ctx.backend.label(ctx.comm)}{', ' + spaces.kernels + ' kernels' if hasattr(spaces, 'kernels') else ''})"
     )
     terms = (
         ["mass"]
