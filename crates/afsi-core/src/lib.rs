@@ -8,7 +8,9 @@
 //! * [`FastDiag`]: exact structured-grid solves of `(alpha M + beta K) x = b` by fast diagonalization;
 //! * [`Kron`]: Kronecker products of banded 1D operators on lattice tensors (the fluid's matrix-free
 //!   mass, divergence and quadrature operators);
-//! * [`convection`]: the matrix-free, sum-factorized convection load of Q_k lattice fields.
+//! * [`convection`]: the matrix-free, sum-factorized convection load of Q_k lattice fields;
+//! * [`SolidAssembly`]: the Lagrangian solid's element loop (deformation gradient, nodal forces,
+//!   the tangent into a fixed CSR pattern, the mean-dilatation penalty), deterministic in parallel.
 //!
 //! The core knows nothing of Python or of finite-element libraries: back ends hand it flat arrays.
 
@@ -81,6 +83,7 @@ mod error;
 pub mod fastdiag;
 mod grid;
 pub mod kernel;
+pub mod solid;
 pub mod tensor;
 
 pub use convection::convection;
@@ -90,6 +93,7 @@ pub use error::CoreError;
 pub use fastdiag::{Boundary, FastDiag};
 pub use grid::{Grid, DEFAULT_LOCATE_TOL};
 pub use kernel::{Kernel, ALL_KERNELS};
+pub use solid::{Dilatation, Inverted, SolidAssembly};
 pub use tensor::{Banded, Kron};
 
 /// Interpolates the lattice field `u` (`num_nodes * k`, node-major) to the points
