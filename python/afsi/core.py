@@ -44,6 +44,7 @@ __all__ = [
     "Grid",
     "KronOperator",
     "Plan",
+    "SolidAssembly",
     "clip_to_box",
     "delta",
     "interpolate",
@@ -428,3 +429,65 @@ def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = 
     if uu.ndim != 2 or ww.ndim != 2:
         raise ShapeError(f"w and u must be 2D arrays (components, num_nodes), got shapes {ww.shape} and {uu.shape}")
     return _core.convection(grid._native, ww, uu, out)
+
+
+class SolidAssembly:
+    """The Lagrangian solid's element loop in the core: the deformation gradient at the quadrature
+    points, the nodal force from the stress there, and the tangent from the stress derivative,
+    into a CSR pattern computed once (:attr:`indptr`, :attr:`indices`; sorted columns).
+
+    ``elements`` ``(nel, nloc)``: node numbers (any Lagrange element); ``grads`` ``(nel, nq, nloc,
+    dim)``: the scalar basis gradients at the quadrature points; ``dx`` ``(nel, nq)``: the
+    quadrature weights; ``num_nodes`` nodes of ``dim`` DoFs each, node-major. The materials stay
+    with the caller: it evaluates ``P`` and ``A`` at the ``F`` that :meth:`kinematics` returns.
+    With a mean-dilatation penalty ``sum_e V_e U(Jbar_e)`` the caller evaluates ``U'`` and ``U''``
+    at the ``Jbar`` that :meth:`kinematics` returns and passes them with that ``F``.
+    Results are bitwise identical for any number of threads.
+    """
+
+    __slots__ = ("_native", "indptr", "indices", "volumes")
+
+    def __init__(self, elements: npt.ArrayLike, grads: ArrayLike, dx: ArrayLike, num_nodes: int) -> None:
+        el = np.ascontiguousarray(elements, dtype=np.int64)
+        g, w = _floats(grads), _floats(dx)
+        if el.ndim != 2 or g.ndim != 4 or w.ndim != 2:
+            raise ShapeError(
+                f"elements (nel, nloc), grads (nel, nq, nloc, dim) and dx (nel, nq) expected, got shapes {el.shape}, {g.shape}, {w.shape}"
+            )
+        self._native = _core.SolidAssembly(g.shape[3], _count(num_nodes, "num_nodes"), el, g, w)
+        indptr, indices = self._native.pattern()
+        small = indptr[-1] < 2**31  # scipy's own index type when it fits
+        self.indptr: npt.NDArray[np.integer] = indptr.astype(np.int32) if small else indptr
+        self.indices: npt.NDArray[np.integer] = indices.astype(np.int32) if small else indices
+        self.volumes: FloatArray = self._native.volumes()
+
+    @property
+    def dim(self) -> int:
+        return self._native.dim
+
+    @property
+    def num_nodes(self) -> int:
+        return self._native.num_nodes
+
+    @property
+    def nnz(self) -> int:
+        return self._native.nnz
+
+    def kinematics(self, u: ArrayLike, threads: int | None = None) -> tuple[FloatArray, FloatArray, tuple[int, int, float, int] | None]:
+        """``F = I + grad u`` ``(nel, nq, dim, dim)`` from the flat node-major displacement, the
+        element-mean Jacobians ``Jbar`` ``(nel,)``, and the first inverted point (``det F <= 0``
+        or not finite) as ``(element, point, det F, number of inverted elements)``, or None."""
+        return self._native.kinematics(_floats(u).reshape(-1), _threads(threads))
+
+    def force(self, P: ArrayLike, F: ArrayLike | None = None, dU: ArrayLike | None = None, threads: int | None = None) -> FloatArray:
+        """``b = -sum (P + U'(Jbar_e) cof F) : grad phi dx``, flat node-major; ``P`` ``(nel, nq, dim,
+        dim)``; the penalty's part with ``F`` and ``dU`` = ``U'(Jbar)`` ``(nel,)``."""
+        return self._native.force(_floats(P), None if F is None else _floats(F), None if dU is None else _floats(dU), _threads(threads))
+
+    def tangent(
+        self, A: ArrayLike, F: ArrayLike | None = None, dU: ArrayLike | None = None, d2U: ArrayLike | None = None, threads: int | None = None
+    ) -> FloatArray:
+        """The data of ``K = -db/du`` on the pattern (:attr:`indptr`, :attr:`indices`); ``A``
+        ``(nel, nq, dim, dim, dim, dim)``; the penalty's part with ``F``, ``dU`` and ``d2U``."""
+        opt = [None if v is None else _floats(v) for v in (F, dU, d2U)]
+        return self._native.tangent(_floats(A), *opt, _threads(threads))

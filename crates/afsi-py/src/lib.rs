@@ -586,6 +586,146 @@ fn clip_to_box<'py>(py: Python<'py>, grid: &PyGrid, points: PyReadonlyArray2<'py
     matrix(py, x, m, grid.inner.dim())
 }
 
+// -- the solid's element loop -----------------------------------------------------------------
+
+/// The solid's element loop (afsi_core::SolidAssembly): connectivity (nel, nloc), scalar basis
+/// gradients at the quadrature points (nel, nq, nloc, dim) and weights (nel, nq).
+#[pyclass(name = "SolidAssembly", module = "afsi._core", frozen)]
+struct PySolidAssembly {
+    inner: afsi_core::SolidAssembly,
+}
+
+/// The values of an array of any shape, flat (the core checks the length).
+fn flat<'a>(a: &'a PyReadonlyArrayDyn<'_, f64>) -> Cow<'a, [f64]> {
+    data(a)
+}
+
+fn usize_array<'py>(py: Python<'py>, v: &[usize]) -> Bound<'py, PyArray1<i64>> {
+    v.iter().map(|&x| x as i64).collect::<Vec<_>>().into_pyarray(py)
+}
+
+/// (element, point, det F, number of inverted elements) of the first inverted point.
+type InvertedTuple = (usize, usize, f64, usize);
+/// F (nel, nq, d, d), Jbar (nel,) and the first inverted point, if any.
+type Kinematics<'py> = (Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArray1<f64>>, Option<InvertedTuple>);
+
+impl PySolidAssembly {
+    fn dilatation<'a>(&self, f: &'a Option<Cow<'a, [f64]>>, du: &'a Option<Cow<'a, [f64]>>, d2u: &'a [f64]) -> PyResult<Option<afsi_core::Dilatation<'a>>> {
+        match (f, du) {
+            (Some(f), Some(du)) => Ok(Some(afsi_core::Dilatation { f, du, d2u })),
+            (None, None) => Ok(None),
+            _ => Err(bad_argument("the mean-dilatation terms need both F and dU".into())),
+        }
+    }
+}
+
+#[pymethods]
+impl PySolidAssembly {
+    #[new]
+    fn new(py: Python<'_>, dim: usize, num_nodes: usize, elements: PyReadonlyArray2<'_, i64>, grads: PyReadonlyArrayDyn<'_, f64>, dx: PyReadonlyArray2<'_, f64>) -> PyResult<Self> {
+        let (nel, nloc) = (elements.shape()[0], elements.shape()[1]);
+        if dx.shape()[0] != nel || grads.ndim() != 4 || grads.shape()[..3] != [nel, dx.shape()[1], nloc] {
+            return Err(err(CoreError::Shape(format!(
+                "solid: elements (nel, nloc), grads (nel, nq, nloc, dim) and dx (nel, nq) do not agree: {:?}, {:?}, {:?}",
+                elements.shape(),
+                grads.shape(),
+                dx.shape()
+            ))));
+        }
+        let el: Vec<usize> = elements
+            .as_array()
+            .iter()
+            .map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("solid: negative node number {v}")))))
+            .collect::<PyResult<_>>()?;
+        let (g, w) = (flat(&grads), data(&dx));
+        let inner = py.detach(|| afsi_core::SolidAssembly::new(dim, num_nodes, nloc, &el, &g, &w)).map_err(err)?;
+        Ok(PySolidAssembly { inner })
+    }
+    #[getter]
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+    #[getter]
+    fn num_nodes(&self) -> usize {
+        self.inner.num_nodes()
+    }
+    #[getter]
+    fn num_elements(&self) -> usize {
+        self.inner.num_elements()
+    }
+    #[getter]
+    fn nodes_per_element(&self) -> usize {
+        self.inner.nodes_per_element()
+    }
+    #[getter]
+    fn num_points(&self) -> usize {
+        self.inner.num_points()
+    }
+    #[getter]
+    fn nnz(&self) -> usize {
+        self.inner.nnz()
+    }
+    /// Element volumes (nel,).
+    fn volumes<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        self.inner.volumes().to_vec().into_pyarray(py)
+    }
+    /// The tangent's CSR pattern: (indptr, indices).
+    fn pattern<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>) {
+        (usize_array(py, self.inner.indptr()), usize_array(py, self.inner.indices()))
+    }
+    /// F = I + grad u (nel, nq, d, d), Jbar (nel,) and the first inverted point or None.
+    #[pyo3(signature = (u, threads = None))]
+    fn kinematics<'py>(&self, py: Python<'py>, u: PyReadonlyArray1<'py, f64>, threads: Option<usize>) -> PyResult<Kinematics<'py>> {
+        let s = &self.inner;
+        let (d, nel, nq) = (s.dim(), s.num_elements(), s.num_points());
+        let uu = data(&u);
+        let mut f = vec![0.0; nel * nq * d * d];
+        let mut jbar = vec![0.0; nel];
+        let inv = py.detach(|| on_pool(threads, || s.kinematics(&uu, &mut f, &mut jbar)))?.map_err(err)?;
+        let f = f.into_pyarray(py).reshape(vec![nel, nq, d, d])?;
+        Ok((f, jbar.into_pyarray(py), inv.map(|i| (i.element, i.point, i.det, i.elements))))
+    }
+    /// The nodal force (num_nodes * d,) from P (nel, nq, d, d), optionally with the mean
+    /// dilatation's U'(Jbar) (nel,) at F.
+    #[pyo3(signature = (p, f = None, du = None, threads = None))]
+    fn force<'py>(
+        &self,
+        py: Python<'py>,
+        p: PyReadonlyArrayDyn<'py, f64>,
+        f: Option<PyReadonlyArrayDyn<'py, f64>>,
+        du: Option<PyReadonlyArray1<'py, f64>>,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (pp, ff, dd) = (flat(&p), f.as_ref().map(flat), du.as_ref().map(data));
+        let v = self.dilatation(&ff, &dd, &[])?;
+        let mut b = vec![0.0; self.inner.num_nodes() * self.inner.dim()];
+        py.detach(|| on_pool(threads, || self.inner.force(&pp, v, &mut b)))?.map_err(err)?;
+        Ok(b.into_pyarray(py))
+    }
+    /// The tangent's CSR data (nnz,) from A (nel, nq, d, d, d, d), optionally with the mean
+    /// dilatation's U'(Jbar) and U''(Jbar) (nel,) at F.
+    #[pyo3(signature = (a, f = None, du = None, d2u = None, threads = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn tangent<'py>(
+        &self,
+        py: Python<'py>,
+        a: PyReadonlyArrayDyn<'py, f64>,
+        f: Option<PyReadonlyArrayDyn<'py, f64>>,
+        du: Option<PyReadonlyArray1<'py, f64>>,
+        d2u: Option<PyReadonlyArray1<'py, f64>>,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (aa, ff, dd, dd2) = (flat(&a), f.as_ref().map(flat), du.as_ref().map(data), d2u.as_ref().map(data));
+        if dd.is_some() != dd2.is_some() {
+            return Err(bad_argument("the mean-dilatation tangent needs both dU and d2U".into()));
+        }
+        let v = self.dilatation(&ff, &dd, dd2.as_deref().unwrap_or(&[]))?;
+        let mut k = vec![0.0; self.inner.nnz()];
+        py.detach(|| on_pool(threads, || self.inner.tangent(&aa, v, &mut k)))?.map_err(err)?;
+        Ok(k.into_pyarray(py))
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -601,6 +741,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyDofMap>()?;
     m.add_class::<PyFastDiag>()?;
     m.add_class::<PyKron>()?;
+    m.add_class::<PySolidAssembly>()?;
     m.add_function(wrap_pyfunction!(delta, m)?)?;
     m.add_function(wrap_pyfunction!(kernel_width, m)?)?;
     m.add_function(wrap_pyfunction!(interpolate, m)?)?;
