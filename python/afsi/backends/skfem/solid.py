@@ -1,11 +1,14 @@
-"""The solid's assembly on scikit-fem's spaces: batched numpy contractions (a
-:class:`afsi.backends.base.SolidAssembler` for :class:`afsi.solid.Solid`, the default).
+"""The solid's assembly on scikit-fem's spaces (a :class:`afsi.backends.base.SolidAssembler`
+for :class:`afsi.solid.Solid`, the default).
 
 Everything runs on the full, replicated arrays: the displacement is flat node-major over the
-vector DoFs of :meth:`afsi.meshes.SolidMesh.basis`; forces and tangents are contractions of the
-scalar basis' gradients at the quadrature points, summed into nodal vectors and sparse matrices
-(sparsity patterns computed once per node set). Newton's linear systems on the free DoFs are
-solved by SuperLU.
+vector DoFs of :meth:`afsi.meshes.SolidMesh.basis`. The volume terms (the deformation gradient,
+the forces and tangents from the material's ``P`` and ``A`` at the quadrature points, the
+mean-dilatation penalty) are the core's element loop (:class:`afsi.core.SolidAssembly`, on the
+scalar basis' gradients at the quadrature points; the tangent's pattern computed once); the
+materials' stresses are evaluated here, in one batch. The surface terms (follower pressures) are
+batched numpy contractions summed into nodal vectors and sparse matrices (sparsity patterns
+computed once per part). Newton's linear systems on the free DoFs are solved by SuperLU.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import scipy.sparse.linalg as spla
 import skfem
 from skfem.helpers import dot
 
+from afsi import core
 from afsi.errors import InvertedElementError, SolidError
 
 __all__ = ["SkfemSolidAssembler"]
@@ -60,16 +64,19 @@ class SkfemSolidAssembler:
     ) -> None:
         self.dim = d = mesh.dim
         self.material = material
-        self.fibres = dict(fibres_q)
+        # Constant directions go to the material as such (one vector each, not one per point:
+        # the compiled kernel's inputs are then packed by broadcasting).
+        constant = all(np.shape(v) == (d,) for v in fibres.values())
+        self.fibres = {k: np.asarray(v, dtype=float) for k, v in fibres.items()} if constant else dict(fibres_q)
         self.basis = mesh.basis(intorder)
         self.scalar = scalar
         if not np.allclose(self.basis.doflocs[:, ::d], scalar.doflocs):
             raise SolidError("solid: the vector DoFs are not node-major (scikit-fem's ElementVector numbering changed?)")
-        # Gradients of the scalar basis at the quadrature points, (local dof, d, element, point),
-        # the weights, and the element nodes: forces and tangents are batched contractions of these.
-        self._dphi = np.stack([np.asarray(phi[0].grad) for phi in scalar.basis])
+        # The volume terms: the core's element loop on the element nodes, the gradients of the
+        # scalar basis at the quadrature points (element, point, local dof, d) and the weights.
+        dphi = np.stack([np.asarray(phi[0].grad) for phi in scalar.basis])  # (local dof, d, element, point)
         self._dx = np.asarray(scalar.dx)
-        self._enodes = np.asarray(scalar.element_dofs)  # (local dof, element)
+        self._core = core.SolidAssembly(np.asarray(scalar.element_dofs).T, dphi.transpose(2, 3, 0, 1), self._dx, scalar.N)
         # Tethers are linear: one matrix, assembled once.
         self._tether = None
         for part, beta in tethers.items():
@@ -80,28 +87,9 @@ class SkfemSolidAssembler:
         self._free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         self.volumetric = volumetric
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
-        self._volume = self._dx.sum(axis=1)  # element volumes
         self._patterns: dict[str, tuple] = {}
 
     # -- helpers ----------------------------------------------------------------------------
-
-    def _mean_dilatation(self, F: FloatArray, tangent: bool):
-        """The volumetric energy ``sum_e V_e U(Jbar_e)`` of the element-mean Jacobian
-        ``Jbar_e = int_e J dX / V_e`` (Nagtegaal's mean dilatation: one volume constraint per
-        element, which keeps nearly incompressible P2/Q2 solids from locking). Returns the local
-        forces ``-U'(Jbar) dJbar`` ``(a, e, i)`` and, with ``tangent``, the local tangents."""
-        J = np.linalg.det(F)
-        iT = np.swapaxes(np.linalg.inv(F), -1, -2)
-        c = np.einsum("eqij,ajeq->aeqi", iT, self._dphi)  # F^-T grad phi_a
-        Jdx = J * self._dx
-        g = np.einsum("eq,aeqi->aei", Jdx, c)  # V_e dJbar / du_(a,i)
-        _, dU, d2U = self._penalty(Jdx.sum(axis=1) / self._volume)
-        force = -dU[None, :, None] * g
-        if not tangent:
-            return force, None
-        H = np.einsum("eq,aeqi,beqk->aibke", Jdx, c, c) - np.einsum("eq,aeqk,beqi->aibke", Jdx, c, c)
-        local = (d2U / self._volume)[None, None, None, None, :] * np.einsum("aei,bek->aibke", g, g) + dU * H
-        return force, local
 
     def _surface(self, fb: skfem.FacetBasis) -> dict[str, FloatArray]:
         """What a surface load needs of a scalar facet basis, batched like the volume terms."""
@@ -128,7 +116,7 @@ class SkfemSolidAssembler:
     def _scatter_matrix(self, key: str, nodes: IntArray, local: FloatArray) -> sp.csr_matrix:
         """Sums local matrices ``(a, i, b, k, e)`` into a sparse matrix on the vector DoFs. The
         sparsity pattern and the slot of every local entry are computed once per node set, named
-        by ``key`` ("volume", or "pressure " and the part)."""
+        by ``key`` ("pressure " and the part)."""
         if key not in self._patterns:
             d, n = self.dim, self.basis.N
             v = (d * nodes[:, None, :] + np.arange(d)[None, :, None]).reshape(-1, nodes.shape[1])
@@ -144,30 +132,33 @@ class SkfemSolidAssembler:
 
     # -- kinematics -------------------------------------------------------------------------
 
+    def _kinematics(self, u: FloatArray, where: str = "") -> tuple[FloatArray, FloatArray]:
+        """``F = I + grad u`` at the quadrature points ``(nel, nqp, d, d)`` and the element-mean
+        Jacobians ``Jbar_e = int_e det F dX / V_e``; checks ``det F > 0``."""
+        F, jbar, inverted = self._core.kinematics(u)
+        if inverted is not None:
+            e, q, J, count = inverted
+            raise InvertedElementError(
+                f"solid: inverted element {e} (J = {J:.3g} at quadrature point {q}; {count} element(s) in all){' ' + where if where else ''}"
+            )
+        return F, jbar
+
     def deformation_gradient(self, u: FloatArray, where: str = "") -> FloatArray:
         """``F = I + grad u`` at the quadrature points, ``(nel, nqp, d, d)``; checks ``det F > 0``."""
-        un = u.reshape(-1, self.dim)[self._enodes]  # (a, e, i)
-        F = np.einsum("aei,ajeq->eqij", un, self._dphi) + np.eye(self.dim)
-        J = np.linalg.det(F)
-        bad = ~(J > 0)
-        if bad.any():
-            e, q = np.argwhere(bad)[0]
-            raise InvertedElementError(
-                f"solid: inverted element {int(e)} (J = {J[e, q]:.3g} at quadrature point {int(q)}; "
-                f"{int(bad.any(axis=1).sum())} element(s) in all){' ' + where if where else ''}"
-            )
-        return F
+        return self._kinematics(u, where)[0]
 
     # -- forces -----------------------------------------------------------------------------
 
     def force(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> FloatArray:
-        """The nodal force ``b`` (flat, node-major) at displacement ``u``."""
-        F = self.deformation_gradient(u, where)
+        """The nodal force ``b`` (flat, node-major) at displacement ``u``: the material's stress
+        and, with the volumetric penalty, its extra stress ``U'(Jbar_e) cof F`` (mean dilatation:
+        the energy ``sum_e V_e U(Jbar_e)``)."""
+        F, jbar = self._kinematics(u, where)
         P = self.material.stress(F, fibres=self.fibres or None)  # (e, q, i, J)
-        local = -np.einsum("eqij,ajeq,eq->aei", P, self._dphi, self._dx)
         if self.volumetric is not None:
-            local += self._mean_dilatation(F, tangent=False)[0]
-        b = self._scatter(self._enodes, local)
+            b = self._core.force(P, F, self._penalty(jbar)[1])
+        else:
+            b = self._core.force(P)
         if self._tether is not None:
             b -= self._tether @ u
         for part, sf in self._pressure_parts.items():
@@ -176,14 +167,16 @@ class SkfemSolidAssembler:
         return b
 
     def tangent(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> sp.csr_matrix:
-        """``K = -d b / d u``: material, tether and follower-pressure parts."""
-        F = self.deformation_gradient(u, where)
+        """``K = -d b / d u``: material, volumetric, tether and follower-pressure parts."""
+        F, jbar = self._kinematics(u, where)
         A = self.material.tangent(F, fibres=self.fibres or None)  # (e, q, i, J, k, L)
-        T = np.einsum("ajeq,eqijkl,eq->eqaikl", self._dphi, A, self._dx, optimize=True)
-        local = np.einsum("eqaikl,bleq->aibke", T, self._dphi, optimize=True)
         if self.volumetric is not None:
-            local += self._mean_dilatation(F, tangent=True)[1]
-        K = self._scatter_matrix("volume", self._enodes, local)
+            _, dU, d2U = self._penalty(jbar)
+            data = self._core.tangent(A, F, dU, d2U)
+        else:
+            data = self._core.tangent(A)
+        n = self.basis.N
+        K = sp.csr_matrix((data, self._core.indices, self._core.indptr), shape=(n, n))  # the pattern's arrays, not copied
         if self._tether is not None:
             K = K + self._tether
         for part, sf in self._pressure_parts.items():
@@ -198,19 +191,18 @@ class SkfemSolidAssembler:
 
     def energy(self, u: FloatArray) -> float:
         """``int Psi(F) dX`` + ``sum_e V_e U(Jbar_e)`` (with the volumetric penalty) + ``1/2 u . (T u)``."""
-        F = self.deformation_gradient(u)
+        F, jbar = self._kinematics(u)
         W = self.material.energy(F, fibres=self.fibres or None)  # (e, q)
         e = float((W * self._dx).sum())
         if self.volumetric is not None:
-            U = self._penalty((np.linalg.det(F) * self._dx).sum(axis=1) / self._volume)[0]
-            e += float((self._volume * U).sum())
+            e += float((self._core.volumes * self._penalty(jbar)[0]).sum())
         if self._tether is not None:
             e += 0.5 * float(u @ (self._tether @ u))
         return e
 
     def volume(self, u: FloatArray) -> float:
         """``int J dX``."""
-        return float((np.linalg.det(self.deformation_gradient(u)) * self._dx).sum())
+        return float((self._core.volumes * self._kinematics(u)[1]).sum())
 
     # -- Newton: the full displacement is the Newton vector, forces and steps on the free DoFs ---
 
