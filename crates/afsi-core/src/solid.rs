@@ -19,7 +19,10 @@
 //!   ([`SolidAssembly::indptr`], [`SolidAssembly::indices`], sorted column indices) is computed
 //!   once, at construction, from the connectivity: `K_(a i, b k) = sum_q A_iJkL dphi_a,J dphi_b,L dx`
 //!   and, with the penalty, `U'(Jbar_e) d cof F / dF` in place of `A`'s share plus the rank-one
-//!   term `U''(Jbar_e) / V_e g_(a,i) g_(b,k)` of `g = int_e cof F grad phi dX`.
+//!   term `U''(Jbar_e) / V_e g_(a,i) g_(b,k)` of `g = int_e cof F grad phi dX`;
+//! * [`SolidAssembly::pressure_force`], [`SolidAssembly::pressure_tangent`]: a follower pressure
+//!   on a surface, with the surface's faces as the elements (their elements' nodes and basis
+//!   gradients at the faces' quadrature points), the basis values and reference normals there.
 //!
 //! # Parallelism and determinism
 //!
@@ -378,6 +381,11 @@ impl SolidAssembly {
                 }
             }
         });
+        self.gather::<D>(&local, b);
+    }
+
+    /// `b` node by node from local vectors `(element, local node, D)`, in increasing element order.
+    fn gather<const D: usize>(&self, local: &[f64], b: &mut [f64]) {
         b.par_chunks_mut(D).enumerate().for_each(|(n, bn)| {
             let mut acc = [0.0; 3];
             for &t in &self.inc[self.inc_ptr[n]..self.inc_ptr[n + 1]] {
@@ -387,6 +395,35 @@ impl SolidAssembly {
             }
             bn.copy_from_slice(&acc[..D]);
         });
+    }
+
+    /// The row blocks of the nodes (the `dim` rows of each): disjoint, contiguous slices of `data`.
+    fn row_blocks<'a, const D: usize>(&self, data: &'a mut [f64]) -> Vec<&'a mut [f64]> {
+        let mut blocks = Vec::with_capacity(self.num_nodes);
+        let mut rest = data;
+        for n in 0..self.num_nodes {
+            let (head, tail) = rest.split_at_mut(self.indptr[(n + 1) * D] - self.indptr[n * D]);
+            blocks.push(head);
+            rest = tail;
+        }
+        blocks
+    }
+
+    /// Adds the rows `kl` `(i, b, k)` of incidence `t` (its node's `D` rows) to the node's block.
+    #[inline]
+    fn add_rows<const D: usize>(&self, n: usize, t: usize, kl: &[f64], block: &mut [f64]) {
+        let nloc = self.nloc;
+        let width = D * (self.nb_ptr[n + 1] - self.nb_ptr[n]);
+        let cols = &self.inc_cols[t * nloc..(t + 1) * nloc];
+        for i in 0..D {
+            let row = &mut block[i * width..(i + 1) * width];
+            for (b, &jb) in cols.iter().enumerate() {
+                let at = jb as usize * D;
+                for k in 0..D {
+                    row[at + k] += kl[(i * nloc + b) * D + k];
+                }
+            }
+        }
     }
 
     /// The tangent `K = -db/du` into `data` (the values of the CSR pattern, [`Self::nnz`]) from
@@ -433,19 +470,10 @@ impl SolidAssembly {
             });
             g
         });
-        // The row blocks of the nodes: disjoint, contiguous slices of `data`.
-        let mut blocks: Vec<&mut [f64]> = Vec::with_capacity(self.num_nodes);
-        let mut rest = data;
-        for n in 0..self.num_nodes {
-            let (head, tail) = rest.split_at_mut(self.indptr[(n + 1) * D] - self.indptr[n * D]);
-            blocks.push(head);
-            rest = tail;
-        }
-        blocks.into_par_iter().enumerate().for_each_init(
+        self.row_blocks::<D>(data).into_par_iter().enumerate().for_each_init(
             || vec![0.0; D * nloc * D],
             |kl, (n, block)| {
                 block.fill(0.0);
-                let width = D * (self.nb_ptr[n + 1] - self.nb_ptr[n]);
                 for t in self.inc_ptr[n]..self.inc_ptr[n + 1] {
                     let s = self.inc[t];
                     let (e, al) = (s / nloc, s % nloc);
@@ -510,16 +538,122 @@ impl SolidAssembly {
                             }
                         }
                     }
-                    let cols = &self.inc_cols[t * nloc..(t + 1) * nloc];
+                    self.add_rows::<D>(n, t, kl, block);
+                }
+            },
+        );
+    }
+
+    fn check_surface(&self, u: &[f64], phi: &[f64], normals: &[f64]) -> Result<(), CoreError> {
+        let (d, nel, nq) = (self.dim, self.nel, self.nq);
+        check_len("solid: u (num_nodes * dim)", u.len(), self.num_nodes * d)?;
+        check_len("solid: phi (nel * nq * nloc)", phi.len(), nel * nq * self.nloc)?;
+        check_len("solid: normals (nel * nq * dim)", normals.len(), nel * nq * d)
+    }
+
+    /// `F` at the points (no inversion check: the volume's kinematics make it).
+    fn deformation<const D: usize>(&self, u: &[f64]) -> Vec<f64> {
+        let mut f = vec![0.0; self.nel * self.nq * D * D];
+        let (mut jbar, mut first) = (vec![0.0; self.nel], vec![(u32::MAX, 0.0); self.nel]);
+        self.kinematics_impl::<D>(u, &mut f, &mut jbar, &mut first);
+        f
+    }
+
+    /// A follower pressure `p` on a surface: this assembly's elements are the surface's faces
+    /// (each with the nodes of its element, `grads` the element's basis gradients at the face's
+    /// quadrature points, `dx` the face's weights), `phi` the basis values there (`nel * nq *
+    /// nloc`) and `normals` the reference unit normals (`nel * nq * dim`). Writes the nodal force
+    /// `b_(a,i) = -p sum_q (cof F N)_i phi_a dx` (Nanson: `cof F N dA = n da`) into `b`.
+    pub fn pressure_force(&self, u: &[f64], phi: &[f64], normals: &[f64], p: f64, b: &mut [f64]) -> Result<(), CoreError> {
+        self.check_surface(u, phi, normals)?;
+        check_len("solid: b (num_nodes * dim)", b.len(), self.num_nodes * self.dim)?;
+        if self.dim == 2 {
+            self.pressure_force_impl::<2>(u, phi, normals, p, b);
+        } else {
+            self.pressure_force_impl::<3>(u, phi, normals, p, b);
+        }
+        Ok(())
+    }
+
+    fn pressure_force_impl<const D: usize>(&self, u: &[f64], phi: &[f64], normals: &[f64], p: f64, b: &mut [f64]) {
+        let (nloc, nq) = (self.nloc, self.nq);
+        let f = self.deformation::<D>(u);
+        let mut local = vec![0.0; self.nel * nloc * D];
+        local.par_chunks_mut(nloc * D).enumerate().for_each(|(e, le)| {
+            for q in 0..nq {
+                let eq = e * nq + q;
+                let (c, _) = cofactor::<D>(&f[eq * D * D..(eq + 1) * D * D]);
+                let nn = &normals[eq * D..(eq + 1) * D];
+                let mut t = [0.0; 3];
+                for i in 0..D {
+                    for j in 0..D {
+                        t[i] += c[i * D + j] * nn[j];
+                    }
+                    t[i] *= p * self.dx[eq];
+                }
+                for a in 0..nloc {
+                    let ph = phi[eq * nloc + a];
                     for i in 0..D {
-                        let row = &mut block[i * width..(i + 1) * width];
-                        for (b, &jb) in cols.iter().enumerate() {
-                            let at = jb as usize * D;
-                            for k in 0..D {
-                                row[at + k] += kl[(i * nloc + b) * D + k];
+                        le[a * D + i] -= t[i] * ph;
+                    }
+                }
+            }
+        });
+        self.gather::<D>(&local, b);
+    }
+
+    /// The follower pressure's tangent `-db/du` (see [`Self::pressure_force`]) into `data` (this
+    /// assembly's pattern): `K_(a i, b k) = p sum_q phi_a dx / det F ((cof F N)_i (cof F grad phi_b)_k
+    /// - (cof F N)_k (cof F grad phi_b)_i)`. Unsymmetric.
+    pub fn pressure_tangent(&self, u: &[f64], phi: &[f64], normals: &[f64], p: f64, data: &mut [f64]) -> Result<(), CoreError> {
+        self.check_surface(u, phi, normals)?;
+        check_len("solid: the tangent's data (nnz)", data.len(), self.nnz())?;
+        if self.dim == 2 {
+            self.pressure_tangent_impl::<2>(u, phi, normals, p, data);
+        } else {
+            self.pressure_tangent_impl::<3>(u, phi, normals, p, data);
+        }
+        Ok(())
+    }
+
+    fn pressure_tangent_impl<const D: usize>(&self, u: &[f64], phi: &[f64], normals: &[f64], p: f64, data: &mut [f64]) {
+        let (nloc, nq) = (self.nloc, self.nq);
+        let f = self.deformation::<D>(u);
+        self.row_blocks::<D>(data).into_par_iter().enumerate().for_each_init(
+            || vec![0.0; D * nloc * D],
+            |kl, (n, block)| {
+                block.fill(0.0);
+                for t in self.inc_ptr[n]..self.inc_ptr[n + 1] {
+                    let s = self.inc[t];
+                    let (e, al) = (s / nloc, s % nloc);
+                    kl.fill(0.0);
+                    for q in 0..nq {
+                        let eq = e * nq + q;
+                        let (c, j) = cofactor::<D>(&f[eq * D * D..(eq + 1) * D * D]);
+                        let w = p * phi[eq * nloc + al] * self.dx[eq] / j;
+                        let nn = &normals[eq * D..(eq + 1) * D];
+                        let mut cn = [0.0; 3];
+                        for i in 0..D {
+                            for jj in 0..D {
+                                cn[i] += c[i * D + jj] * nn[jj];
+                            }
+                        }
+                        let gr = &self.grads[eq * nloc * D..(eq + 1) * nloc * D];
+                        for b in 0..nloc {
+                            let mut cg = [0.0; 3];
+                            for i in 0..D {
+                                for l in 0..D {
+                                    cg[i] += c[i * D + l] * gr[b * D + l];
+                                }
+                            }
+                            for i in 0..D {
+                                for k in 0..D {
+                                    kl[(i * nloc + b) * D + k] += w * (cn[i] * cg[k] - cn[k] * cg[i]);
+                                }
                             }
                         }
                     }
+                    self.add_rows::<D>(n, t, kl, block);
                 }
             },
         );
@@ -709,6 +843,63 @@ mod tests {
     }
 
     #[test]
+    fn pressure_force_by_definition_and_its_tangent_by_differences() {
+        for (d, nloc, nq) in [(2, 3, 2), (3, 6, 3)] {
+            let nn = 4 * nloc;
+            let (s, elements, grads, dx) = random_solid(d, nn, 6, nloc, nq, 21 + d as u64);
+            let mut r = Lcg(8);
+            let phi: Vec<f64> = (0..6 * nq * nloc).map(|_| r.next()).collect();
+            let normals: Vec<f64> = (0..6 * nq * d).map(|_| r.next()).collect();
+            let u: Vec<f64> = (0..nn * d).map(|_| 0.05 * r.next()).collect();
+            let p = 1.7;
+            let mut b = vec![0.0; nn * d];
+            s.pressure_force(&u, &phi, &normals, p, &mut b).unwrap();
+            // b_(a,i) = -p sum_q (cof F N)_i phi_a dx, with F by definition.
+            let mut want = vec![0.0; nn * d];
+            for e in 0..6 {
+                for q in 0..nq {
+                    let eq = e * nq + q;
+                    let mut f = vec![0.0; d * d];
+                    for i in 0..d {
+                        f[i * d + i] = 1.0;
+                        for j in 0..d {
+                            for a in 0..nloc {
+                                f[i * d + j] += u[elements[e * nloc + a] * d + i] * grads[(eq * nloc + a) * d + j];
+                            }
+                        }
+                    }
+                    let c = cof_ref(d, &f);
+                    for a in 0..nloc {
+                        for i in 0..d {
+                            let cn: f64 = (0..d).map(|j| c[i * d + j] * normals[eq * d + j]).sum();
+                            want[elements[e * nloc + a] * d + i] -= p * cn * phi[eq * nloc + a] * dx[eq];
+                        }
+                    }
+                }
+            }
+            assert!(close(&b, &want) < 1e-13);
+            let mut data = vec![0.0; s.nnz()];
+            s.pressure_tangent(&u, &phi, &normals, p, &mut data).unwrap();
+            let k = dense(&s, &data);
+            let n = nn * d;
+            let h = 1e-6;
+            let mut fd = vec![0.0; n * n];
+            for col in 0..n {
+                let (mut up, mut um) = (u.clone(), u.clone());
+                up[col] += h;
+                um[col] -= h;
+                let (mut bp, mut bm) = (vec![0.0; n], vec![0.0; n]);
+                s.pressure_force(&up, &phi, &normals, p, &mut bp).unwrap();
+                s.pressure_force(&um, &phi, &normals, p, &mut bm).unwrap();
+                for row in 0..n {
+                    fd[row * n + col] = -(bp[row] - bm[row]) / (2.0 * h);
+                }
+            }
+            assert!(close(&k, &fd) < 1e-7, "{d}D: {}", close(&k, &fd));
+        }
+    }
+
+    #[test]
     fn pattern_is_the_element_pattern() {
         let (s, elements, _, _) = random_solid(3, 40, 30, 4, 1, 3);
         let d = 3;
@@ -754,8 +945,13 @@ mod tests {
                 s.force(&p, v, &mut b).unwrap();
                 let mut data = vec![0.0; s.nnz()];
                 s.tangent(&a, v, &mut data).unwrap();
+                let (phi, normals) = (&a[..900 * 4 * 10], &a[..900 * 4 * 3]);
+                let mut bp = vec![0.0; 1200];
+                s.pressure_force(&u, phi, normals, 2.0, &mut bp).unwrap();
+                let mut kp = vec![0.0; s.nnz()];
+                s.pressure_tangent(&u, phi, normals, 2.0, &mut kp).unwrap();
                 let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-                (bits(&f), bits(&jbar), bits(&b), bits(&data))
+                (bits(&f), bits(&jbar), bits(&b), bits(&data), bits(&bp), bits(&kp))
             })
         };
         assert_eq!(run(1), run(3));
