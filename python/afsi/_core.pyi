@@ -134,6 +134,12 @@ class SolidAssembly:
         d2u: npt.NDArray[np.float64] | None = None,
         threads: int | None = None,
     ) -> npt.NDArray[np.float64]: ...
+    def pressure_force(
+        self, u: npt.NDArray[np.float64], phi: npt.NDArray[np.float64], normals: npt.NDArray[np.float64], p: float, threads: int | None = None
+    ) -> npt.NDArray[np.float64]: ...
+    def pressure_tangent(
+        self, u: npt.NDArray[np.float64], phi: npt.NDArray[np.float64], normals: npt.NDArray[np.float64], p: float, threads: int | None = None
+    ) -> npt.NDArray[np.float64]: ...
 
 def convection(
     grid: Grid, w: npt.NDArray[np.float64], u: npt.NDArray[np.float64], out: npt.NDArray[np.float64] | None = None

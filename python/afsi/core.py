@@ -442,6 +442,9 @@ class SolidAssembly:
     with the caller: it evaluates ``P`` and ``A`` at the ``F`` that :meth:`kinematics` returns.
     With a mean-dilatation penalty ``sum_e V_e U(Jbar_e)`` the caller evaluates ``U'`` and ``U''``
     at the ``Jbar`` that :meth:`kinematics` returns and passes them with that ``F``.
+    On a surface (the faces as elements: each with its element's nodes, the element's basis
+    gradients at the face's quadrature points and the face's weights) :meth:`pressure_force` and
+    :meth:`pressure_tangent` give a follower pressure's load.
     Results are bitwise identical for any number of threads.
     """
 
@@ -491,3 +494,13 @@ class SolidAssembly:
         ``(nel, nq, dim, dim, dim, dim)``; the penalty's part with ``F``, ``dU`` and ``d2U``."""
         opt = [None if v is None else _floats(v) for v in (F, dU, d2U)]
         return self._native.tangent(_floats(A), *opt, _threads(threads))
+
+    def pressure_force(self, u: ArrayLike, phi: ArrayLike, normals: ArrayLike, p: float, threads: int | None = None) -> FloatArray:
+        """A follower pressure ``p`` on this surface: ``b_(a,i) = -p sum_q (cof F N)_i phi_a dx``
+        (flat node-major), from the basis values ``phi`` ``(nel, nq, nloc)`` and the reference
+        unit normals ``normals`` ``(nel, nq, dim)`` at the points."""
+        return self._native.pressure_force(_floats(u).reshape(-1), _floats(phi), _floats(normals), float(p), _threads(threads))
+
+    def pressure_tangent(self, u: ArrayLike, phi: ArrayLike, normals: ArrayLike, p: float, threads: int | None = None) -> FloatArray:
+        """The data of the follower pressure's tangent ``-db/du`` on the pattern (unsymmetric)."""
+        return self._native.pressure_tangent(_floats(u).reshape(-1), _floats(phi), _floats(normals), float(p), _threads(threads))

@@ -724,6 +724,39 @@ impl PySolidAssembly {
         py.detach(|| on_pool(threads, || self.inner.tangent(&aa, v, &mut k)))?.map_err(err)?;
         Ok(k.into_pyarray(py))
     }
+    /// A follower pressure p on this surface assembly: the nodal force (num_nodes * d,) from the
+    /// basis values phi (nel, nq, nloc) and reference normals (nel, nq, d) at the points.
+    #[pyo3(signature = (u, phi, normals, p, threads = None))]
+    fn pressure_force<'py>(
+        &self,
+        py: Python<'py>,
+        u: PyReadonlyArray1<'py, f64>,
+        phi: PyReadonlyArrayDyn<'py, f64>,
+        normals: PyReadonlyArrayDyn<'py, f64>,
+        p: f64,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (uu, ph, nn) = (data(&u), flat(&phi), flat(&normals));
+        let mut b = vec![0.0; self.inner.num_nodes() * self.inner.dim()];
+        py.detach(|| on_pool(threads, || self.inner.pressure_force(&uu, &ph, &nn, p, &mut b)))?.map_err(err)?;
+        Ok(b.into_pyarray(py))
+    }
+    /// The follower pressure's tangent: CSR data (nnz,) on this assembly's pattern.
+    #[pyo3(signature = (u, phi, normals, p, threads = None))]
+    fn pressure_tangent<'py>(
+        &self,
+        py: Python<'py>,
+        u: PyReadonlyArray1<'py, f64>,
+        phi: PyReadonlyArrayDyn<'py, f64>,
+        normals: PyReadonlyArrayDyn<'py, f64>,
+        p: f64,
+        threads: Option<usize>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let (uu, ph, nn) = (data(&u), flat(&phi), flat(&normals));
+        let mut k = vec![0.0; self.inner.nnz()];
+        py.detach(|| on_pool(threads, || self.inner.pressure_tangent(&uu, &ph, &nn, p, &mut k)))?.map_err(err)?;
+        Ok(k.into_pyarray(py))
+    }
 }
 
 #[pymodule]
