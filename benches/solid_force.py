@@ -14,8 +14,8 @@ batched numpy contraction it replaced (written out below, the same formulas).
 
 Each figure is the best of ``--repeats`` calls at a random small deformation. The second table
 splits the core's force into its parts: F (core), the material's stress P (symengine's compiled
-kernel, with its input packing), the penalty U'(Jbar), the core's contraction, and the rest
-(tethers, follower pressure: numpy). The third times the material kernel on the whole batch and on
+kernel, with its input packing), the penalty U'(Jbar), the core's contraction, the follower
+pressure (core; the numpy contraction it replaced, with the tethers' matrix product, beside it). The third times the material kernel on the whole batch and on
 two halves in two Python threads (whether it releases the GIL). Threads: RAYON_NUM_THREADS.
 Usage: ``python benches/solid_force.py [--repeats N] [--skip-paper] [--no-tangent-paper]``.
 """
@@ -59,6 +59,7 @@ class NumpyVolume:
         self.V = self.dx.sum(axis=1)
         self.penalty = None if s.volumetric is None else materials.volumetric_penalty(**s.volumetric)
         self.pattern = None
+        self.surfaces = {}
 
     def F(self, u):
         F = np.einsum("aei,ajeq->eqij", u.reshape(-1, self.d)[self.nodes], self.dphi) + np.eye(self.d)
@@ -77,13 +78,28 @@ class NumpyVolume:
         H = np.einsum("eq,aeqi,beqk->aibke", Jdx, c, c) - np.einsum("eq,aeqk,beqi->aibke", Jdx, c, c)
         return (d2U / self.V)[None, None, None, None, :] * np.einsum("aei,bek->aibke", g, g) + dU * H
 
+    def scatter(self, nodes, local):
+        return np.bincount((self.d * nodes[:, :, None] + np.arange(self.d)).ravel(), local.ravel(), minlength=self.s.basis.N)
+
     def surface_force(self, u, pressures):
         b = np.zeros(self.s.basis.N)
         if self.asm._tether is not None:
             b -= self.asm._tether @ u
-        for part, sf in self.asm._pressure_parts.items():
-            _, J, nt = self.asm._surface_kinematics(sf, u)
-            b -= self.asm._scatter(sf["nodes"], np.einsum("fq,fqi,afq,fq->afi", J, nt, sf["phi"], sf["dx"]) * pressures[part])
+        for part, p in pressures.items():
+            if part not in self.surfaces:
+                fb = self.s.mesh.facet_basis(part, self.s.intorder, vector=False)
+                self.surfaces[part] = (
+                    np.stack([np.asarray(v[0]) for v in fb.basis]),
+                    np.stack([np.asarray(v[0].grad) for v in fb.basis]),
+                    np.asarray(fb.dx),
+                    np.asarray(fb.normals),
+                    np.asarray(fb.element_dofs),
+                )
+            phi, dphi, dx, N, nodes = self.surfaces[part]
+            F = np.einsum("afi,ajfq->fqij", u.reshape(-1, self.d)[nodes], dphi) + np.eye(self.d)
+            J = np.linalg.det(F)
+            nt = np.einsum("fqij,jfq->fqi", np.swapaxes(np.linalg.inv(F), -1, -2), N)
+            b -= self.scatter(nodes, np.einsum("fq,fqi,afq,fq->afi", J, nt, phi, dx) * p)
         return b
 
     def force(self, u, pressures):
@@ -92,7 +108,7 @@ class NumpyVolume:
         local = -np.einsum("eqij,ajeq,eq->aei", P, self.dphi, self.dx)
         if self.penalty is not None:
             local += self.mean_dilatation(F, False)
-        return self.asm._scatter(self.nodes, local) + self.surface_force(u, pressures)
+        return self.scatter(self.nodes, local) + self.surface_force(u, pressures)
 
     def volume_tangent(self, u):
         F = self.F(u)
@@ -186,8 +202,11 @@ def main() -> None:
         t_U = best(lambda: asm._penalty(jbar), args.repeats) if dU is not None else 0.0
         t_b = best(lambda: asm._core.force(P, F, dU) if dU is not None else asm._core.force(P), args.repeats)
         t_s = best(lambda: ref.surface_force(u, pressures), args.repeats)
+        t_s_core = best(
+            lambda: [sf["core"].pressure_force(u, sf["phi"], sf["N"], pressures[k]) for k, sf in asm._pressure_parts.items()], args.repeats
+        )
         split_rows.append(
-            f"| {name} | {1e3 * t_core:.2f} | {1e3 * t_F:.2f} | {1e3 * t_P:.2f} | {1e3 * t_U:.2f} | {1e3 * t_b:.2f} | {1e3 * t_s:.2f} |"
+            f"| {name} | {1e3 * t_core:.2f} | {1e3 * t_F:.2f} | {1e3 * t_P:.2f} | {1e3 * t_U:.2f} | {1e3 * t_b:.2f} | {1e3 * t_s_core:.2f} | {1e3 * t_s:.2f} |"
         )
         print(split_rows[-1], flush=True)
         # The material kernel: input packing vs the compiled kernel; one batch vs two halves in threads.
@@ -206,8 +225,10 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(main_rows))
     print("\n(tangent: the volume terms, material and penalty, without the follower-pressure and tether parts)\n")
-    print("| mesh | core force ms | F (core) ms | P (material) ms | U'(Jbar) ms | contraction (core) ms | tethers + pressure ms |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| mesh | core force ms | F (core) ms | P (material) ms | U'(Jbar) ms | contraction (core) ms | pressure (core) ms | tethers + pressure numpy ms |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     print("\n".join(split_rows))
     print()
     print("| mesh | points | material input packing ms | compiled kernel, one batch ms | two halves in two threads ms |")

@@ -1,6 +1,7 @@
-"""The solid's volume terms in the core (afsi.core.SolidAssembly, used by the scikit-fem assembler)
-against a plain numpy contraction of the same formulas, in 2D and 3D, P1 and P2, with and without
-the mean-dilatation penalty and follower pressures; determinism across thread counts; errors."""
+"""The solid's element loop in the core (afsi.core.SolidAssembly, used by the scikit-fem assembler
+for the volume terms and the follower pressures) against a plain numpy contraction of the same
+formulas, in 2D and 3D, P1 and P2, with and without the mean-dilatation penalty and follower
+pressures; determinism across thread counts; errors."""
 
 from __future__ import annotations
 
@@ -167,5 +168,9 @@ def test_core_solid_assembly_checks_its_input():
         asm.force(np.zeros((1, 1, 2, 2)), np.zeros((1, 1, 2, 2)))
     with pytest.raises(ValueError, match="both"):
         asm.tangent(np.zeros((1, 1, 2, 2, 2, 2)), np.zeros((1, 1, 2, 2)), np.zeros(1))
+    with pytest.raises(ShapeError, match="phi"):
+        asm.pressure_force(np.zeros(6), np.zeros((1, 1, 2)), np.zeros((1, 1, 2)), 1.0)
+    with pytest.raises(ShapeError, match="normals"):
+        asm.pressure_tangent(np.zeros(6), np.zeros((1, 1, 3)), np.zeros((1, 1, 3)), 1.0)
     F, jbar, inverted = asm.kinematics(np.zeros(6))
     assert F.shape == (1, 1, 2, 2) and jbar.tolist() == [1.0] and inverted is None  # zero gradients: F = I

@@ -83,52 +83,47 @@ class SkfemSolidAssembler:
             T = beta * _vector_mass.assemble(mesh.facet_basis(part, intorder))
             self._tether = T if self._tether is None else self._tether + T
         self._pressure_parts = {part: self._surface(mesh.facet_basis(part, intorder, vector=False)) for part in pressures}
+        # The tether's and the pressures' matrices are summed into the volume tangent's data: the
+        # positions of their entries in its pattern (the faces' nodes are their elements' nodes).
+        self._tether_slots = self._tether_data = None
+        if self._tether is not None:
+            T = sp.csr_matrix(self._tether)
+            T.sum_duplicates()
+            self._tether_slots, self._tether_data = self._slots(T), T.data
         self._clamped = np.unique(np.concatenate([mesh.boundary_dofs(self.basis, p) for p in clamped])) if clamped else np.zeros(0, np.int64)
         self._free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         self.volumetric = volumetric
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
-        self._patterns: dict[str, tuple] = {}
 
     # -- helpers ----------------------------------------------------------------------------
 
-    def _surface(self, fb: skfem.FacetBasis) -> dict[str, FloatArray]:
-        """What a surface load needs of a scalar facet basis, batched like the volume terms."""
+    def _surface(self, fb: skfem.FacetBasis) -> dict[str, Any]:
+        """A surface load's element loop in the core (the faces as elements, with their elements'
+        nodes and basis gradients at the faces' quadrature points), the basis values ``(f, q, a)``
+        and reference normals ``(f, q, i)`` there, and the slots of its tangent's entries."""
+        dphi = np.stack([np.asarray(b[0].grad) for b in fb.basis])  # (a, J, f, q)
+        loop = core.SolidAssembly(np.asarray(fb.element_dofs).T, dphi.transpose(2, 3, 0, 1), np.asarray(fb.dx), self.basis.N // self.dim)
+        n = self.basis.N
+        pattern = sp.csr_matrix((np.ones(loop.nnz), loop.indices, loop.indptr), shape=(n, n))
         return {
-            "phi": np.stack([np.asarray(b[0]) for b in fb.basis]),
-            "dphi": np.stack([np.asarray(b[0].grad) for b in fb.basis]),
-            "dx": np.asarray(fb.dx),
-            "N": np.asarray(fb.normals),
-            "nodes": np.asarray(fb.element_dofs),
+            "core": loop,
+            "phi": np.ascontiguousarray(np.stack([np.asarray(b[0]) for b in fb.basis]).transpose(1, 2, 0)),
+            "N": np.ascontiguousarray(np.asarray(fb.normals).transpose(1, 2, 0)),
+            "slots": self._slots(pattern),
         }
 
-    def _surface_kinematics(self, sf: dict[str, FloatArray], u: FloatArray):
-        """``F^-T`` ``(f, q, i, J)``, ``J`` and ``F^-T N`` on a surface."""
-        un = u.reshape(-1, self.dim)[sf["nodes"]]
-        F = np.einsum("afi,ajfq->fqij", un, sf["dphi"]) + np.eye(self.dim)
-        J = np.linalg.det(F)
-        iT = np.swapaxes(np.linalg.inv(F), -1, -2)
-        return iT, J, np.einsum("fqij,jfq->fqi", iT, sf["N"])
-
-    def _scatter(self, nodes: IntArray, local: FloatArray) -> FloatArray:
-        """Sums local vectors ``(a, e, i)`` on element nodes ``(a, e)`` into a flat nodal vector."""
-        return np.bincount((self.dim * nodes[:, :, None] + np.arange(self.dim)).ravel(), local.ravel(), minlength=self.basis.N)
-
-    def _scatter_matrix(self, key: str, nodes: IntArray, local: FloatArray) -> sp.csr_matrix:
-        """Sums local matrices ``(a, i, b, k, e)`` into a sparse matrix on the vector DoFs. The
-        sparsity pattern and the slot of every local entry are computed once per node set, named
-        by ``key`` ("pressure " and the part)."""
-        if key not in self._patterns:
-            d, n = self.dim, self.basis.N
-            v = (d * nodes[:, None, :] + np.arange(d)[None, :, None]).reshape(-1, nodes.shape[1])
-            m = v.shape[0]
-            rows = np.broadcast_to(v[:, None, :], (m, m, v.shape[1])).ravel()
-            cols = np.broadcast_to(v[None, :, :], (m, m, v.shape[1])).ravel()
-            uniq, slot = np.unique(rows.astype(np.int64) * n + cols, return_inverse=True)
-            indptr = np.searchsorted(uniq // n, np.arange(n + 1))
-            self._patterns[key] = (slot, indptr, (uniq % n).astype(np.int32), len(uniq))
-        slot, indptr, indices, nnz = self._patterns[key]
-        data = np.bincount(slot, local.ravel(), minlength=nnz)
-        return sp.csr_matrix((data, indices, indptr), shape=(self.basis.N,) * 2)
+    def _slots(self, m: sp.csr_matrix) -> IntArray:
+        """The positions of the entries of ``m`` (CSR, no duplicates) in the volume tangent's data."""
+        indptr, indices = self._core.indptr, self._core.indices
+        rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
+        # Within each row the volume pattern's columns are sorted: search row by row, all at once.
+        n = np.int64(m.shape[1])
+        keys = np.repeat(np.arange(m.shape[0], dtype=np.int64), np.diff(indptr)) * n + indices
+        want = rows.astype(np.int64) * n + m.indices
+        pos = np.searchsorted(keys, want)
+        if not (np.all(pos < len(keys)) and np.array_equal(keys[np.minimum(pos, len(keys) - 1)], want)):
+            raise SolidError("solid: a surface matrix has entries outside the volume tangent's pattern")
+        return pos
 
     # -- kinematics -------------------------------------------------------------------------
 
@@ -162,8 +157,7 @@ class SkfemSolidAssembler:
         if self._tether is not None:
             b -= self._tether @ u
         for part, sf in self._pressure_parts.items():
-            _, J, nt = self._surface_kinematics(sf, u)
-            b -= self._scatter(sf["nodes"], np.einsum("fq,fqi,afq,fq->afi", J, nt, sf["phi"], sf["dx"]) * pressures[part])
+            b += sf["core"].pressure_force(u, sf["phi"], sf["N"], pressures[part])
         return b
 
     def tangent(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> sp.csr_matrix:
@@ -175,19 +169,12 @@ class SkfemSolidAssembler:
             data = self._core.tangent(A, F, dU, d2U)
         else:
             data = self._core.tangent(A)
-        n = self.basis.N
-        K = sp.csr_matrix((data, self._core.indices, self._core.indptr), shape=(n, n))  # the pattern's arrays, not copied
         if self._tether is not None:
-            K = K + self._tether
+            data[self._tether_slots] += self._tether_data
         for part, sf in self._pressure_parts.items():
-            # d(J F^-T N)_i / d(grad u)_kL = J (F^-T_kL (F^-T N)_i - (F^-T N)_k F^-T_iL); with
-            # c[b, k] = (F^-T grad phi_b)_k: K[a i, b k] = p int phi_a J (c_bk n_i - n_k c_bi).
-            iT, J, nt = self._surface_kinematics(sf, u)
-            c = np.einsum("fqkl,blfq->bfqk", iT, sf["dphi"])
-            w = pressures[part] * J * sf["dx"]
-            local = np.einsum("afq,fq,bfqk,fqi->aibkf", sf["phi"], w, c, nt) - np.einsum("afq,fq,fqk,bfqi->aibkf", sf["phi"], w, nt, c)
-            K = K + self._scatter_matrix(f"pressure {part}", sf["nodes"], local)
-        return K.tocsr()
+            data[sf["slots"]] += sf["core"].pressure_tangent(u, sf["phi"], sf["N"], pressures[part])
+        n = self.basis.N
+        return sp.csr_matrix((data, self._core.indices, self._core.indptr), shape=(n, n))  # the pattern's arrays, not copied
 
     def energy(self, u: FloatArray) -> float:
         """``int Psi(F) dX`` + ``sum_e V_e U(Jbar_e)`` (with the volumetric penalty) + ``1/2 u . (T u)``."""
