@@ -15,8 +15,10 @@ batched numpy contraction it replaced (written out below, the same formulas).
 Each figure is the best of ``--repeats`` calls at a random small deformation. The second table
 splits the core's force into its parts: F (core), the material's stress P (symengine's compiled
 kernel, with its input packing), the penalty U'(Jbar), the core's contraction, the follower
-pressure (core; the numpy contraction it replaced, with the tethers' matrix product, beside it). The third times the material kernel on the whole batch and on
-two halves in two Python threads (whether it releases the GIL). Threads: RAYON_NUM_THREADS.
+pressure (core; the numpy contraction it replaced, with the tethers' matrix product, beside it);
+the third splits the tangent into the material's A and the core's contraction. The last times the
+material kernel on the whole batch and on two halves in two Python threads (whether it releases
+the GIL). Threads: RAYON_NUM_THREADS.
 Usage: ``python benches/solid_force.py [--repeats N] [--skip-paper] [--no-tangent-paper]``.
 """
 
@@ -169,7 +171,7 @@ def main() -> None:
     ap.add_argument("--no-tangent-paper", action="store_true", help="no tangent on the paper-scale ventricle (memory)")
     args = ap.parse_args()
     print(f"RAYON_NUM_THREADS={os.environ.get('RAYON_NUM_THREADS', 'unset')}", flush=True)
-    main_rows, split_rows, kernel_rows = [], [], []
+    main_rows, split_rows, kernel_rows, tangent_rows = [], [], [], []
     for name, make, scale in cases(args.skip_paper):
         s = make()
         ref = NumpyVolume(s)
@@ -190,15 +192,16 @@ def main() -> None:
             del bare
         main_rows.append(
             f"| {name} | {s.mesh.mesh.nelements} | {s.n_nodes} | {1e3 * t_np:.2f} | {1e3 * t_core:.2f} | {t_np / t_core:.1f} | "
-            f"{1e3 * t_tan_np:.0f} | {1e3 * t_tan_core:.0f} | {t_tan_np / t_tan_core:.1f} | {err:.1e} |"
+            f"{1e3 * t_tan_np:.1f} | {1e3 * t_tan_core:.1f} | {t_tan_np / t_tan_core:.1f} | {err:.1e} |"
         )
         print(main_rows[-1], flush=True)
         # The core's force, part by part.
         F, jbar, _ = asm._core.kinematics(u)
-        P = s.material.stress(F, fibres=s.fibres or None)
+        fibres = asm.fibres or None  # what the assembler hands the material (constant directions as such)
+        P = s.material.stress(F, fibres=fibres)
         dU = asm._penalty(jbar)[1] if asm._penalty else None
         t_F = best(lambda: asm._core.kinematics(u), args.repeats)
-        t_P = best(lambda: s.material.stress(F, fibres=s.fibres or None), args.repeats)
+        t_P = best(lambda: s.material.stress(F, fibres=fibres), args.repeats)
         t_U = best(lambda: asm._penalty(jbar), args.repeats) if dU is not None else 0.0
         t_b = best(lambda: asm._core.force(P, F, dU) if dU is not None else asm._core.force(P), args.repeats)
         t_s = best(lambda: ref.surface_force(u, pressures), args.repeats)
@@ -211,13 +214,21 @@ def main() -> None:
         print(split_rows[-1], flush=True)
         # The material kernel: input packing vs the compiled kernel; one batch vs two halves in threads.
         mat = s.material
-        X, _ = mat._inputs(F, s.fibres or None)
+        X, _ = mat._inputs(F, fibres)
         kern = materials._kernel(type(mat), mat.dim, mat._options_key(), "stress")
-        t_in = best(lambda: mat._inputs(F, s.fibres or None), args.repeats)
+        t_in = best(lambda: mat._inputs(F, fibres), args.repeats)
         t_k = best(lambda: kern(X), args.repeats)
         halves = np.array_split(X, 2)
         with concurrent.futures.ThreadPoolExecutor(2) as pool:
             t_k2 = best(lambda: list(pool.map(kern, halves)), args.repeats)
+        if tangent:
+            A = mat.tangent(F, fibres=fibres)
+            d2U = asm._penalty(jbar)[2] if asm._penalty else None
+            t_A = best(lambda: mat.tangent(F, fibres=fibres), rt)
+            t_K = best(lambda: asm._core.tangent(A, F, dU, d2U) if dU is not None else asm._core.tangent(A), rt)
+            tangent_rows.append(f"| {name} | {1e3 * t_tan_core:.1f} | {1e3 * t_A:.1f} | {1e3 * t_K:.1f} | {asm._core.nnz} |")
+            print(tangent_rows[-1], flush=True)
+            del A
         kernel_rows.append(f"| {name} | {X.shape[0]} | {1e3 * t_in:.1f} | {1e3 * t_k:.1f} | {1e3 * t_k2:.1f} |")
         print(kernel_rows[-1], flush=True)
     print()
@@ -230,6 +241,10 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(split_rows))
+    print()
+    print("| mesh | core tangent ms | A (material) ms | core contraction (with penalty) ms | nnz |")
+    print("|---|---|---|---|---|")
+    print("\n".join(tangent_rows))
     print()
     print("| mesh | points | material input packing ms | compiled kernel, one batch ms | two halves in two threads ms |")
     print("|---|---|---|---|---|")

@@ -23,8 +23,8 @@ what was reached.
 
 The model is written once, here: :class:`Solid` checks the arguments, evaluates the loads, runs
 the load stepping and Newton's method and probes positions. The assembly on a back end's own
-spaces is a :class:`afsi.backends.base.SolidAssembler`: scikit-fem's batched numpy contractions
-(:mod:`afsi.backends.skfem.solid`, the default) or dolfinx's UFL forms, PETSc and MPI
+spaces is a :class:`afsi.backends.base.SolidAssembler`: scikit-fem's bases with the core's element
+loop (:mod:`afsi.backends.skfem.solid`, the default) or dolfinx's UFL forms, PETSc and MPI
 (:mod:`afsi.backends.dolfinx.solid`, ``DolfinxSolid``).
 """
 
