@@ -804,7 +804,8 @@ mod tests {
 
     #[test]
     fn matches_the_dense_reference_2d_and_3d() {
-        for (d, nloc, nq) in [(2, 3, 1), (2, 6, 3), (3, 4, 1), (3, 10, 4)] {
+        // Any number of nodes per element (5 and 7: no Lagrange simplex).
+        for (d, nloc, nq) in [(2, 3, 1), (2, 6, 3), (2, 7, 2), (3, 4, 1), (3, 10, 4), (3, 5, 2)] {
             let nn = 3 * nloc;
             let (s, elements, grads, dx) = random_solid(d, nn, 5, nloc, nq, 7 + d as u64);
             let mut r = Lcg(99);
