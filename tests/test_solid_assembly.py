@@ -121,6 +121,10 @@ def test_tangents_do_not_share_their_values():
     K0_copy = K0.copy()
     K1 = s.tangent(u)
     assert abs(K0 - K0_copy).max() == 0.0 and abs(K1 - K0).max() > 0.0
+    # They share the pattern's index arrays, which no in-place operation may change.
+    with pytest.raises(ValueError, match="read-only"):
+        K1.eliminate_zeros()
+    assert np.shares_memory(K1.indices, s.assembler._core.indices) and (K1 @ np.ones(s.basis.N)).shape == (s.basis.N,)
 
 
 def test_results_are_bitwise_identical_for_any_thread_count():

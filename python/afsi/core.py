@@ -462,6 +462,9 @@ class SolidAssembly:
         small = indptr[-1] < 2**31  # scipy's own index type when it fits
         self.indptr: npt.NDArray[np.integer] = indptr.astype(np.int32) if small else indptr
         self.indices: npt.NDArray[np.integer] = indices.astype(np.int32) if small else indices
+        # Matrices built on the pattern share these arrays: read-only, so that no in-place sparse
+        # operation (eliminate_zeros, ...) on one of them can change the others.
+        self.indptr.flags.writeable = self.indices.flags.writeable = False
         self.volumes: FloatArray = self._native.volumes()
 
     @property
