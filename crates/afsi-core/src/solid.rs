@@ -26,13 +26,15 @@
 //!
 //! # Parallelism and determinism
 //!
-//! Per-element work (F, local forces, `g`) is parallel over elements, each writing its own slots.
-//! Sums over elements are gathers: each node (and each row block of the tangent, the `dim` rows
-//! of one node, contiguous in CSR) adds its contributions itself, element by element in increasing
-//! element order, so every output value is accumulated in one fixed order whatever the number of
-//! threads: results are bitwise identical for any thread count, with no atomics or locks. The
-//! tangent's row blocks compute the element matrices' rows on the fly (no element-matrix buffer:
-//! each element's matrix is computed once in all, one node's rows at a time).
+//! Per-element work (F, local forces) is parallel over elements, each writing its own slots. The
+//! force's sum over elements is a gather: each node adds its contributions itself, element by
+//! element in increasing element order. The tangent's element matrices are computed element by
+//! element (each element's `A` read once) and added into the CSR data colour by colour: the
+//! elements are coloured once, at construction (greedy, in element order), so that no two of a
+//! colour share a node; the elements of one colour run in parallel and write disjoint rows. (The
+//! surface terms gather row blocks node by node, like the force.) Every output value is thus
+//! accumulated in one fixed order whatever the number of threads: results are bitwise identical
+//! for any thread count, with no atomics or locks.
 
 use crate::error::CoreError;
 use rayon::prelude::*;
@@ -86,11 +88,33 @@ pub struct SolidAssembly {
     /// For incidence `t` and local node `b`, the rank of node `elements[e * nloc + b]` among the
     /// neighbours of the incident node: `inc_cols[t * nloc + b]`.
     inc_cols: Vec<u32>,
+    /// The incidence of local node `a` of element `e`: `elem_inc[e * nloc + a]`.
+    elem_inc: Vec<usize>,
+    /// Elements by colour (no two elements of one colour share a node), in increasing order
+    /// within each: `colour_elems[colour_ptr[c]..colour_ptr[c + 1]]`.
+    colour_ptr: Vec<usize>,
+    colour_elems: Vec<usize>,
     /// Node n has `nb_ptr[n + 1] - nb_ptr[n]` neighbours (nodes it shares an element with,
     /// itself included); its rows have `dim` entries per neighbour.
     nb_ptr: Vec<usize>,
     indptr: Vec<usize>,
     indices: Vec<usize>,
+}
+
+/// A raw pointer that may cross threads: the tangent's data, written by the elements of one
+/// colour at a time (see the SAFETY note where it is written through).
+#[derive(Clone, Copy)]
+struct SyncPtr(*mut f64);
+// SAFETY: it points into a buffer borrowed mutably for the whole parallel region, and the tasks
+// that share it write disjoint entries (the rows of the nodes of distinct elements of one colour).
+unsafe impl Send for SyncPtr {}
+// SAFETY: as for Send: shared references only copy the pointer out (`get`).
+unsafe impl Sync for SyncPtr {}
+impl SyncPtr {
+    #[inline(always)]
+    fn get(self) -> *mut f64 {
+        self.0
+    }
 }
 
 /// `cof F = det F F^-T` of a `D x D` matrix (row-major) and `det F`.
@@ -218,6 +242,41 @@ impl SolidAssembly {
                 indptr.push(indices.len());
             }
         }
+        let mut elem_inc = vec![0usize; elements.len()];
+        for (t, &s) in inc.iter().enumerate() {
+            elem_inc[s] = t;
+        }
+        // Greedy colouring in element order: the first colour no earlier neighbour has.
+        let mut colour = vec![usize::MAX; nel];
+        let mut stamp: Vec<usize> = Vec::new();
+        for e in 0..nel {
+            for &n in &elements[e * nloc..(e + 1) * nloc] {
+                for &t in &inc[inc_ptr[n]..inc_ptr[n + 1]] {
+                    let c = colour[t / nloc];
+                    if c != usize::MAX {
+                        stamp[c] = e;
+                    }
+                }
+            }
+            let c = stamp.iter().position(|&st| st != e).unwrap_or(stamp.len());
+            if c == stamp.len() {
+                stamp.push(e);
+            }
+            colour[e] = c;
+        }
+        let mut colour_ptr = vec![0usize; stamp.len() + 1];
+        for &c in &colour {
+            colour_ptr[c + 1] += 1;
+        }
+        for c in 0..stamp.len() {
+            colour_ptr[c + 1] += colour_ptr[c];
+        }
+        let mut colour_elems = vec![0usize; nel];
+        let mut next = colour_ptr.clone();
+        for (e, &c) in colour.iter().enumerate() {
+            colour_elems[next[c]] = e;
+            next[c] += 1;
+        }
         Ok(SolidAssembly {
             dim,
             num_nodes,
@@ -231,6 +290,9 @@ impl SolidAssembly {
             inc_ptr,
             inc,
             inc_cols,
+            elem_inc,
+            colour_ptr,
+            colour_elems,
             nb_ptr,
             indptr,
             indices,
@@ -449,99 +511,109 @@ impl SolidAssembly {
     fn tangent_impl<const D: usize>(&self, a: &[f64], dilatation: Option<Dilatation<'_>>, data: &mut [f64]) {
         let (nloc, nq) = (self.nloc, self.nq);
         let d4 = D * D * D * D;
-        // g_e = int_e cof F grad phi dX per element and local node (for the rank-one term).
-        let g = dilatation.map(|v| {
-            let mut g = vec![0.0; self.nel * nloc * D];
-            g.par_chunks_mut(nloc * D).enumerate().for_each(|(e, ge)| {
-                for q in 0..nq {
-                    let eq = e * nq + q;
-                    let (c, _) = cofactor::<D>(&v.f[eq * D * D..(eq + 1) * D * D]);
-                    let gr = &self.grads[eq * nloc * D..(eq + 1) * nloc * D];
-                    for b in 0..nloc {
-                        for k in 0..D {
-                            let mut acc = 0.0;
-                            for l in 0..D {
-                                acc += c[k * D + l] * gr[b * D + l];
-                            }
-                            ge[b * D + k] += acc * self.dx[eq];
-                        }
-                    }
-                }
-            });
-            g
-        });
-        self.row_blocks::<D>(data).into_par_iter().enumerate().for_each_init(
-            || vec![0.0; D * nloc * D],
-            |kl, (n, block)| {
-                block.fill(0.0);
-                for t in self.inc_ptr[n]..self.inc_ptr[n + 1] {
-                    let s = self.inc[t];
-                    let (e, al) = (s / nloc, s % nloc);
-                    kl.fill(0.0);
+        let m = nloc * D;
+        data.fill(0.0);
+        let out = SyncPtr(data.as_mut_ptr());
+        for elems in self.colour_ptr.windows(2).map(|w| &self.colour_elems[w[0]..w[1]]) {
+            elems.par_iter().for_each_init(
+                || (vec![0.0; m * m], vec![0.0; m]),
+                |(ke, g), &e| {
+                    ke.fill(0.0);
+                    g.fill(0.0);
                     for q in 0..nq {
                         let eq = e * nq + q;
                         let w = self.dx[eq];
-                        let gr = &self.grads[eq * nloc * D..(eq + 1) * nloc * D];
-                        let ga = &gr[al * D..(al + 1) * D];
+                        let gr = &self.grads[eq * m..(eq + 1) * m];
                         let aq = &a[eq * d4..(eq + 1) * d4];
-                        // T[i][k][L] = w sum_J dphi_a,J A_iJkL (+ U' w d cof_iJ/dF_kL dphi_a,J).
-                        let mut tt = [0.0; 27];
-                        for i in 0..D {
-                            for jj in 0..D {
-                                let gj = w * ga[jj];
-                                let row = &aq[(i * D + jj) * D * D..(i * D + jj + 1) * D * D];
-                                for (tv, av) in tt[i * D * D..(i + 1) * D * D].iter_mut().zip(row) {
-                                    *tv += gj * av;
-                                }
-                            }
-                        }
-                        if let Some(v) = &dilatation {
-                            // d cof_iJ / dF_kL = (cof_iJ cof_kL - cof_kJ cof_iL) / det F.
-                            let (c, j) = cofactor::<D>(&v.f[eq * D * D..(eq + 1) * D * D]);
-                            let coef = v.du[e] * w / j;
-                            let mut cc = [0.0; 3];
-                            for i in 0..D {
-                                for jj in 0..D {
-                                    cc[i] += c[i * D + jj] * ga[jj];
-                                }
-                            }
-                            for i in 0..D {
-                                for k in 0..D {
-                                    for l in 0..D {
-                                        tt[(i * D + k) * D + l] += coef * (cc[i] * c[k * D + l] - cc[k] * c[i * D + l]);
-                                    }
-                                }
-                            }
-                        }
-                        for b in 0..nloc {
-                            let gb = &gr[b * D..(b + 1) * D];
-                            for i in 0..D {
+                        let cof = dilatation.map(|v| cofactor::<D>(&v.f[eq * D * D..(eq + 1) * D * D]));
+                        if let Some((c, _)) = &cof {
+                            // g_e = int_e cof F grad phi dX (the rank-one term's vector).
+                            for b in 0..nloc {
                                 for k in 0..D {
                                     let mut acc = 0.0;
                                     for l in 0..D {
-                                        acc += tt[(i * D + k) * D + l] * gb[l];
+                                        acc += c[k * D + l] * gr[b * D + l];
                                     }
-                                    kl[(i * nloc + b) * D + k] += acc;
+                                    g[b * D + k] += acc * w;
+                                }
+                            }
+                        }
+                        for al in 0..nloc {
+                            let ga = &gr[al * D..(al + 1) * D];
+                            // T[i][k][L] = w sum_J dphi_a,J A_iJkL (+ U' w d cof_iJ/dF_kL dphi_a,J).
+                            let mut tt = [0.0; 27];
+                            for i in 0..D {
+                                for jj in 0..D {
+                                    let gj = w * ga[jj];
+                                    let row = &aq[(i * D + jj) * D * D..(i * D + jj + 1) * D * D];
+                                    for (tv, av) in tt[i * D * D..(i + 1) * D * D].iter_mut().zip(row) {
+                                        *tv += gj * av;
+                                    }
+                                }
+                            }
+                            if let (Some(v), Some((c, j))) = (&dilatation, &cof) {
+                                // d cof_iJ / dF_kL = (cof_iJ cof_kL - cof_kJ cof_iL) / det F.
+                                let coef = v.du[e] * w / j;
+                                let mut cc = [0.0; 3];
+                                for i in 0..D {
+                                    for jj in 0..D {
+                                        cc[i] += c[i * D + jj] * ga[jj];
+                                    }
+                                }
+                                for i in 0..D {
+                                    for k in 0..D {
+                                        for l in 0..D {
+                                            tt[(i * D + k) * D + l] += coef * (cc[i] * c[k * D + l] - cc[k] * c[i * D + l]);
+                                        }
+                                    }
+                                }
+                            }
+                            for i in 0..D {
+                                let krow = &mut ke[(al * D + i) * m..(al * D + i + 1) * m];
+                                for b in 0..nloc {
+                                    let gb = &gr[b * D..(b + 1) * D];
+                                    for k in 0..D {
+                                        let mut acc = 0.0;
+                                        for l in 0..D {
+                                            acc += tt[(i * D + k) * D + l] * gb[l];
+                                        }
+                                        krow[b * D + k] += acc;
+                                    }
                                 }
                             }
                         }
                     }
-                    if let (Some(v), Some(g)) = (&dilatation, &g) {
+                    if let Some(v) = &dilatation {
                         let r = v.d2u[e] / self.volumes[e];
-                        let ge = &g[e * nloc * D..(e + 1) * nloc * D];
+                        for (row, &gr_) in g.iter().enumerate() {
+                            let gai = r * gr_;
+                            for (kv, &gv) in ke[row * m..(row + 1) * m].iter_mut().zip(g.iter()) {
+                                *kv += gai * gv;
+                            }
+                        }
+                    }
+                    for al in 0..nloc {
+                        let n = self.elements[e * nloc + al];
+                        let t = self.elem_inc[e * nloc + al];
+                        let width = D * (self.nb_ptr[n + 1] - self.nb_ptr[n]);
+                        let cols = &self.inc_cols[t * nloc..(t + 1) * nloc];
                         for i in 0..D {
-                            let gai = r * ge[al * D + i];
-                            for b in 0..nloc {
+                            let start = self.indptr[D * n] + i * width;
+                            let krow = &ke[(al * D + i) * m..(al * D + i + 1) * m];
+                            for (b, &jb) in cols.iter().enumerate() {
                                 for k in 0..D {
-                                    kl[(i * nloc + b) * D + k] += gai * ge[b * D + k];
+                                    let at = start + jb as usize * D + k;
+                                    // SAFETY: `at` < nnz (a slot of node n's rows); the elements
+                                    // of one colour share no node, so no two tasks write the rows
+                                    // of one node, and `data` is borrowed mutably throughout.
+                                    unsafe { *out.get().add(at) += krow[b * D + k] };
                                 }
                             }
                         }
                     }
-                    self.add_rows::<D>(n, t, kl, block);
-                }
-            },
-        );
+                },
+            );
+        }
     }
 
     fn check_surface(&self, u: &[f64], phi: &[f64], normals: &[f64]) -> Result<(), CoreError> {
@@ -924,6 +996,24 @@ mod tests {
         }
         assert_eq!(got, want);
         assert_eq!(s.indptr().len(), 40 * d + 1);
+    }
+
+    #[test]
+    fn no_two_elements_of_a_colour_share_a_node() {
+        let (s, elements, _, _) = random_solid(3, 400, 900, 10, 1, 13);
+        assert_eq!(*s.colour_ptr.last().unwrap(), 900);
+        let mut seen = std::collections::BTreeSet::new();
+        for w in s.colour_ptr.windows(2) {
+            let mut owner = vec![usize::MAX; 400];
+            for &e in &s.colour_elems[w[0]..w[1]] {
+                assert!(seen.insert(e), "element {e} coloured twice");
+                for &n in &elements[e * 10..(e + 1) * 10] {
+                    assert!(owner[n] == usize::MAX || owner[n] == e, "elements {} and {e} share node {n}", owner[n]);
+                    owner[n] = e;
+                }
+            }
+        }
+        assert_eq!(seen.len(), 900);
     }
 
     #[test]
