@@ -9,7 +9,9 @@
 //! * [`Kron`]: Kronecker products of banded 1D operators on lattice tensors (the fluid's matrix-free
 //!   mass, divergence and quadrature operators);
 //! * [`convection`], [`skew_convection`]: the matrix-free, sum-factorized convection load of Q_k
-//!   lattice fields, in convective and skew-symmetric form.
+//!   lattice fields, in convective and skew-symmetric form;
+//! * [`SolidAssembly`]: the Lagrangian solid's element loop (deformation gradient, nodal forces,
+//!   the tangent into a fixed CSR pattern, the mean-dilatation penalty), deterministic in parallel.
 //!
 //! The core knows nothing of Python or of finite-element libraries: back ends hand it flat arrays.
 
@@ -82,6 +84,7 @@ mod error;
 pub mod fastdiag;
 mod grid;
 pub mod kernel;
+pub mod solid;
 pub mod tensor;
 
 pub use convection::{convection, skew_convection};
@@ -91,6 +94,7 @@ pub use error::CoreError;
 pub use fastdiag::{Boundary, FastDiag};
 pub use grid::{Grid, DEFAULT_LOCATE_TOL};
 pub use kernel::{Kernel, ALL_KERNELS};
+pub use solid::{Dilatation, Inverted, SolidAssembly};
 pub use tensor::{Banded, Kron};
 
 /// Interpolates the lattice field `u` (`num_nodes * k`, node-major) to the points

@@ -1,11 +1,14 @@
-"""The solid's assembly on scikit-fem's spaces: batched numpy contractions (a
-:class:`afsi.backends.base.SolidAssembler` for :class:`afsi.solid.Solid`, the default).
+"""The solid's assembly on scikit-fem's spaces (a :class:`afsi.backends.base.SolidAssembler`
+for :class:`afsi.solid.Solid`, the default).
 
 Everything runs on the full, replicated arrays: the displacement is flat node-major over the
-vector DoFs of :meth:`afsi.meshes.SolidMesh.basis`; forces and tangents are contractions of the
-scalar basis' gradients at the quadrature points, summed into nodal vectors and sparse matrices
-(sparsity patterns computed once per node set). Newton's linear systems on the free DoFs are
-solved by SuperLU.
+vector DoFs of :meth:`afsi.meshes.SolidMesh.basis`. The volume terms (the deformation gradient,
+the forces and tangents from the material's ``P`` and ``A`` at the quadrature points, the
+mean-dilatation penalty) are the core's element loop (:class:`afsi.core.SolidAssembly`, on the
+scalar basis' gradients at the quadrature points; the tangent's pattern computed once); the
+materials' stresses are evaluated here, in one batch. The surface terms (follower pressures) are
+batched numpy contractions summed into nodal vectors and sparse matrices (sparsity patterns
+computed once per part). Newton's linear systems on the free DoFs are solved by SuperLU.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import scipy.sparse.linalg as spla
 import skfem
 from skfem.helpers import dot
 
+from afsi import core
 from afsi.errors import InvertedElementError, SolidError
 
 __all__ = ["SkfemSolidAssembler"]
@@ -60,157 +64,132 @@ class SkfemSolidAssembler:
     ) -> None:
         self.dim = d = mesh.dim
         self.material = material
-        self.fibres = dict(fibres_q)
+        # Constant directions go to the material as such (one vector each, not one per point:
+        # the compiled kernel's inputs are then packed by broadcasting).
+        constant = all(np.shape(v) == (d,) for v in fibres.values())
+        self.fibres = {k: np.asarray(v, dtype=float) for k, v in fibres.items()} if constant else dict(fibres_q)
         self.basis = mesh.basis(intorder)
         self.scalar = scalar
         if not np.allclose(self.basis.doflocs[:, ::d], scalar.doflocs):
             raise SolidError("solid: the vector DoFs are not node-major (scikit-fem's ElementVector numbering changed?)")
-        # Gradients of the scalar basis at the quadrature points, (local dof, d, element, point),
-        # the weights, and the element nodes: forces and tangents are batched contractions of these.
-        self._dphi = np.stack([np.asarray(phi[0].grad) for phi in scalar.basis])
+        # The volume terms: the core's element loop on the element nodes, the gradients of the
+        # scalar basis at the quadrature points (element, point, local dof, d) and the weights.
+        dphi = np.stack([np.asarray(phi[0].grad) for phi in scalar.basis])  # (local dof, d, element, point)
         self._dx = np.asarray(scalar.dx)
-        self._enodes = np.asarray(scalar.element_dofs)  # (local dof, element)
+        self._core = core.SolidAssembly(np.asarray(scalar.element_dofs).T, dphi.transpose(2, 3, 0, 1), self._dx, scalar.N)
         # Tethers are linear: one matrix, assembled once.
         self._tether = None
         for part, beta in tethers.items():
             T = beta * _vector_mass.assemble(mesh.facet_basis(part, intorder))
             self._tether = T if self._tether is None else self._tether + T
         self._pressure_parts = {part: self._surface(mesh.facet_basis(part, intorder, vector=False)) for part in pressures}
+        # The tether's and the pressures' matrices are summed into the volume tangent's data: the
+        # positions of their entries in its pattern (the faces' nodes are their elements' nodes).
+        self._tether_slots = self._tether_data = None
+        if self._tether is not None:
+            T = sp.csr_matrix(self._tether)
+            T.sum_duplicates()
+            self._tether_slots, self._tether_data = self._slots(T), T.data
         self._clamped = np.unique(np.concatenate([mesh.boundary_dofs(self.basis, p) for p in clamped])) if clamped else np.zeros(0, np.int64)
         self._free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         self.volumetric = volumetric
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
-        self._volume = self._dx.sum(axis=1)  # element volumes
-        self._patterns: dict[str, tuple] = {}
 
     # -- helpers ----------------------------------------------------------------------------
 
-    def _mean_dilatation(self, F: FloatArray, tangent: bool):
-        """The volumetric energy ``sum_e V_e U(Jbar_e)`` of the element-mean Jacobian
-        ``Jbar_e = int_e J dX / V_e`` (Nagtegaal's mean dilatation: one volume constraint per
-        element, which keeps nearly incompressible P2/Q2 solids from locking). Returns the local
-        forces ``-U'(Jbar) dJbar`` ``(a, e, i)`` and, with ``tangent``, the local tangents."""
-        J = np.linalg.det(F)
-        iT = np.swapaxes(np.linalg.inv(F), -1, -2)
-        c = np.einsum("eqij,ajeq->aeqi", iT, self._dphi)  # F^-T grad phi_a
-        Jdx = J * self._dx
-        g = np.einsum("eq,aeqi->aei", Jdx, c)  # V_e dJbar / du_(a,i)
-        _, dU, d2U = self._penalty(Jdx.sum(axis=1) / self._volume)
-        force = -dU[None, :, None] * g
-        if not tangent:
-            return force, None
-        H = np.einsum("eq,aeqi,beqk->aibke", Jdx, c, c) - np.einsum("eq,aeqk,beqi->aibke", Jdx, c, c)
-        local = (d2U / self._volume)[None, None, None, None, :] * np.einsum("aei,bek->aibke", g, g) + dU * H
-        return force, local
-
-    def _surface(self, fb: skfem.FacetBasis) -> dict[str, FloatArray]:
-        """What a surface load needs of a scalar facet basis, batched like the volume terms."""
+    def _surface(self, fb: skfem.FacetBasis) -> dict[str, Any]:
+        """A surface load's element loop in the core (the faces as elements, with their elements'
+        nodes and basis gradients at the faces' quadrature points), the basis values ``(f, q, a)``
+        and reference normals ``(f, q, i)`` there, and the slots of its tangent's entries."""
+        dphi = np.stack([np.asarray(b[0].grad) for b in fb.basis])  # (a, J, f, q)
+        loop = core.SolidAssembly(np.asarray(fb.element_dofs).T, dphi.transpose(2, 3, 0, 1), np.asarray(fb.dx), self.basis.N // self.dim)
+        n = self.basis.N
+        pattern = sp.csr_matrix((np.ones(loop.nnz), loop.indices, loop.indptr), shape=(n, n))
         return {
-            "phi": np.stack([np.asarray(b[0]) for b in fb.basis]),
-            "dphi": np.stack([np.asarray(b[0].grad) for b in fb.basis]),
-            "dx": np.asarray(fb.dx),
-            "N": np.asarray(fb.normals),
-            "nodes": np.asarray(fb.element_dofs),
+            "core": loop,
+            "phi": np.ascontiguousarray(np.stack([np.asarray(b[0]) for b in fb.basis]).transpose(1, 2, 0)),
+            "N": np.ascontiguousarray(np.asarray(fb.normals).transpose(1, 2, 0)),
+            "slots": self._slots(pattern),
         }
 
-    def _surface_kinematics(self, sf: dict[str, FloatArray], u: FloatArray):
-        """``F^-T`` ``(f, q, i, J)``, ``J`` and ``F^-T N`` on a surface."""
-        un = u.reshape(-1, self.dim)[sf["nodes"]]
-        F = np.einsum("afi,ajfq->fqij", un, sf["dphi"]) + np.eye(self.dim)
-        J = np.linalg.det(F)
-        iT = np.swapaxes(np.linalg.inv(F), -1, -2)
-        return iT, J, np.einsum("fqij,jfq->fqi", iT, sf["N"])
-
-    def _scatter(self, nodes: IntArray, local: FloatArray) -> FloatArray:
-        """Sums local vectors ``(a, e, i)`` on element nodes ``(a, e)`` into a flat nodal vector."""
-        return np.bincount((self.dim * nodes[:, :, None] + np.arange(self.dim)).ravel(), local.ravel(), minlength=self.basis.N)
-
-    def _scatter_matrix(self, key: str, nodes: IntArray, local: FloatArray) -> sp.csr_matrix:
-        """Sums local matrices ``(a, i, b, k, e)`` into a sparse matrix on the vector DoFs. The
-        sparsity pattern and the slot of every local entry are computed once per node set, named
-        by ``key`` ("volume", or "pressure " and the part)."""
-        if key not in self._patterns:
-            d, n = self.dim, self.basis.N
-            v = (d * nodes[:, None, :] + np.arange(d)[None, :, None]).reshape(-1, nodes.shape[1])
-            m = v.shape[0]
-            rows = np.broadcast_to(v[:, None, :], (m, m, v.shape[1])).ravel()
-            cols = np.broadcast_to(v[None, :, :], (m, m, v.shape[1])).ravel()
-            uniq, slot = np.unique(rows.astype(np.int64) * n + cols, return_inverse=True)
-            indptr = np.searchsorted(uniq // n, np.arange(n + 1))
-            self._patterns[key] = (slot, indptr, (uniq % n).astype(np.int32), len(uniq))
-        slot, indptr, indices, nnz = self._patterns[key]
-        data = np.bincount(slot, local.ravel(), minlength=nnz)
-        return sp.csr_matrix((data, indices, indptr), shape=(self.basis.N,) * 2)
+    def _slots(self, m: sp.csr_matrix) -> IntArray:
+        """The positions of the entries of ``m`` (CSR, no duplicates) in the volume tangent's data."""
+        indptr, indices = self._core.indptr, self._core.indices
+        rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
+        # Within each row the volume pattern's columns are sorted: search row by row, all at once.
+        n = np.int64(m.shape[1])
+        keys = np.repeat(np.arange(m.shape[0], dtype=np.int64), np.diff(indptr)) * n + indices
+        want = rows.astype(np.int64) * n + m.indices
+        pos = np.searchsorted(keys, want)
+        if not (np.all(pos < len(keys)) and np.array_equal(keys[np.minimum(pos, len(keys) - 1)], want)):
+            raise SolidError("solid: a surface matrix has entries outside the volume tangent's pattern")
+        return pos
 
     # -- kinematics -------------------------------------------------------------------------
 
+    def _kinematics(self, u: FloatArray, where: str = "") -> tuple[FloatArray, FloatArray]:
+        """``F = I + grad u`` at the quadrature points ``(nel, nqp, d, d)`` and the element-mean
+        Jacobians ``Jbar_e = int_e det F dX / V_e``; checks ``det F > 0``."""
+        F, jbar, inverted = self._core.kinematics(u)
+        if inverted is not None:
+            e, q, J, count = inverted
+            raise InvertedElementError(
+                f"solid: inverted element {e} (J = {J:.3g} at quadrature point {q}; {count} element(s) in all){' ' + where if where else ''}"
+            )
+        return F, jbar
+
     def deformation_gradient(self, u: FloatArray, where: str = "") -> FloatArray:
         """``F = I + grad u`` at the quadrature points, ``(nel, nqp, d, d)``; checks ``det F > 0``."""
-        un = u.reshape(-1, self.dim)[self._enodes]  # (a, e, i)
-        F = np.einsum("aei,ajeq->eqij", un, self._dphi) + np.eye(self.dim)
-        J = np.linalg.det(F)
-        bad = ~(J > 0)
-        if bad.any():
-            e, q = np.argwhere(bad)[0]
-            raise InvertedElementError(
-                f"solid: inverted element {int(e)} (J = {J[e, q]:.3g} at quadrature point {int(q)}; "
-                f"{int(bad.any(axis=1).sum())} element(s) in all){' ' + where if where else ''}"
-            )
-        return F
+        return self._kinematics(u, where)[0]
 
     # -- forces -----------------------------------------------------------------------------
 
     def force(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> FloatArray:
-        """The nodal force ``b`` (flat, node-major) at displacement ``u``."""
-        F = self.deformation_gradient(u, where)
+        """The nodal force ``b`` (flat, node-major) at displacement ``u``: the material's stress
+        and, with the volumetric penalty, its extra stress ``U'(Jbar_e) cof F`` (mean dilatation:
+        the energy ``sum_e V_e U(Jbar_e)``)."""
+        F, jbar = self._kinematics(u, where)
         P = self.material.stress(F, fibres=self.fibres or None)  # (e, q, i, J)
-        local = -np.einsum("eqij,ajeq,eq->aei", P, self._dphi, self._dx)
         if self.volumetric is not None:
-            local += self._mean_dilatation(F, tangent=False)[0]
-        b = self._scatter(self._enodes, local)
+            b = self._core.force(P, F, self._penalty(jbar)[1])
+        else:
+            b = self._core.force(P)
         if self._tether is not None:
             b -= self._tether @ u
         for part, sf in self._pressure_parts.items():
-            _, J, nt = self._surface_kinematics(sf, u)
-            b -= self._scatter(sf["nodes"], np.einsum("fq,fqi,afq,fq->afi", J, nt, sf["phi"], sf["dx"]) * pressures[part])
+            b += sf["core"].pressure_force(u, sf["phi"], sf["N"], pressures[part])
         return b
 
     def tangent(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> sp.csr_matrix:
-        """``K = -d b / d u``: material, tether and follower-pressure parts."""
-        F = self.deformation_gradient(u, where)
+        """``K = -d b / d u``: material, volumetric, tether and follower-pressure parts."""
+        F, jbar = self._kinematics(u, where)
         A = self.material.tangent(F, fibres=self.fibres or None)  # (e, q, i, J, k, L)
-        T = np.einsum("ajeq,eqijkl,eq->eqaikl", self._dphi, A, self._dx, optimize=True)
-        local = np.einsum("eqaikl,bleq->aibke", T, self._dphi, optimize=True)
         if self.volumetric is not None:
-            local += self._mean_dilatation(F, tangent=True)[1]
-        K = self._scatter_matrix("volume", self._enodes, local)
+            _, dU, d2U = self._penalty(jbar)
+            data = self._core.tangent(A, F, dU, d2U)
+        else:
+            data = self._core.tangent(A)
         if self._tether is not None:
-            K = K + self._tether
+            data[self._tether_slots] += self._tether_data
         for part, sf in self._pressure_parts.items():
-            # d(J F^-T N)_i / d(grad u)_kL = J (F^-T_kL (F^-T N)_i - (F^-T N)_k F^-T_iL); with
-            # c[b, k] = (F^-T grad phi_b)_k: K[a i, b k] = p int phi_a J (c_bk n_i - n_k c_bi).
-            iT, J, nt = self._surface_kinematics(sf, u)
-            c = np.einsum("fqkl,blfq->bfqk", iT, sf["dphi"])
-            w = pressures[part] * J * sf["dx"]
-            local = np.einsum("afq,fq,bfqk,fqi->aibkf", sf["phi"], w, c, nt) - np.einsum("afq,fq,fqk,bfqi->aibkf", sf["phi"], w, nt, c)
-            K = K + self._scatter_matrix(f"pressure {part}", sf["nodes"], local)
-        return K.tocsr()
+            data[sf["slots"]] += sf["core"].pressure_tangent(u, sf["phi"], sf["N"], pressures[part])
+        n = self.basis.N
+        return sp.csr_matrix((data, self._core.indices, self._core.indptr), shape=(n, n))  # the pattern's arrays, not copied
 
     def energy(self, u: FloatArray) -> float:
         """``int Psi(F) dX`` + ``sum_e V_e U(Jbar_e)`` (with the volumetric penalty) + ``1/2 u . (T u)``."""
-        F = self.deformation_gradient(u)
+        F, jbar = self._kinematics(u)
         W = self.material.energy(F, fibres=self.fibres or None)  # (e, q)
         e = float((W * self._dx).sum())
         if self.volumetric is not None:
-            U = self._penalty((np.linalg.det(F) * self._dx).sum(axis=1) / self._volume)[0]
-            e += float((self._volume * U).sum())
+            e += float((self._core.volumes * self._penalty(jbar)[0]).sum())
         if self._tether is not None:
             e += 0.5 * float(u @ (self._tether @ u))
         return e
 
     def volume(self, u: FloatArray) -> float:
         """``int J dX``."""
-        return float((np.linalg.det(self.deformation_gradient(u)) * self._dx).sum())
+        return float((self._core.volumes * self._kinematics(u)[1]).sum())
 
     # -- Newton: the full displacement is the Newton vector, forces and steps on the free DoFs ---
 
