@@ -181,9 +181,13 @@ class ProjectionFluid:
         s, rho, dt = self.spaces, self.rho, self.dt
         t1 = self.t + dt
         g = self.boundary_velocity(t1)
-        rhs = (rho / dt) * s.mass(self.u)
+        # (in place where the arrays are this step's own: each is lattice-sized, tens of MB in 3D)
+        rhs = s.mass(self.u)
+        rhs *= rho / dt
         if self.convection:
-            rhs -= rho * self._explicit_convection()
+            conv = self._explicit_convection()
+            conv *= rho
+            rhs -= conv
         if body_force is not None:
             rhs += body_force
         if self.scheme == "ipcs":
@@ -191,7 +195,10 @@ class ProjectionFluid:
         ustar = self._momentum.solve(rhs, g)
         phi = self._poisson.solve(-(rho / dt) * s.divergence(ustar))
         # u* = g and the correction is 0 on the Dirichlet DoFs (both solvers set them).
-        self.u = ustar - (dt / rho) * self._mass.solve(s.gradient(phi))
+        correction = self._mass.solve(s.gradient(phi))
+        correction *= -dt / rho
+        correction += ustar
+        self.u = correction
         self.p = self.p + phi if self.scheme == "ipcs" else phi
         self.t = t1
 
@@ -202,7 +209,10 @@ class ProjectionFluid:
         if self.convection_scheme == "euler":
             return N
         terms = [N, *self._convected]
-        out = sum(w * term for w, term in zip(_AB[len(terms) - 1], terms))
+        weights = _AB[len(terms) - 1]
+        out = weights[0] * N
+        for w, term in zip(weights[1:], terms[1:]):
+            out += w * term
         self._previous = [self.u, *self._previous][:2]
         self._convected = terms[:2]
         return out
