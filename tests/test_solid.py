@@ -139,3 +139,71 @@ def test_fibre_fields_per_node_and_per_cell_equal_the_constant():
         np.testing.assert_allclose(Solid(mesh, mat, fibres={"f": field}).residual(u), want, rtol=0, atol=1e-12 * np.abs(want).max())
     with pytest.raises(ValueError, match="expected shape \\(3,\\)"):
         Solid(mesh, mat, fibres={"f": np.ones((5, 3))})
+
+
+# ------------------------------------------------------------------ quasi-static load stepping
+
+
+def _fake_newton(limit, iterations, calls):
+    """A Newton solve that converges (in ``iterations``) only for load increments up to
+    ``limit``, and records every call's increment."""
+    state = {"load": 0.0}
+
+    def newton(start, load, where):
+        calls.append(load - state["load"])
+        if load - state["load"] > limit + 1e-12:
+            raise SolidError(f"solid: Newton did not converge {where}")
+        state["load"] = load
+        return start, iterations, 0.0
+
+    return newton
+
+
+def test_load_stepping_keeps_a_cut_increment_across_steps():
+    # Increments above 0.03 fail. The old stepping retried the full step 0.1 (and its half)
+    # at every one of the 10 steps: 20 failures. The increment kept across steps fails twice.
+    from afsi.solid import ramp_loads
+
+    calls, stats, reported = [], {}, []
+    u = ramp_loads(_fake_newton(0.03, 8, calls), np.zeros(3), 10, 6, lambda step, its, res: reported.append(step), stats=stats)
+    assert stats == {"solves": 42, "failures": 2}
+    assert reported == list(range(1, 11)) and u.shape == (3,)
+    np.testing.assert_allclose(calls[3:], 0.025)
+
+
+def test_load_stepping_grows_the_increment_after_easy_solves():
+    # Easy solves (at most 4 iterations) double the increment back to the step.
+    from afsi.solid import ramp_loads
+
+    calls, stats = [], {}
+    ramp_loads(_fake_newton(1.0, 2, calls), np.zeros(3), 4, 6, stats=stats)
+    assert stats == {"solves": 4, "failures": 0}
+    np.testing.assert_allclose(calls, 0.25)
+    # one hard stretch: the increment is cut there and grows back after
+    state = {"load": 0.0, "fail": 1}
+
+    def newton(start, load, where):
+        inc = load - state["load"]
+        calls2.append(inc)
+        if state["fail"] and inc > 0.1:
+            state["fail"] = 0
+            raise SolidError("solid: Newton did not converge")
+        state["load"] = load
+        return start, 2, 0.0
+
+    calls2 = []
+    ramp_loads(newton, np.zeros(3), 4, 6)
+    np.testing.assert_allclose(calls2, [0.25, 0.125, 0.125, 0.25, 0.25, 0.25])
+    with pytest.raises(SolidError, match="still failing with the load increment halved 2 times"):
+        ramp_loads(_fake_newton(0.01, 8, []), np.zeros(3), 4, 2)
+
+
+def test_newton_gives_up_early_when_it_diverges():
+    # A load far beyond what one increment can take: Newton is stopped after a few iterations
+    # (counted tangent solves) instead of spending max_iter = 12 on it.
+    mat = materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0)
+    s = Solid(meshes.rectangle((0, 0), (1, 1), (2, 2)), mat, pressures={"y+": 1e3}, clamped=["y-"])
+    with pytest.raises(SolidError, match="Newton gave up at load step 1/1 .* after 4 iterations"):
+        s.solve_static(load_steps=1, max_iter=12, max_halvings=0)
+    assert s.static_stats == {"solves": 1, "failures": 1}
+    assert s.assembler.linear_stats["solves"] == 4

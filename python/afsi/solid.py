@@ -59,25 +59,42 @@ def ramp_loads(
     load_steps: int,
     max_halvings: int,
     progress: Callable[[int, int, float], None] | None = None,
+    easy: int = 4,
+    stats: dict[str, int] | None = None,
 ) -> FloatArray:
     """The load stepping of a quasi-static solve (:meth:`Solid.solve_static`): loads ramp
     linearly over ``load_steps`` steps from the displacement ``u``; ``newton(start, load, where)``
-    returns ``(u, iterations, |b|)`` or raises :class:`SolidError`. A failing step is retried in
-    halves, up to ``max_halvings`` times. Returns the final displacement."""
+    returns ``(u, iterations, |b|)`` or raises :class:`SolidError`. Returns the final displacement.
+
+    The load increment adapts and is kept from one step to the next: a failing increment is
+    halved (at most ``max_halvings`` times below the step ``1 / load_steps``, else a
+    :class:`SolidError`), and one that Newton solves in at most ``easy`` iterations is doubled
+    for the next solve, up to the step. So a hard stretch of the load path is crossed in small
+    increments without first failing at the full step again at each step, and the increments
+    grow back where the path is easy. Every step ends on its load ``step / load_steps`` (where
+    ``progress(step, newton_iterations, |b|)`` reports). ``stats`` (optional) counts the Newton
+    solves (``"solves"``) and the failed ones (``"failures"``)."""
     # (load, u) of the last two equilibria: the start of each Newton solve is their linear
     # extrapolation (a secant predictor), which saves most iterations of a smooth load path.
     history = [(0.0, u.copy())]
+    counts = {"solves": 0, "failures": 0} if stats is None else stats
+    counts.setdefault("solves", 0)
+    counts.setdefault("failures", 0)
     res = 0.0
+    full = 1.0 / load_steps
+    smallest = full / 2**max_halvings
+    inc, reached = full, 0.0
     for step in range(1, load_steps + 1):
-        lo, hi = (step - 1) / load_steps, step / load_steps
+        hi = step / load_steps
         where = f"at load step {step}/{load_steps} (load factor {hi:.3g})"
-        total, halvings, reached = 0, 0, lo
+        total = 0
         while reached < hi - 1e-12:
-            target = hi if reached + (hi - lo) / 2**halvings > hi - 1e-12 else reached + (hi - lo) / 2**halvings
+            target = hi if reached + inc > hi - 1e-9 * full else reached + inc
             start = u
             if len(history) == 2:
                 (l0, u0), (l1, u1) = history
                 start = u1 + (target - l1) / (l1 - l0) * (u1 - u0)
+            counts["solves"] += 1
             try:
                 try:
                     u_new, its, res = newton(start, target, where)
@@ -86,10 +103,13 @@ def ramp_loads(
                         raise
                     u_new, its, res = newton(u, target, where)
             except SolidError as e:
-                halvings += 1
-                if halvings > max_halvings:
+                counts["failures"] += 1
+                inc *= 0.5
+                if inc < smallest * (1 - 1e-9):
                     raise SolidError(f"{e}; still failing with the load increment halved {max_halvings} times") from None
                 continue
+            if its <= easy and target - reached > inc * (1 - 1e-9):
+                inc = min(2 * inc, full)
             u, reached, total = u_new, target, total + its
             history = [history[-1], (target, u.copy())]
         if progress is not None:
@@ -178,6 +198,7 @@ class Solid:
         )
         self.comm = self.assembler.comm
         self.u: FloatArray = np.zeros(self.n_nodes * d)  # displacement, node-major flat
+        self.static_stats: dict[str, int] = {"solves": 0, "failures": 0}  # of the last solve_static
 
     # -- argument checks --------------------------------------------------------------------
 
@@ -303,14 +324,24 @@ class Solid:
 
     def _newton(self, x: FloatArray, load: float, where: str, rtol: float, max_iter: int):
         """Newton's method at one load factor from ``x`` (the assembler's Newton vector); returns
-        (x, iterations, |b|). Full steps, halved while a step would invert an element (or give a
-        non-finite force); converged when ``|b|`` falls below ``rtol`` times the load's scale or
-        the update stalls at round-off."""
+        (x, iterations, |b|).
+
+        Each step is backtracked (halved, down to 1/1024) while it would invert an element: the
+        assembler's force checks ``det F > 0`` at every quadrature point before it evaluates a
+        stress, so a rejected trial costs one deformation gradient. Converged when ``|b|`` falls
+        below ``rtol`` times the load's scale (the larger of ``|b|`` at the start and at zero
+        displacement), or when a full step stalls at round-off. Gives up early, with a
+        :class:`SolidError`, when the iteration is going nowhere: when ``|b|`` exceeds a million
+        times that scale, or when steps had to be backtracked to 1/4 or less twice
+        in a row (the load stepping then cuts the increment rather than spend ``max_iter``
+        iterations here)."""
         A = self.assembler
         p = self.pressure_values(load)
         r0 = A.free_force(np.zeros_like(x), p, where)
         r = A.free_force(x, p, where)
         scale = max(A.norm(r), A.norm(r0), 1e-300)
+        history = [A.norm(r)]
+        short = 0
         for it in range(1, max_iter + 1):
             du = A.solve_tangent(x, p, where, r)
             if not A.all_finite(du):
@@ -329,9 +360,18 @@ class Solid:
                         raise
                 alpha *= 0.5
             x, r = trial, r_trial
+            norm = A.norm(r)
+            history.append(norm)
             step = alpha * A.max_abs(du)
-            if A.norm(r) <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(A.max_abs(x), 1e-300)):
-                return x, it, A.norm(r)
+            if norm <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(A.max_abs(x), 1e-300)):
+                return x, it, norm
+            short = short + 1 if alpha <= 0.25 else 0
+            if short >= 2 or norm > 1e6 * scale:
+                why = "steps cut to 1/4 or less to keep every element's det F > 0" if short >= 2 else "|b| grew a millionfold"
+                raise SolidError(
+                    f"solid: Newton gave up {where} after {it} iterations ({why}): |b| = {norm:.3e}, {history[0]:.3e} at the start, "
+                    f"{scale:.3e} the scale (target {rtol * scale:.3e})"
+                )
         raise SolidError(f"solid: Newton did not converge {where}: |b| = {A.norm(r):.3e} after {max_iter} iterations (target {rtol * scale:.3e})")
 
     def solve_static(
@@ -343,18 +383,22 @@ class Solid:
         progress: Callable[[int, int, float], None] | None = None,
     ) -> FloatArray:
         """Equilibrium ``b(u) = 0`` with clamped parts fixed, loads ramped linearly over
-        ``load_steps`` steps (with a secant predictor). Each step is solved by Newton's method
-        with the assembler's exact tangent; a step that fails (an element would invert, Newton
-        does not converge) is retried in halves, up to ``max_halvings`` times, before a
-        :class:`SolidError`. Returns (and keeps, replicated) the displacement.
-        ``progress(step, newton_iterations, |b|)`` after each load step."""
+        ``load_steps`` steps (with a secant predictor). Each increment is solved by Newton's
+        method with the assembler's exact tangent (:meth:`_newton`, which gives up early when it
+        is going nowhere); the increment adapts (:func:`ramp_loads`: halved after a failure, at
+        most ``max_halvings`` times below the step before a :class:`SolidError`, doubled after
+        an easy solve). Returns (and keeps, replicated) the displacement.
+        ``progress(step, newton_iterations, |b|)`` after each load step; :attr:`static_stats`
+        counts the Newton solves and failures of the last call."""
         A = self.assembler
+        self.static_stats = {"solves": 0, "failures": 0}
         x = ramp_loads(
             lambda start, target, where: self._newton(start, target, where, rtol, max_iter),
             A.newton_start(self.u),
             load_steps,
             max_halvings,
             progress,
+            stats=self.static_stats,
         )
         self.u = A.newton_finish(x)
         return self.u

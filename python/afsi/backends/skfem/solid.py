@@ -82,6 +82,7 @@ class SkfemSolidAssembler:
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
         self._volume = self._dx.sum(axis=1)  # element volumes
         self._patterns: dict[str, tuple] = {}
+        self.linear_stats = {"solves": 0, "general": 0}  # Newton's linear solves (_linear_solve)
 
     # -- helpers ----------------------------------------------------------------------------
 
@@ -246,16 +247,20 @@ class SkfemSolidAssembler:
     def all_finite(a: FloatArray) -> bool:
         return bool(np.all(np.isfinite(a)))
 
-    @staticmethod
-    def _linear_solve(K: sp.csc_matrix, r: FloatArray) -> FloatArray:
-        """``K^-1 r`` by SuperLU. The tangent is structurally symmetric and, near equilibrium, close
-        to symmetric positive definite (only follower loads make it unsymmetric), so the symmetric
-        mode (minimum-degree ordering of K + K^T, diagonal pivots) is tried first: 1.5x to 70x faster
-        than the general ordering on the Land beam. If it breaks down, the general one is used."""
+    def _linear_solve(self, K: sp.csc_matrix, r: FloatArray) -> FloatArray:
+        """``K^-1 r`` by SuperLU (:attr:`linear_stats` counts the solves). The tangent is
+        structurally symmetric and, near equilibrium, close to symmetric positive definite
+        (only follower loads make it unsymmetric), so the symmetric mode (minimum-degree ordering
+        of K + K^T, diagonal pivots) is tried first: 1.5x to 70x faster than the general ordering
+        on the Land beam. If it breaks down, the general one is used. Chosen by measurement
+        against CHOLMOD, preconditioned Krylov solvers and a factorization kept across Newton
+        iterations on land_ventricle's tangents (``benches/land_linear.py``)."""
+        self.linear_stats["solves"] += 1
         try:
             x = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)).solve(r)
             if np.all(np.isfinite(x)) and np.linalg.norm(K @ x - r) <= 1e-8 * np.linalg.norm(r):
                 return x
         except RuntimeError:  # a zero pivot
             pass
+        self.linear_stats["general"] += 1
         return spla.spsolve(K, r)
