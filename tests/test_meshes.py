@@ -198,6 +198,44 @@ def test_ventricle_default_size_and_p2_nodes():
     assert s.with_element("P1").nodes().shape == (s.nvertices, 3)
 
 
+def test_layered_ventricle_has_the_layers_through_the_wall():
+    # layers of prisms cut into tetrahedra along Land et al.'s parametrization: every tetrahedron
+    # spans one layer, so the wall is `layers` tetrahedra thick whatever h (gmsh's Delaunay
+    # tetrahedra of h >= 2.5 span the 3 mm wall in one).
+    exact = meshes.ventricle_volume()
+    errors = {}
+    for h, layers in ((3.0, 2), (1.5, 2), (1.5, 3)):
+        s = meshes.ventricle(h, "P1", layers=layers)
+        assert set(s.boundaries) == {"endocardium", "epicardium", "base"}
+        p = s.mesh.p
+        t = s.mesh.t
+        ring = s.mesh.facets[:, s.boundaries["endocardium"]]
+        m = p.shape[1] // (layers + 1)  # points per layer
+        assert p.shape[1] == m * (layers + 1) and s.nelements % (3 * layers) == 0
+        layer = t // m
+        assert np.all(layer.max(axis=0) - layer.min(axis=0) == 1)  # each tetrahedron spans one layer
+        assert np.all(np.bincount(layer.min(axis=0)) == s.nelements // layers)
+        assert np.all(ring < m)
+        err = abs(s.volume() - exact) / exact
+        assert err < 0.4 * (h / 7.0) ** 2, (h, err)
+        errors[(h, layers)] = err
+        x = _facet_coords(s, "base")
+        assert np.allclose(x[2], 5.0, atol=1e-9)
+        for name, (rs, rl) in (("endocardium", (7.0, 17.0)), ("epicardium", (10.0, 20.0))):
+            x = _facet_coords(s, name)
+            assert np.allclose((x[0] ** 2 + x[1] ** 2) / rs**2 + x[2] ** 2 / rl**2, 1.0, atol=1e-6)
+        allb = np.concatenate([s.boundaries[k] for k in s.boundaries])
+        assert np.array_equal(np.sort(allb), np.sort(s.mesh.boundary_facets()))
+        for name in ("endocardial_apex", "epicardial_apex"):
+            assert np.min(np.linalg.norm(p.T - meshes.VENTRICLE_PROBES[name], axis=1)) < 1e-9
+        normal = skfem.Functional(lambda w: w.n[2])
+        total = sum(normal.assemble(s.facet_basis(k, vector=False)) for k in s.boundaries)
+        assert abs(total) < 1e-9 * s.boundary_measure("base")
+    assert errors[(1.5, 2)] < errors[(3.0, 2)]
+    with pytest.raises(ValueError, match="layers must be a positive integer"):
+        meshes.ventricle(3.0, layers=0)
+
+
 def test_ventricle_keeps_an_open_gmsh_session():
     gmsh.initialize(readConfigFiles=False, interruptible=False)
     try:

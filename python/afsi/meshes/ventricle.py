@@ -50,6 +50,7 @@ def ventricle(
     h: float = 2.0,
     element: str = "P2",
     *,
+    layers: int | None = None,
     rs_endo: float = 7.0,
     rl_endo: float = 17.0,
     rs_epi: float = 10.0,
@@ -71,6 +72,14 @@ def ventricle(
     2262 / 776 / 4587, 2.8e-3, about 0.25 s; h = 1.5: 6001 / 1685 / 10726, 1.9e-3; h = 1:
     17924 / 4398 / 29704, 6.9e-4, about 0.7 s (the AFSI paper's LV mesh has 17,879 tetrahedra).
 
+    ``layers``: instead of gmsh's tetrahedra of the solid, ``layers`` layers of tetrahedra
+    through the wall (prisms along Land et al.'s parametrization, each cut into three: gmsh
+    triangulates only the mid-wall surface at size ``h``). gmsh's Delaunay tetrahedra of
+    ``h >= 2.5`` span the 3 mm wall in one (1,343 of 1,434 at h = 2.5), and the quasi-static
+    Land problem inverts an element at full load on those meshes. With ``layers = 2`` (measured, gmsh 4.15.2; tetrahedra, relative volume error):
+    h = 2.5: 2646, 1.8e-2; h = 1.5: 7326, 6.5e-3; h = 1.25: 10776, 4.4e-3. Both apices, and the
+    mid-wall apex for an even number of layers, are vertices.
+
     Boundaries ``"endocardium"``, ``"epicardium"``, ``"base"``. gmsh runs in memory, single
     threaded, with terminal output off and no files written; a gmsh session the caller already
     opened is kept (a temporary model is added and removed, changed options are restored).
@@ -80,13 +89,91 @@ def ventricle(
     family, order = _parse_element(element, "tet")
     if not (0 < rs_endo < rs_epi and 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo):
         raise ValueError("degenerate input: ventricle needs 0 < rs_endo < rs_epi, 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo")
+    if layers is not None and (isinstance(layers, bool) or not isinstance(layers, int) or layers < 1):
+        raise ValueError(f"ventricle layers must be a positive integer (or None for gmsh's tetrahedra), got {layers!r}")
     gmsh = _import_gmsh()
+    if layers is not None:
+        return _layered(gmsh, h, layers, order, rs_endo, rl_endo, rs_epi, rl_epi, z_base)
     with _gmsh_model(gmsh, _MODEL, _mesh_options(h)):
         wall = _wall_geometry(gmsh.model.occ, rs_endo, rl_endo, rs_epi, rl_epi, z_base)
         gmsh.model.mesh.generate(3)
         points, tets, surfaces = _mesh_arrays(gmsh, wall)
     groups = _classify_surfaces(points, surfaces, rs_endo, rl_endo, rs_epi, rl_epi, z_base)
     return _solid_mesh(points, tets, groups, order)
+
+
+def _layered(gmsh, h: float, layers: int, order: int, rs_endo: float, rl_endo: float, rs_epi: float, rl_epi: float, z_base: float) -> SolidMesh:
+    """The wall as ``layers`` layers of prisms, each cut into three tetrahedra, along Land et
+    al.'s parametrization: gmsh triangulates the mid-wall spheroid (t = 1/2) below the base at
+    size ``h``; a node at (u, v) there gives the points x = rs(t) sin u' cos v,
+    y = rs(t) sin u' sin v, z = rl(t) cos u' at t = k / layers, with rs(t), rl(t) linear from the
+    endocardium (t = 0) to the epicardium (t = 1) and u' the node's angle from the apex scaled so
+    that the base (u = -arccos(z_base / rl(t))) stays on the plane z = z_base."""
+
+    def radii(t):
+        return rs_endo + t * (rs_epi - rs_endo), rl_endo + t * (rl_epi - rl_endo)
+
+    rs_mid, rl_mid = radii(0.5)
+    with _gmsh_model(gmsh, _MODEL, _mesh_options(h)):
+        occ = gmsh.model.occ
+        cap = occ.addSphere(0.0, 0.0, 0.0, 1.0)
+        occ.dilate([(3, cap)], 0.0, 0.0, 0.0, rs_mid, rs_mid, rl_mid)
+        margin = 1.0 + 0.1 * rl_mid
+        half = occ.addBox(
+            -rs_mid - margin, -rs_mid - margin, -rl_mid - margin, 2 * (rs_mid + margin), 2 * (rs_mid + margin), z_base + rl_mid + margin
+        )
+        cap, _ = occ.intersect([(3, cap)], [(3, half)])
+        occ.synchronize()
+        gmsh.model.mesh.generate(2)
+        tags, xyz, _ = gmsh.model.mesh.getNodes()
+        xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        index[np.asarray(tags, dtype=np.int64)] = np.arange(tags.size)
+        tris = []
+        for _dim, tag in gmsh.model.getBoundary(cap, oriented=False, combined=True):
+            _, nodes = gmsh.model.mesh.getElementsByType(2, tag)
+            t = index[np.asarray(nodes, dtype=np.int64)].reshape(-1, 3)
+            if not np.allclose(xyz[np.unique(t), 2], z_base, atol=1e-6 * rl_mid):  # not the base disc
+                tris.append(t)
+    used, tris = np.unique(np.vstack(tris), return_inverse=True)
+    tris = tris.reshape(-1, 3)
+    q = xyz[used]
+    rho = np.hypot(q[:, 0], q[:, 1])
+    w = np.arctan2(rho / rs_mid, -q[:, 2] / rl_mid)  # angle from the apex, u + pi
+    direction = np.divide(q[:, :2], rho[:, None], out=np.zeros((q.shape[0], 2)), where=rho[:, None] > 1e-12 * rl_mid)
+    w_base_mid = math.pi - math.acos(z_base / rl_mid)
+    m = q.shape[0]
+    points = []
+    for k in range(layers + 1):
+        rs, rl = radii(k / layers)
+        wk = w * (math.pi - math.acos(z_base / rl)) / w_base_mid
+        pk = np.column_stack([rs * np.sin(wk)[:, None] * direction, -rl * np.cos(wk)])
+        pk[np.isclose(w, w_base_mid, rtol=0, atol=1e-9), 2] = z_base  # the base ring exactly on the plane
+        points.append(pk)
+    points = np.vstack(points)
+    # Each prism (a, b, c) -> (a', b', c') with a < b < c is cut into (a, b, c, c'), (a, b, b', c'),
+    # (a, a', b', c'): every quadrilateral side is cut along the diagonal from its lower-numbered
+    # bottom corner, the same in both prisms that share it, so the tetrahedra are conforming.
+    s = np.sort(tris, axis=1)
+    a, b, c = s[:, 0], s[:, 1], s[:, 2]
+    tets = []
+    for k in range(layers):
+        lo, hi = k * m, (k + 1) * m
+        tets += [np.column_stack(v) for v in ((a + lo, b + lo, c + lo, c + hi), (a + lo, b + lo, b + hi, c + hi), (a + lo, a + hi, b + hi, c + hi))]
+    tets = np.vstack(tets)
+    e = points[tets[:, 1:]] - points[tets[:, :1]]
+    flip = np.linalg.det(e) < 0
+    tets[flip, 0], tets[flip, 1] = tets[flip, 1], tets[flip, 0].copy()
+    mesh = skfem.MeshTet1(np.ascontiguousarray(points.T), np.ascontiguousarray(tets.T))
+    _check_cells(mesh, "tet")
+    facets = mesh.boundary_facets()
+    layer = mesh.facets[:, facets] // m  # (3, facets): the layer of each corner
+    bnd = {
+        "endocardium": facets[np.all(layer == 0, axis=0)],
+        "epicardium": facets[np.all(layer == layers, axis=0)],
+        "base": facets[~(np.all(layer == 0, axis=0) | np.all(layer == layers, axis=0))],
+    }
+    return SolidMesh(mesh, order, bnd, check=False)
 
 
 def _mesh_options(h: float) -> dict[str, float]:
