@@ -207,3 +207,38 @@ def test_newton_gives_up_early_when_it_diverges():
         s.solve_static(load_steps=1, max_iter=12, max_halvings=0)
     assert s.static_stats == {"solves": 1, "failures": 1}
     assert s.assembler.linear_stats["solves"] == 4
+
+
+def test_a_failed_predicted_solve_cuts_the_increment_without_a_second_try():
+    # A Newton solve from the secant predictor that fails (not at an inverted start) is not
+    # repeated from the last equilibrium at the same increment: the increment is cut.
+    from afsi.solid import ramp_loads
+
+    starts, stats = [], {}
+    state = {"load": 0.0}
+
+    def newton(start, load, where):
+        starts.append((load - state["load"], float(start[0])))
+        if load - state["load"] > 0.3:
+            raise SolidError("solid: Newton gave up")
+        state["load"] = load
+        return np.full(1, load), 8, 0.0
+
+    ramp_loads(newton, np.zeros(1), 2, 4, stats=stats)
+    # 0.5 fails (no predictor yet), 0.25 and 0.25 pass (the second predicted), 0.5 at step 2
+    # fails once from the predictor, then two increments of 0.25
+    assert [round(i, 6) for i, _ in starts] == [0.5, 0.25, 0.25, 0.25, 0.25]
+    assert stats == {"solves": 5, "failures": 1}
+
+    last = {"u": 0.0}
+
+    def inverted_start(start, load, where):
+        if float(start[0]) != last["u"]:  # every predicted start inverts an element
+            raise InvertedElementError("solid: inverted element 0")
+        last["u"] = load**2
+        return np.full(1, load**2), 8, 0.0
+
+    # an inverted predicted start is retried from the last equilibrium at the same increment
+    stats = {}
+    ramp_loads(inverted_start, np.zeros(1), 4, 4, stats=stats)
+    assert stats == {"solves": 7, "failures": 0}

@@ -71,8 +71,10 @@ def ramp_loads(
     :class:`SolidError`), and one that Newton solves in at most ``easy`` iterations is doubled
     for the next solve, up to the step. So a hard stretch of the load path is crossed in small
     increments without first failing at the full step again at each step, and the increments
-    grow back where the path is easy. Every step ends on its load ``step / load_steps`` (where
-    ``progress(step, newton_iterations, |b|)`` reports). ``stats`` (optional) counts the Newton
+    grow back where the path is easy. Each solve starts at the secant predictor (the linear
+    extrapolation of the last two equilibria); when that start inverts an element
+    (:class:`InvertedElementError`), at the last equilibrium. Every step ends on its load
+    ``step / load_steps`` (where ``progress(step, newton_iterations, |b|)`` reports). ``stats`` (optional) counts the Newton
     solves (``"solves"``) and the failed ones (``"failures"``)."""
     # (load, u) of the last two equilibria: the start of each Newton solve is their linear
     # extrapolation (a secant predictor), which saves most iterations of a smooth load path.
@@ -98,9 +100,12 @@ def ramp_loads(
             try:
                 try:
                     u_new, its, res = newton(start, target, where)
-                except SolidError:
+                except InvertedElementError:
+                    # the predictor left the admissible set (an element inverted): start at u.
+                    # Another failure cuts the increment (whose predictor overshoots less).
                     if start is u:
                         raise
+                    counts["solves"] += 1
                     u_new, its, res = newton(u, target, where)
             except SolidError as e:
                 counts["failures"] += 1
