@@ -242,3 +242,26 @@ def test_a_failed_predicted_solve_cuts_the_increment_without_a_second_try():
     stats = {}
     ramp_loads(inverted_start, np.zeros(1), 4, 4, stats=stats)
     assert stats == {"solves": 7, "failures": 0}
+
+
+def test_load_stepping_tries_the_whole_step_before_giving_up():
+    # Newton fails in every small increment of step 2 but converges over the whole step from
+    # its start (as past a point where the path's tangent is singular): the step is taken.
+    from afsi.solid import ramp_loads
+
+    state, stats = {"load": 0.0}, {}
+
+    def newton(start, load, where):
+        inc = load - state["load"]
+        if (load <= 0.5 and inc > 0.25) or 0.5 < load < 1.0:
+            raise SolidError("solid: Newton did not converge")
+        state["load"] = load
+        return start, 8, 0.0
+
+    ramp_loads(newton, np.zeros(1), 2, 3, stats=stats)
+    assert state["load"] == 1.0
+    # step 1: 0.5 fails, 0.25 twice; step 2 (increment 0.25 kept): 0.75, 0.625 and 0.5625 fail
+    # (the third halving), then the whole step from its start converges
+    assert stats == {"solves": 7, "failures": 4}
+    with pytest.raises(SolidError, match="still failing with the load increment halved 3 times$"):
+        ramp_loads(_fake_newton(0.01, 8, []), np.zeros(1), 2, 3)  # the whole step was the first try

@@ -59,7 +59,7 @@ def ramp_loads(
     load_steps: int,
     max_halvings: int,
     progress: Callable[[int, int, float], None] | None = None,
-    easy: int = 4,
+    easy: int = 6,
     stats: dict[str, int] | None = None,
 ) -> FloatArray:
     """The load stepping of a quasi-static solve (:meth:`Solid.solve_static`): loads ramp
@@ -71,7 +71,10 @@ def ramp_loads(
     :class:`SolidError`), and one that Newton solves in at most ``easy`` iterations is doubled
     for the next solve, up to the step. So a hard stretch of the load path is crossed in small
     increments without first failing at the full step again at each step, and the increments
-    grow back where the path is easy. Each solve starts at the secant predictor (the linear
+    grow back where the path is easy. Before giving up on a step, its whole increment is tried
+    once from the step's start, if it was not tried there (Newton can fail in every small
+    increment near a point where the path's tangent is singular and converge past it from
+    further away; a cantilever under follower pressure does). Each solve starts at the secant predictor (the linear
     extrapolation of the last two equilibria); when that start inverts an element
     (:class:`InvertedElementError`), at the last equilibrium. Every step ends on its load
     ``step / load_steps`` (where ``progress(step, newton_iterations, |b|)`` reports). ``stats`` (optional) counts the Newton
@@ -89,7 +92,8 @@ def ramp_loads(
     for step in range(1, load_steps + 1):
         hi = step / load_steps
         where = f"at load step {step}/{load_steps} (load factor {hi:.3g})"
-        total = 0
+        total, jump, whole = 0, False, False
+        step_start = (u, list(history), reached)
         while reached < hi - 1e-12:
             target = hi if reached + inc > hi - 1e-9 * full else reached + inc
             start = u
@@ -97,6 +101,7 @@ def ramp_loads(
                 (l0, u0), (l1, u1) = history
                 start = u1 + (target - l1) / (l1 - l0) * (u1 - u0)
             counts["solves"] += 1
+            whole = whole or (reached == step_start[2] and target == hi)
             try:
                 try:
                     u_new, its, res = newton(start, target, where)
@@ -109,10 +114,21 @@ def ramp_loads(
                     u_new, its, res = newton(u, target, where)
             except SolidError as e:
                 counts["failures"] += 1
+                if jump:
+                    raise SolidError(
+                        f"{e}; still failing with the load increment halved {max_halvings} times, and over the whole step from its start"
+                    ) from None
                 inc *= 0.5
                 if inc < smallest * (1 - 1e-9):
-                    raise SolidError(f"{e}; still failing with the load increment halved {max_halvings} times") from None
+                    if whole:  # the whole step from its start failed already
+                        raise SolidError(f"{e}; still failing with the load increment halved {max_halvings} times") from None
+                    # Last, the whole step in one increment from its start (the predictor of the
+                    # steps before): Newton can fail in every small increment near a point where
+                    # the path's tangent is singular, and converge past it from further away.
+                    jump, inc = True, full
+                    u, history, reached = step_start
                 continue
+            jump = False
             if its <= easy and target - reached > inc * (1 - 1e-9):
                 inc = min(2 * inc, full)
             u, reached, total = u_new, target, total + its
