@@ -353,9 +353,9 @@ class Solid:
         below ``rtol`` times the load's scale (the larger of ``|b|`` at the start and at zero
         displacement), or when a full step stalls at round-off. Gives up early, with a
         :class:`SolidError`, when the iteration is going nowhere: when ``|b|`` exceeds a million
-        times that scale, or when steps had to be backtracked to 1/4 or less twice
-        in a row (the load stepping then cuts the increment rather than spend ``max_iter``
-        iterations here)."""
+        times that scale, or when steps had to be backtracked to 1/4 or less twice in a row
+        without halving ``|b|`` (the load stepping then cuts the increment rather than spend
+        ``max_iter`` iterations here)."""
         A = self.assembler
         p = self.pressure_values(load)
         r0 = A.free_force(np.zeros_like(x), p, where)
@@ -387,8 +387,12 @@ class Solid:
             if norm <= rtol * scale or (alpha == 1.0 and step <= 1e-10 * max(A.max_abs(x), 1e-300)):
                 return x, it, norm
             short = short + 1 if alpha <= 0.25 else 0
-            if short >= 2 or norm > 1e6 * scale:
-                why = "steps cut to 1/4 or less to keep every element's det F > 0" if short >= 2 else "|b| grew a millionfold"
+            if (short >= 2 and norm > 0.5 * history[-3]) or norm > 1e6 * scale:
+                why = (
+                    "|b| grew a millionfold"
+                    if norm > 1e6 * scale
+                    else "steps cut to 1/4 or less twice to keep every element's det F > 0, |b| not halved"
+                )
                 raise SolidError(
                     f"solid: Newton gave up {where} after {it} iterations ({why}): |b| = {norm:.3e}, {history[0]:.3e} at the start, "
                     f"{scale:.3e} the scale (target {rtol * scale:.3e})"
