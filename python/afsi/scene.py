@@ -228,8 +228,8 @@ BUILTIN: dict[str, dict[str, Any]] = {
         "effects": ["solid", "elasticity", "fibres", "pressure"],
         "solid": {
             # gmsh's tetrahedra (6,001 at h 1.5, two or more through the 3 mm wall). At h >= 2.5 one
-            # spans the wall and inverts at full load: --set solid.mesh.layers=2 meshes the wall in
-            # two layers of tetrahedra whatever h (the accuracy study's P2 sweep).
+            # spans the wall and inverted at full load; --set solid.mesh.layers=2 meshes the wall in
+            # two layers of tetrahedra whatever h (at h 2.5 the solve still fails, at load 0.3).
             "mesh": {"kind": "ventricle", "h": 1.5, "element": "P2"},
             "material": {"name": "guccione", "C": 10.0, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
             "volumetric": {"kappa": 1000.0, "penalty": "log"},
