@@ -79,7 +79,8 @@ def ventricle(
     Land problem inverted an element at full load on those meshes (on the two-layer mesh of
     h = 2.5 its solve still fails, at load 0.3: the thin wall is not the whole story). With
     ``layers = 2`` (measured, gmsh 4.15.2; tetrahedra, relative volume error): h = 2.5: 2646,
-    1.8e-2; h = 1.5: 7326, 6.5e-3; h = 1.25: 10776, 4.4e-3. Both apices, and the mid-wall apex for an even number of layers, are vertices.
+    1.8e-2; h = 1.5: 7326, 6.5e-3; h = 1.25: 10776, 4.4e-3. Both apices, and the mid-wall
+    apex for an even number of layers, are vertices.
 
     Boundaries ``"endocardium"``, ``"epicardium"``, ``"base"``. gmsh runs in memory, single
     threaded, with terminal output off and no files written; a gmsh session the caller already
