@@ -252,9 +252,17 @@ class SkfemSolidAssembler:
         structurally symmetric and, near equilibrium, close to symmetric positive definite
         (only follower loads make it unsymmetric), so the symmetric mode (minimum-degree ordering
         of K + K^T, diagonal pivots) is tried first: 1.5x to 70x faster than the general ordering
-        on the Land beam. If it breaks down, the general one is used. Chosen by measurement
-        against CHOLMOD, preconditioned Krylov solvers and a factorization kept across Newton
-        iterations on land_ventricle's tangents (``benches/land_linear.py``)."""
+        on the Land beam. If it breaks down, the general one is used.
+
+        Measured against the alternatives (``benches/land_linear.py`` times them side by side):
+        on land_ventricle (h = 1.5, 30,852 free DoFs) the Newton matrices are symmetric on the
+        free DoFs (the follower load on a cavity closed by the clamped base is conservative) but
+        indefinite away from equilibrium (the undeformed one at full load, and the iterates of
+        a hard increment), where CHOLMOD (cholespy) stops, "not positive definite"; where it did
+        factorize, it took longer than this SuperLU (45 s against 32 s on a loaded two-core
+        machine). A factorization kept across Newton iterations as GMRES's preconditioner did
+        not pay: on the Land beam GMRES missed 1e-10 within 30 iterations at every reuse (the
+        nearly incompressible tangent changes too much between iterations)."""
         self.linear_stats["solves"] += 1
         try:
             x = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)).solve(r)
