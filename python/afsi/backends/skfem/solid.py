@@ -259,8 +259,8 @@ class SkfemSolidAssembler:
         free DoFs (the follower load on a cavity closed by the clamped base is conservative) but
         indefinite away from equilibrium (the undeformed one at full load, and the iterates of
         a hard increment), where CHOLMOD (cholespy) stops, "not positive definite"; where it did
-        factorize, it took longer than this SuperLU (45 s against 32 s on a loaded two-core
-        machine). A factorization kept across Newton iterations as GMRES's preconditioner did
+        factorize, it was no faster than this SuperLU (45 s, against 32 s and 47 s for SuperLU
+        on the next two iterations, on a loaded two-core machine). A factorization kept across Newton iterations as GMRES's preconditioner did
         not pay: on the Land beam GMRES missed 1e-10 within 30 iterations at every reuse (the
         nearly incompressible tangent changes too much between iterations)."""
         self.linear_stats["solves"] += 1
