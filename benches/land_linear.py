@@ -25,6 +25,25 @@ and ``|K x - b| / |b|``. Usage: ``python benches/land_linear.py [--h 1.5] [--rep
 [--state u.npy] [--save u.npy]`` (needs cholespy and pyamg; rows print as they are measured; a
 ``--state`` of zeros times the undeformed matrix only). Set ``OMP_NUM_THREADS`` etc. to
 compare at a fixed thread count.
+
+Measured (``--state`` of zeros, ``--repeats 1``, one thread, on a shared two-core machine at a
+load average of 7 to 10: absolute times are slow, the ratios are what counts) on the undeformed
+matrix at full load, symmetric to 4e-17 and indefinite:
+
+::
+
+    solver                        set-up s   solve s   iterations   |K x - b| / |b|
+    splu sym MMD_AT_PLUS_A          32.1       0.18                   3.8e-11
+    splu COLAMD                     94.9       0.48                   9.0e-12
+    cholmod(S)                       4.0       -                      not positive definite
+    cholmod(S0) reused + gmres      31.2    2456       15000 (limit)  6.4e-03
+    pyamg SA + gmres                 2.0    1041       15000 (limit)  3.2e-02
+
+Decision: SuperLU in symmetric mode stays (``SkfemSolidAssembler._linear_solve``). It is 3x
+faster to factorize than the general ordering; CHOLMOD needs a positive definite matrix, which
+the Newton matrices of a hard increment are not; the unloaded factor (as a reused modified-Newton
+preconditioner) and smoothed aggregation do not bring GMRES to the tolerance at all on this
+nearly incompressible (kappa / C = 100) P2 tangent.
 """
 
 from __future__ import annotations
