@@ -139,3 +139,129 @@ def test_fibre_fields_per_node_and_per_cell_equal_the_constant():
         np.testing.assert_allclose(Solid(mesh, mat, fibres={"f": field}).residual(u), want, rtol=0, atol=1e-12 * np.abs(want).max())
     with pytest.raises(ValueError, match="expected shape \\(3,\\)"):
         Solid(mesh, mat, fibres={"f": np.ones((5, 3))})
+
+
+# ------------------------------------------------------------------ quasi-static load stepping
+
+
+def _fake_newton(limit, iterations, calls):
+    """A Newton solve that converges (in ``iterations``) only for load increments up to
+    ``limit``, and records every call's increment."""
+    state = {"load": 0.0}
+
+    def newton(start, load, where):
+        calls.append(load - state["load"])
+        if load - state["load"] > limit + 1e-12:
+            raise SolidError(f"solid: Newton did not converge {where}")
+        state["load"] = load
+        return start, iterations, 0.0
+
+    return newton
+
+
+def test_load_stepping_keeps_a_cut_increment_across_steps():
+    # Increments above 0.03 fail. The old stepping retried the full step 0.1 (and its half)
+    # at every one of the 10 steps: 20 failures. The increment kept across steps fails twice.
+    from afsi.solid import ramp_loads
+
+    calls, stats, reported = [], {}, []
+    u = ramp_loads(_fake_newton(0.03, 8, calls), np.zeros(3), 10, 6, lambda step, its, res: reported.append(step), stats=stats)
+    assert stats == {"solves": 42, "failures": 2}
+    assert reported == list(range(1, 11)) and u.shape == (3,)
+    np.testing.assert_allclose(calls[3:], 0.025)
+
+
+def test_load_stepping_grows_the_increment_after_easy_solves():
+    # Easy solves (at most 4 iterations) double the increment back to the step.
+    from afsi.solid import ramp_loads
+
+    calls, stats = [], {}
+    ramp_loads(_fake_newton(1.0, 2, calls), np.zeros(3), 4, 6, stats=stats)
+    assert stats == {"solves": 4, "failures": 0}
+    np.testing.assert_allclose(calls, 0.25)
+    # one hard stretch: the increment is cut there and grows back after
+    state = {"load": 0.0, "fail": 1}
+
+    def newton(start, load, where):
+        inc = load - state["load"]
+        calls2.append(inc)
+        if state["fail"] and inc > 0.1:
+            state["fail"] = 0
+            raise SolidError("solid: Newton did not converge")
+        state["load"] = load
+        return start, 2, 0.0
+
+    calls2 = []
+    ramp_loads(newton, np.zeros(3), 4, 6)
+    np.testing.assert_allclose(calls2, [0.25, 0.125, 0.125, 0.25, 0.25, 0.25])
+    with pytest.raises(SolidError, match="still failing with the load increment halved 2 times"):
+        ramp_loads(_fake_newton(0.01, 8, []), np.zeros(3), 4, 2)
+
+
+def test_newton_gives_up_early_when_it_diverges():
+    # A load far beyond what one increment can take: Newton is stopped after a few iterations
+    # (counted tangent solves) instead of spending max_iter = 12 on it.
+    mat = materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0)
+    s = Solid(meshes.rectangle((0, 0), (1, 1), (2, 2)), mat, pressures={"y+": 1e3}, clamped=["y-"])
+    with pytest.raises(SolidError, match="Newton gave up at load step 1/1 .* after 4 iterations"):
+        s.solve_static(load_steps=1, max_iter=12, max_halvings=0)
+    assert s.static_stats == {"solves": 1, "failures": 1}
+    assert s.assembler.linear_stats["solves"] == 4
+
+
+def test_a_failed_predicted_solve_cuts_the_increment_without_a_second_try():
+    # A Newton solve from the secant predictor that fails (not at an inverted start) is not
+    # repeated from the last equilibrium at the same increment: the increment is cut.
+    from afsi.solid import ramp_loads
+
+    starts, stats = [], {}
+    state = {"load": 0.0}
+
+    def newton(start, load, where):
+        starts.append((load - state["load"], float(start[0])))
+        if load - state["load"] > 0.3:
+            raise SolidError("solid: Newton gave up")
+        state["load"] = load
+        return np.full(1, load), 8, 0.0
+
+    ramp_loads(newton, np.zeros(1), 2, 4, stats=stats)
+    # 0.5 fails (no predictor yet), 0.25 and 0.25 pass (the second predicted), 0.5 at step 2
+    # fails once from the predictor, then two increments of 0.25
+    assert [round(i, 6) for i, _ in starts] == [0.5, 0.25, 0.25, 0.25, 0.25]
+    assert stats == {"solves": 5, "failures": 1}
+
+    last = {"u": 0.0}
+
+    def inverted_start(start, load, where):
+        if float(start[0]) != last["u"]:  # every predicted start inverts an element
+            raise InvertedElementError("solid: inverted element 0")
+        last["u"] = load**2
+        return np.full(1, load**2), 8, 0.0
+
+    # an inverted predicted start is retried from the last equilibrium at the same increment
+    stats = {}
+    ramp_loads(inverted_start, np.zeros(1), 4, 4, stats=stats)
+    assert stats == {"solves": 7, "failures": 0}
+
+
+def test_load_stepping_tries_the_whole_step_before_giving_up():
+    # Newton fails in every small increment of step 2 but converges over the whole step from
+    # its start (as past a point where the path's tangent is singular): the step is taken.
+    from afsi.solid import ramp_loads
+
+    state, stats = {"load": 0.0}, {}
+
+    def newton(start, load, where):
+        inc = load - state["load"]
+        if (load <= 0.5 and inc > 0.25) or 0.5 < load < 1.0:
+            raise SolidError("solid: Newton did not converge")
+        state["load"] = load
+        return start, 8, 0.0
+
+    ramp_loads(newton, np.zeros(1), 2, 3, stats=stats)
+    assert state["load"] == 1.0
+    # step 1: 0.5 fails, 0.25 twice; step 2 (increment 0.25 kept): 0.75, 0.625 and 0.5625 fail
+    # (the third halving), then the whole step from its start converges
+    assert stats == {"solves": 7, "failures": 4}
+    with pytest.raises(SolidError, match="still failing with the load increment halved 3 times$"):
+        ramp_loads(_fake_newton(0.01, 8, []), np.zeros(1), 2, 3)  # the whole step was the first try

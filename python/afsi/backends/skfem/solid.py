@@ -94,6 +94,7 @@ class SkfemSolidAssembler:
         self._free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         self.volumetric = volumetric
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
+        self.linear_stats = {"solves": 0, "general": 0}  # Newton's linear solves (_linear_solve)
 
     # -- helpers ----------------------------------------------------------------------------
 
@@ -225,16 +226,28 @@ class SkfemSolidAssembler:
     def all_finite(a: FloatArray) -> bool:
         return bool(np.all(np.isfinite(a)))
 
-    @staticmethod
-    def _linear_solve(K: sp.csc_matrix, r: FloatArray) -> FloatArray:
-        """``K^-1 r`` by SuperLU. The tangent is structurally symmetric and, near equilibrium, close
-        to symmetric positive definite (only follower loads make it unsymmetric), so the symmetric
-        mode (minimum-degree ordering of K + K^T, diagonal pivots) is tried first: 1.5x to 70x faster
-        than the general ordering on the Land beam. If it breaks down, the general one is used."""
+    def _linear_solve(self, K: sp.csc_matrix, r: FloatArray) -> FloatArray:
+        """``K^-1 r`` by SuperLU (:attr:`linear_stats` counts the solves). The tangent is
+        structurally symmetric and, near equilibrium, close to symmetric positive definite
+        (only follower loads make it unsymmetric), so the symmetric mode (minimum-degree ordering
+        of K + K^T, diagonal pivots) is tried first: 1.5x to 70x faster than the general ordering
+        on the Land beam. If it breaks down, the general one is used.
+
+        Measured against the alternatives (``benches/land_linear.py`` times them side by side):
+        on land_ventricle (h = 1.5, 30,852 free DoFs) the Newton matrices are symmetric on the
+        free DoFs (the follower load on a cavity closed by the clamped base is conservative) but
+        indefinite away from equilibrium (the undeformed one at full load, and the iterates of
+        a hard increment), where CHOLMOD (cholespy) stops, "not positive definite"; where it did
+        factorize, it was no faster than this SuperLU (45 s, against 32 s and 47 s for SuperLU
+        on the next two iterations, on a loaded two-core machine). A factorization kept across Newton iterations as GMRES's preconditioner did
+        not pay: on the Land beam GMRES missed 1e-10 within 30 iterations at every reuse (the
+        nearly incompressible tangent changes too much between iterations)."""
+        self.linear_stats["solves"] += 1
         try:
             x = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)).solve(r)
             if np.all(np.isfinite(x)) and np.linalg.norm(K @ x - r) <= 1e-8 * np.linalg.norm(r):
                 return x
         except RuntimeError:  # a zero pivot
             pass
+        self.linear_stats["general"] += 1
         return spla.spsolve(K, r)
