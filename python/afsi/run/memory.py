@@ -9,10 +9,8 @@ step reuses the previous step's pages. Memory freed during a run is then returne
 at exit (the peak use of a run is not changed).
 
 The parallel work of a step is the core's (rayon's threads). numpy's BLAS keeps threads of its own,
-which after a multithreaded product spin, waiting for the next one, and take the cores from the
-core's threads: the 64^3 momentum solve of the paper-scale ventricle costs 0.48 s of CPU a call
-inside a step, 0.22 s with BLAS on one thread. :func:`single_threaded_blas` (threadpoolctl) is the
-time loop's setting.
+which after a multithreaded product spin, waiting for the next one, and compete with the core's
+threads for the cores. :func:`single_threaded_blas` (threadpoolctl) is the time loop's setting.
 """
 
 from __future__ import annotations
