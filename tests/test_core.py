@@ -1299,6 +1299,7 @@ def test_stub_properties_are_properties():
         "FastDiag": core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0)._native,
         "Kron": core.KronOperator([np.eye(3), np.eye(2)])._native,
         "SolidAssembly": core.SolidAssembly([[0, 1, 2]], np.zeros((1, 1, 3, 2)), np.ones((1, 1)), 3)._native,
+        "SymmetricFactor": core.SymmetricFactor([0, 1], [0], 1)._native,
     }
     for node in _stub_tree().body:
         if isinstance(node, ast.ClassDef):

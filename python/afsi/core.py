@@ -45,6 +45,7 @@ __all__ = [
     "KronOperator",
     "Plan",
     "SolidAssembly",
+    "SymmetricFactor",
     "clip_to_box",
     "delta",
     "interpolate",
@@ -509,3 +510,52 @@ class SolidAssembly:
     def pressure_tangent(self, u: ArrayLike, phi: ArrayLike, normals: ArrayLike, p: float, threads: int | None = None) -> FloatArray:
         """The data of the follower pressure's tangent ``-db/du`` on the pattern (unsymmetric)."""
         return self._native.pressure_tangent(_floats(u).reshape(-1), _floats(phi), _floats(normals), float(p), _threads(threads))
+
+
+class SymmetricFactor:
+    """A sparse symmetric matrix's direct factorization on a fixed pattern: faer's supernodal
+    ``L B L^T`` (Bunch-Kaufman pivoting inside the supernodes, ``B`` with 1x1 and 2x2 blocks)
+    after an approximate-minimum-degree ordering. For symmetric matrices that need not be
+    positive definite (a hyperelastic tangent away from equilibrium), where Cholesky stops.
+
+    The pattern (``indptr``, ``indices``: CSR or CSC of an ``n x n`` matrix, symmetric, with every
+    diagonal entry present) is analysed once; :meth:`factorize` takes the values in that
+    pattern's order and reads one triangle only: each compressed row's (or column's) entries up
+    to its diagonal (the caller vouches for the symmetry).
+    :attr:`negative_eigenvalues` is the matrix's inertia (0: positive definite). A matrix with
+    an exactly zero pivot raises :class:`SolverError`; a nearly singular one does not, so a
+    caller checks the residual. It runs on the calling thread (faer's parallel kernels gained
+    nothing on the solid's Newton matrices)."""
+
+    __slots__ = ("_native",)
+
+    def __init__(self, indptr: npt.ArrayLike, indices: npt.ArrayLike, n: int) -> None:
+        ip = np.ascontiguousarray(indptr, dtype=np.int64)
+        ix = np.ascontiguousarray(indices, dtype=np.int64)
+        if ip.ndim != 1 or ix.ndim != 1:
+            raise ShapeError(f"indptr and indices must be 1D, got shapes {ip.shape} and {ix.shape}")
+        self._native = _core.SymmetricFactor(_count(n, "n"), ip, ix)
+
+    @property
+    def n(self) -> int:
+        return self._native.n
+
+    @property
+    def factor_nnz(self) -> int:
+        """Entries stored in the factor (the fill)."""
+        return self._native.factor_nnz
+
+    @property
+    def negative_eigenvalues(self) -> int:
+        return self._native.negative_eigenvalues
+
+    def factorize(self, data: ArrayLike) -> None:
+        self._native.factorize(_floats(data).reshape(-1))
+
+    def solve(self, b: ArrayLike) -> FloatArray:
+        """``A^-1 b`` for ``b`` of shape ``(n,)`` or ``(n, k)``."""
+        bb = _floats(b)
+        if bb.ndim not in (1, 2) or bb.shape[0] != self.n:
+            raise ShapeError(f"b must have shape ({self.n},) or ({self.n}, k), got {bb.shape}")
+        x = self._native.solve(np.ascontiguousarray(bb.reshape(self.n, -1).T))
+        return x[0] if bb.ndim == 1 else np.ascontiguousarray(x.T)

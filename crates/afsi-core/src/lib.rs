@@ -11,7 +11,9 @@
 //! * [`convection`], [`skew_convection`]: the matrix-free, sum-factorized convection load of Q_k
 //!   lattice fields, in convective and skew-symmetric form;
 //! * [`SolidAssembly`]: the Lagrangian solid's element loop (deformation gradient, nodal forces,
-//!   the tangent into a fixed CSR pattern, the mean-dilatation penalty), deterministic in parallel.
+//!   the tangent into a fixed CSR pattern, the mean-dilatation penalty), deterministic in parallel;
+//! * [`SymmetricFactor`]: sparse symmetric indefinite direct solves on a fixed pattern (faer's
+//!   supernodal Bunch-Kaufman `L B L^T`), for the solid's Newton systems.
 //!
 //! The core knows nothing of Python or of finite-element libraries: back ends hand it flat arrays.
 
@@ -85,6 +87,7 @@ pub mod fastdiag;
 mod grid;
 pub mod kernel;
 pub mod solid;
+pub mod sparse;
 pub mod tensor;
 
 pub use convection::{convection, skew_convection};
@@ -95,6 +98,7 @@ pub use fastdiag::{Boundary, FastDiag};
 pub use grid::{Grid, DEFAULT_LOCATE_TOL};
 pub use kernel::{Kernel, ALL_KERNELS};
 pub use solid::{Dilatation, Inverted, SolidAssembly};
+pub use sparse::SymmetricFactor;
 pub use tensor::{Banded, Kron};
 
 /// Interpolates the lattice field `u` (`num_nodes * k`, node-major) to the points

@@ -761,6 +761,56 @@ impl PySolidAssembly {
     }
 }
 
+// -- sparse symmetric direct solves ------------------------------------------------------------
+
+/// A sparse symmetric (indefinite) factorization on a fixed pattern (afsi_core::SymmetricFactor).
+#[pyclass(name = "SymmetricFactor", module = "afsi._core")]
+struct PySymmetricFactor {
+    inner: afsi_core::SymmetricFactor,
+}
+
+fn index_vec(a: &PyReadonlyArray1<'_, i64>, what: &str) -> PyResult<Vec<usize>> {
+    a.as_array()
+        .iter()
+        .map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("sparse pattern: negative {what} {v}")))))
+        .collect()
+}
+
+#[pymethods]
+impl PySymmetricFactor {
+    #[new]
+    fn new(py: Python<'_>, n: usize, indptr: PyReadonlyArray1<'_, i64>, indices: PyReadonlyArray1<'_, i64>) -> PyResult<Self> {
+        let (ip, ix) = (index_vec(&indptr, "indptr")?, index_vec(&indices, "index")?);
+        let inner = py.detach(|| afsi_core::SymmetricFactor::new(n, &ip, &ix)).map_err(err)?;
+        Ok(PySymmetricFactor { inner })
+    }
+    #[getter]
+    fn n(&self) -> usize {
+        self.inner.n()
+    }
+    #[getter]
+    fn factor_nnz(&self) -> usize {
+        self.inner.factor_nnz()
+    }
+    #[getter]
+    fn negative_eigenvalues(&self) -> usize {
+        self.inner.negative_eigenvalues()
+    }
+    fn factorize(&mut self, py: Python<'_>, values: PyReadonlyArray1<'_, f64>) -> PyResult<()> {
+        let d = data(&values);
+        let inner = &mut self.inner;
+        py.detach(|| inner.factorize(&d)).map_err(err)
+    }
+    /// Solves for `b` of shape (k, n) (k right-hand sides, one per row); returns x like b.
+    fn solve<'py>(&self, py: Python<'py>, b: PyReadonlyArray2<'py, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let (k, n) = (b.shape()[0], b.shape()[1]);
+        let mut x = data(&b).into_owned();
+        let inner = &self.inner;
+        py.detach(|| inner.solve_in_place(&mut x, k)).map_err(err)?;
+        matrix(py, x, k, n)
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -777,6 +827,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFastDiag>()?;
     m.add_class::<PyKron>()?;
     m.add_class::<PySolidAssembly>()?;
+    m.add_class::<PySymmetricFactor>()?;
     m.add_function(wrap_pyfunction!(delta, m)?)?;
     m.add_function(wrap_pyfunction!(kernel_width, m)?)?;
     m.add_function(wrap_pyfunction!(interpolate, m)?)?;

@@ -24,7 +24,7 @@ import skfem
 from skfem.helpers import dot
 
 from afsi import core
-from afsi.errors import InvertedElementError, SolidError
+from afsi.errors import InvertedElementError, SolidError, SolverError
 
 __all__ = ["SkfemSolidAssembler"]
 
@@ -94,7 +94,8 @@ class SkfemSolidAssembler:
         self._free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         self.volumetric = volumetric
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
-        self.linear_stats = {"solves": 0, "general": 0}  # Newton's linear solves (_linear_solve)
+        self.linear_stats = {"solves": 0, "factor_failed": 0, "superlu": 0, "general": 0}  # Newton's linear solves (_linear_solve)
+        self._block: dict[str, Any] | None = None  # the free DoFs' block of the tangent (_free_block)
 
     # -- helpers ----------------------------------------------------------------------------
 
@@ -206,8 +207,7 @@ class SkfemSolidAssembler:
         return self.force(x, pressures, where)[self._free]
 
     def solve_tangent(self, x: FloatArray, pressures: Mapping[str, float], where: str, r: FloatArray) -> FloatArray:
-        free = self._free
-        return self._linear_solve(self.tangent(x, pressures, where)[free][:, free].tocsc(), r)
+        return self._linear_solve(self.tangent(x, pressures, where), r)
 
     def step(self, x: FloatArray, du: FloatArray, alpha: float) -> FloatArray:
         trial = x.copy()
@@ -226,28 +226,76 @@ class SkfemSolidAssembler:
     def all_finite(a: FloatArray) -> bool:
         return bool(np.all(np.isfinite(a)))
 
-    def _linear_solve(self, K: sp.csc_matrix, r: FloatArray) -> FloatArray:
-        """``K^-1 r`` by SuperLU (:attr:`linear_stats` counts the solves). The tangent is
-        structurally symmetric and, near equilibrium, close to symmetric positive definite
-        (only follower loads make it unsymmetric), so the symmetric mode (minimum-degree ordering
-        of K + K^T, diagonal pivots) is tried first: 1.5x to 70x faster than the general ordering
-        on the Land beam. If it breaks down, the general one is used.
+    def _free_block(self) -> dict[str, Any]:
+        """The free DoFs' block of the tangent's pattern, computed once: the positions of its
+        entries in the full pattern's data (``take``), its CSR arrays, the position of each
+        entry's transpose (``mirror``), and the core's symmetric factorization on it."""
+        if self._block is None:
+            n, free = self.basis.N, self._free
+            full = sp.csr_matrix((np.arange(1.0, self._core.nnz + 1.0), self._core.indices, self._core.indptr), shape=(n, n))
+            sub = full[free][:, free].tocsr()
+            sub.sort_indices()
+            take = sub.data.astype(np.int64) - 1
+            flipped = sp.csr_matrix((np.arange(1.0, sub.nnz + 1.0), sub.indices, sub.indptr), shape=sub.shape).T.tocsr()
+            flipped.sort_indices()
+            if not (np.array_equal(flipped.indptr, sub.indptr) and np.array_equal(flipped.indices, sub.indices)):
+                raise SolidError("solid: the tangent's pattern is not symmetric")
+            self._block = {
+                "take": take,
+                "indptr": sub.indptr,
+                "indices": sub.indices,
+                "mirror": flipped.data.astype(np.int64) - 1,
+                "factor": core.SymmetricFactor(sub.indptr, sub.indices, free.size),
+            }
+        return self._block
 
-        Measured against the alternatives (``benches/land_linear.py`` times them side by side):
-        on land_ventricle (h = 1.5, 30,852 free DoFs) the Newton matrices are symmetric on the
-        free DoFs (the follower load on a cavity closed by the clamped base is conservative) but
-        indefinite away from equilibrium (the undeformed one at full load, and the iterates of
-        a hard increment), where CHOLMOD (cholespy) stops, "not positive definite"; where it did
-        factorize, it was no faster than this SuperLU (45 s, against 32 s and 47 s for SuperLU
-        on the next two iterations, on a loaded two-core machine). A factorization kept across Newton iterations as GMRES's preconditioner did
-        not pay: on the Land beam GMRES missed 1e-10 within 30 iterations at every reuse (the
-        nearly incompressible tangent changes too much between iterations)."""
+    def _linear_solve(self, K: sp.csr_matrix, r: FloatArray) -> FloatArray:
+        """``K_ff^-1 r`` on the free DoFs, ``K`` the full tangent (:attr:`linear_stats` counts the
+        solves and the fall-backs).
+
+        A symmetric ``K_ff`` (to 1e-12 of its largest entry: every tangent here but that of a
+        follower load on an open surface) is factorized by the core's :class:`afsi.core.
+        SymmetricFactor`: supernodal Bunch-Kaufman ``L B L^T`` on the pattern analysed once,
+        stable where ``K_ff`` is indefinite (away from equilibrium; CHOLMOD stops there). The
+        residual is checked, with up to two steps of iterative refinement; SciPy's SuperLU
+        solves the rest (an unsymmetric ``K_ff``, symmetric mode first, then the general
+        ordering with partial pivoting).
+
+        Measured side by side (``benches/land_linear.py``): on land_ventricle's default mesh
+        (30,852 free DoFs, the undeformed tangent at full load: 46 negative eigenvalues) the
+        ``L B L^T`` factorization takes about 0.5 s (fill 17.6 million) against 5.7 s for
+        SuperLU's symmetric mode (fill 28.3 million) on one core. A factorization kept across
+        Newton iterations as GMRES's preconditioner did not pay: on the Land beam GMRES missed
+        1e-10 within 30 iterations at every reuse (the nearly incompressible tangent changes
+        too much between iterations)."""
         self.linear_stats["solves"] += 1
+        blk = self._free_block()
+        d = K.data[blk["take"]]
+        scale = float(np.abs(d).max()) if d.size else 0.0
+        rn = float(np.linalg.norm(r))
+        Kff = sp.csr_matrix((d, blk["indices"], blk["indptr"]), shape=(r.size, r.size))
+        if float(np.abs(d - d[blk["mirror"]]).max(initial=0.0)) <= 1e-12 * scale:
+            try:
+                fac = blk["factor"]
+                fac.factorize(d)
+                x = fac.solve(r)
+                for _ in range(3):
+                    res = r - Kff @ x
+                    if np.all(np.isfinite(x)) and np.linalg.norm(res) <= 1e-10 * rn:
+                        return x
+                    x = x + fac.solve(res)
+                if np.all(np.isfinite(x)) and np.linalg.norm(r - Kff @ x) <= 1e-8 * rn:
+                    return x
+            except SolverError:  # an exactly zero pivot: let SuperLU say what it finds
+                pass
+            self.linear_stats["factor_failed"] += 1
+        Kc = Kff.tocsc()
+        self.linear_stats["superlu"] += 1
         try:
-            x = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)).solve(r)
-            if np.all(np.isfinite(x)) and np.linalg.norm(K @ x - r) <= 1e-8 * np.linalg.norm(r):
+            x = spla.splu(Kc, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)).solve(r)
+            if np.all(np.isfinite(x)) and np.linalg.norm(Kc @ x - r) <= 1e-8 * rn:
                 return x
         except RuntimeError:  # a zero pivot
             pass
         self.linear_stats["general"] += 1
-        return spla.spsolve(K, r)
+        return spla.spsolve(Kc, r)
