@@ -511,10 +511,7 @@ STUDIES: dict[str, dict[str, Any]] = {
         "about": "Land et al. 2015 problem 2 (quasi-static), the two apices against the published values",
         "note": "The error is the apex displacement's distance from the published value relative to the published displacement; "
         "P1 tetrahedra lock (too stiff) for this nearly incompressible material, P2 do not but cost far more per mesh.",
-        # P2 on gmsh's tetrahedra inverted an element at full load on the coarse meshes (h = 2.5,
-        # 3, 4, with the earlier load stepping; one tetrahedron spans the 3 mm wall there), and
-        # the two-layer mesh of h = 2.5 (solid.mesh.layers = 2) fails at load 0.3: a failed run
-        # is a row of the table.
+        # A run that fails is a row of the table (status and message), not the end of the study.
         "sweeps": [
             {"solid.mesh.h": [4.0, 3.0, 2.0, 1.5], "solid.mesh.element": ["P1"]},
             {"solid.mesh.h": [2.5, 2.0, 1.5, 1.25], "solid.mesh.element": ["P2"]},

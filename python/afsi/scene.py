@@ -227,11 +227,15 @@ BUILTIN: dict[str, dict[str, Any]] = {
         ),
         "effects": ["solid", "elasticity", "fibres", "pressure"],
         "solid": {
-            # gmsh's tetrahedra (6,001 at h 1.5, two or more through the 3 mm wall). At h >= 2.5 one
-            # spans the wall and inverted at full load; --set solid.mesh.layers=2 meshes the wall in
-            # two layers of tetrahedra whatever h (at h 2.5 the solve still fails, at load 0.3).
+            # gmsh's tetrahedra (6,001 at h 1.5; --set solid.mesh.layers=N meshes the wall in N
+            # layers whatever h). Near incompressibility is Nagtegaal's mean dilatation (kappa 1000:
+            # each element's mean J held at 1). Guccione's energy is a function of the Green strain,
+            # finite as det F -> 0, so without a pointwise term a coarse P2 element bends until
+            # det F = 0 at one quadrature point while its mean J stays 1 (h 2.5 to 4, next to the
+            # clamped base). The material's own log penalty with kappa 1 kPa (a thousandth of the
+            # mean dilatation's) is that barrier: every P2 mesh from h 4 to 1.25 then converges.
             "mesh": {"kind": "ventricle", "h": 1.5, "element": "P2"},
-            "material": {"name": "guccione", "C": 10.0, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
+            "material": {"name": "guccione", "C": 10.0, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 1.0, "penalty": "log"},
             "volumetric": {"kappa": 1000.0, "penalty": "log"},
             "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
             "clamped": ["base"],

@@ -59,7 +59,7 @@ def ramp_loads(
     load_steps: int,
     max_halvings: int,
     progress: Callable[[int, int, float], None] | None = None,
-    easy: int = 6,
+    easy: int = 4,
     stats: dict[str, int] | None = None,
 ) -> FloatArray:
     """The load stepping of a quasi-static solve (:meth:`Solid.solve_static`): loads ramp
@@ -412,7 +412,7 @@ class Solid:
         method with the assembler's exact tangent (:meth:`_newton`, which gives up early when it
         is going nowhere); the increment adapts (:func:`ramp_loads`: halved after a failure, at
         most ``max_halvings`` times below the step before a :class:`SolidError`, doubled after
-        an easy solve). Returns (and keeps, replicated) the displacement.
+        a solve in at most 4 iterations). Returns (and keeps, replicated) the displacement.
         ``progress(step, newton_iterations, |b|)`` after each load step; :attr:`static_stats`
         counts the Newton solves and failures of the last call."""
         A = self.assembler

@@ -75,9 +75,7 @@ def ventricle(
     ``layers``: instead of gmsh's tetrahedra of the solid, ``layers`` layers of tetrahedra
     through the wall (prisms along Land et al.'s parametrization, each cut into three: gmsh
     triangulates only the mid-wall surface at size ``h``). gmsh's Delaunay tetrahedra of
-    ``h >= 2.5`` span the 3 mm wall in one (1,343 of 1,434 at h = 2.5), and the quasi-static
-    Land problem inverted an element at full load on those meshes (on the two-layer mesh of
-    h = 2.5 its solve still fails, at load 0.3: the thin wall is not the whole story). With
+    ``h >= 2.5`` span the 3 mm wall in one (1,343 of 1,434 at h = 2.5). With
     ``layers = 2`` (measured, gmsh 4.15.2; tetrahedra, relative volume error): h = 2.5: 2646,
     1.8e-2; h = 1.5: 7326, 6.5e-3; h = 1.25: 10776, 4.4e-3. Both apices, and the mid-wall
     apex for an even number of layers, are vertices.
