@@ -9,10 +9,13 @@ undeformed state under full load (the first Newton matrix) and at the full-load 
 (solved first by ``Solid.solve_static``, or read from ``--state FILE.npy``; ``--save`` writes it),
 and times on each:
 
-* ``splu sym MMD_AT_PLUS_A``: SciPy's SuperLU in symmetric mode (what the solid used first before),
-* ``splu COLAMD``: SuperLU's default general ordering with partial pivoting (the old fall-back),
+* ``core L B L^T (faer, AMD)``: the core's :class:`afsi.core.SymmetricFactor` (supernodal
+  Bunch-Kaufman inside the supernodes), the pattern analysed once (its time printed apart), the
+  set-up column the numerical factorization a Newton iteration pays (what the solid uses),
+* ``splu sym MMD_AT_PLUS_A``: SciPy's SuperLU in symmetric mode (what the solid used before),
+* ``splu COLAMD``: SuperLU's default general ordering with partial pivoting,
 * ``cholmod(S) direct``: CHOLMOD (cholespy) of the symmetric part ``S = (K + K^T) / 2`` used as
-  the solve of ``K`` (inexact: the residual column shows by how much),
+  the solve of ``K`` (inexact where ``K`` is unsymmetric: the residual column shows by how much),
 * ``cholmod(S) + gmres`` / ``+ bicgstab``: that factor as the preconditioner of a Krylov solve
   of ``K`` to the relative residual 1e-10,
 * ``cholmod(S0) reused + gmres``: the factor of the undeformed, unloaded state reused at full load
@@ -22,28 +25,39 @@ and times on each:
 
 Columns: set-up (factorization or hierarchy), solve (best of ``--repeats``), Krylov iterations
 and ``|K x - b| / |b|``. Usage: ``python benches/land_linear.py [--h 1.5] [--repeats 3]
-[--state u.npy] [--save u.npy]`` (needs cholespy and pyamg; rows print as they are measured; a
-``--state`` of zeros times the undeformed matrix only). Set ``OMP_NUM_THREADS`` etc. to
-compare at a fixed thread count.
+[--state u.npy] [--save u.npy] [--direct-only]`` (needs cholespy, and pyamg for its row; rows
+print as they are measured; a ``--state`` of zeros times the undeformed matrix only;
+``--direct-only`` leaves out the Krylov rows, which take up to an hour). Set
+``OMP_NUM_THREADS`` etc. to compare at a fixed thread count.
 
-Measured (``--state`` of zeros, ``--repeats 1``, one thread, on a shared two-core machine at a
-load average of 7 to 10: absolute times are slow, the ratios are what counts) on the undeformed
-matrix at full load, symmetric to 4e-17 and indefinite:
+Measured (``--direct-only --repeats 1``, a quiet two-core machine), seconds:
 
 ::
 
-    solver                        set-up s   solve s   iterations   |K x - b| / |b|
-    splu sym MMD_AT_PLUS_A          32.1       0.18                   3.8e-11
-    splu COLAMD                     94.9       0.48                   9.0e-12
-    cholmod(S)                       4.0       -                      not positive definite
-    cholmod(S0) reused + gmres      31.2    2456       15000 (limit)  6.4e-03
-    pyamg SA + gmres                 2.0    1041       15000 (limit)  3.2e-02
+    undeformed, full load (symmetric to 8e-17, 46 negative eigenvalues)
+    solver                        set-up s   solve s   |K x - b| / |b|
+    core L B L^T (faer, AMD)         0.55      0.027     1.3e-12   (pattern analysed once: 0.13 s)
+    splu sym MMD_AT_PLUS_A           5.94      0.045     1.9e-11
+    splu COLAMD                     15.2       0.082     6.0e-12
+    cholmod(S)                       0.69      -         not positive definite
 
-Decision: SuperLU in symmetric mode stays (``SkfemSolidAssembler._linear_solve``). It is 3x
-faster to factorize than the general ordering; CHOLMOD needs a positive definite matrix, which
-the Newton matrices of a hard increment are not; the unloaded factor (as a reused modified-Newton
-preconditioner) and smoothed aggregation do not bring GMRES to the tolerance at all on this
-nearly incompressible (kappa / C = 100) P2 tangent.
+    full-load equilibrium (positive definite)
+    core L B L^T (faer, AMD)         0.50      0.025     9.4e-14
+    splu sym MMD_AT_PLUS_A           5.77      0.043     9.7e-14
+    splu COLAMD                     14.4       0.084     3.4e-13
+    cholmod(S) direct                3.23      0.019     1.7e-13
+
+Earlier (the whole list, ``--state`` of zeros, one thread, a shared machine at a load average of
+7 to 10: slow absolute times), on the undeformed matrix: ``cholmod(S0) reused + gmres`` 15,000
+iterations (the limit) to 6.4e-3 in 2,456 s, ``pyamg SA + gmres`` 15,000 iterations to 3.2e-2 in
+1,041 s: neither the unloaded factor (as a reused modified-Newton preconditioner) nor smoothed
+aggregation brings GMRES to the tolerance on this nearly incompressible (kappa / C = 100) P2
+tangent.
+
+Decision: the core's ``L B L^T`` (``SkfemSolidAssembler._linear_solve``): 11x faster than
+SuperLU's symmetric mode, stable on the indefinite matrices of a hard increment where CHOLMOD
+stops, and faster than CHOLMOD (as cholespy calls it) where that does factorize. SuperLU stays
+for unsymmetric tangents.
 """
 
 from __future__ import annotations
@@ -56,6 +70,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 import afsi
+from afsi import core
 from afsi.solvers import rtol_keyword
 
 RTOL = 1e-10
@@ -106,7 +121,7 @@ def show(row) -> None:
     print(f"| {name} | {ts:.2f} | {tv:.3f} | {its} | {r} |", flush=True)
 
 
-def candidates(K, S0, repeats):
+def candidates(K, S0, repeats, direct_only=False):
     """(name, set-up s, solve s, iterations, relative residual) of each candidate on ``K``."""
     n = K.shape[0]
     b = np.random.default_rng(0).standard_normal(n)
@@ -137,6 +152,20 @@ def candidates(K, S0, repeats):
             return
         add(name, lu, t, lambda lu: (lu.solve(b), 0), False)
 
+    Kr = sp.csr_matrix(K)
+    Kr.sort_indices()
+    fac, t_sym = timed(lambda: core.SymmetricFactor(Kr.indptr, Kr.indices, n))
+
+    class Refilled:  # the pattern analysed once (t_sym), each Newton matrix a refill
+        def __init__(self):
+            fac.factorize(Kr.data)
+
+        @staticmethod
+        def solve(b):
+            return fac.solve(b)
+
+    print(f"(core L B L^T: the pattern's ordering and symbolic factorization, once: {t_sym:.2f} s)", flush=True)
+    direct("core L B L^T (faer, AMD)", Refilled)
     direct("splu sym MMD_AT_PLUS_A", lambda: spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)))
     direct("splu COLAMD", lambda: spla.splu(K))
     ch, t_ch = timed(lambda: cholmod(S))
@@ -146,6 +175,9 @@ def candidates(K, S0, repeats):
     else:
         M = spla.LinearOperator(K.shape, matvec=ch, dtype=np.float64)
         add("cholmod(S) direct", ch, t_ch, lambda f: (f(b), 0), False)
+    if direct_only:
+        return rows
+    if not isinstance(ch, Exception):
         add("cholmod(S) + gmres", ch, t_ch, lambda f: krylov(spla.gmres, K, b, M)[:2], True)
         add("cholmod(S) + bicgstab", ch, t_ch, lambda f: krylov(spla.bicgstab, K, b, M)[:2], True)
     if S0 is not None:
@@ -180,6 +212,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--state", help="full-load displacement (.npy) instead of solving")
     ap.add_argument("--save", help="write the full-load displacement (.npy)")
+    ap.add_argument("--direct-only", action="store_true", help="the direct solvers only (the Krylov rows take up to an hour)")
     args = ap.parse_args()
     sim = afsi.Simulation.from_scene("land_ventricle", overrides={"solid.mesh.h": args.h})
     s = sim.solid
@@ -215,7 +248,7 @@ def main() -> None:
         print(f"\n{label}: nnz {K.nnz}, max |K - K^T| / max |K| = {asym:.2e}", flush=True)
         print("| solver | set-up s | solve s | iterations | relative residual |")
         print("|---|---|---|---|---|", flush=True)
-        candidates(K, S0, args.repeats)
+        candidates(K, S0, args.repeats, args.direct_only)
         if args.state is not None and not np.any(u):
             break  # a zero state: the two matrices are the same
 
