@@ -222,3 +222,22 @@ def test_a_library_user_gets_a_runs_files_without_the_command_line(tmp_path):
     assert resumed["steps"] == 30
     with pytest.raises(SceneError, match="exists and is not empty"):
         Run.start("valve2d", out=str(out))
+
+
+def test_a_quasi_static_runs_frames_and_checkpoint_hold_each_load_steps_equilibrium(tmp_path):
+    import meshio
+
+    from afsi.run import Run
+
+    out = tmp_path / "run"
+    summary = Run.start("land_beam", {"solid.mesh.cells": [4, 1, 1], "time.dt": 0.5}, out=str(out), stream=None).execute()
+    assert summary["load_steps"] == 2 and summary["max_displacement"] > 1.0
+    u = np.load(out / "checkpoint.npz")["solid_u"]
+    assert np.abs(u).max() == pytest.approx(summary["max_displacement"], rel=1e-12)
+    with meshio.xdmf.TimeSeriesReader(str(out / "solid.xdmf")) as reader:
+        reader.read_points_cells()
+        frames = [reader.read_data(k) for k in range(reader.num_steps)]
+    largest = [max(np.abs(v).max() for v in data.values() if np.ndim(v) == 2) for _, data, _ in frames]
+    # the initial state, then one frame per load step: the half load's equilibrium and the full one's
+    assert [t for t, _, _ in frames] == [0.0, 0.5, 1.0]
+    assert 0.0 < largest[1] < largest[2] == pytest.approx(summary["max_displacement"], rel=1e-12)

@@ -61,6 +61,7 @@ def ramp_loads(
     progress: Callable[[int, int, float], None] | None = None,
     easy: int = 4,
     stats: dict[str, int] | None = None,
+    on_step: Callable[[FloatArray], None] | None = None,
 ) -> FloatArray:
     """The load stepping of a quasi-static solve (:meth:`Solid.solve_static`): loads ramp
     linearly over ``load_steps`` steps from the displacement ``u``; ``newton(start, load, where)``
@@ -77,8 +78,9 @@ def ramp_loads(
     further away; a cantilever under follower pressure does). Each solve starts at the secant predictor (the linear
     extrapolation of the last two equilibria); when that start inverts an element
     (:class:`InvertedElementError`), at the last equilibrium. Every step ends on its load
-    ``step / load_steps`` (where ``progress(step, newton_iterations, |b|)`` reports). ``stats`` (optional) counts the Newton
-    solves (``"solves"``) and the failed ones (``"failures"``)."""
+    ``step / load_steps`` (where ``on_step(u)``, then ``progress(step, newton_iterations, |b|)``
+    report). ``stats`` (optional) counts the Newton solves (``"solves"``) and the failed ones
+    (``"failures"``)."""
     # (load, u) of the last two equilibria: the start of each Newton solve is their linear
     # extrapolation (a secant predictor), which saves most iterations of a smooth load path.
     history = [(0.0, u.copy())]
@@ -133,6 +135,8 @@ def ramp_loads(
                 inc = min(2 * inc, full)
             u, reached, total = u_new, target, total + its
             history = [history[-1], (target, u.copy())]
+        if on_step is not None:
+            on_step(u)
         if progress is not None:
             progress(step, total, res)
     return u
@@ -417,6 +421,12 @@ class Solid:
         counts the Newton solves and failures of the last call."""
         A = self.assembler
         self.static_stats = {"solves": 0, "failures": 0}
+
+        def keep(x: FloatArray) -> None:
+            # Each step's equilibrium is the solid's state when progress reports (a run's frames
+            # and checkpoints are written there).
+            self.u = A.newton_finish(x)
+
         x = ramp_loads(
             lambda start, target, where: self._newton(start, target, where, rtol, max_iter),
             A.newton_start(self.u),
@@ -424,6 +434,7 @@ class Solid:
             max_halvings,
             progress,
             stats=self.static_stats,
+            on_step=keep,
         )
         self.u = A.newton_finish(x)
         return self.u

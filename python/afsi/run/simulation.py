@@ -243,8 +243,10 @@ class Simulation:
         t0 = time.perf_counter()
 
         def report(step: int, iterations: int, residual: float) -> None:
+            nonlocal good
             self.step_count = step
             self.newton_iterations.append(iterations)
+            good = self.state()  # the solid holds this load step's equilibrium
             if progress is not None:
                 progress(self)
 
