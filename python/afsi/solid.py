@@ -59,7 +59,7 @@ def ramp_loads(
     load_steps: int,
     max_halvings: int,
     progress: Callable[[int, int, float], None] | None = None,
-    easy: int = 4,
+    easy: int = 6,
     stats: dict[str, int] | None = None,
     on_step: Callable[[FloatArray], None] | None = None,
 ) -> FloatArray:
@@ -70,7 +70,9 @@ def ramp_loads(
     The load increment adapts and is kept from one step to the next: a failing increment is
     halved (at most ``max_halvings`` times below the step ``1 / load_steps``, else a
     :class:`SolidError`), and one that Newton solves in at most ``easy`` iterations is doubled
-    for the next solve, up to the step. So a hard stretch of the load path is crossed in small
+    for the next solve, up to the step (``easy`` = 4 saved land_ventricle a few failed solves but
+    left a cantilever under follower pressure stuck before its singular point, where 6 jumps past
+    it). So a hard stretch of the load path is crossed in small
     increments without first failing at the full step again at each step, and the increments
     grow back where the path is easy. Before giving up on a step, its whole increment is tried
     once from the step's start, if it was not tried there (Newton can fail in every small
@@ -416,7 +418,7 @@ class Solid:
         method with the assembler's exact tangent (:meth:`_newton`, which gives up early when it
         is going nowhere); the increment adapts (:func:`ramp_loads`: halved after a failure, at
         most ``max_halvings`` times below the step before a :class:`SolidError`, doubled after
-        a solve in at most 4 iterations). Returns (and keeps, replicated) the displacement.
+        an easy solve). Returns (and keeps, replicated) the displacement.
         ``progress(step, newton_iterations, |b|)`` after each load step; :attr:`static_stats`
         counts the Newton solves and failures of the last call."""
         A = self.assembler
