@@ -147,3 +147,42 @@ def test_3d_solvers_agree_on_a_driven_cavity_with_a_floating_pressure():
         assert np.abs(f.u - ref.u).max() < 1e-8, solver
         # Pressure up to a constant, chosen as zero mean by every strategy.
         assert abs(f.p @ w) < 1e-9 and np.abs(f.p - ref.p).max() < 1e-7 * np.abs(ref.p).max(), solver
+
+
+@pytest.mark.parametrize(("scheme", "form", "convection_scheme", "dim"), [("chorin", "skew", "ab3", 3), ("ipcs", "convective", "euler", 2)])
+def test_the_steps_fused_array_arithmetic_gives_the_numpy_statements_bits(monkeypatch, scheme, form, convection_scheme, dim):
+    # core.combine does the right-hand side (rho/dt M u - rho sum_i w_i N_i + f) and the correction
+    # in one pass; with it refused, the same step runs as separate NumPy statements.
+    from afsi import core
+
+    spaces = BoxFluidSpaces((0.0,) * dim, (1.0,) * dim, (4,) * dim, 2)
+    lid = lambda x, t: np.array([x[0] * (1 - x[0])] + [0 * x[0]] * (dim - 1))  # noqa: E731
+    faces = ("x-", "x+", "y-", "y+", "z-", "z+")[: 2 * dim]
+    bcs = {f: ("noslip",) for f in faces} | {faces[-1]: ("velocity", lid)}
+    rng = np.random.default_rng(5)
+    u0 = rng.standard_normal((dim, spaces.n_velocity)) * 0.1
+    force = rng.standard_normal((dim, spaces.n_velocity))
+    runs = []
+    for fused in (True, False):
+        if not fused:
+            monkeypatch.setattr(core, "combine", lambda *a, **k: False)
+        f = ProjectionFluid(spaces, scheme=scheme, rho=2.0, mu=0.1, dt=0.01, bcs=bcs, convection_form=form, convection_scheme=convection_scheme)
+        f.u = u0.copy()
+        for _ in range(4):
+            f.step(force)
+        runs.append((f.u.copy(), f.p.copy()))
+    assert np.abs(runs[0][0]).max() > 0.0
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_combine_refuses_what_it_cannot_do_in_place():
+    from afsi import core
+
+    out, x = np.ones(5), np.arange(5.0)
+    assert core.combine(out, 2.0, 3.0, [(0.5, x)], x)
+    np.testing.assert_array_equal(out, 2.0 - (0.5 * x) * 3.0 + x)
+    assert not core.combine(out, 1.0, 1.0, [(1.0, out)])  # aliasing
+    assert not core.combine(out, 1.0, 1.0, [(1.0, np.arange(4.0))])  # shapes
+    assert not core.combine(np.ones((2, 4))[:, ::2], 1.0, 1.0)  # not contiguous
+    assert not core.combine(out.astype(np.float32), 1.0, 1.0)

@@ -159,6 +159,13 @@ def convection(
     out: npt.NDArray[np.float64] | None = None,
     skew: bool = False,
 ) -> npt.NDArray[np.float64]: ...
+def combine(
+    out: npt.NDArray[np.float64],
+    a: float,
+    b: float,
+    terms: list[tuple[float, npt.NDArray[np.float64]]],
+    plus: npt.NDArray[np.float64] | None = None,
+) -> None: ...
 def delta(kernel_name: str, r: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]: ...
 def kernel_width(kernel_name: str) -> int: ...
 def interpolate(

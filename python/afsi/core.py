@@ -47,6 +47,7 @@ __all__ = [
     "SolidAssembly",
     "SymmetricFactor",
     "clip_to_box",
+    "combine",
     "delta",
     "interpolate",
     "kernel_width",
@@ -419,6 +420,21 @@ class KronOperator:
         return self._native.apply(v, out)
 
     __matmul__ = apply
+
+
+def combine(out: FloatArray, a: float, b: float, terms: Sequence[tuple[float, FloatArray]] = (), plus: FloatArray | None = None) -> bool:
+    """``out = a out - b (c_0 x_0 + c_1 x_1 + ...) + plus`` in place, in one parallel pass (the
+    same operations in the same order as the separate NumPy statements: the same bits). Returns
+    False, doing nothing, unless every array is C-contiguous float64 of ``out``'s shape (the
+    caller then does it in NumPy)."""
+    arrays = [out, *(x for _, x in terms), *(() if plus is None else (plus,))]
+    if not all(isinstance(x, np.ndarray) and x.dtype == np.float64 and x.flags.c_contiguous and x.shape == out.shape for x in arrays):
+        return False
+    if not out.flags.writeable or any(np.may_share_memory(out, x) for x in arrays[1:]):
+        return False
+    flat = [(float(w), x.reshape(-1)) for w, x in terms]
+    _core.combine(out.reshape(-1), float(a), float(b), flat, None if plus is None else plus.reshape(-1))
+    return True
 
 
 def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = None, skew: bool = False) -> FloatArray:

@@ -58,6 +58,8 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+from afsi import core
+
 __all__ = ["ProjectionFluid", "SCHEMES", "CONVECTION_SCHEMES", "CONVECTION_FORMS", "BC_KINDS"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -181,41 +183,44 @@ class ProjectionFluid:
         s, rho, dt = self.spaces, self.rho, self.dt
         t1 = self.t + dt
         g = self.boundary_velocity(t1)
-        # (in place where the arrays are this step's own: each is lattice-sized, tens of MB in 3D)
+        # (in place where the arrays are this step's own: each is lattice-sized, tens of MB in 3D;
+        # rho/dt M u - rho sum_i w_i N_i + f in one pass where the core can, else in NumPy)
         rhs = s.mass(self.u)
-        rhs *= rho / dt
-        if self.convection:
-            conv = self._explicit_convection()
-            conv *= rho
-            rhs -= conv
-        if body_force is not None:
-            rhs += body_force
+        terms = self._explicit_convection() if self.convection else []
+        if not core.combine(rhs, rho / dt, rho, terms, body_force):
+            rhs *= rho / dt
+            if terms:
+                conv = terms[0][0] * terms[0][1]
+                for w, term in terms[1:]:
+                    conv += w * term
+                conv *= rho
+                rhs -= conv
+            if body_force is not None:
+                rhs += body_force
         if self.scheme == "ipcs":
             rhs -= s.gradient(self.p)
         ustar = self._momentum.solve(rhs, g)
         phi = self._poisson.solve(-(rho / dt) * s.divergence(ustar))
         # u* = g and the correction is 0 on the Dirichlet DoFs (both solvers set them).
         correction = self._mass.solve(s.gradient(phi))
-        correction *= -dt / rho
-        correction += ustar
+        if not core.combine(correction, -dt / rho, 0.0, (), ustar):
+            correction *= -dt / rho
+            correction += ustar
         self.u = correction
         self.p = self.p + phi if self.scheme == "ipcs" else phi
         self.t = t1
 
-    def _explicit_convection(self) -> FloatArray:
-        """The convection term of this step's right-hand side (its load vector) by
-        :attr:`convection_scheme`; for ``ab3`` keeps this step's velocity and term for the next two."""
+    def _explicit_convection(self) -> list[tuple[float, FloatArray]]:
+        """The convection part of this step's right-hand side (its load vector) by
+        :attr:`convection_scheme`, as weighted terms ``sum_i w_i N_i``; for ``ab3`` keeps this
+        step's velocity and term for the next two."""
         N = self._convection_term(self.u)
         if self.convection_scheme == "euler":
-            return N
+            return [(1.0, N)]
         terms = [N, *self._convected]
-        weights = _AB[len(terms) - 1]
-        out = weights[0] * N
-        for w, term in zip(weights[1:], terms[1:]):
-            out += w * term
         self._previous = [self.u, *self._previous][:2]
         self._convected = terms[:2]
-        return out
+        return list(zip(_AB[len(terms) - 1], terms))
 
     def history(self) -> list[FloatArray]:
         """The previous velocities the ``ab3`` convection extrapolates from (``u^{n-1}``, then

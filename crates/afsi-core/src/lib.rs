@@ -12,6 +12,7 @@
 //!   lattice fields, in convective and skew-symmetric form;
 //! * [`SolidAssembly`]: the Lagrangian solid's element loop (deformation gradient, nodal forces,
 //!   the tangent into a fixed CSR pattern, the mean-dilatation penalty), deterministic in parallel;
+//! * [`combine`]: the fluid step's array arithmetic in one parallel pass;
 //! * [`SymmetricFactor`]: sparse symmetric indefinite direct solves on a fixed pattern (faer's
 //!   supernodal Bunch-Kaufman `L B L^T`), for the solid's Newton systems.
 //!
@@ -100,6 +101,39 @@ pub use kernel::{Kernel, ALL_KERNELS};
 pub use solid::{Dilatation, Inverted, SolidAssembly};
 pub use sparse::SymmetricFactor;
 pub use tensor::{Banded, Kron};
+
+/// `out = a out - b (c_0 x_0 + c_1 x_1 + ...) + plus`, element by element: the fluid step's
+/// right-hand side and correction in one parallel pass over the arrays (the same operations in
+/// the same order as the separate array statements, so the same bits). The sum runs left to
+/// right; without terms the `b` part is left out, without `plus` that one.
+pub fn combine(out: &mut [f64], a: f64, b: f64, terms: &[(f64, &[f64])], plus: Option<&[f64]>) -> Result<(), CoreError> {
+    use rayon::prelude::*;
+    let n = out.len();
+    if let Some(bad) = terms.iter().map(|t| t.1.len()).chain(plus.map(|p| p.len())).find(|&m| m != n) {
+        return Err(CoreError::Shape(format!("combine: arrays of {bad} and {n} values")));
+    }
+    const CHUNK: usize = 1 << 14;
+    out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+        let r = c * CHUNK..c * CHUNK + o.len();
+        let xs: Vec<(f64, &[f64])> = terms.iter().map(|&(w, x)| (w, &x[r.clone()])).collect();
+        let p = plus.map(|p| &p[r.clone()]);
+        for (i, v) in o.iter_mut().enumerate() {
+            let mut y = *v * a;
+            if let Some(((w0, x0), rest)) = xs.split_first() {
+                let mut s = w0 * x0[i];
+                for (w, x) in rest {
+                    s += w * x[i];
+                }
+                y -= s * b;
+            }
+            if let Some(p) = p {
+                y += p[i];
+            }
+            *v = y;
+        }
+    });
+    Ok(())
+}
 
 /// Interpolates the lattice field `u` (`num_nodes * k`, node-major) to the points
 /// (`m * dim` coordinates): `m * k` values. Sorts the points; use a [`Plan`] to reuse the sort.

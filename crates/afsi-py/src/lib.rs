@@ -202,6 +202,23 @@ fn delta<'py>(py: Python<'py>, kernel_name: &str, r: PyReadonlyArrayDyn<'py, f64
 }
 
 /// Support width of a kernel in lattice spacings.
+/// `out = a out - b sum_i c_i x_i + plus` in place (afsi_core::combine).
+#[pyfunction]
+#[pyo3(signature = (out, a, b, terms, plus = None))]
+fn combine(py: Python<'_>, out: Bound<'_, PyArray1<f64>>, a: f64, b: f64, terms: Vec<(f64, PyReadonlyArray1<'_, f64>)>, plus: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<()> {
+    let mut o = out.try_readwrite().map_err(|e| bad_argument(format!("combine: out is not writable: {e}")))?;
+    let o = o.as_slice_mut().map_err(|_| bad_argument("combine: out must be contiguous".into()))?;
+    let xs: Vec<(f64, &[f64])> = terms
+        .iter()
+        .map(|(w, x)| x.as_slice().map(|s| (*w, s)).map_err(|_| bad_argument("combine: the terms must be contiguous".into())))
+        .collect::<PyResult<_>>()?;
+    let p = match &plus {
+        Some(p) => Some(p.as_slice().map_err(|_| bad_argument("combine: plus must be contiguous".into()))?),
+        None => None,
+    };
+    py.detach(|| afsi_core::combine(o, a, b, &xs, p)).map_err(err)
+}
+
 #[pyfunction]
 fn kernel_width(kernel_name: &str) -> PyResult<usize> {
     Ok(kernel(kernel_name)?.width())
@@ -830,6 +847,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PySymmetricFactor>()?;
     m.add_function(wrap_pyfunction!(delta, m)?)?;
     m.add_function(wrap_pyfunction!(kernel_width, m)?)?;
+    m.add_function(wrap_pyfunction!(combine, m)?)?;
     m.add_function(wrap_pyfunction!(interpolate, m)?)?;
     m.add_function(wrap_pyfunction!(spread, m)?)?;
     m.add_function(wrap_pyfunction!(convection, m)?)?;
