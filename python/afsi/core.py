@@ -425,8 +425,8 @@ class KronOperator:
 def combine(out: FloatArray, a: float, b: float, terms: Sequence[tuple[float, FloatArray]] = (), plus: FloatArray | None = None) -> bool:
     """``out = a out - b (c_0 x_0 + c_1 x_1 + ...) + plus`` in place, in one parallel pass (the
     same operations in the same order as the separate NumPy statements: the same bits). Returns
-    False, doing nothing, unless every array is C-contiguous float64 of ``out``'s shape (the
-    caller then does it in NumPy)."""
+    False, doing nothing, unless every array is C-contiguous float64 of ``out``'s shape and none
+    overlaps a writable ``out`` (the caller then does it in NumPy)."""
     arrays = [out, *(x for _, x in terms), *(() if plus is None else (plus,))]
     if not all(isinstance(x, np.ndarray) and x.dtype == np.float64 and x.flags.c_contiguous and x.shape == out.shape for x in arrays):
         return False

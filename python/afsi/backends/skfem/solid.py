@@ -257,7 +257,7 @@ class SkfemSolidAssembler:
         follower load on an open surface) is factorized by the core's :class:`afsi.core.
         SymmetricFactor`: supernodal Bunch-Kaufman ``L B L^T`` on the pattern analysed once,
         stable where ``K_ff`` is indefinite (away from equilibrium; CHOLMOD stops there). The
-        residual is checked, with up to two steps of iterative refinement; SciPy's SuperLU
+        residual is checked, with up to three steps of iterative refinement; SciPy's SuperLU
         solves the rest (an unsymmetric ``K_ff``, symmetric mode first, then the general
         ordering with partial pivoting).
 
