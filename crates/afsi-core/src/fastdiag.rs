@@ -87,7 +87,18 @@ pub fn mass_stiffness_1d(cells: usize, order: usize, h: f64) -> Result<(Mat<f64>
 struct AxisBasis {
     free: Vec<usize>,
     v: Mat<f64>,
+    /// `v` again, column-major without padding (column stride `nf`): the contractions read it
+    /// from here. faer pads a column to a multiple of the vector width (128 rows: 1 KiB apart), and
+    /// then where the block happens to lie relative to the work tensors decided between two
+    /// speeds of the 3D solve, a factor of two apart from one process to the next.
+    packed: Vec<f64>,
     lambda: Vec<f64>,
+}
+
+impl AxisBasis {
+    fn packed(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.packed, self.v.nrows(), self.v.ncols())
+    }
 }
 
 impl AxisBasis {
@@ -125,7 +136,8 @@ impl AxisBasis {
         let mut v = Mat::<f64>::zeros(nf, nf);
         matmul(v.as_mut(), Accum::Replace, mih.as_ref(), ec.U(), 1.0, Par::Seq);
         let lambda = (0..nf).map(|i| ec.S().column_vector()[i]).collect();
-        Ok(AxisBasis { free, v, lambda })
+        let packed = (0..nf).flat_map(|j| (0..nf).map(move |i| (i, j))).map(|(i, j)| v[(i, j)]).collect();
+        Ok(AxisBasis { free, v, packed, lambda })
     }
 }
 
@@ -503,13 +515,13 @@ impl FastDiag {
         } else {
             // Forward: V^T along every diagonalized axis; banded solves; backward: V along them.
             for a in (0..d).filter(|&a| a != bax) {
-                contract(t, u, &nf, a + 1, self.axes[a].v.transpose());
+                contract(t, u, &nf, a + 1, self.axes[a].packed().transpose());
                 std::mem::swap(t, u);
             }
             self.banded_solve(t, u, work, &nf[1..], m);
             std::mem::swap(t, u);
             for a in (0..d).filter(|&a| a != bax) {
-                contract(t, u, &nf, a + 1, self.axes[a].v.as_ref());
+                contract(t, u, &nf, a + 1, self.axes[a].packed());
                 std::mem::swap(t, u);
             }
         }
