@@ -88,7 +88,7 @@ struct AxisBasis {
     free: Vec<usize>,
     v: Mat<f64>,
     /// `v` again, column-major without padding (column stride `nf`): the contractions read it
-    /// from here. faer pads a column to a multiple of the vector width (128 rows: 1 KiB apart), and
+    /// from here. faer pads a column to a multiple of 64 bytes (127 rows to 128: 1 KiB apart), and
     /// then where the block happens to lie relative to the work tensors decided between two
     /// speeds of the 3D solve, a factor of two apart from one process to the next.
     packed: Vec<f64>,
