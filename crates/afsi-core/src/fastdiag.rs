@@ -181,9 +181,9 @@ pub struct FastDiag {
     /// For each lattice node, its unknown's index, or `usize::MAX` on a Dirichlet face.
     unknown_of: Vec<usize>,
     singular: bool,
-    /// Work tensors kept between solves (the gathered unknowns, a second tensor, the banded
-    /// solves' blocks): fresh large allocations cost a page fault per page.
-    scratch: std::sync::Mutex<[Vec<f64>; 3]>,
+    /// Work tensors kept between solves (the gathered unknowns and a second tensor): fresh large
+    /// allocations cost a page fault per page.
+    scratch: std::sync::Mutex<[Vec<f64>; 2]>,
 }
 
 /// LDL^T factors of one banded SPD matrix of half bandwidth `p`: `l[k - 1][i] = L[i, i - k]`,
@@ -221,13 +221,11 @@ fn ldl_banded(n: usize, p: usize, a: impl Fn(usize, usize) -> f64) -> LineFactor
 /// Banded LDL^T substitutions along the middle extent `n` of a C-order tensor `(pre, n, post)`, one
 /// system per line `(pre, q)`: `output = A^-1 input`. The factors of line `(pi, q0 .. q0 + w)` at row
 /// `i` are `lk(k, pi, q0, i, w)` (sub-diagonal `k`) and `dk(pi, q0, i, w)`, `w` values each. Blocks
-/// of up to 64 lines are solved in parallel in contiguous slices of `work` (resized here), then
-/// copied back in parallel by rows.
+/// of up to 64 lines are solved in parallel, each in place in the output.
 #[allow(clippy::too_many_arguments)]
 fn banded_lines<'f>(
     input: &[f64],
     output: &mut [f64],
-    work: &mut Vec<f64>,
     (pre, n, post): (usize, usize, usize),
     p: usize,
     lk: impl Fn(usize, usize, usize, usize, usize) -> &'f [f64] + Sync,
@@ -259,46 +257,43 @@ fn banded_lines<'f>(
     }
     let wmax = BLOCK.min(post);
     let nblk = post.div_ceil(wmax);
-    work.resize(pre * nblk * n * wmax, 0.0);
-    work.par_chunks_mut(n * wmax).enumerate().for_each(|(task, y)| {
+    // Each task solves the lines (pi, q0 .. q0 + w) straight in the output: its rows (pi, i, q0 ..
+    // q0 + w), w values each, post apart. A block of n rows stays in the core's cache between the
+    // forward and the backward sweep, so the data crosses memory once.
+    struct Rows(*mut f64);
+    // SAFETY: the pointer is only used for the disjoint row blocks of distinct tasks (below).
+    unsafe impl Sync for Rows {}
+    let rows = Rows(output.as_mut_ptr());
+    let rows = &rows;
+    assert!(output.len() >= pre * n * post && input.len() >= pre * n * post);
+    (0..pre * nblk).into_par_iter().for_each(|task| {
         let (pi, q0) = (task / nblk, (task % nblk) * wmax);
         let w = wmax.min(post - q0);
         let at = |i: usize| (pi * n + i) * post + q0;
+        // SAFETY: rows (pi, i, q0 .. q0 + w) lie inside `output` (asserted above) and belong to
+        // this task alone: tasks differ in pi or in their block q0 .. q0 + w, and the blocks of
+        // one pi do not overlap. Each row is borrowed mutably only while no other borrow of it
+        // lives (the rows read beside it are other rows).
+        let row = |i: usize| unsafe { std::slice::from_raw_parts_mut(rows.0.add(at(i)), w) };
+        let seen = |i: usize| unsafe { std::slice::from_raw_parts(rows.0.add(at(i)) as *const f64, w) };
         for i in 0..n {
-            let (done, row) = y.split_at_mut(i * w);
-            let row = &mut row[..w];
-            row.copy_from_slice(&input[at(i)..at(i) + w]);
+            let r = row(i);
+            r.copy_from_slice(&input[at(i)..at(i) + w]);
             for k in 1..=p.min(i) {
-                let prev = &done[(i - k) * w..(i - k + 1) * w];
-                for ((r, &lv), &pv) in row.iter_mut().zip(lk(k, pi, q0, i, w)).zip(prev) {
-                    *r -= lv * pv;
+                for ((rv, &lv), &pv) in r.iter_mut().zip(lk(k, pi, q0, i, w)).zip(seen(i - k)) {
+                    *rv -= lv * pv;
                 }
             }
         }
         for i in (0..n).rev() {
-            let (row, later) = y[..n * w].split_at_mut((i + 1) * w);
-            let row = &mut row[i * w..];
-            for (r, &dv) in row.iter_mut().zip(dk(pi, q0, i, w)) {
-                *r *= dv;
+            let r = row(i);
+            for (rv, &dv) in r.iter_mut().zip(dk(pi, q0, i, w)) {
+                *rv *= dv;
             }
             for k in 1..=p.min(n - 1 - i) {
-                let next = &later[(k - 1) * w..k * w];
-                for ((r, &lv), &nv) in row.iter_mut().zip(lk(k, pi, q0, i + k, w)).zip(next) {
-                    *r -= lv * nv;
+                for ((rv, &lv), &nv) in r.iter_mut().zip(lk(k, pi, q0, i + k, w)).zip(seen(i + k)) {
+                    *rv -= lv * nv;
                 }
-            }
-        }
-    });
-    let work = &*work;
-    let rows = (4096 / post).max(1);
-    output.par_chunks_mut(rows * post).enumerate().for_each(|(t, chunk)| {
-        for (j, row) in chunk.chunks_mut(post).enumerate() {
-            let (pi, i) = ((t * rows + j) / n, (t * rows + j) % n);
-            for blk in 0..nblk {
-                let q0 = blk * wmax;
-                let w = wmax.min(post - q0);
-                let y = &work[(pi * nblk + blk) * n * wmax..];
-                row[q0..q0 + w].copy_from_slice(&y[i * w..(i + 1) * w]);
             }
         }
     });
@@ -491,7 +486,7 @@ impl FastDiag {
         let nu = self.unknowns.len();
         let bax = self.banded.axis;
         let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-        let [t, u, work] = &mut *scratch;
+        let [t, u] = &mut *scratch;
         // Gather the unknowns (free nodes) into a dense tensor (rhs, free nodes...).
         t.resize(m * nu, 0.0);
         u.resize(m * nu, 0.0);
@@ -509,7 +504,7 @@ impl FastDiag {
                 // The factors broadcast over a block of lines: row i's value repeated wmax times.
                 let wide = |v: &[f64]| v.iter().flat_map(|&x| std::iter::repeat(x).take(wmax)).collect::<Vec<f64>>();
                 let (lw, dw): (Vec<Vec<f64>>, Vec<f64>) = (f.l.iter().map(|v| wide(v)).collect(), wide(&f.dinv));
-                banded_lines(t, u, work, ext, self.banded.p, |k, _, _, i, w| &lw[k - 1][i * wmax..i * wmax + w], |_, _, i, w| &dw[i * wmax..i * wmax + w]);
+                banded_lines(t, u, ext, self.banded.p, |k, _, _, i, w| &lw[k - 1][i * wmax..i * wmax + w], |_, _, i, w| &dw[i * wmax..i * wmax + w]);
                 std::mem::swap(t, u);
             }
         } else {
@@ -518,7 +513,7 @@ impl FastDiag {
                 contract(t, u, &nf, a + 1, self.axes[a].packed().transpose());
                 std::mem::swap(t, u);
             }
-            self.banded_solve(t, u, work, &nf[1..], m);
+            self.banded_solve(t, u, &nf[1..], m);
             std::mem::swap(t, u);
             for a in (0..d).filter(|&a| a != bax) {
                 contract(t, u, &nf, a + 1, self.axes[a].packed());
@@ -537,7 +532,7 @@ impl FastDiag {
     }
 
     /// `output = A_m^-1 input` along the banded axis, for every transverse mode m.
-    fn banded_solve(&self, input: &[f64], output: &mut [f64], work: &mut Vec<f64>, nf: &[usize], batch: usize) {
+    fn banded_solve(&self, input: &[f64], output: &mut [f64], nf: &[usize], batch: usize) {
         let bd = &self.banded;
         let (pre, n, post) = split_dims(nf, bd.axis);
         // Lines (batch, pre): the factors are per mode (pre, q), the same for every right-hand side.
@@ -545,7 +540,6 @@ impl FastDiag {
         banded_lines(
             input,
             output,
-            work,
             (batch * pre, n, post),
             bd.p,
             |k, pi, q0, i, w| &bd.l[k - 1][at(pi, q0, i)..at(pi, q0, i) + w],
