@@ -68,6 +68,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from timing import best
 
 import afsi
 from afsi import core
@@ -104,15 +105,6 @@ def krylov(method, K, b, M):
         kw.update(restart=50, callback_type="pr_norm")
     x, info = method(K, b, M=M, atol=0.0, maxiter=300, callback=cb, **kw)
     return x, count[0], info
-
-
-def best(f, repeats):
-    out, t = None, np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = f()
-        t = min(t, time.perf_counter() - t0)
-    return out, t
 
 
 def show(row) -> None:
@@ -155,17 +147,9 @@ def candidates(K, S0, repeats, direct_only=False):
     Kr = sp.csr_matrix(K)
     Kr.sort_indices()
     fac, t_sym = timed(lambda: core.SymmetricFactor(Kr.indptr, Kr.indices, n))
-
-    class Refilled:  # the pattern analysed once (t_sym), each Newton matrix a refill
-        def __init__(self):
-            fac.factorize(Kr.data)
-
-        @staticmethod
-        def solve(b):
-            return fac.solve(b)
-
     print(f"(core L B L^T: the pattern's ordering and symbolic factorization, once: {t_sym:.2f} s)", flush=True)
-    direct("core L B L^T (faer, AMD)", Refilled)
+    # the pattern analysed once (t_sym), each Newton matrix a refill: the set-up timed is factorize
+    direct("core L B L^T (faer, AMD)", lambda: (fac.factorize(Kr.data), fac)[1])
     direct("splu sym MMD_AT_PLUS_A", lambda: spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)))
     direct("splu COLAMD", lambda: spla.splu(K))
     ch, t_ch = timed(lambda: cholmod(S))

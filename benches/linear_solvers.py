@@ -21,11 +21,11 @@ sparse direct one. Usage: ``python benches/linear_solvers.py [--quick]`` (needs 
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import scipy.sparse.linalg as spla
 import skfem
+from timing import best
 
 from afsi import core
 from afsi.backends.skfem import box_mesh, lagrange_element
@@ -36,15 +36,6 @@ try:
     import pyamg
 except ImportError:  # pragma: no cover - a benchmark dependency
     raise SystemExit("error: pyamg is not installed; pip install pyamg") from None
-
-
-def best(f, repeats):
-    out, t = None, np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = f()
-        t = min(t, time.perf_counter() - t0)
-    return out, t
 
 
 def system(name, lower, upper, cells, order, bcs, alpha, beta):

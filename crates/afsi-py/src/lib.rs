@@ -614,11 +614,6 @@ struct PySolidAssembly {
     inner: afsi_core::SolidAssembly,
 }
 
-/// The values of an array of any shape, flat (the core checks the length).
-fn flat<'a>(a: &'a PyReadonlyArrayDyn<'_, f64>) -> Cow<'a, [f64]> {
-    data(a)
-}
-
 fn usize_array<'py>(py: Python<'py>, v: &[usize]) -> Bound<'py, PyArray1<i64>> {
     v.iter().map(|&x| x as i64).collect::<Vec<_>>().into_pyarray(py)
 }
@@ -656,7 +651,7 @@ impl PySolidAssembly {
             .iter()
             .map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("solid: negative node number {v}")))))
             .collect::<PyResult<_>>()?;
-        let (g, w) = (flat(&grads), data(&dx));
+        let (g, w) = (data(&grads), data(&dx));
         let inner = py.detach(|| afsi_core::SolidAssembly::new(dim, num_nodes, nloc, &el, &g, &w)).map_err(err)?;
         Ok(PySolidAssembly { inner })
     }
@@ -715,7 +710,7 @@ impl PySolidAssembly {
         du: Option<PyReadonlyArray1<'py, f64>>,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (pp, ff, dd) = (flat(&p), f.as_ref().map(flat), du.as_ref().map(data));
+        let (pp, ff, dd) = (data(&p), f.as_ref().map(data), du.as_ref().map(data));
         let v = self.dilatation(&ff, &dd, &[])?;
         let mut b = vec![0.0; self.inner.num_nodes() * self.inner.dim()];
         py.detach(|| on_pool(threads, || self.inner.force(&pp, v, &mut b)))?.map_err(err)?;
@@ -734,7 +729,7 @@ impl PySolidAssembly {
         d2u: Option<PyReadonlyArray1<'py, f64>>,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (aa, ff, dd, dd2) = (flat(&a), f.as_ref().map(flat), du.as_ref().map(data), d2u.as_ref().map(data));
+        let (aa, ff, dd, dd2) = (data(&a), f.as_ref().map(data), du.as_ref().map(data), d2u.as_ref().map(data));
         if dd.is_some() != dd2.is_some() {
             return Err(bad_argument("the mean-dilatation tangent needs both dU and d2U".into()));
         }
@@ -755,7 +750,7 @@ impl PySolidAssembly {
         p: f64,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (uu, ph, nn) = (data(&u), flat(&phi), flat(&normals));
+        let (uu, ph, nn) = (data(&u), data(&phi), data(&normals));
         let mut b = vec![0.0; self.inner.num_nodes() * self.inner.dim()];
         py.detach(|| on_pool(threads, || self.inner.pressure_force(&uu, &ph, &nn, p, &mut b)))?.map_err(err)?;
         Ok(b.into_pyarray(py))
@@ -771,7 +766,7 @@ impl PySolidAssembly {
         p: f64,
         threads: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (uu, ph, nn) = (data(&u), flat(&phi), flat(&normals));
+        let (uu, ph, nn) = (data(&u), data(&phi), data(&normals));
         let mut k = vec![0.0; self.inner.nnz()];
         py.detach(|| on_pool(threads, || self.inner.pressure_tangent(&uu, &ph, &nn, p, &mut k)))?.map_err(err)?;
         Ok(k.into_pyarray(py))

@@ -7,8 +7,9 @@ the forces and tangents from the material's ``P`` and ``A`` at the quadrature po
 mean-dilatation penalty) are the core's element loop (:class:`afsi.core.SolidAssembly`, on the
 scalar basis' gradients at the quadrature points; the tangent's pattern computed once); the
 materials' stresses are evaluated here, in one batch. The surface terms (follower pressures) are
-batched numpy contractions summed into nodal vectors and sparse matrices (sparsity patterns
-computed once per part). Newton's linear systems on the free DoFs are solved by SuperLU.
+the same loop over the loaded faces, summed into the volume tangent's pattern. Newton's linear
+systems on the free DoFs are solved by the core's symmetric factorization
+(:class:`afsi.core.SymmetricFactor`), unsymmetric ones by SuperLU.
 """
 
 from __future__ import annotations
