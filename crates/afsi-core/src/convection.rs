@@ -135,9 +135,9 @@ fn convection_form(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]
 }
 
 // The element rows run compiled for AVX2 where the processor has it (detected at run time; in 3D
-// for AVX-512 first: 0.39 s against 0.41 s for a 64^3 skew call on one thread, 0.22 against 0.28
-// on two), else as built: the same operations in the same order (no fused multiply-adds, which
-// gained another 10% only), only on wider vectors, so the results are bitwise the same either way.
+// for AVX-512 first), else as built: the same operations in the same order (no fused
+// multiply-adds, which gained about 10% only), only on wider vectors, so the results are bitwise
+// the same either way.
 
 #[allow(clippy::too_many_arguments)]
 fn row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
@@ -188,7 +188,6 @@ fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: us
     let tab = Tables::<P, Q>::new(k, &h);
     let plane: usize = shape[1..].iter().product();
     let cells = grid.cells();
-    out.fill(0.0);
     for colour in 0..2 {
         // Disjoint windows of planes k e0 ..= k e0 + k of every component, for e0 of this colour.
         let mut windows: Vec<(usize, Vec<&mut [f64]>)> = (colour..cells[0]).step_by(2).map(|e0| (e0, Vec::with_capacity(nc))).collect();
@@ -207,6 +206,12 @@ fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: us
             }
         }
         windows.into_par_iter().for_each(|(e0, mut win)| {
+            // Zero what this row writes first: an even row its whole window; an odd row the planes
+            // inside it, which no even row shares, and the box's last plane when it ends there.
+            let (lo, hi) = if colour == 0 { (0, k + 1) } else { (1, if e0 + 1 == cells[0] { k + 1 } else { k }) };
+            for wc in win.iter_mut() {
+                wc[lo * plane..hi * plane].fill(0.0);
+            }
             if d == 2 {
                 row_2d::<P, Q>(&tab, shape, e0, cells[1], w, u, nc, n, skew, &mut win);
             } else {
@@ -286,6 +291,21 @@ fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
 const L: usize = 8;
 type Lanes = [f64; L];
 
+/// Room for the lanes at the `Q^3 <= 64` points of an element group, one line more than needed:
+/// arrays of exactly 4 KiB sit 4 KiB apart on the stack, and a load from one at the same 4 KiB
+/// offset as a pending store to another waits for it (4K aliasing).
+const NP: usize = 65;
+
+/// The lanes `f(0), ..., f(L - 1)`.
+#[inline(always)]
+fn pointwise(f: impl Fn(usize) -> f64) -> Lanes {
+    let mut r = [0.0; L];
+    for (l, v) in r.iter_mut().enumerate() {
+        *v = f(l);
+    }
+    r
+}
+
 #[inline(always)]
 fn fma(acc: &mut Lanes, c: f64, x: &Lanes) {
     for l in 0..L {
@@ -297,7 +317,7 @@ fn fma(acc: &mut Lanes, c: f64, x: &Lanes) {
 /// sharing the partial contractions: 1,416 multiply-adds for P = 3, Q = 4, instead of the 4 x 444
 /// of four separate tensor contractions.
 #[inline(always)]
-fn values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; 64], grad: &mut [[Lanes; 64]; 3]) {
+fn values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; NP], grad: &mut [[Lanes; NP]; 3]) {
     let (b, g) = (&tab.b, &tab.g);
     let mut xb = [[[[0.0; L]; Q]; P]; P]; // [j0][j1][q2], along axis 2 with values
     let mut xg = [[[[0.0; L]; Q]; P]; P]; // ... with derivatives
@@ -355,7 +375,7 @@ fn values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x:
 
 /// The values alone at the points (a convecting field other than the convected one).
 #[inline(always)]
-fn values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; 64]) {
+fn values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; NP]) {
     let b = &tab.b;
     let mut t2 = [[[[0.0; L]; Q]; P]; P];
     for j0 in 0..P {
@@ -390,40 +410,26 @@ fn values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27]
     }
 }
 
-/// The transpose of [`values_and_gradient_3d`]: `out_j = sum_q [y_q phi_j + sum_d z_dq d phi_j / d x_d]`
-/// over the points, with the same sharing; without `z`, against the values alone.
+/// The transpose of [`values_3d`]: `out_j = sum_q y_q phi_j` over the points.
 #[inline(always)]
-fn against_values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[Lanes; 64], z: Option<&[[Lanes; 64]; 3]>, out: &mut [Lanes; 27]) {
-    let (b, g) = (&tab.b, &tab.g);
+fn against_values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[Lanes; NP], out: &mut [Lanes; 27]) {
+    let b = &tab.b;
     let mut s = [[[[0.0; L]; Q]; Q]; P]; // [j0][q1][q2]: still to go against (b1, b2)
-    let mut t = [[[[0.0; L]; Q]; Q]; P]; // against (g1, b2)
-    let mut r = [[[[0.0; L]; Q]; Q]; P]; // against (b1, g2)
     for j0 in 0..P {
         for q1 in 0..Q {
             for q2 in 0..Q {
                 for q0 in 0..Q {
-                    let q = (q0 * Q + q1) * Q + q2;
-                    fma(&mut s[j0][q1][q2], b[0][q0][j0], &y[q]);
-                    if let Some(z) = z {
-                        fma(&mut s[j0][q1][q2], g[0][q0][j0], &z[0][q]);
-                        fma(&mut t[j0][q1][q2], b[0][q0][j0], &z[1][q]);
-                        fma(&mut r[j0][q1][q2], b[0][q0][j0], &z[2][q]);
-                    }
+                    fma(&mut s[j0][q1][q2], b[0][q0][j0], &y[(q0 * Q + q1) * Q + q2]);
                 }
             }
         }
     }
     let mut sb = [[[[0.0; L]; Q]; P]; P]; // [j0][j1][q2]: against b2
-    let mut rg = [[[[0.0; L]; Q]; P]; P]; // against g2
     for j0 in 0..P {
         for j1 in 0..P {
             for q2 in 0..Q {
                 for q1 in 0..Q {
                     fma(&mut sb[j0][j1][q2], b[1][q1][j1], &s[j0][q1][q2]);
-                    if z.is_some() {
-                        fma(&mut sb[j0][j1][q2], g[1][q1][j1], &t[j0][q1][q2]);
-                        fma(&mut rg[j0][j1][q2], b[1][q1][j1], &r[j0][q1][q2]);
-                    }
                 }
             }
         }
@@ -434,9 +440,121 @@ fn against_values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P
                 let mut o = [0.0; L];
                 for q2 in 0..Q {
                     fma(&mut o, b[2][q2][j2], &sb[j0][j1][q2]);
-                    if z.is_some() {
-                        fma(&mut o, g[2][q2][j2], &rg[j0][j1][q2]);
-                    }
+                }
+                out[(j0 * P + j1) * P + j2] = o;
+            }
+        }
+    }
+}
+
+/// The three derivatives alone at the points: [`values_and_gradient_3d`] without the values (the
+/// same operations for the derivatives, so the same bits).
+#[inline(always)]
+fn gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], grad: &mut [[Lanes; NP]; 3]) {
+    let (b, g) = (&tab.b, &tab.g);
+    let mut xb = [[[[0.0; L]; Q]; P]; P];
+    let mut xg = [[[[0.0; L]; Q]; P]; P];
+    for j0 in 0..P {
+        for j1 in 0..P {
+            for q2 in 0..Q {
+                let (mut sb, mut sg) = ([0.0; L], [0.0; L]);
+                for j2 in 0..P {
+                    let v = &x[(j0 * P + j1) * P + j2];
+                    fma(&mut sb, b[2][q2][j2], v);
+                    fma(&mut sg, g[2][q2][j2], v);
+                }
+                xb[j0][j1][q2] = sb;
+                xg[j0][j1][q2] = sg;
+            }
+        }
+    }
+    let mut bb = [[[[0.0; L]; Q]; Q]; P];
+    let mut gb = [[[[0.0; L]; Q]; Q]; P];
+    let mut bg = [[[[0.0; L]; Q]; Q]; P];
+    for j0 in 0..P {
+        for q1 in 0..Q {
+            for q2 in 0..Q {
+                let (mut s0, mut s1, mut s2) = ([0.0; L], [0.0; L], [0.0; L]);
+                for j1 in 0..P {
+                    fma(&mut s0, b[1][q1][j1], &xb[j0][j1][q2]);
+                    fma(&mut s1, g[1][q1][j1], &xb[j0][j1][q2]);
+                    fma(&mut s2, b[1][q1][j1], &xg[j0][j1][q2]);
+                }
+                bb[j0][q1][q2] = s0;
+                gb[j0][q1][q2] = s1;
+                bg[j0][q1][q2] = s2;
+            }
+        }
+    }
+    for q0 in 0..Q {
+        for q1 in 0..Q {
+            for q2 in 0..Q {
+                let q = (q0 * Q + q1) * Q + q2;
+                let (mut dx, mut dy, mut dz) = ([0.0; L], [0.0; L], [0.0; L]);
+                for j0 in 0..P {
+                    fma(&mut dx, g[0][q0][j0], &bb[j0][q1][q2]);
+                    fma(&mut dy, b[0][q0][j0], &gb[j0][q1][q2]);
+                    fma(&mut dz, b[0][q0][j0], &bg[j0][q1][q2]);
+                }
+                grad[0][q] = dx;
+                grad[1][q] = dy;
+                grad[2][q] = dz;
+            }
+        }
+    }
+}
+
+/// The transpose of [`values_and_gradient_3d`] for the skew form's test side:
+/// `out_j = sum_q [y_q phi_j + sum_d h_q w_dq d phi_j / d x_d]` over the points, sharing the
+/// partial contractions. The products `h w_d` are formed as they are used rather than stored,
+/// so that an element's work stays within the first-level cache.
+#[inline(always)]
+fn against_skew_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[Lanes; NP], h: &[Lanes; NP], w: &[[Lanes; NP]; 3], out: &mut [Lanes; 27]) {
+    let (b, g) = (&tab.b, &tab.g);
+    let mut s = [[[[0.0; L]; Q]; Q]; P];
+    let mut t = [[[[0.0; L]; Q]; Q]; P];
+    let mut r = [[[[0.0; L]; Q]; Q]; P];
+    for q1 in 0..Q {
+        for q2 in 0..Q {
+            // Every j0's sums over q0 at once, in registers; each in the order of the plain form.
+            let (mut sa, mut ta, mut ra) = ([[0.0; L]; P], [[0.0; L]; P], [[0.0; L]; P]);
+            for q0 in 0..Q {
+                let q = (q0 * Q + q1) * Q + q2;
+                let z = [pointwise(|l| h[q][l] * w[0][q][l]), pointwise(|l| h[q][l] * w[1][q][l]), pointwise(|l| h[q][l] * w[2][q][l])];
+                for j0 in 0..P {
+                    fma(&mut sa[j0], b[0][q0][j0], &y[q]);
+                    fma(&mut sa[j0], g[0][q0][j0], &z[0]);
+                    fma(&mut ta[j0], b[0][q0][j0], &z[1]);
+                    fma(&mut ra[j0], b[0][q0][j0], &z[2]);
+                }
+            }
+            for j0 in 0..P {
+                s[j0][q1][q2] = sa[j0];
+                t[j0][q1][q2] = ta[j0];
+                r[j0][q1][q2] = ra[j0];
+            }
+        }
+    }
+    let mut sb = [[[[0.0; L]; Q]; P]; P];
+    let mut rg = [[[[0.0; L]; Q]; P]; P];
+    for j0 in 0..P {
+        for j1 in 0..P {
+            for q2 in 0..Q {
+                for q1 in 0..Q {
+                    fma(&mut sb[j0][j1][q2], b[1][q1][j1], &s[j0][q1][q2]);
+                    fma(&mut sb[j0][j1][q2], g[1][q1][j1], &t[j0][q1][q2]);
+                    fma(&mut rg[j0][j1][q2], b[1][q1][j1], &r[j0][q1][q2]);
+                }
+            }
+        }
+    }
+    for j0 in 0..P {
+        for j1 in 0..P {
+            for j2 in 0..P {
+                let mut o = [0.0; L];
+                for q2 in 0..Q {
+                    fma(&mut o, b[2][q2][j2], &sb[j0][j1][q2]);
+                    fma(&mut o, g[2][q2][j2], &rg[j0][j1][q2]);
                 }
                 out[(j0 * P + j1) * P + j2] = o;
             }
@@ -460,11 +578,11 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
     }
     // The fluid convecting itself (N(u, u)): w's values at the points are u's, computed once.
     let itself = nc == 3 && std::ptr::eq(w.as_ptr(), u.as_ptr());
-    let mut x = [[0.0; L]; 27];
-    let mut wq = [[[0.0; L]; 64]; 3];
-    let mut val = [[[0.0; L]; 64]; 3];
-    let mut grad = [[[[0.0; L]; 64]; 3]; 3];
-    let (mut adv, mut z, mut loc) = ([[0.0; L]; 64], [[[0.0; L]; 64]; 3], [[0.0; L]; 27]);
+    let mut x = [[[0.0; L]; 27]; 3];
+    let mut wq = [[[0.0; L]; NP]; 3];
+    let mut val = [[0.0; L]; NP];
+    let mut grad = [[[0.0; L]; NP]; 3];
+    let (mut adv, mut h, mut loc) = ([[0.0; L]; NP], [[0.0; L]; NP], [[0.0; L]; 27]);
     for e1 in 0..cells[0] {
         // L elements along the last axis at a time; past the row's end the last element is
         // repeated in the unused lanes, which are not scattered.
@@ -482,43 +600,38 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
                     }
                 }
             };
-            if itself {
-                for c in 0..3 {
-                    gather(&u[c * n..(c + 1) * n], &mut x);
-                    values_and_gradient_3d::<P, Q>(tab, &x, &mut val[c], &mut grad[c]);
-                }
-                wq = val;
-            } else {
-                for (dd, wqd) in wq.iter_mut().enumerate() {
-                    gather(&w[dd * n..(dd + 1) * n], &mut x);
-                    values_3d::<P, Q>(tab, &x, wqd);
-                }
+            // The convecting field's values first; then per component its gradient (and, unless
+            // it is the convecting field, its values), one component's arrays at a time: the
+            // working set stays within the first-level cache.
+            let wsrc = if itself { u } else { w };
+            for (dd, wqd) in wq.iter_mut().enumerate() {
+                gather(&wsrc[dd * n..(dd + 1) * n], &mut x[dd]);
+                values_3d::<P, Q>(tab, &x[dd], wqd);
             }
             for (c, win_c) in win.iter_mut().enumerate().take(nc) {
-                let s = if itself { c } else { 0 };
-                if !itself {
-                    gather(&u[c * n..(c + 1) * n], &mut x);
-                    values_and_gradient_3d::<P, Q>(tab, &x, &mut val[0], &mut grad[0]);
+                if itself {
+                    gradient_3d::<P, Q>(tab, &x[c], &mut grad);
+                } else {
+                    gather(&u[c * n..(c + 1) * n], &mut x[0]);
+                    values_and_gradient_3d::<P, Q>(tab, &x[0], &mut val, &mut grad);
                 }
+                let vc = if itself { &wq[c] } else { &val };
+                // One point at a time, its lanes together (written so that the vectorizer works
+                // across the lanes, not across the points with gathers).
                 for q in 0..nq {
-                    for l in 0..L {
-                        adv[q][l] = (wq[0][q][l] * grad[s][0][q][l] + wq[1][q][l] * grad[s][1][q][l] + wq[2][q][l] * grad[s][2][q][l]) * wt[q];
+                    let a = pointwise(|l| (wq[0][q][l] * grad[0][q][l] + wq[1][q][l] * grad[1][q][l] + wq[2][q][l] * grad[2][q][l]) * wt[q]);
+                    if skew {
+                        // 1/2 [(w . grad u_c, v) - sum_d (w_d u_c, d v / d x_d)]
+                        adv[q] = pointwise(|l| a[l] * 0.5);
+                        h[q] = pointwise(|l| -0.5 * vc[q][l] * wt[q]);
+                    } else {
+                        adv[q] = a;
                     }
                 }
                 if skew {
-                    // 1/2 [(w . grad u_c, v) - sum_d (w_d u_c, d v / d x_d)]
-                    for q in 0..nq {
-                        for l in 0..L {
-                            adv[q][l] *= 0.5;
-                            let h = -0.5 * val[s][q][l] * wt[q];
-                            for dd in 0..3 {
-                                z[dd][q][l] = h * wq[dd][q][l];
-                            }
-                        }
-                    }
-                    against_values_and_gradient_3d::<P, Q>(tab, &adv, Some(&z), &mut loc);
+                    against_skew_3d::<P, Q>(tab, &adv, &h, &wq, &mut loc);
                 } else {
-                    against_values_and_gradient_3d::<P, Q>(tab, &adv, None, &mut loc);
+                    against_values_3d::<P, Q>(tab, &adv, &mut loc);
                 }
                 for l in 0..lanes {
                     for j0 in 0..P {
@@ -620,7 +733,7 @@ mod tests {
             for (nc, skew) in [(1, false), (d, false), (1, true), (d, true)] {
                 let w = field(d * n, 3);
                 let u = field(nc * n, 11);
-                let mut got = vec![0.0; nc * n];
+                let mut got = vec![f64::NAN; nc * n]; // what the output held before is overwritten
                 if skew {
                     skew_convection(&grid, &w, &u, nc, &mut got).unwrap();
                 } else {
@@ -642,7 +755,7 @@ mod tests {
             let n = grid.num_nodes();
             let u = field(3 * n, 7);
             for skew in [false, true] {
-                let mut got = vec![0.0; 3 * n];
+                let mut got = vec![f64::NAN; 3 * n];
                 let form = if skew { skew_convection } else { convection };
                 form(&grid, &u, &u, 3, &mut got).unwrap();
                 let want = reference(&grid, &u, &u, 3, skew);
