@@ -101,6 +101,10 @@ def _timed(fluid, phase_times, clock):
         else:
             h = getattr(fluid, attr)
             h.solve = wrap(h.solve, name)
+            if attr == "_mass" and hasattr(h, "solve_gradient"):
+                # the gradient and the mass solve in one operator (fast diagonalization; otherwise
+                # it calls the two timed ones)
+                h.solve_gradient = wrap(h.solve_gradient, "gradient + mass solve") if h._fd is not None else h.solve_gradient
 
 
 def backends(args) -> None:

@@ -49,6 +49,32 @@ def test_kronecker_operators_equal_scikit_fem_assembly(lower, upper, cells, orde
     np.testing.assert_allclose(s.divergence(lin), sum(range(1, s.dim + 1)) * s.pressure_mass(np.ones(s.n_pressure)), atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "lower, upper, cells, order, faces",
+    [
+        ((0.0, 0.0), (2.0, 1.0), (20, 6), 2, ["x-", "y-", "y+"]),
+        ((0.0, 0.0, 0.0), (1.0, 0.5, 1.2), (16, 3, 15), 2, ["x-", "x+", "y-", "y+", "z-"]),
+        ((-1.0, 0.0), (1.0, 1.0), (17, 16), 1, ["x-", "x+", "y-", "y+"]),
+    ],
+)
+def test_the_inverse_mass_times_the_gradient_in_one_operator(lower, upper, cells, order, faces):
+    # The projection's velocity correction M^-1 G p by fast diagonalization as one Kronecker product
+    # per component (dense 1D factors, applied by matrix products from 16 pressure nodes an axis) is
+    # the mass solve of the gradient, zero on the Dirichlet faces; with the sparse solver it is that.
+    s = BoxFluidSpaces(lower, upper, cells, order)
+    p = np.random.default_rng(1).standard_normal(s.n_pressure)
+    for strategy in ("fastdiag", "direct"):
+        m = s.helmholtz("velocity", 2.5, 0.0, faces, strategy, lift=False)
+        want = m.solve(s.gradient(p))
+        got = m.solve_gradient(p)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * np.abs(want).max())
+        D = np.unique(np.concatenate([s.face_dofs(f) for f in faces]))
+        assert np.all(got[:, D] == 0.0)
+    # A Helmholtz operator (beta > 0) is solved as before
+    h = s.helmholtz("velocity", 2.5, 0.1, faces, "fastdiag", lift=False)
+    np.testing.assert_array_equal(h.solve_gradient(p), h.solve(s.gradient(p)))
+
+
 def test_dirichlet_columns_are_the_matrix_columns():
     s = BoxFluidSpaces((0.0, 0.0, 0.0), (1.0, 2.0, 1.0), (2, 3, 2), 2)
     faces = ["x-", "y+", "z-"]

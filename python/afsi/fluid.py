@@ -123,6 +123,7 @@ class ProjectionFluid:
         inflow = any(bc[0] == "velocity" for bc in self.bcs.values())
         self._momentum = s.helmholtz("velocity", alpha, self.mu, vel_faces, self.solver, lift=inflow)
         self._mass = s.helmholtz("velocity", 1.0, 0.0, vel_faces, self.solver, lift=False)
+        self._mass_gradient = hasattr(self._mass, "solve_gradient")  # M^-1 G in one operator
         self._poisson = s.helmholtz("pressure", 0.0, 1.0, trac_faces, self.solver, lift=False, pin=self.pressure_pinned)
         X = s.velocity_points if inflow else None
         self._velocity_dofs = {f: (s.face_dofs(f), X[:, s.face_dofs(f)]) for f, bc in self.bcs.items() if bc[0] == "velocity"}
@@ -202,7 +203,7 @@ class ProjectionFluid:
         ustar = self._momentum.solve(rhs, g)
         phi = self._poisson.solve(-(rho / dt) * s.divergence(ustar))
         # u* = g and the correction is 0 on the Dirichlet DoFs (both solvers set them).
-        correction = self._mass.solve(s.gradient(phi))
+        correction = self._mass.solve_gradient(phi) if self._mass_gradient else self._mass.solve(s.gradient(phi))
         if not core.combine(correction, -dt / rho, 0.0, (), ustar):
             correction *= -dt / rho
             correction += ustar

@@ -559,24 +559,25 @@ impl FastDiag {
     }
 }
 
-/// `output = A . input` along `axis` of a C-order tensor with extents `dims`.
-fn contract(input: &[f64], output: &mut [f64], dims: &[usize], axis: usize, a: MatRef<'_, f64>) {
+/// `output = A . input` along `axis` of a C-order tensor with extents `dims` (`dims[axis]` columns
+/// of `A`); `output` has `A`'s rows in their place.
+pub(crate) fn contract(input: &[f64], output: &mut [f64], dims: &[usize], axis: usize, a: MatRef<'_, f64>) {
     let pre: usize = dims[..axis].iter().product();
-    let n = dims[axis];
+    let (m, n) = (a.nrows(), dims[axis]);
     let post: usize = dims[axis + 1..].iter().product();
     if post == 1 {
         // (pre x n) . A^T in one product.
         let src = MatRef::from_row_major_slice(input, pre, n);
-        let dst = MatMut::from_row_major_slice_mut(output, pre, n);
+        let dst = MatMut::from_row_major_slice_mut(output, pre, m);
         matmul(dst, Accum::Replace, src, a.transpose(), 1.0, Par::rayon(0));
     } else if pre == 1 {
         let src = MatRef::from_row_major_slice(input, n, post);
-        let dst = MatMut::from_row_major_slice_mut(output, n, post);
+        let dst = MatMut::from_row_major_slice_mut(output, m, post);
         matmul(dst, Accum::Replace, a, src, 1.0, Par::rayon(0));
     } else {
-        output.par_chunks_mut(n * post).zip(input.par_chunks(n * post)).for_each(|(o, i)| {
+        output.par_chunks_mut(m * post).zip(input.par_chunks(n * post)).for_each(|(o, i)| {
             let src = MatRef::from_row_major_slice(i, n, post);
-            let dst = MatMut::from_row_major_slice_mut(o, n, post);
+            let dst = MatMut::from_row_major_slice_mut(o, m, post);
             matmul(dst, Accum::Replace, a, src, 1.0, Par::Seq);
         });
     }

@@ -8,11 +8,19 @@
 //! costs `O(width)` per entry and axis instead of the `O(width^dim)` of the assembled sparse matrix,
 //! and it is rayon-parallel over output rows.
 //!
+//! A factor whose rows are full (the 1D inverse mass times a 1D gradient, which the projection's
+//! velocity correction is a product of) is applied by dense matrix products instead.
+//!
 //! The 1D matrices come from the back end (assembled by the finite-element library on a 1D mesh);
 //! this module only knows their entries.
 
 use crate::error::CoreError;
+use faer::MatRef;
 use rayon::prelude::*;
+
+/// Columns from which a factor with full rows is applied by dense matrix products (faer's) rather
+/// than row by row: a product of the inverse mass with the gradient along an axis, say.
+const DENSE: usize = 16;
 
 /// A 1D operator whose row `i` has its nonzeros in columns `first[i] .. first[i] + width`.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,6 +78,13 @@ impl Banded {
     /// `output = A . input` along `axis` of the C-order tensor `input` with extents `dims`
     /// (`dims[axis] == cols`); `output` has `dims[axis]` replaced by `rows`.
     fn apply_axis(&self, input: &[f64], dims: &[usize], axis: usize, output: &mut [f64]) {
+        if self.width == self.cols && self.cols >= DENSE {
+            // A full matrix (every row's band the whole row, so every `first` is 0): its rows are
+            // a row-major dense matrix, applied as matrix products.
+            let a = MatRef::from_row_major_slice(&self.vals, self.rows, self.cols);
+            crate::fastdiag::contract(input, output, dims, axis, a);
+            return;
+        }
         let pre: usize = dims[..axis].iter().product();
         let post: usize = dims[axis + 1..].iter().product();
         let (n, m, w) = (self.cols, self.rows, self.width);
@@ -212,36 +227,63 @@ mod tests {
             .collect()
     }
 
+    /// The operator of `mats` applied against the dense Kronecker product's sums.
+    fn check_against_dense(mats: &[Vec<Vec<f64>>]) {
+        let dims: Vec<(usize, usize)> = mats.iter().map(|m| (m.len(), m[0].len())).collect();
+        let op = Kron::new(mats.iter().map(|m| banded(m)).collect()).unwrap();
+        let nin = op.input_len();
+        let x: Vec<f64> = (0..nin).map(|i| ((i * 7) % 11) as f64 - 5.0).collect();
+        let mut y = vec![f64::NAN; op.output_len()];
+        op.apply(&x, &mut y).unwrap();
+        // Dense: y[I] = sum_J prod_a A_a[I_a, J_a] x[J].
+        let rows: Vec<usize> = dims.iter().map(|d| d.0).collect();
+        let cols: Vec<usize> = dims.iter().map(|d| d.1).collect();
+        let unflat = |mut f: usize, ext: &[usize]| {
+            let mut idx = vec![0; ext.len()];
+            for a in (0..ext.len()).rev() {
+                idx[a] = f % ext[a];
+                f /= ext[a];
+            }
+            idx
+        };
+        for (oi, &yv) in y.iter().enumerate() {
+            let io = unflat(oi, &rows);
+            let want: f64 = (0..nin)
+                .map(|ji| {
+                    let jo = unflat(ji, &cols);
+                    (0..dims.len()).map(|a| mats[a][io[a]][jo[a]]).product::<f64>() * x[ji]
+                })
+                .sum();
+            assert!((yv - want).abs() < 1e-12 * (1.0 + want.abs()), "{dims:?} at {oi}: {yv} vs {want}");
+        }
+    }
+
     #[test]
     fn matches_the_dense_kronecker_product() {
         for dims in [vec![(5, 7), (4, 3)], vec![(3, 3), (6, 4), (2, 5)], vec![(9, 9)]] {
             let mats: Vec<Vec<Vec<f64>>> = dims.iter().enumerate().map(|(s, &(r, c))| pseudo(r, c, s, 1)).collect();
-            let op = Kron::new(mats.iter().map(|m| banded(m)).collect()).unwrap();
-            let nin = op.input_len();
-            let x: Vec<f64> = (0..nin).map(|i| ((i * 7) % 11) as f64 - 5.0).collect();
-            let mut y = vec![0.0; op.output_len()];
-            op.apply(&x, &mut y).unwrap();
-            // Dense: y[I] = sum_J prod_a A_a[I_a, J_a] x[J].
-            let rows: Vec<usize> = dims.iter().map(|d| d.0).collect();
-            let cols: Vec<usize> = dims.iter().map(|d| d.1).collect();
-            let unflat = |mut f: usize, ext: &[usize]| {
-                let mut idx = vec![0; ext.len()];
-                for a in (0..ext.len()).rev() {
-                    idx[a] = f % ext[a];
-                    f /= ext[a];
+            check_against_dense(&mats);
+        }
+    }
+
+    #[test]
+    fn full_factors_applied_as_matrix_products_match_too() {
+        // Full rows of DENSE or more columns go through faer's products, on every axis position
+        // (first, middle, last), growing and shrinking, one with a row of zeros (a Dirichlet row).
+        for dims in [vec![(20, 17), (3, 18), (18, 16)], vec![(4, 3), (16, 24), (2, 2)], vec![(33, 17)]] {
+            let mut mats: Vec<Vec<Vec<f64>>> = dims.iter().enumerate().map(|(s, &(r, c))| pseudo(r, c, s, usize::MAX / 2)).collect();
+            mats[0][1].iter_mut().for_each(|v| *v = 0.0);
+            // every entry nonzero but that row (the pattern's zeros are 6 - 6 at some entries)
+            for m in mats.iter_mut() {
+                for (i, row) in m.iter_mut().enumerate() {
+                    for v in row.iter_mut() {
+                        if *v == 0.0 && i != 1 {
+                            *v = 0.5;
+                        }
+                    }
                 }
-                idx
-            };
-            for (oi, &yv) in y.iter().enumerate() {
-                let io = unflat(oi, &rows);
-                let want: f64 = (0..nin)
-                    .map(|ji| {
-                        let jo = unflat(ji, &cols);
-                        (0..dims.len()).map(|a| mats[a][io[a]][jo[a]]).product::<f64>() * x[ji]
-                    })
-                    .sum();
-                assert!((yv - want).abs() < 1e-12 * (1.0 + want.abs()), "{dims:?} at {oi}: {yv} vs {want}");
             }
+            check_against_dense(&mats);
         }
     }
 

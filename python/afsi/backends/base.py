@@ -84,7 +84,8 @@ class FluidSpaces(Protocol):
 
     def helmholtz(self, space: str, alpha: float, beta: float, dirichlet_faces: Sequence[str], strategy: str, lift: bool, pin: bool = False) -> Any:
         """A solver of ``(alpha M + beta K) x = b`` with Dirichlet values ``g`` on ``dirichlet_faces``:
-        an object with ``solve(b, g=None)``."""
+        an object with ``solve(b, g=None)``; optionally ``solve_gradient(p)``, the same as
+        ``solve(gradient(p))`` in one operator (the projection's velocity correction)."""
         ...
 
     def coupling(self, kernel: str, load: str = "mass") -> Any:

@@ -134,10 +134,13 @@ class _Helmholtz:
                 None,
             )
         )
+        self._alpha, self._beta = alpha, beta
+        self._mass_gradient: list[core.KronOperator] | None = None
         if strategy == "fastdiag":
             kinds = [tuple("dirichlet" if f"{ax}{side}" in dirichlet_faces else "neumann" for side in "-+") for ax in "xyz"[: spaces.dim]]
             self._fd: core.FastDiagSolver | None = core.FastDiagSolver(grid, kinds, alpha, beta)
             self._sparse = None
+            self._kinds = kinds
         else:
             from afsi import solvers
 
@@ -149,6 +152,35 @@ class _Helmholtz:
             self._sparse = solvers.SparseDirect(A, free) if strategy == "direct" else solvers.AMGCG(A, free)
             if pin:  # (1, phi_i): the zero-mean shift after the pinned solve
                 self._mean_weights = (spaces.pressure_mass if space == "pressure" else spaces.mass)(np.ones(n))
+
+    def solve_gradient(self, p: FloatArray) -> FloatArray:
+        """``solve(spaces.gradient(p))`` (zero on the Dirichlet faces) for a velocity mass solver.
+
+        By fast diagonalization the operator is a Kronecker product per component,
+        ``(M_0^-1 G_0) (x) (M_1^-1 G_1) (x) ...`` with each axis' free 1D mass ``M_a`` and its 1D
+        gradient factor ``G_a`` (``-D_a^T`` along the component, ``N_a^T`` across it): dense 1D
+        factors applied by matrix products, instead of the gradient's pass and the mass solve's
+        gathers, substitutions along every axis and scatters. The same operator, rounded differently.
+        """
+        if self._fd is None or self.space != "velocity" or self._beta != 0.0:
+            return self.solve(self.spaces.gradient(p))
+        if self._mass_gradient is None:
+            axes = self.spaces.axes
+            factors = []
+            for a, (ax, kind) in enumerate(zip(axes, self._kinds)):
+                n = ax.Mv.shape[0]
+                free = np.arange(int(kind[0] == "dirichlet"), n - int(kind[1] == "dirichlet"))
+                mff = ax.Mv[free][:, free].toarray() * (self._alpha if a == 0 else 1.0)
+                along, across = (-ax.D.T).toarray(), ax.N.T.toarray()
+                pair = []
+                for g1 in (along, across):
+                    f = np.zeros(g1.shape)
+                    f[free] = np.linalg.solve(mff, g1[free])
+                    pair.append(f)
+                factors.append(pair)
+            dim = self.spaces.dim
+            self._mass_gradient = [core.KronOperator([factors[a][0 if a == c else 1] for a in range(dim)]) for c in range(dim)]
+        return np.stack([op.apply(p) for op in self._mass_gradient])
 
     def solve(self, b: FloatArray, g: FloatArray | None = None) -> FloatArray:
         """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
