@@ -1319,3 +1319,25 @@ def test_packaging():
     assert (ROOT / "python" / "afsi" / "py.typed").is_file()
     assert (pathlib.Path(afsi.__file__).parent / "py.typed").is_file()
     assert "abi3" in pathlib.Path(native.__file__).name, native.__file__
+
+
+def test_max_abs_is_numpys_and_says_nan():
+    x = np.random.default_rng(3).standard_normal((3, 50_001))
+    x[1, 4321] = -7.25
+    assert core.max_abs(x) == np.abs(x).max() == 7.25
+    assert core.max_abs(np.zeros(0)) == 0.0
+    assert core.max_abs(x[:, ::2]) == np.abs(x[:, ::2]).max()  # a strided view is copied
+    x[2, 9] = np.nan
+    assert np.isnan(core.max_abs(x))
+    x[2, 9] = np.inf
+    assert core.max_abs(x) == np.inf
+
+
+def test_transpose_is_numpys_and_scales():
+    x = np.random.default_rng(4).standard_normal((3, 70_001))
+    np.testing.assert_array_equal(core.transpose(x), x.T)
+    np.testing.assert_array_equal(core.transpose(x.T, 0.25), 0.25 * x)
+    out = np.empty((70_001, 3))
+    assert core.transpose(x, out=out) is out and np.array_equal(out, x.T)
+    with pytest.raises(ShapeError):
+        core.transpose(np.zeros(4))

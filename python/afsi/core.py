@@ -48,6 +48,8 @@ __all__ = [
     "SymmetricFactor",
     "clip_to_box",
     "combine",
+    "max_abs",
+    "transpose",
     "delta",
     "interpolate",
     "kernel_width",
@@ -435,6 +437,22 @@ def combine(out: FloatArray, a: float, b: float, terms: Sequence[tuple[float, Fl
     flat = [(float(w), x.reshape(-1)) for w, x in terms]
     _core.combine(out.reshape(-1), float(a), float(b), flat, None if plus is None else plus.reshape(-1))
     return True
+
+
+def transpose(x: ArrayLike, scale: float = 1.0, out: FloatArray | None = None) -> FloatArray:
+    """``scale x.T`` of a 2D array as a new C-contiguous array (or into ``out``), in one parallel
+    pass: the fluid's ``(dim, n)`` velocity fields to the coupling's ``(n, dim)`` lattice values
+    and back."""
+    v = _floats(x)
+    if v.ndim != 2:
+        raise ShapeError(f"transpose: x must be a 2D array, got shape {v.shape}")
+    return _core.transpose(v, float(scale), out)
+
+
+def max_abs(x: ArrayLike) -> float:
+    """``max |x|`` over all values in one parallel pass (0 for none), NaN when any value is NaN:
+    a finite result also says that every value is finite."""
+    return float(_core.max_abs(_floats(x).reshape(-1)))
 
 
 def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = None, skew: bool = False) -> FloatArray:

@@ -217,14 +217,17 @@ class IBInterpolation:
         plan = self._points(X)
         if self.dofmap is not None:
             return plan.interpolate(self.dofmap.to_lattice(np.asarray(u, dtype=float)))
-        return plan.interpolate(np.ascontiguousarray(np.asarray(u, dtype=float).T))
+        return plan.interpolate(core.transpose(u))
 
     def force_density(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The Eulerian force density of nodal forces ``F`` ``(m, dim)``: ``(dim, n)`` (or a back-end DoF vector)."""
+        return self._density(F, X, 1.0)
+
+    def _density(self, F: FloatArray, X: FloatArray | None, scale: float) -> FloatArray:
         f = self._points(X).spread(np.asarray(F, dtype=float))
         if self.dofmap is not None:
-            return self.dofmap.from_lattice(f)
-        return np.ascontiguousarray(f.T)
+            return self.dofmap.from_lattice(scale * f if scale != 1.0 else f)
+        return core.transpose(f, scale)  # (dim, n), scaled on the way
 
     def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """What the fluid takes of nodal forces ``F``: on the box spaces its body-force load vector
@@ -232,8 +235,9 @@ class IBInterpolation:
         force density's DoF vector."""
         if self.dofmap is not None:
             return self.force_density(F, X)
-        f = self.force_density(F, X)
-        return self.grid.lattice_cell_volume * f if self.load == "adjoint" else self.spaces.mass(f)
+        if self.load == "adjoint":
+            return self._density(F, X, self.grid.lattice_cell_volume)
+        return self.spaces.mass(self.force_density(F, X))
 
 
 class DistributedIBInterpolation:

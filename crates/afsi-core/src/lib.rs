@@ -135,6 +135,39 @@ pub fn combine(out: &mut [f64], a: f64, b: f64, terms: &[(f64, &[f64])], plus: O
     Ok(())
 }
 
+/// `out = scale x^T` for the row-major `rows x cols` array `x` (`out` row-major `cols x rows`), in
+/// parallel: between the fluid's component-major velocity fields (`dim x n`) and the coupling's
+/// node-major lattice values (`n x dim`), scaled on the way where a load needs it.
+pub fn transpose(x: &[f64], rows: usize, cols: usize, scale: f64, out: &mut [f64]) -> Result<(), CoreError> {
+    use rayon::prelude::*;
+    if x.len() != rows * cols || out.len() != rows * cols {
+        return Err(CoreError::Shape(format!("transpose: {rows} x {cols} needs {} values, got {} and {}", rows * cols, x.len(), out.len())));
+    }
+    const CHUNK: usize = 1 << 14;
+    out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+        // Output entry f = j * rows + i is x[i][j]; walk (j, i) from the chunk's first entry.
+        let f0 = c * CHUNK;
+        let (mut j, mut i) = (f0 / rows, f0 % rows);
+        for v in o.iter_mut() {
+            *v = scale * x[i * cols + j];
+            i += 1;
+            if i == rows {
+                (i, j) = (0, j + 1);
+            }
+        }
+    });
+    Ok(())
+}
+
+/// `max |x_i|` in one parallel pass (0 for no values); NaN when any value is NaN, so that a finite
+/// result also says that every value is finite: the run's guards ask both of each step's velocity.
+pub fn max_abs(x: &[f64]) -> f64 {
+    use rayon::prelude::*;
+    // A NaN propagates: `f64::max` would drop it, so it is tested for.
+    let fold = |m: f64, v: f64| if m.is_nan() || v.is_nan() { f64::NAN } else { m.max(v.abs()) };
+    x.par_chunks(1 << 14).map(|c| c.iter().fold(0.0, |m, &v| fold(m, v))).reduce(|| 0.0, fold)
+}
+
 /// Interpolates the lattice field `u` (`num_nodes * k`, node-major) to the points
 /// (`m * dim` coordinates): `m * k` values. Sorts the points; use a [`Plan`] to reuse the sort.
 pub fn interpolate(grid: &Grid, kernel: Kernel, u: &[f64], k: usize, points: &[f64]) -> Result<Vec<f64>, CoreError> {
@@ -145,4 +178,36 @@ pub fn interpolate(grid: &Grid, kernel: Kernel, u: &[f64], k: usize, points: &[f
 /// density, `num_nodes * k` values. Sorts the points; use a [`Plan`] to reuse the sort.
 pub fn spread(grid: &Grid, kernel: Kernel, f: &[f64], k: usize, points: &[f64]) -> Result<Vec<f64>, CoreError> {
     Plan::new(grid, kernel, points)?.spread(f, k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transpose_both_ways_scaled() {
+        for (rows, cols) in [(3, 40_000), (40_001, 3), (1, 5), (7, 1), (0, 4)] {
+            let x: Vec<f64> = (0..rows * cols).map(|v| v as f64).collect();
+            let mut t = vec![f64::NAN; rows * cols];
+            transpose(&x, rows, cols, 0.5, &mut t).unwrap();
+            for i in 0..rows {
+                for j in 0..cols {
+                    assert_eq!(t[j * rows + i], 0.5 * x[i * cols + j]);
+                }
+            }
+        }
+        assert!(transpose(&[1.0; 6], 2, 3, 1.0, &mut [0.0; 5]).is_err());
+    }
+
+    #[test]
+    fn max_abs_of_values_and_of_a_nan() {
+        let mut x: Vec<f64> = (0..100_000).map(|i| ((i * 37) % 1001) as f64 - 500.0).collect();
+        x[77_777] = -812.5;
+        assert_eq!(max_abs(&x), 812.5);
+        assert_eq!(max_abs(&[]), 0.0);
+        x[99_999] = f64::NAN;
+        assert!(max_abs(&x).is_nan());
+        x[99_999] = f64::NEG_INFINITY;
+        assert_eq!(max_abs(&x), f64::INFINITY);
+    }
 }

@@ -219,6 +219,22 @@ fn combine(py: Python<'_>, out: Bound<'_, PyArray1<f64>>, a: f64, b: f64, terms:
     py.detach(|| afsi_core::combine(o, a, b, &xs, p)).map_err(err)
 }
 
+/// `out = scale x^T` of a 2D array (afsi_core::transpose).
+#[pyfunction]
+#[pyo3(signature = (x, scale = 1.0, out = None))]
+fn transpose<'py>(py: Python<'py>, x: PyReadonlyArray2<'py, f64>, scale: f64, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let (r, c) = (x.shape()[0], x.shape()[1]);
+    let v = data(&x);
+    into_out(py, out, [c, r], None, |dst, _| afsi_core::transpose(&v, r, c, scale, dst))
+}
+
+/// `max |x|` in one parallel pass, NaN when any value is NaN (afsi_core::max_abs).
+#[pyfunction]
+fn max_abs(py: Python<'_>, x: PyReadonlyArray1<'_, f64>) -> f64 {
+    let v = data(&x);
+    py.detach(|| afsi_core::max_abs(&v))
+}
+
 #[pyfunction]
 fn kernel_width(kernel_name: &str) -> PyResult<usize> {
     Ok(kernel(kernel_name)?.width())
@@ -843,6 +859,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(delta, m)?)?;
     m.add_function(wrap_pyfunction!(kernel_width, m)?)?;
     m.add_function(wrap_pyfunction!(combine, m)?)?;
+    m.add_function(wrap_pyfunction!(max_abs, m)?)?;
+    m.add_function(wrap_pyfunction!(transpose, m)?)?;
     m.add_function(wrap_pyfunction!(interpolate, m)?)?;
     m.add_function(wrap_pyfunction!(spread, m)?)?;
     m.add_function(wrap_pyfunction!(convection, m)?)?;

@@ -180,7 +180,10 @@ class _Helmholtz:
                 factors.append(pair)
             dim = self.spaces.dim
             self._mass_gradient = [core.KronOperator([factors[a][0 if a == c else 1] for a in range(dim)]) for c in range(dim)]
-        return np.stack([op.apply(p) for op in self._mass_gradient])
+        x = np.empty((len(self._mass_gradient), self._mass_gradient[0].shape[0]))
+        for c, op in enumerate(self._mass_gradient):
+            op.apply(p, out=x[c])
+        return x
 
     def solve(self, b: FloatArray, g: FloatArray | None = None) -> FloatArray:
         """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
@@ -369,12 +372,13 @@ class BoxFluidSpaces:
 
     @staticmethod
     def max_abs(x: FloatArray) -> float:
-        """``max |x|`` (the whole box is here; a distributed back end reduces over its ranks)."""
-        return float(np.abs(x).max()) if np.size(x) else 0.0
+        """``max |x|`` (the whole box is here; a distributed back end reduces over its ranks), in
+        one parallel pass in the core; NaN when a value is NaN."""
+        return core.max_abs(x)
 
     @staticmethod
     def all_finite(x: FloatArray) -> bool:
-        return bool(np.isfinite(x).all())
+        return bool(np.isfinite(core.max_abs(x)))
 
     @staticmethod
     def inner(x: FloatArray, y: FloatArray) -> float:
