@@ -71,6 +71,27 @@ def test_unknown_scene_and_toml_files(tmp_path):
         resolve(str(bad))
 
 
+def test_the_wall_time_is_the_stepping_without_the_progress_callback():
+    # A run's outputs are written from the progress callback and timed as "output": the wall time
+    # (ms_per_step) leaves them out, so that the phases and "other" add up to it, output besides.
+    import time
+
+    sim = afsi.Simulation.from_scene("lid_driven_cavity", overrides={"fluid.cells": [4, 4], "time.end": 0.05, "time.dt": 0.01})
+
+    def slow(s):
+        t0 = time.perf_counter()
+        time.sleep(0.05)
+        s.timers["output"] += time.perf_counter() - t0
+
+    summary = sim.run(progress=slow)
+    assert summary["steps"] == 5
+    assert summary["wall_time_s"] < 0.2 < sim.timers["output"]
+    cost = summary["cost"]
+    stepping = sum(v["s"] for k, v in cost.items() if k != "output")
+    assert stepping == pytest.approx(summary["wall_time_s"], rel=1e-9)
+    assert sum(v["share"] for v in cost.values()) == pytest.approx(1.0)
+
+
 def test_cli_run_writes_outputs_and_refuses_to_overwrite(tmp_path, capsys):
     import meshio
 

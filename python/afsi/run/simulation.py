@@ -189,6 +189,7 @@ class Simulation:
         # The state before the previous step, too: an inverted element shows when the forces of
         # the configuration the previous step made are computed, so that state is the last good one.
         previous = good = self.state()
+        outside = 0.0  # the progress callback's time (a run's outputs, timed by them as "output")
         try:
             while self.step_count < steps:
                 previous, good = good, self.state()
@@ -218,9 +219,11 @@ class Simulation:
                     )
                 self.max_velocity = sp.max_abs(f.u)
                 if progress is not None:
+                    tp = time.perf_counter()
                     progress(self)
+                    outside += time.perf_counter() - tp
         finally:
-            self.wall_time += time.perf_counter() - t0
+            self.wall_time += time.perf_counter() - t0 - outside
         return self.summary()
 
     def check(self) -> list:
@@ -241,14 +244,17 @@ class Simulation:
     def _run_static(self, progress: Any | None) -> dict[str, Any]:
         steps = self.total_steps
         t0 = time.perf_counter()
+        outside = 0.0  # the progress callback's time, as in a run in time
 
         def report(step: int, iterations: int, residual: float) -> None:
-            nonlocal good
+            nonlocal good, outside
             self.step_count = step
             self.newton_iterations.append(iterations)
             good = self.state()  # the solid holds this load step's equilibrium
             if progress is not None:
+                tp = time.perf_counter()
                 progress(self)
+                outside += time.perf_counter() - tp
 
         good = self.state()
         try:
@@ -257,13 +263,15 @@ class Simulation:
             self.last_good = good
             raise SimulationError(str(e)) from None
         finally:
-            dt = time.perf_counter() - t0
+            dt = time.perf_counter() - t0 - outside
             self.wall_time += dt
             self.timers["solid solve"] += dt
         return self.summary()
 
     def cost(self) -> dict[str, dict[str, float]]:
-        """Seconds, milliseconds per step and share of the wall time of each phase that ran."""
+        """Seconds, milliseconds per step and share of the wall time of each phase that ran.
+        :attr:`wall_time` is the stepping alone: the progress callback (where a run writes its
+        outputs, timed as ``"output"``) is not in it, so the whole is the two together."""
         n = max(self.step_count, 1)
         total = max(self.wall_time + self.timers.get("output", 0.0), 1e-12)
         out = {k: {"s": v, "ms_per_step": 1e3 * v / n, "share": v / total} for k, v in self.timers.items() if v > 0}
