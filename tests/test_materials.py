@@ -271,6 +271,40 @@ def test_batches_broadcast_and_fields(rng):
     np.testing.assert_allclose(Pm[1], mat.stress(F[1], g), rtol=1e-13)
 
 
+@pytest.mark.parametrize("name,d", PARAMS)
+def test_many_points_run_in_parallel_with_the_same_values(name, d, rng):
+    # From _PARALLEL_POINTS points on the compiled kernel runs in the core's threads through its C
+    # entry point: the values are those of symengine's own loop, bit for bit; a packed batch too.
+    mat = materials.make(name, d, **CASES[name])
+    fib = frame(rng, d)
+    n = materials._PARALLEL_POINTS + 37
+    F = random_F(rng, d, n)
+    X, _ = mat._inputs(F, fib)
+    for what in ("energy", "stress", "stress_and_tangent"):
+        kernel = materials._kernel(type(mat), d, mat._options_key(), what)
+        got, want = kernel(X), list(kernel._lam(X))
+        assert len(got) == len(want) and all(g.shape == w.shape and np.array_equal(g, w) for g, w in zip(got, want)), what
+    packed = mat.packed((n,), fib)
+    np.testing.assert_array_equal(mat.stress(F, packed), mat.stress(F, fib))
+    P, A = mat.stress_and_tangent(F[:5], fib)  # a few points: symengine's loop
+    np.testing.assert_array_equal(P, mat.stress_and_tangent(F, fib)[0][:5])
+
+
+def test_packed_inputs_follow_parameter_changes_and_refuse_other_batches(rng):
+    d = 3
+    mat = materials.make("guccione", d, **CASES["guccione"])
+    fib = frame(rng, d)
+    F = random_F(rng, d, 6)
+    packed = mat.packed((6,), fib)
+    np.testing.assert_array_equal(mat.stress(F, packed), mat.stress(F, fib))
+    mat.params["C"] *= 2.0
+    np.testing.assert_array_equal(mat.stress(F, packed), mat.stress(F, fib))
+    with pytest.raises(ValueError, match="inputs packed for points"):
+        mat.stress(F[:3], packed)
+    with pytest.raises(ValueError, match="another material"):
+        materials.make("guccione", d, **CASES["guccione"]).stress(F, packed)
+
+
 def test_E_nu_and_lame():
     lm = materials.lame(E=10.0, nu=0.3)
     assert lm["mu"] == pytest.approx(10.0 / 2.6)

@@ -50,6 +50,7 @@ __all__ = [
     "combine",
     "max_abs",
     "transpose",
+    "pointwise",
     "delta",
     "interpolate",
     "kernel_width",
@@ -449,6 +450,19 @@ def transpose(x: ArrayLike, scale: float = 1.0, out: FloatArray | None = None) -
     return _core.transpose(v, float(scale), out)
 
 
+def pointwise(function: int, user_data: int, inputs: ArrayLike, sizes: Sequence[int]) -> list[FloatArray]:
+    """A compiled pointwise kernel at every row of ``inputs`` ``(n, nin)``, the rows in parallel
+    threads: ``function`` the address of a C function ``f(out, in, user_data)`` that reads one
+    row and writes ``sum(sizes)`` values (a symengine LLVM kernel's ``as_ctypes()`` entry point
+    and its data pointer, as the materials compile them). Returns one ``(n, sizes[k])`` array per
+    output. The address must be such a function, safe to call from several threads: anything
+    else crashes the process."""
+    x = _floats(inputs)
+    if x.ndim != 2:
+        raise ShapeError(f"pointwise: inputs must be a 2D array (points, inputs), got shape {x.shape}")
+    return list(_core.pointwise(int(function), int(user_data), x, [int(k) for k in sizes]))
+
+
 def max_abs(x: ArrayLike) -> float:
     """``max |x|`` over all values in one parallel pass (0 for none), NaN when any value is NaN:
     a finite result also says that every value is finite."""
@@ -494,7 +508,27 @@ class SolidAssembly:
             raise ShapeError(
                 f"elements (nel, nloc), grads (nel, nq, nloc, dim) and dx (nel, nq) expected, got shapes {el.shape}, {g.shape}, {w.shape}"
             )
-        self._native = _core.SolidAssembly(g.shape[3], _count(num_nodes, "num_nodes"), el, g, w)
+        self._set(_core.SolidAssembly(g.shape[3], _count(num_nodes, "num_nodes"), el, g, w))
+
+    @classmethod
+    def affine(cls, elements: npt.ArrayLike, reference: ArrayLike, maps: ArrayLike, dx: ArrayLike, num_nodes: int) -> SolidAssembly:
+        """The same for affine elements (simplices), the gradients given by ``reference``
+        ``(nq, nloc, dim)``, the reference basis gradients at the points, and ``maps`` ``(nel,
+        dim, dim)``, each element's inverse Jacobian: ``grads[e, q, a, j] = sum_k reference[q, a,
+        k] maps[e, k, j]``, formed in the loops instead of stored (far less memory to read)."""
+        el = np.ascontiguousarray(elements, dtype=np.int64)
+        r, m, w = _floats(reference), _floats(maps), _floats(dx)
+        if el.ndim != 2 or r.ndim != 3 or m.ndim != 3 or w.ndim != 2:
+            raise ShapeError(
+                f"elements (nel, nloc), reference (nq, nloc, dim), maps (nel, dim, dim) and dx (nel, nq) expected, "
+                f"got shapes {el.shape}, {r.shape}, {m.shape}, {w.shape}"
+            )
+        s = cls.__new__(cls)
+        s._set(_core.SolidAssembly.affine(_count(num_nodes, "num_nodes"), el, r, m, w))
+        return s
+
+    def _set(self, native: _core.SolidAssembly) -> None:
+        self._native = native
         indptr, indices = self._native.pattern()
         small = indptr[-1] < 2**31  # scipy's own index type when it fits
         self.indptr: npt.NDArray[np.integer] = indptr.astype(np.int32) if small else indptr

@@ -524,6 +524,37 @@ def _lambdify(args: list[Any], exprs: list[Any]) -> Any:
     return se.Lambdify(args, *exprs, backend="lambda", cse=True)
 
 
+#: From this many points on, an LLVM kernel runs in the core's parallel loop (:class:`_Pointwise`).
+_PARALLEL_POINTS = 2048
+
+
+class _Pointwise:
+    """A material's compiled kernel (several outputs) at a batch of points: with the LLVM backend
+    from :data:`_PARALLEL_POINTS` points on in the core's parallel loop over the points, through
+    the kernel's C entry point (symengine's own batch loop holds the GIL and runs on one thread);
+    the same function at each point, so the same values. Returns one array per output,
+    ``(n,) + shape``, as the symengine call does."""
+
+    def __init__(self, args: list[Any], exprs: list[Any]) -> None:
+        import ctypes
+
+        self._lam = _lambdify(args, exprs)
+        self._shapes = [np.array(e, dtype=object).shape for e in exprs]
+        self._sizes = [math.prod(shape) for shape in self._shapes]
+        self._entry: tuple[Any, ...] | None = None
+        if _BACKEND == "llvm":
+            fn, data = self._lam.as_ctypes()  # kept: the addresses below live as long as they do
+            self._entry = (fn, data, ctypes.cast(fn, ctypes.c_void_p).value, data.value or 0)
+
+    def __call__(self, X: np.ndarray) -> list[np.ndarray]:
+        if self._entry is None or X.shape[0] < _PARALLEL_POINTS:
+            return list(self._lam(X))
+        from afsi import core
+
+        outs = core.pointwise(self._entry[2], self._entry[3], X, self._sizes)
+        return [o.reshape((X.shape[0], *shape)) for o, shape in zip(outs, self._shapes)]
+
+
 class _Traced:
     """Symbols and symbolic derivatives of one material for one dimension."""
 
@@ -593,7 +624,7 @@ def _kernel(cls: type[Material], dim: int, options: tuple[tuple[str, str], ...],
                 exprs = [[traced.J], traced.P()]
             else:  # "stress_and_tangent"
                 exprs = [[traced.J], traced.P(), traced.A()]
-            entry[what] = _lambdify(traced.args, exprs)
+            entry[what] = _Pointwise(traced.args, exprs)
         return entry[what]
 
 
@@ -671,7 +702,17 @@ class Material:
     def _options_key(self) -> tuple[tuple[str, str], ...]:
         return tuple((k, self.params[k]) for k in self.options)
 
-    def _inputs(self, F: Any, fibres: Mapping[str, Any] | None) -> tuple[np.ndarray, tuple[int, ...]]:
+    def packed(self, batch: tuple[int, ...], fibres: Mapping[str, Any] | None = None) -> PackedInputs:
+        """The kernel's input for evaluations at the same ``batch`` of points with these
+        ``fibres``, packed once (checked, normalized): pass it as ``fibres`` to :meth:`stress`,
+        :meth:`stress_and_tangent` or :meth:`energy`, and each call only writes ``F`` into it."""
+        X, batch = self._inputs(np.broadcast_to(np.eye(self.dim), tuple(batch) + (self.dim, self.dim)), fibres)
+        return PackedInputs(self, batch, X, self._parameter_values())
+
+    def _parameter_values(self) -> tuple[float, ...]:
+        return tuple(float(self.params[k]) for k in self.parameters)
+
+    def _inputs(self, F: Any, fibres: Mapping[str, Any] | PackedInputs | None) -> tuple[np.ndarray, tuple[int, ...]]:
         """Validate F and fibres; return the kernel input (N, nargs) and the batch shape."""
         label = self.name or type(self).__name__
         d = self.dim
@@ -679,6 +720,8 @@ class Material:
         if F.ndim < 2 or F.shape[-2:] != (d, d):
             raise ValueError(f"{label}: F must have shape (..., {d}, {d}), got {F.shape}")
         batch = F.shape[:-2]
+        if isinstance(fibres, PackedInputs):
+            return fibres.fill(self, F, batch), batch
         n = int(np.prod(batch, dtype=np.int64))
         nf = len(self.fibre_names)
         X = np.empty((n, d * d + nf * d + len(self.parameters)))
@@ -724,21 +767,21 @@ class Material:
 
     # ---------------------------------------------------------------- evaluation
 
-    def energy(self, F: Any, fibres: Mapping[str, Any] | None = None) -> np.ndarray:
+    def energy(self, F: Any, fibres: Mapping[str, Any] | PackedInputs | None = None) -> np.ndarray:
         """Strain energy per reference volume, shape ``F.shape[:-2]``."""
         X, batch = self._inputs(F, fibres)
         J, W = _kernel(type(self), self.dim, self._options_key(), "energy")(X)
         self._check_J(J, batch)
         return W.reshape(batch)
 
-    def stress(self, F: Any, fibres: Mapping[str, Any] | None = None) -> np.ndarray:
+    def stress(self, F: Any, fibres: Mapping[str, Any] | PackedInputs | None = None) -> np.ndarray:
         """First Piola-Kirchhoff stress P = dPsi/dF, shape ``(..., d, d)``."""
         X, batch = self._inputs(F, fibres)
         J, P = _kernel(type(self), self.dim, self._options_key(), "stress")(X)
         self._check_J(J, batch)
         return P.reshape(batch + (self.dim, self.dim))
 
-    def stress_and_tangent(self, F: Any, fibres: Mapping[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def stress_and_tangent(self, F: Any, fibres: Mapping[str, Any] | PackedInputs | None = None) -> tuple[np.ndarray, np.ndarray]:
         """P (..., d, d) and A = dP/dF (..., d, d, d, d) from one compiled pass."""
         X, batch = self._inputs(F, fibres)
         J, P, A = _kernel(type(self), self.dim, self._options_key(), "stress_and_tangent")(X)
@@ -746,9 +789,34 @@ class Material:
         d = self.dim
         return P.reshape(batch + (d, d)), A.reshape(batch + (d, d, d, d))
 
-    def tangent(self, F: Any, fibres: Mapping[str, Any] | None = None) -> np.ndarray:
+    def tangent(self, F: Any, fibres: Mapping[str, Any] | PackedInputs | None = None) -> np.ndarray:
         """A[..., i, J, k, L] = dP_iJ / dF_kL, shape ``(..., d, d, d, d)``."""
         return self.stress_and_tangent(F, fibres)[1]
+
+
+class PackedInputs:
+    """A material's compiled-kernel input for repeated evaluations at the same points
+    (:meth:`Material.packed`): the fibre and parameter columns are written once, and each
+    evaluation writes only ``F`` (a solid's force every step). One buffer: not for concurrent calls."""
+
+    __slots__ = ("X", "batch", "material", "params")
+
+    def __init__(self, material: Material, batch: tuple[int, ...], X: np.ndarray, params: tuple[float, ...]) -> None:
+        self.material, self.batch, self.X, self.params = material, batch, X, params
+
+    def fill(self, material: Material, F: np.ndarray, batch: tuple[int, ...]) -> np.ndarray:
+        label = material.name or type(material).__name__
+        if material is not self.material:
+            raise ValueError(f"{label}: these packed inputs are another material's")
+        if batch != self.batch:
+            raise ValueError(f"{label}: inputs packed for points {self.batch}, F has {batch}")
+        d, X = material.dim, self.X
+        params = material._parameter_values()
+        if params != self.params:  # the parameters changed since packing
+            X[:, X.shape[1] - len(params) :] = params
+            self.params = params
+        X[:, : d * d] = F.reshape(-1, d * d)
+        return X
 
 
 #: name -> Material subclass, for :func:`make`.

@@ -135,6 +135,55 @@ pub fn combine(out: &mut [f64], a: f64, b: f64, terms: &[(f64, &[f64])], plus: O
     Ok(())
 }
 
+/// A compiled pointwise function, `f(out, in, user)`: reads one point's inputs from `in`, writes
+/// its outputs to `out` (a symengine LLVM kernel through its C trampoline, as the materials
+/// compile their stress and tangent).
+pub type PointFn = unsafe extern "C" fn(*mut f64, *const f64, *mut std::ffi::c_void);
+
+/// `f` at every point: `inputs` row-major `n x nin`; a point's outputs, `sizes[0] + sizes[1] +
+/// ...` values in a row, go to `outs[k]` (row-major `n x sizes[k]`) in turn. The points run in
+/// parallel (each is independent: the results are those of one call per point in order).
+///
+/// # Safety
+/// `f` must read at most `nin` values through `in` and write at most `sum(sizes)` through `out`,
+/// touch nothing else but what `user` points to, and be safe to call from several threads at once.
+pub unsafe fn pointwise(f: PointFn, user: usize, inputs: &[f64], nin: usize, outs: &mut [&mut [f64]], sizes: &[usize]) -> Result<(), CoreError> {
+    use rayon::prelude::*;
+    let n = inputs.len().checked_div(nin).unwrap_or(0);
+    if nin == 0 || inputs.len() % nin != 0 || outs.len() != sizes.len() || outs.iter().zip(sizes).any(|(o, &k)| o.len() != n * k) {
+        return Err(CoreError::Shape(format!("pointwise: {} inputs of {nin} a point and outputs of {sizes:?} a point do not agree", inputs.len())));
+    }
+    let nout: usize = sizes.iter().sum();
+    const CHUNK: usize = 256;
+    // Per chunk of points, its rows of every output.
+    let mut parts: Vec<Vec<&mut [f64]>> = (0..n.div_ceil(CHUNK)).map(|_| Vec::with_capacity(outs.len())).collect();
+    for (o, &k) in outs.iter_mut().zip(sizes) {
+        if k == 0 {
+            parts.iter_mut().for_each(|part| part.push(&mut []));
+            continue;
+        }
+        for (part, rows) in parts.iter_mut().zip(o.chunks_mut(k * CHUNK)) {
+            part.push(rows);
+        }
+    }
+    parts.into_par_iter().enumerate().for_each(|(c, mut part)| {
+        let mut row = vec![0.0; nout];
+        let points = CHUNK.min(n - c * CHUNK);
+        for p in 0..points {
+            let at = (c * CHUNK + p) * nin;
+            // SAFETY: the caller's contract; `row` holds one point's nout outputs, `inputs[at..]`
+            // its nin inputs.
+            unsafe { f(row.as_mut_ptr(), inputs[at..at + nin].as_ptr(), user as *mut std::ffi::c_void) };
+            let mut r = 0;
+            for (rows, &k) in part.iter_mut().zip(sizes) {
+                rows[p * k..(p + 1) * k].copy_from_slice(&row[r..r + k]);
+                r += k;
+            }
+        }
+    });
+    Ok(())
+}
+
 /// `out = scale x^T` for the row-major `rows x cols` array `x` (`out` row-major `cols x rows`), in
 /// parallel: between the fluid's component-major velocity fields (`dim x n`) and the coupling's
 /// node-major lattice values (`n x dim`), scaled on the way where a load needs it.
@@ -183,6 +232,29 @@ pub fn spread(grid: &Grid, kernel: Kernel, f: &[f64], k: usize, points: &[f64]) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    unsafe extern "C" fn sum_and_product(out: *mut f64, inp: *const f64, user: *mut std::ffi::c_void) {
+        let (a, b) = (*inp, *inp.add(1));
+        *out = a + b + *(user as *const f64);
+        *out.add(1) = a * b;
+    }
+
+    #[test]
+    fn pointwise_calls_the_function_at_every_point() {
+        let n = 10_000;
+        let x: Vec<f64> = (0..2 * n).map(|v| v as f64).collect();
+        let (mut y0, mut y1) = (vec![f64::NAN; n], vec![f64::NAN; n]);
+        let offset = 0.5f64;
+        unsafe { pointwise(sum_and_product, &offset as *const f64 as usize, &x, 2, &mut [&mut y0, &mut y1], &[1, 1]) }.unwrap();
+        for p in 0..n {
+            assert_eq!((y0[p], y1[p]), (x[2 * p] + x[2 * p + 1] + 0.5, x[2 * p] * x[2 * p + 1]));
+        }
+        let mut both = vec![f64::NAN; 2 * n];
+        unsafe { pointwise(sum_and_product, &offset as *const f64 as usize, &x, 2, &mut [&mut both], &[2]) }.unwrap();
+        assert!((0..n).all(|p| both[2 * p] == y0[p] && both[2 * p + 1] == y1[p]));
+        assert!(unsafe { pointwise(sum_and_product, 0, &x, 3, &mut [&mut both], &[2]) }.is_err());
+        assert!(unsafe { pointwise(sum_and_product, 0, &x, 2, &mut [&mut both], &[1]) }.is_err());
+    }
 
     #[test]
     fn transpose_both_ways_scaled() {

@@ -75,8 +75,8 @@ pub struct SolidAssembly {
     nq: usize,
     /// `nel * nloc` node numbers.
     elements: Vec<usize>,
-    /// `nel * nq * nloc * dim`.
-    grads: Vec<f64>,
+    /// The scalar basis gradients at the quadrature points.
+    grads: Gradients,
     /// `nel * nq`.
     dx: Vec<f64>,
     /// Element volumes, `nel`.
@@ -100,6 +100,20 @@ pub struct SolidAssembly {
     indptr: Vec<usize>,
     indices: Vec<usize>,
 }
+
+/// The basis gradients at the quadrature points: stored, or on affine elements formed from the
+/// reference gradients and each element's map, which reads far less memory per evaluation.
+#[derive(Debug, Clone)]
+enum Gradients {
+    /// `nel * nq * nloc * dim` (element, point, local node, axis).
+    Stored(Vec<f64>),
+    /// `reference`: `nq * nloc * dim` (point, local node, reference axis); `maps`: `nel * dim *
+    /// dim`, row-major `T_e`; the gradient is `g_(e,q,a,j) = sum_k reference_(q,a,k) T_(e,k,j)`.
+    Affine { reference: Vec<f64>, maps: Vec<f64> },
+}
+
+/// Room for one point's gradients, `nloc * dim` values, when they are formed (affine elements).
+const GRAD_ROOM: usize = 96;
 
 /// A raw pointer that may cross threads: the tangent's data, written by the elements of one
 /// colour at a time (see the SAFETY note where it is written through).
@@ -284,7 +298,7 @@ impl SolidAssembly {
             nel,
             nq,
             elements: elements.to_vec(),
-            grads: grads.to_vec(),
+            grads: Gradients::Stored(grads.to_vec()),
             dx: dx.to_vec(),
             volumes,
             inc_ptr,
@@ -297,6 +311,25 @@ impl SolidAssembly {
             indptr,
             indices,
         })
+    }
+
+    /// [`SolidAssembly::new`] for affine elements (simplices): the gradients from `reference`,
+    /// `nq * nloc * dim` (the reference basis gradients at the points), and `maps`, `nel * dim *
+    /// dim` (each element's `T_e`, row-major, the inverse of its Jacobian): `g_(e,q,a,j) = sum_k
+    /// reference_(q,a,k) T_(e,k,j)`, formed where used instead of stored.
+    pub fn new_affine(dim: usize, num_nodes: usize, nloc: usize, elements: &[usize], reference: &[f64], maps: &[f64], dx: &[f64]) -> Result<Self, CoreError> {
+        if nloc * dim > GRAD_ROOM {
+            return Err(CoreError::Shape(format!("solid: {nloc} nodes of dimension {dim} is more than the affine gradients have room for")));
+        }
+        let nel = elements.len().checked_div(nloc).unwrap_or(0);
+        let nq = dx.len().checked_div(nel).unwrap_or(0);
+        check_len("solid: reference gradients (nq * nloc * dim)", reference.len(), nq * nloc * dim)?;
+        check_len("solid: element maps (nel * dim * dim)", maps.len(), nel * dim * dim)?;
+        // The checks and the pattern as for stored gradients (whose values the pattern does not
+        // need), then the gradients kept as reference and maps.
+        let mut s = SolidAssembly::new(dim, num_nodes, nloc, elements, &vec![0.0; nel * nq * nloc * dim], dx)?;
+        s.grads = Gradients::Affine { reference: reference.to_vec(), maps: maps.to_vec() };
+        Ok(s)
     }
 
     /// The dimension (2 or 3).
@@ -355,6 +388,30 @@ impl SolidAssembly {
         Ok(bad.next().map(|(e, &(q, det))| Inverted { element: e, point: q as usize, det, elements: 1 + bad.count() }))
     }
 
+    /// The gradients at point `eq = e * nq + q`: a slice of the stored ones, or formed in `room`.
+    #[inline(always)]
+    fn grad<'a, const D: usize>(&'a self, eq: usize, room: &'a mut [f64; GRAD_ROOM]) -> &'a [f64] {
+        let m = self.nloc * D;
+        match &self.grads {
+            Gradients::Stored(g) => &g[eq * m..(eq + 1) * m],
+            Gradients::Affine { reference, maps } => {
+                let (e, q) = (eq / self.nq, eq % self.nq);
+                let r = &reference[q * m..(q + 1) * m];
+                let t = &maps[e * D * D..(e + 1) * D * D];
+                for a in 0..self.nloc {
+                    for j in 0..D {
+                        let mut s = 0.0;
+                        for k in 0..D {
+                            s += r[a * D + k] * t[k * D + j];
+                        }
+                        room[a * D + j] = s;
+                    }
+                }
+                &room[..m]
+            }
+        }
+    }
+
     fn kinematics_impl<const D: usize>(&self, u: &[f64], f: &mut [f64], jbar: &mut [f64], first: &mut [(u32, f64)]) {
         let (nloc, nq) = (self.nloc, self.nq);
         f.par_chunks_mut(nq * D * D)
@@ -368,8 +425,9 @@ impl SolidAssembly {
                         un[a * D..(a + 1) * D].copy_from_slice(&u[n * D..(n + 1) * D]);
                     }
                     let mut vol = 0.0;
+                    let mut room = [0.0; GRAD_ROOM];
                     for q in 0..nq {
-                        let g = &self.grads[(e * nq + q) * nloc * D..(e * nq + q + 1) * nloc * D];
+                        let g = self.grad::<D>(e * nq + q, &mut room);
                         let mut fq = [0.0; 9];
                         for a in 0..nloc {
                             for i in 0..D {
@@ -431,7 +489,8 @@ impl SolidAssembly {
                 for sv in &mut s[..D * D] {
                     *sv *= w;
                 }
-                let g = &self.grads[eq * nloc * D..(eq + 1) * nloc * D];
+                let mut room = [0.0; GRAD_ROOM];
+                let g = self.grad::<D>(eq, &mut room);
                 for a in 0..nloc {
                     for i in 0..D {
                         let mut acc = 0.0;
@@ -523,7 +582,8 @@ impl SolidAssembly {
                     for q in 0..nq {
                         let eq = e * nq + q;
                         let w = self.dx[eq];
-                        let gr = &self.grads[eq * m..(eq + 1) * m];
+                        let mut room = [0.0; GRAD_ROOM];
+                        let gr = self.grad::<D>(eq, &mut room);
                         let aq = &a[eq * d4..(eq + 1) * d4];
                         let cof = dilatation.map(|v| cofactor::<D>(&v.f[eq * D * D..(eq + 1) * D * D]));
                         if let Some((c, _)) = &cof {
@@ -710,7 +770,8 @@ impl SolidAssembly {
                                 cn[i] += c[i * D + jj] * nn[jj];
                             }
                         }
-                        let gr = &self.grads[eq * nloc * D..(eq + 1) * nloc * D];
+                        let mut room = [0.0; GRAD_ROOM];
+                        let gr = self.grad::<D>(eq, &mut room);
                         for b in 0..nloc {
                             let mut cg = [0.0; 3];
                             for i in 0..D {
@@ -913,6 +974,58 @@ mod tests {
                 assert!(close(&k, &k_want) < 1e-13, "tangent {d}D nloc {nloc}: {}", close(&k, &k_want));
             }
         }
+    }
+
+    #[test]
+    fn affine_gradients_give_what_the_stored_ones_give() {
+        // The gradients formed from reference gradients and element maps, against the same
+        // gradients stored: F, Jbar, the force, the tangent and a follower pressure's terms.
+        for (d, nloc, nq) in [(2, 6, 3), (3, 10, 4), (3, 4, 1)] {
+            let (nel, nn) = (6, 3 * nloc);
+            let (_, elements, _, dx) = random_solid(d, nn, nel, nloc, nq, 31 + d as u64);
+            let mut r = Lcg(5);
+            let reference: Vec<f64> = (0..nq * nloc * d).map(|_| r.next()).collect();
+            let maps: Vec<f64> = (0..nel * d * d).map(|t| r.next() + if t % (d + 1) == 0 { 1.0 } else { 0.0 }).collect();
+            let mut grads = vec![0.0; nel * nq * nloc * d];
+            for e in 0..nel {
+                for q in 0..nq {
+                    for a in 0..nloc {
+                        for j in 0..d {
+                            grads[((e * nq + q) * nloc + a) * d + j] = (0..d).map(|k| reference[(q * nloc + a) * d + k] * maps[(e * d + k) * d + j]).sum();
+                        }
+                    }
+                }
+            }
+            let stored = SolidAssembly::new(d, nn, nloc, &elements, &grads, &dx).unwrap();
+            let affine = SolidAssembly::new_affine(d, nn, nloc, &elements, &reference, &maps, &dx).unwrap();
+            assert_eq!((affine.indptr(), affine.indices()), (stored.indptr(), stored.indices()));
+            let u: Vec<f64> = (0..nn * d).map(|_| 0.05 * r.next()).collect();
+            let run = |s: &SolidAssembly| {
+                let mut f = vec![0.0; nel * nq * d * d];
+                let mut jbar = vec![0.0; nel];
+                s.kinematics(&u, &mut f, &mut jbar).unwrap();
+                let p: Vec<f64> = (0..f.len()).map(|t| ((t * 7) % 5) as f64 - 2.0).collect();
+                let a: Vec<f64> = (0..f.len() * d * d).map(|t| ((t * 3) % 7) as f64 - 3.0).collect();
+                let du = vec![0.3; nel];
+                let d2u = vec![0.7; nel];
+                let v = Some(Dilatation { f: &f, du: &du, d2u: &d2u });
+                let mut b = vec![0.0; nn * d];
+                s.force(&p, v, &mut b).unwrap();
+                let mut k = vec![0.0; s.nnz()];
+                s.tangent(&a, v, &mut k).unwrap();
+                let phi: Vec<f64> = (0..nel * nq * nloc).map(|t| ((t * 5) % 3) as f64 * 0.25).collect();
+                let normals: Vec<f64> = (0..nel * nq * d).map(|t| ((t * 11) % 4) as f64 - 1.5).collect();
+                let mut pb = vec![0.0; nn * d];
+                s.pressure_force(&u, &phi, &normals, 2.0, &mut pb).unwrap();
+                let mut pk = vec![0.0; s.nnz()];
+                s.pressure_tangent(&u, &phi, &normals, 2.0, &mut pk).unwrap();
+                [f, jbar, b, k, pb, pk]
+            };
+            for (got, want) in run(&affine).iter().zip(run(&stored).iter()) {
+                assert!(close(got, want) < 1e-13, "{d}D nloc {nloc}: {}", close(got, want));
+            }
+        }
+        assert!(SolidAssembly::new_affine(3, 40, 10, &(0..10).collect::<Vec<_>>(), &[0.0; 29], &[0.0; 9], &[1.0]).is_err());
     }
 
     #[test]

@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use afsi_core::{CoreError, Kernel};
 use numpy::ndarray::Dim;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
@@ -217,6 +217,30 @@ fn combine(py: Python<'_>, out: Bound<'_, PyArray1<f64>>, a: f64, b: f64, terms:
         None => None,
     };
     py.detach(|| afsi_core::combine(o, a, b, &xs, p)).map_err(err)
+}
+
+/// A compiled pointwise kernel at every row of `inputs` (afsi_core::pointwise): `function` the
+/// address of a C function `f(out, in, user_data)` reading one row and writing `sum(sizes)`
+/// values (a symengine LLVM kernel's ctypes trampoline), `user_data` its data pointer. Returns
+/// one `(n, sizes[k])` array per output.
+#[pyfunction]
+fn pointwise<'py>(py: Python<'py>, function: usize, user_data: usize, inputs: PyReadonlyArray2<'py, f64>, sizes: Vec<usize>) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
+    if function == 0 {
+        return Err(bad_argument("pointwise: a null function".into()));
+    }
+    let (n, nin) = (inputs.shape()[0], inputs.shape()[1]);
+    let x = data(&inputs);
+    let arrays: Vec<Bound<'py, PyArray2<f64>>> = sizes.iter().map(|&k| PyArray2::zeros(py, [n, k], false)).collect();
+    {
+        let mut rw = arrays.iter().map(|a| a.try_readwrite()).collect::<Result<Vec<_>, _>>().map_err(|e| bad_argument(format!("pointwise: {e}")))?;
+        let mut outs = rw.iter_mut().map(|a| a.as_slice_mut()).collect::<Result<Vec<_>, _>>().map_err(|e| bad_argument(format!("pointwise: {e}")))?;
+        // SAFETY: the caller (afsi.core.pointwise, for the materials' compiled kernels) passes a
+        // symengine LLVM function of nin inputs and sum(sizes) outputs with its own user data; it
+        // keeps no state between calls, so it is safe to call from several threads.
+        let f: afsi_core::PointFn = unsafe { std::mem::transmute::<usize, afsi_core::PointFn>(function) };
+        py.detach(|| unsafe { afsi_core::pointwise(f, user_data, &x, nin, &mut outs, &sizes) }).map_err(err)?;
+    }
+    Ok(arrays)
 }
 
 /// `out = scale x^T` of a 2D array (afsi_core::transpose).
@@ -649,6 +673,11 @@ impl PySolidAssembly {
     }
 }
 
+/// A solid's element node numbers as indices.
+fn node_numbers(elements: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<usize>> {
+    elements.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("solid: negative node number {v}"))))).collect()
+}
+
 #[pymethods]
 impl PySolidAssembly {
     #[new]
@@ -662,13 +691,34 @@ impl PySolidAssembly {
                 dx.shape()
             ))));
         }
-        let el: Vec<usize> = elements
-            .as_array()
-            .iter()
-            .map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("solid: negative node number {v}")))))
-            .collect::<PyResult<_>>()?;
+        let el = node_numbers(&elements)?;
         let (g, w) = (data(&grads), data(&dx));
         let inner = py.detach(|| afsi_core::SolidAssembly::new(dim, num_nodes, nloc, &el, &g, &w)).map_err(err)?;
+        Ok(PySolidAssembly { inner })
+    }
+    /// Affine elements: the gradients from `reference` (nq, nloc, dim) and `maps` (nel, dim, dim).
+    #[staticmethod]
+    fn affine(
+        py: Python<'_>,
+        num_nodes: usize,
+        elements: PyReadonlyArray2<'_, i64>,
+        reference: PyReadonlyArray3<'_, f64>,
+        maps: PyReadonlyArray3<'_, f64>,
+        dx: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Self> {
+        let (nel, nloc, dim) = (elements.shape()[0], elements.shape()[1], maps.shape()[2]);
+        if dx.shape()[0] != nel || reference.shape() != [dx.shape()[1], nloc, dim] || maps.shape() != [nel, dim, dim] {
+            return Err(err(CoreError::Shape(format!(
+                "solid: elements (nel, nloc), reference (nq, nloc, dim), maps (nel, dim, dim) and dx (nel, nq) do not agree: {:?}, {:?}, {:?}, {:?}",
+                elements.shape(),
+                reference.shape(),
+                maps.shape(),
+                dx.shape()
+            ))));
+        }
+        let el = node_numbers(&elements)?;
+        let (r, m, w) = (data(&reference), data(&maps), data(&dx));
+        let inner = py.detach(|| afsi_core::SolidAssembly::new_affine(dim, num_nodes, nloc, &el, &r, &m, &w)).map_err(err)?;
         Ok(PySolidAssembly { inner })
     }
     #[getter]
@@ -861,6 +911,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(combine, m)?)?;
     m.add_function(wrap_pyfunction!(max_abs, m)?)?;
     m.add_function(wrap_pyfunction!(transpose, m)?)?;
+    m.add_function(wrap_pyfunction!(pointwise, m)?)?;
     m.add_function(wrap_pyfunction!(interpolate, m)?)?;
     m.add_function(wrap_pyfunction!(spread, m)?)?;
     m.add_function(wrap_pyfunction!(convection, m)?)?;

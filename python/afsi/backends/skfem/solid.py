@@ -38,6 +38,26 @@ def _vector_mass(u, v, w):
     return dot(u, v)
 
 
+def _element_loop(scalar: skfem.CellBasis, dphi: FloatArray, dx: FloatArray) -> core.SolidAssembly:
+    """The core's element loop for the gradients ``dphi`` ``(local dof, d, element, point)``. On
+    affine elements (the simplices: each element's inverse Jacobian the same at all its points)
+    from the reference gradients and those maps, which the loop forms as it goes (a fraction of the
+    memory traffic of reading stored gradients at every point), when they give ``dphi`` to round-off."""
+    elements = np.asarray(scalar.element_dofs).T
+    grads = dphi.transpose(2, 3, 0, 1)  # (element, point, local dof, d)
+    try:
+        reference = np.stack([np.asarray(scalar.elem.lbasis(scalar.X, a)[1]) for a in range(grads.shape[2])])  # (a, k, q)
+        maps = np.asarray(scalar.mapping.invDF(scalar.X))[:, :, :, 0].transpose(2, 0, 1)  # (element, k, j)
+    except (AttributeError, NotImplementedError, TypeError, ValueError):
+        reference = None
+    if reference is not None:
+        reference = np.ascontiguousarray(reference.transpose(2, 0, 1))  # (q, a, k)
+        formed = np.einsum("qak,ekj->eqaj", reference, maps)
+        if np.abs(formed - grads).max() <= 1e-12 * max(np.abs(grads).max(), 1e-300):
+            return core.SolidAssembly.affine(elements, reference, maps, dx, scalar.N)
+    return core.SolidAssembly(elements, grads, dx, scalar.N)
+
+
 class SkfemSolidAssembler:
     """The force, tangent, energy and volume of a solid on scikit-fem's bases (the arguments are
     those :class:`afsi.solid.Solid` has checked; ``fibres`` raw, ``fibres_q`` at the quadrature
@@ -69,6 +89,7 @@ class SkfemSolidAssembler:
         # the compiled kernel's inputs are then packed by broadcasting).
         constant = all(np.shape(v) == (d,) for v in fibres.values())
         self.fibres = {k: np.asarray(v, dtype=float) for k, v in fibres.items()} if constant else dict(fibres_q)
+        self._packed = None  # the material's inputs at the quadrature points (_inputs)
         self.basis = mesh.basis(intorder)
         self.scalar = scalar
         if not np.allclose(self.basis.doflocs[:, ::d], scalar.doflocs):
@@ -77,7 +98,7 @@ class SkfemSolidAssembler:
         # scalar basis at the quadrature points (element, point, local dof, d) and the weights.
         dphi = np.stack([np.asarray(phi[0].grad) for phi in scalar.basis])  # (local dof, d, element, point)
         self._dx = np.asarray(scalar.dx)
-        self._core = core.SolidAssembly(np.asarray(scalar.element_dofs).T, dphi.transpose(2, 3, 0, 1), self._dx, scalar.N)
+        self._core = _element_loop(scalar, dphi, self._dx)
         # Tethers are linear: one matrix, assembled once.
         self._tether = None
         for part, beta in tethers.items():
@@ -147,12 +168,19 @@ class SkfemSolidAssembler:
 
     # -- forces -----------------------------------------------------------------------------
 
+    def _inputs(self, F: FloatArray):
+        """The material's kernel input with the fibres at the quadrature points packed once
+        (:meth:`afsi.materials.Material.packed`): each evaluation then only writes ``F``."""
+        if self._packed is None or self._packed.batch != F.shape[:-2]:
+            self._packed = self.material.packed(F.shape[:-2], self.fibres or None)
+        return self._packed
+
     def force(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> FloatArray:
         """The nodal force ``b`` (flat, node-major) at displacement ``u``: the material's stress
         and, with the volumetric penalty, its extra stress ``U'(Jbar_e) cof F`` (mean dilatation:
         the energy ``sum_e V_e U(Jbar_e)``)."""
         F, jbar = self._kinematics(u, where)
-        P = self.material.stress(F, fibres=self.fibres or None)  # (e, q, i, J)
+        P = self.material.stress(F, fibres=self._inputs(F))  # (e, q, i, J)
         if self.volumetric is not None:
             b = self._core.force(P, F, self._penalty(jbar)[1])
         else:
@@ -166,7 +194,7 @@ class SkfemSolidAssembler:
     def tangent(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> sp.csr_matrix:
         """``K = -d b / d u``: material, volumetric, tether and follower-pressure parts."""
         F, jbar = self._kinematics(u, where)
-        A = self.material.tangent(F, fibres=self.fibres or None)  # (e, q, i, J, k, L)
+        A = self.material.tangent(F, fibres=self._inputs(F))  # (e, q, i, J, k, L)
         if self.volumetric is not None:
             _, dU, d2U = self._penalty(jbar)
             data = self._core.tangent(A, F, dU, d2U)
@@ -182,7 +210,7 @@ class SkfemSolidAssembler:
     def energy(self, u: FloatArray) -> float:
         """``int Psi(F) dX`` + ``sum_e V_e U(Jbar_e)`` (with the volumetric penalty) + ``1/2 u . (T u)``."""
         F, jbar = self._kinematics(u)
-        W = self.material.energy(F, fibres=self.fibres or None)  # (e, q)
+        W = self.material.energy(F, fibres=self._inputs(F))  # (e, q)
         e = float((W * self._dx).sum())
         if self.volumetric is not None:
             e += float((self._core.volumes * self._penalty(jbar)[0]).sum())
