@@ -542,8 +542,9 @@ class _Pointwise:
         self._shapes = [np.array(e, dtype=object).shape for e in exprs]
         self._sizes = [math.prod(shape) for shape in self._shapes]
         self._entry: tuple[Any, ...] | None = None
-        if _BACKEND == "llvm":
-            fn, data = self._lam.as_ctypes()  # kept: the addresses below live as long as they do
+        entry = getattr(self._lam, "as_ctypes", None) if _BACKEND == "llvm" else None
+        if entry is not None:
+            fn, data = entry()  # kept: the addresses below live as long as they do
             self._entry = (fn, data, ctypes.cast(fn, ctypes.c_void_p).value, data.value or 0)
 
     def __call__(self, X: np.ndarray) -> list[np.ndarray]:

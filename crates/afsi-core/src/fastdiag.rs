@@ -581,6 +581,16 @@ pub(crate) fn contract(input: &[f64], output: &mut [f64], dims: &[usize], axis: 
             matmul(dst, Accum::Replace, a, src, 1.0, Par::Seq);
         });
     }
+    after_wide_kernels();
+}
+
+/// After faer's products: clears the vector registers' upper halves on every thread of the pool
+/// and on this one ([`crate::clean_upper_state`]); without it, the legacy-SSE code that runs on
+/// those threads next (this crate's loops, built for the baseline processor) runs several times
+/// slower.
+pub(crate) fn after_wide_kernels() {
+    rayon::broadcast(|_| crate::clean_upper_state());
+    crate::clean_upper_state();
 }
 
 #[cfg(test)]

@@ -135,6 +135,25 @@ pub fn combine(out: &mut [f64], a: f64, b: f64, terms: &[(f64, &[f64])], plus: O
     Ok(())
 }
 
+/// Clears the upper halves of this thread's vector registers (`vzeroupper`) where the processor
+/// has AVX. Code with wide vectors that returns without doing so (faer's matrix kernels, on the
+/// rayon threads) leaves them dirty, and then every legacy-SSE instruction on that thread waits
+/// on them: the materials' LLVM kernels ran 4x slower on the threads after a fast-diagonalization
+/// solve. Called after faer's work and before foreign kernels.
+pub fn clean_upper_state() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx")]
+        unsafe fn zeroupper() {
+            std::arch::x86_64::_mm256_zeroupper();
+        }
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the processor has AVX (checked above).
+            unsafe { zeroupper() };
+        }
+    }
+}
+
 /// A compiled pointwise function, `f(out, in, user)`: reads one point's inputs from `in`, writes
 /// its outputs to `out` (a symengine LLVM kernel through its C trampoline, as the materials
 /// compile their stress and tangent).
@@ -167,6 +186,7 @@ pub unsafe fn pointwise(f: PointFn, user: usize, inputs: &[f64], nin: usize, out
         }
     }
     parts.into_par_iter().enumerate().for_each(|(c, mut part)| {
+        clean_upper_state();
         let mut row = vec![0.0; nout];
         let points = CHUNK.min(n - c * CHUNK);
         for p in 0..points {

@@ -160,6 +160,7 @@ impl SymmetricFactor {
             stack,
             params,
         );
+        crate::clean_upper_state(); // faer's kernels ran on this thread (see there)
         if self.l_values.iter().chain(&self.subdiag).any(|v| !v.is_finite()) {
             return Err(CoreError::Solver("sparse factorization: the matrix is singular (the factor is not finite)".into()));
         }
@@ -232,6 +233,7 @@ impl SymmetricFactor {
         let stack = MemStack::new(&mut buf);
         let b = MatMut::from_column_major_slice_mut(rhs, self.n, nrhs);
         lblt.solve_in_place_with_conj(Conj::No, b, Par::Seq, stack);
+        crate::clean_upper_state(); // faer's kernels ran on this thread (see there)
         Ok(())
     }
 }
