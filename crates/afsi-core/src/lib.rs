@@ -232,9 +232,29 @@ pub fn transpose(x: &[f64], rows: usize, cols: usize, scale: f64, out: &mut [f64
 /// result also says that every value is finite: the run's guards ask both of each step's velocity.
 pub fn max_abs(x: &[f64]) -> f64 {
     use rayon::prelude::*;
-    // A NaN propagates: `f64::max` would drop it, so it is tested for.
-    let fold = |m: f64, v: f64| if m.is_nan() || v.is_nan() { f64::NAN } else { m.max(v.abs()) };
-    x.par_chunks(1 << 14).map(|c| c.iter().fold(0.0, |m, &v| fold(m, v))).reduce(|| 0.0, fold)
+    // Eight running maxima and a NaN flag per chunk, branch-free so that the loop vectorizes
+    // (`f64::max` drops a NaN, so it is flagged apart).
+    let chunk = |c: &[f64]| {
+        let (mut m, mut nan) = ([0.0f64; 8], [false; 8]);
+        let mut lanes = c.chunks_exact(8);
+        for v in &mut lanes {
+            for l in 0..8 {
+                m[l] = m[l].max(v[l].abs());
+                nan[l] |= v[l].is_nan();
+            }
+        }
+        let mut r = m.iter().fold(0.0f64, |a, &b| a.max(b));
+        for &v in lanes.remainder() {
+            r = r.max(v.abs());
+        }
+        if nan.iter().any(|&b| b) || lanes.remainder().iter().any(|v| v.is_nan()) {
+            f64::NAN
+        } else {
+            r
+        }
+    };
+    let join = |a: f64, b: f64| if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) };
+    x.par_chunks(1 << 14).map(chunk).reduce(|| 0.0, join)
 }
 
 /// Interpolates the lattice field `u` (`num_nodes * k`, node-major) to the points
