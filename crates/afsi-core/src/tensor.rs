@@ -66,6 +66,11 @@ impl Banded {
         Ok(Banded { rows, cols, width, first, vals })
     }
 
+    /// Whether the rows are full and applied by matrix products (see [`Banded::apply_axis`]).
+    fn is_dense(&self) -> bool {
+        self.width == self.cols && self.cols >= DENSE
+    }
+
     /// Number of rows (the output extent).
     pub fn rows(&self) -> usize {
         self.rows
@@ -78,7 +83,7 @@ impl Banded {
     /// `output = A . input` along `axis` of the C-order tensor `input` with extents `dims`
     /// (`dims[axis] == cols`); `output` has `dims[axis]` replaced by `rows`.
     fn apply_axis(&self, input: &[f64], dims: &[usize], axis: usize, output: &mut [f64]) {
-        if self.width == self.cols && self.cols >= DENSE {
+        if self.is_dense() {
             // A full matrix (every row's band the whole row, so every `first` is 0): its rows are
             // a row-major dense matrix, applied as matrix products.
             let a = MatRef::from_row_major_slice(&self.vals, self.rows, self.cols);
@@ -87,42 +92,71 @@ impl Banded {
         }
         let pre: usize = dims[..axis].iter().product();
         let post: usize = dims[axis + 1..].iter().product();
-        let (n, m, w) = (self.cols, self.rows, self.width);
+        let (n, m) = (self.cols, self.rows);
         debug_assert_eq!(input.len(), pre * n * post);
         debug_assert_eq!(output.len(), pre * m * post);
         // Tasks of about 8k output values: runs of whole output rows (pi, i), flat r = pi * m + i.
         let rows_per_task = (8192 / post.max(1)).max(1);
-        output.par_chunks_mut(rows_per_task * post).enumerate().for_each(|(t, out)| {
-            let r0 = t * rows_per_task;
-            let (mut pi, mut i) = (r0 / m, r0 % m);
-            if post == 1 {
-                for o in out.iter_mut() {
-                    let at = pi * n + self.first[i];
-                    *o = self.vals[i * w..(i + 1) * w].iter().zip(&input[at..at + w]).map(|(a, x)| a * x).sum();
-                    i += 1;
-                    if i == m {
-                        (pi, i) = (pi + 1, 0);
-                    }
+        output.par_chunks_mut(rows_per_task * post).enumerate().for_each(|(t, out)| self.task(input, post, t * rows_per_task, out));
+    }
+
+    /// One task's output rows from flat row `r0` on, compiled for the widest vectors the
+    /// processor has (detected at run time; without fused multiply-adds, so the same operations
+    /// in the same order and the same bits whichever runs).
+    fn task(&self, input: &[f64], post: usize, r0: usize, out: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn wider(b: &Banded, input: &[f64], post: usize, r0: usize, out: &mut [f64]) {
+                    b.rows_from(input, post, r0, out)
                 }
-                return;
+                // SAFETY: the processor has AVX-512F (checked just above).
+                return unsafe { wider(self, input, post, r0, out) };
             }
-            for row in out.chunks_mut(post) {
-                let at = pi * n + self.first[i];
-                row.fill(0.0);
-                for (k, &a) in self.vals[i * w..(i + 1) * w].iter().enumerate() {
-                    if a != 0.0 {
-                        let x = &input[(at + k) * post..(at + k + 1) * post];
-                        for (o, &xv) in row.iter_mut().zip(x) {
-                            *o += a * xv;
-                        }
-                    }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                #[target_feature(enable = "avx2")]
+                unsafe fn wide(b: &Banded, input: &[f64], post: usize, r0: usize, out: &mut [f64]) {
+                    b.rows_from(input, post, r0, out)
                 }
+                // SAFETY: the processor has AVX2 (checked just above).
+                return unsafe { wide(self, input, post, r0, out) };
+            }
+        }
+        self.rows_from(input, post, r0, out)
+    }
+
+    #[inline(always)]
+    fn rows_from(&self, input: &[f64], post: usize, r0: usize, out: &mut [f64]) {
+        let (n, m, w) = (self.cols, self.rows, self.width);
+        let (mut pi, mut i) = (r0 / m, r0 % m);
+        if post == 1 {
+            for o in out.iter_mut() {
+                let at = pi * n + self.first[i];
+                *o = self.vals[i * w..(i + 1) * w].iter().zip(&input[at..at + w]).map(|(a, x)| a * x).sum();
                 i += 1;
                 if i == m {
                     (pi, i) = (pi + 1, 0);
                 }
             }
-        });
+            return;
+        }
+        for row in out.chunks_mut(post) {
+            let at = pi * n + self.first[i];
+            row.fill(0.0);
+            for (k, &a) in self.vals[i * w..(i + 1) * w].iter().enumerate() {
+                if a != 0.0 {
+                    let x = &input[(at + k) * post..(at + k + 1) * post];
+                    for (o, &xv) in row.iter_mut().zip(x) {
+                        *o += a * xv;
+                    }
+                }
+            }
+            i += 1;
+            if i == m {
+                (pi, i) = (pi + 1, 0);
+            }
+        }
     }
 }
 
@@ -169,6 +203,10 @@ impl Kron {
             y.fill(0.0); // a product with an empty input: every output sum is empty
             return Ok(());
         }
+        if self.factors.len() >= 2 && self.factors.iter().all(|f| !f.is_dense()) {
+            self.apply_by_planes(x, y);
+            return Ok(());
+        }
         let mut dims: Vec<usize> = self.factors.iter().map(Banded::cols).collect();
         let d = dims.len();
         // Two scratch tensors, kept between calls: fresh large allocations cost a page fault per
@@ -192,6 +230,39 @@ impl Kron {
             dims = out_dims;
         }
         Ok(())
+    }
+}
+
+impl Kron {
+    /// [`Kron::apply`] one output plane of axis 0 at a time: the plane from the input planes its
+    /// row of `A_0` touches, then the other factors within it while it is in cache, so that the
+    /// data crosses memory about once instead of once per axis. The operations and their order
+    /// are those of the axis-by-axis passes (the same bits); the planes run in parallel.
+    fn apply_by_planes(&self, x: &[f64], y: &mut [f64]) {
+        let (a0, rest) = self.factors.split_first().expect("two factors or more");
+        let plane_in: usize = rest.iter().map(Banded::cols).product();
+        let plane_out: usize = rest.iter().map(Banded::rows).product();
+        y.par_chunks_mut(plane_out).enumerate().for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(t, u), (i0, yp)| {
+                t.resize(plane_in, 0.0);
+                a0.task(x, plane_in, i0, &mut t[..plane_in]);
+                let mut dims: Vec<usize> = rest.iter().map(Banded::cols).collect();
+                for (a, f) in rest.iter().enumerate() {
+                    let post: usize = dims[a + 1..].iter().product();
+                    dims[a] = f.rows();
+                    if a + 1 == rest.len() {
+                        f.task(t, post, 0, yp);
+                    } else {
+                        let len: usize = dims.iter().product();
+                        u.resize(len, 0.0);
+                        f.task(t, post, 0, &mut u[..len]);
+                        std::mem::swap(t, u);
+                        t.truncate(len);
+                    }
+                }
+            },
+        );
     }
 }
 
