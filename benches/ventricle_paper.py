@@ -8,8 +8,10 @@ The paper's resolution: 64^3 fluid cells (Q2/Q1) and the ventricle's P2 mesh at 
 (17,958 tetrahedra here; the paper has 17,879). Cases, each an ``afsi run ventricle3d`` in a
 subprocess (benches/backends.py's runner: no time-series output, rank 0's phase costs from
 summary.json, the time-stepping loop only): scikit-fem on 2 threads and on 1 thread, dolfinx on 1
-and on 2 MPI ranks of 1 thread each. ``set-up`` is the rest of the process' wall time (meshes,
-operators, factorizations, JIT compilation). The projection multiplies the cost per step by the
+and on 2 MPI ranks of 1 thread each. ``total`` is the stepping, ``output`` apart (here the probes
+and the checkpoint a run writes at its end, a one-off in so short a window). ``set-up`` is the
+rest of the process' wall time (meshes, operators, factorizations, JIT compilation, the outputs).
+The projection multiplies the cost per step by the
 steps of the paper's run (3 s at its dt 1e-4: 30,000 steps) and of the scene's own dt (the scene
 runs at dt 5e-5: docs/coupling.md says why), and adds the set-up.
 """
