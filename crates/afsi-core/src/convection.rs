@@ -161,7 +161,7 @@ fn row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e
         #[target_feature(enable = "avx512f")]
         #[allow(clippy::too_many_arguments)]
         unsafe fn wider<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
-            element_row_3d::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win)
+            element_row_3d::<P, Q, 8>(tab, shape, e0, cells, w, u, nc, n, skew, win)
         }
         // SAFETY: the processor has AVX-512F (checked just above).
         return unsafe { wider::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win) };
@@ -171,12 +171,12 @@ fn row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e
         #[target_feature(enable = "avx2")]
         #[allow(clippy::too_many_arguments)]
         unsafe fn wide<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
-            element_row_3d::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win)
+            element_row_3d::<P, Q, 4>(tab, shape, e0, cells, w, u, nc, n, skew, win)
         }
         // SAFETY: the processor has AVX2 (checked just above).
         return unsafe { wide::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win) };
     }
-    element_row_3d::<P, Q>(tab, shape, e0, cells, w, u, nc, n, skew, win)
+    element_row_3d::<P, Q, 4>(tab, shape, e0, cells, w, u, nc, n, skew, win)
 }
 
 fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) {
@@ -285,11 +285,11 @@ fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
     }
 }
 
-/// Elements handled together in 3D (consecutive along the last axis): every operation below is
-/// one per lane, so the compiler's vector instructions work on `L` elements at once (eight: one
-/// AVX-512 register, two AVX2 ones).
-const L: usize = 8;
-type Lanes = [f64; L];
+// Elements handled together in 3D (consecutive along the last axis, the functions' `L`): every
+// operation below is one per lane, so the compiler's vector instructions work on `L` elements at
+// once: eight with AVX-512 (one register), four otherwise (one AVX2 register). The lanes are
+// independent, so the results do not depend on `L`. An element group's arrays take 693 L
+// doubles: at L = 8 (44 KiB) they overflow a 32 KiB first-level cache.
 
 /// Room for the lanes at the `Q^3 <= 64` points of an element group, one line more than needed:
 /// arrays of exactly 4 KiB sit 4 KiB apart on the stack, and a load from one at the same 4 KiB
@@ -298,7 +298,7 @@ const NP: usize = 65;
 
 /// The lanes `f(0), ..., f(L - 1)`.
 #[inline(always)]
-fn pointwise(f: impl Fn(usize) -> f64) -> Lanes {
+fn pointwise<const L: usize>(f: impl Fn(usize) -> f64) -> [f64; L] {
     let mut r = [0.0; L];
     for (l, v) in r.iter_mut().enumerate() {
         *v = f(l);
@@ -307,7 +307,7 @@ fn pointwise(f: impl Fn(usize) -> f64) -> Lanes {
 }
 
 #[inline(always)]
-fn fma(acc: &mut Lanes, c: f64, x: &Lanes) {
+fn fma<const L: usize>(acc: &mut [f64; L], c: f64, x: &[f64; L]) {
     for l in 0..L {
         acc[l] += c * x[l];
     }
@@ -317,7 +317,7 @@ fn fma(acc: &mut Lanes, c: f64, x: &Lanes) {
 /// sharing the partial contractions: 1,416 multiply-adds for P = 3, Q = 4, instead of the 4 x 444
 /// of four separate tensor contractions.
 #[inline(always)]
-fn values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; NP], grad: &mut [[Lanes; NP]; 3]) {
+fn values_and_gradient_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, x: &[[f64; L]; 27], val: &mut [[f64; L]; NP], grad: &mut [[[f64; L]; NP]; 3]) {
     let (b, g) = (&tab.b, &tab.g);
     let mut xb = [[[[0.0; L]; Q]; P]; P]; // [j0][j1][q2], along axis 2 with values
     let mut xg = [[[[0.0; L]; Q]; P]; P]; // ... with derivatives
@@ -375,7 +375,7 @@ fn values_and_gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x:
 
 /// The values alone at the points (a convecting field other than the convected one).
 #[inline(always)]
-fn values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], val: &mut [Lanes; NP]) {
+fn values_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, x: &[[f64; L]; 27], val: &mut [[f64; L]; NP]) {
     let b = &tab.b;
     let mut t2 = [[[[0.0; L]; Q]; P]; P];
     for j0 in 0..P {
@@ -412,7 +412,7 @@ fn values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27]
 
 /// The transpose of [`values_3d`]: `out_j = sum_q y_q phi_j` over the points.
 #[inline(always)]
-fn against_values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[Lanes; NP], out: &mut [Lanes; 27]) {
+fn against_values_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, y: &[[f64; L]; NP], out: &mut [[f64; L]; 27]) {
     let b = &tab.b;
     let mut s = [[[[0.0; L]; Q]; Q]; P]; // [j0][q1][q2]: still to go against (b1, b2)
     for j0 in 0..P {
@@ -450,7 +450,7 @@ fn against_values_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[La
 /// The three derivatives alone at the points: [`values_and_gradient_3d`] without the values (the
 /// same operations for the derivatives, so the same bits).
 #[inline(always)]
-fn gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 27], grad: &mut [[Lanes; NP]; 3]) {
+fn gradient_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, x: &[[f64; L]; 27], grad: &mut [[[f64; L]; NP]; 3]) {
     let (b, g) = (&tab.b, &tab.g);
     let mut xb = [[[[0.0; L]; Q]; P]; P];
     let mut xg = [[[[0.0; L]; Q]; P]; P];
@@ -509,7 +509,7 @@ fn gradient_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, x: &[Lanes; 2
 /// partial contractions. The products `h w_d` are formed as they are used rather than stored,
 /// so that an element's work stays within the first-level cache.
 #[inline(always)]
-fn against_skew_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[Lanes; NP], h: &[Lanes; NP], w: &[[Lanes; NP]; 3], out: &mut [Lanes; 27]) {
+fn against_skew_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, y: &[[f64; L]; NP], h: &[[f64; L]; NP], w: &[[[f64; L]; NP]; 3], out: &mut [[f64; L]; 27]) {
     let (b, g) = (&tab.b, &tab.g);
     let mut s = [[[[0.0; L]; Q]; Q]; P];
     let mut t = [[[[0.0; L]; Q]; Q]; P];
@@ -564,7 +564,7 @@ fn against_skew_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, y: &[Lane
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+fn element_row_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
     let k = P - 1;
     let (n1, n2) = (shape[1], shape[2]);
     let nq = Q * Q * Q;
@@ -589,7 +589,7 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
         for e2s in (0..cells[1]).step_by(L) {
             let lanes = L.min(cells[1] - e2s);
             let node = |j0: usize, j1: usize, j2: usize, l: usize| ((k * e0 + j0) * n1 + k * e1 + j1) * n2 + k * (e2s + l.min(lanes - 1)) + j2;
-            let gather = |f: &[f64], x: &mut [Lanes; 27]| {
+            let gather = |f: &[f64], x: &mut [[f64; L]; 27]| {
                 for j0 in 0..P {
                     for j1 in 0..P {
                         for j2 in 0..P {
@@ -606,14 +606,14 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
             let wsrc = if itself { u } else { w };
             for (dd, wqd) in wq.iter_mut().enumerate() {
                 gather(&wsrc[dd * n..(dd + 1) * n], &mut x[dd]);
-                values_3d::<P, Q>(tab, &x[dd], wqd);
+                values_3d::<P, Q, L>(tab, &x[dd], wqd);
             }
             for (c, win_c) in win.iter_mut().enumerate().take(nc) {
                 if itself {
-                    gradient_3d::<P, Q>(tab, &x[c], &mut grad);
+                    gradient_3d::<P, Q, L>(tab, &x[c], &mut grad);
                 } else {
                     gather(&u[c * n..(c + 1) * n], &mut x[0]);
-                    values_and_gradient_3d::<P, Q>(tab, &x[0], &mut val, &mut grad);
+                    values_and_gradient_3d::<P, Q, L>(tab, &x[0], &mut val, &mut grad);
                 }
                 let vc = if itself { &wq[c] } else { &val };
                 // One point at a time, its lanes together (written so that the vectorizer works
@@ -629,9 +629,9 @@ fn element_row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[u
                     }
                 }
                 if skew {
-                    against_skew_3d::<P, Q>(tab, &adv, &h, &wq, &mut loc);
+                    against_skew_3d::<P, Q, L>(tab, &adv, &h, &wq, &mut loc);
                 } else {
-                    against_values_3d::<P, Q>(tab, &adv, &mut loc);
+                    against_values_3d::<P, Q, L>(tab, &adv, &mut loc);
                 }
                 for l in 0..lanes {
                     for j0 in 0..P {
