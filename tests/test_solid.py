@@ -265,3 +265,14 @@ def test_load_stepping_tries_the_whole_step_before_giving_up():
     assert stats == {"solves": 7, "failures": 4}
     with pytest.raises(SolidError, match="still failing with the load increment halved 3 times$"):
         ramp_loads(_fake_newton(0.01, 8, []), np.zeros(1), 2, 3)  # the whole step was the first try
+
+
+def test_position_at_takes_points_just_outside_the_polygon_of_a_disc():
+    m = meshes.disc([0.5, 0.5], 0.2, refinements=1, element="P2")
+    s = Solid(m, materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0))
+    s.u = np.tile([0.01, -0.02], s.n_nodes)  # a translation: every point moves alike
+    th = np.linspace(0.0, 2 * np.pi, 13)[:-1] + 0.1  # on the true circle, between the polygon's vertices
+    pts = 0.5 + 0.2 * np.stack([np.cos(th), np.sin(th)], axis=1)
+    assert np.allclose(s.position_at(pts), pts + [0.01, -0.02], atol=1e-12)
+    with pytest.raises(ValueError, match=r"the point \(0\.5, 0\.8\) is outside the solid's reference mesh"):
+        s.position_at([[0.5, 0.8]])

@@ -39,7 +39,7 @@ import numpy.typing as npt
 from afsi import materials
 from afsi.errors import InvertedElementError, SolidError
 
-__all__ = ["InvertedElementError", "Solid", "SolidError", "ramp_loads"]
+__all__ = ["OUTSIDE_TOLERANCE", "InvertedElementError", "Solid", "SolidError", "probe_matrix", "ramp_loads"]
 
 FloatArray = npt.NDArray[np.float64]
 Pressure = float | Callable[[float], float]
@@ -51,6 +51,83 @@ def _nearest(X: FloatArray, pts: FloatArray):
 
     d, i = cKDTree(X).query(pts)
     return d**2, i
+
+
+OUTSIDE_TOLERANCE = 0.25
+"""How far outside the reference mesh :meth:`Solid.position_at` takes a point, in sizes (the
+largest vertex distance) of the element nearest to it: a polygon's sagitta under a circle is
+at most 0.21 of its element's size (a square inscribed in the circle), far less on any mesh
+finer than that."""
+
+
+def _nearest_in_element(corners: FloatArray, p: FloatArray) -> FloatArray:
+    """The point of the convex hull of ``corners`` ``(m, d)`` nearest to ``p``: the convex
+    combination of the corners that minimizes the distance (non-negative weights summing to one,
+    by non-negative least squares with the sum as a heavily weighted row)."""
+    from scipy.optimize import nnls
+
+    scale = max(float(np.ptp(corners, axis=0).max()), 1e-300)
+    w = 1e3
+    A = np.vstack([(corners - p).T / scale, w * np.ones(corners.shape[0])])
+    b = np.concatenate([np.zeros(corners.shape[1]), [w]])
+    lam, _ = nnls(A, b)
+    lam /= lam.sum()
+    return lam @ corners
+
+
+def probe_matrix(scalar, pts: FloatArray, tolerance: float = OUTSIDE_TOLERANCE):
+    """The matrix ``(len(pts), nodes)`` of the scalar basis' values at the reference points
+    ``pts`` ``(n, d)`` (scikit-fem's ``probes``). A point outside the mesh within ``tolerance``
+    times the nearest element's size is taken at the nearest point of that element (the element
+    with a vertex nearest to it whose hull comes closest); one farther out is a ValueError that
+    names it."""
+    import scipy.sparse as sp
+    from scipy.spatial import cKDTree
+
+    try:
+        return scalar.probes(pts.T)
+    except ValueError:
+        pass
+    mesh = scalar.mesh
+    corners_of = mesh.p[:, mesh.t].transpose(2, 1, 0)  # (element, vertex, d)
+    tree = cKDTree(mesh.p.T)
+    vertex_elements: dict[int, list[int]] = {}
+    moved = pts.copy()
+    for i, p in enumerate(pts):
+        if _finds(scalar, p):
+            continue
+        _, near = tree.query(p, k=min(4, mesh.p.shape[1]))
+        cands: set[int] = set()
+        for v in np.atleast_1d(near):
+            if not vertex_elements:
+                for e, verts in enumerate(mesh.t.T):
+                    for a in verts:
+                        vertex_elements.setdefault(int(a), []).append(e)
+            cands.update(vertex_elements.get(int(v), []))
+        best, best_d, best_e = None, np.inf, -1
+        for e in sorted(cands):
+            q = _nearest_in_element(corners_of[e], p)
+            dist = float(np.linalg.norm(q - p))
+            if dist < best_d:
+                best, best_d, best_e = q, dist, e
+        corners = corners_of[best_e]
+        size = max(float(np.linalg.norm(a - b)) for a in corners for b in corners)
+        if best is None or best_d > tolerance * size:
+            raise ValueError(
+                f"position_at: the point ({', '.join(f'{v:g}' for v in p)}) is outside the solid's reference mesh "
+                f"({best_d:.3g} from the nearest element, more than {tolerance:g} of its size {size:.3g})"
+            )
+        # a hair inside the element, so that the element search finds it
+        moved[i] = best + 1e-6 * (corners.mean(axis=0) - best)
+    return sp.csr_matrix(scalar.probes(moved.T))
+
+
+def _finds(scalar, p: FloatArray) -> bool:
+    try:
+        scalar.probes(p.reshape(-1, 1))
+    except ValueError:
+        return False
+    return True
 
 
 def ramp_loads(
@@ -310,7 +387,11 @@ class Solid:
         return self.assembler.deformation_gradient(self.u if u is None else u, where)
 
     def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
-        """Current positions ``(n, dim)`` of material points given in reference coordinates."""
+        """Current positions ``(n, dim)`` of material points given in reference coordinates. A
+        point a little outside the reference mesh (at most :data:`OUTSIDE_TOLERANCE` of the
+        nearest element's size: a point of the true circle outside a disc's polygon) takes the
+        displacement of the nearest point of the nearest element; farther out is a ValueError
+        naming the point (:func:`probe_matrix`)."""
         pts = np.asarray(reference_points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != self.dim:
             raise ValueError(f"reference points must have shape (n, {self.dim}), got {pts.shape}")
@@ -323,11 +404,7 @@ class Solid:
         on_node = d2 <= scale**2
         out[on_node] = pts[on_node] + u[idx[on_node]]
         if (~on_node).any():
-            try:
-                P = self.scalar.probes(pts[~on_node].T)
-            except ValueError:
-                raise ValueError(f"position_at: some of the points are outside the solid's reference mesh: {pts[~on_node].tolist()}") from None
-            out[~on_node] = pts[~on_node] + P @ u
+            out[~on_node] = pts[~on_node] + probe_matrix(self.scalar, pts[~on_node]) @ u
         return out
 
     # -- forces -----------------------------------------------------------------------------
