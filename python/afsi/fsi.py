@@ -57,6 +57,9 @@ class ImmersedSolid:
         self.X: FloatArray = solid.positions()
         self.load_of_time = load_of_time
         self.timers = {"fluid solve": 0.0, "force": 0.0, "spreading": 0.0, "interpolation": 0.0}
+        #: the nodal forces ``(n, d)`` the last step spread into the fluid and the positions it
+        #: spread them from (None before the first step)
+        self.spread: tuple[FloatArray, FloatArray] | None = None
 
     def set_positions(self, X: FloatArray) -> None:
         """Moves the solid's nodes to ``X`` ``(n, dim)`` (e.g. a pre-stretched start)."""

@@ -2,7 +2,9 @@
 
 An integrator advances an :class:`afsi.fsi.ImmersedSolid` by one step of the fluid's ``dt``: it
 calls the solid's force, the coupling's spreading and interpolation and the fluid step in its
-own order, moves the nodes (``fsi.X``) and books each phase's time (``fsi.timers``). Adding an
+own order, moves the nodes (``fsi.X``), keeps the nodal forces it spread and where
+(``fsi.spread``: the forces on the bodies, :mod:`afsi.bodies`) and books each phase's time
+(``fsi.timers``). Adding an
 integrator is one class with a ``name``, a ``description`` and a :meth:`Integrator.step`, and one
 :func:`register` line.
 
@@ -64,6 +66,7 @@ class ForwardEuler(Integrator):
         F = fsi.solid.force(fsi.X, load=fsi.load_of_time(f.t), where=where)
         t1 = clock()
         load = ib.solid_to_fluid(F, fsi.X)
+        fsi.spread = (F, fsi.X)
         t2 = clock()
         self._fluid_step(fsi, load, external)
         t3 = clock()
@@ -88,6 +91,7 @@ class ExplicitMidpoint(Integrator):
         F = fsi.solid.force(Xh, load=fsi.load_of_time(f.t + 0.5 * dt), where=where)
         t2 = clock()
         load = ib.solid_to_fluid(F, Xh)
+        fsi.spread = (F, Xh)
         t3 = clock()
         self._fluid_step(fsi, load, external)
         t4 = clock()
@@ -234,6 +238,7 @@ class SemiImplicit(Integrator):
         F = F0 - (K @ dX).reshape(m, d)
         t3 = clock()
         load_vector = ib.solid_to_fluid(F)
+        fsi.spread = (F, X0)
         t4 = clock()
         self._fluid_step(fsi, load_vector, external)
         t5 = clock()

@@ -27,8 +27,11 @@ import numpy as np
 from afsi.errors import SceneError
 
 __all__ = [
+    "BODY",
     "BUILTIN",
     "SceneError",
+    "body_tables",
+    "by_subdomain",
     "parse_overrides",
     "parse_value",
     "resolve",
@@ -252,6 +255,95 @@ BUILTIN: dict[str, dict[str, Any]] = {
             },
         },
     },
+    "cylinder_2d1": {
+        "description": (
+            "Schafer and Turek (1996) test case 2D-1: flow past a cylinder (diameter 0.1, centre (0.2, 0.2)) in a "
+            "2.2 x 0.41 channel, parabolic inflow of mean speed 0.2 (Re 20), steady; the cylinder held by a penalty over "
+            "its area; drag and lift coefficients against the published intervals"
+        ),
+        "effects": ["fluid", "viscosity", "convection", "solid", "held"],
+        "fluid": {
+            "lower": [0.0, 0.0],
+            "upper": [2.2, 0.41],
+            "cells": [220, 41],
+            "order": 2,
+            "density": 1.0,
+            "viscosity": 0.001,
+            "scheme": "chorin",
+            "solver": "auto",
+            "boundary": {
+                "x-": {"velocity": ["4 * 0.3 * y * (0.41 - y) / 0.41**2", "0"]},
+                "x+": "traction",
+                "y-": "noslip",
+                "y+": "noslip",
+            },
+        },
+        "solid": {
+            # refinements 4: the P2 nodes about half the velocity lattice's spacing apart (one
+            # more per doubling of fluid.cells). kappa: the penalty per unit area; the largest
+            # deviation of a node from its place is reported (solid_deviation).
+            "mesh": {"kind": "disc", "center": [0.2, 0.2], "radius": 0.05, "refinements": 4, "element": "P2"},
+            "held": {"kappa": 1.0e5},
+            "forces": {
+                "about": [0.2, 0.2],
+                "coefficients": {"density": 1.0, "speed": 0.2, "length": 0.1},
+                "published": {"drag_coefficient": [5.57, 5.59], "lift_coefficient": [0.0104, 0.011]},
+            },
+        },
+        # Forward Euler: its penalty limit 1.8 sqrt(rho / kappa) = 5.7e-3 is above the step the
+        # flow needs, and a semi-implicit step (the penalty's tangent implicit) costs several
+        # explicit ones here (the kernel couples each node with the hundreds in its reach).
+        "coupling": {"kernel": "ib4", "integrator": "euler", "load": "adjoint"},
+        "time": {"dt": 0.004, "end": 12.0},
+        "output": {"frames": 12, "probe_every": 10},
+        # afsi accuracy: the drag coefficient at the end against the published interval's midpoint
+        # (the lift is in the table too)
+        "accuracy": {"measure": "forces_published", "reference": "published", "values": ["drag_coefficient"]},
+    },
+    "cylinder_2d2": {
+        "description": (
+            "Schafer and Turek (1996) test case 2D-2: cylinder_2d1's channel with mean inflow speed 1 (Re 100): periodic "
+            "vortex shedding; maximal drag and lift coefficients and the Strouhal number against the published intervals"
+        ),
+        "effects": ["fluid", "viscosity", "convection", "solid", "held"],
+        "__base__": "cylinder_2d1",
+        "fluid": {
+            "lower": [0.0, 0.0],
+            "upper": [2.2, 0.41],
+            "cells": [220, 41],
+            "order": 2,
+            "density": 1.0,
+            "viscosity": 0.001,
+            "scheme": "chorin",
+            # AB3: forward Euler's explicit convection is unstable without viscous damping
+            "convection_scheme": "ab3",
+            "solver": "auto",
+            "boundary": {
+                "x-": {"velocity": ["4 * 1.5 * y * (0.41 - y) / 0.41**2", "0"]},
+                "x+": "traction",
+                "y-": "noslip",
+                "y+": "noslip",
+            },
+        },
+        "solid": {
+            "mesh": {"kind": "disc", "center": [0.2, 0.2], "radius": 0.05, "refinements": 4, "element": "P2"},
+            # stiffer than cylinder_2d1's (the forces are ten times larger; kappa 1e5 lets the
+            # surface nodes drift by 0.4 D on 110 x 20 cells), as stiff as the step allows: the
+            # penalty limit 1.8 sqrt(rho / kappa) is 5.7e-4
+            "held": {"kappa": 1.0e7},
+            "forces": {
+                "about": [0.2, 0.2],
+                "coefficients": {"density": 1.0, "speed": 1.0, "length": 0.1},
+                "published": {"max_drag_coefficient": [3.22, 3.24], "max_lift_coefficient": [0.99, 1.01], "strouhal": [0.295, 0.305]},
+            },
+        },
+        # dt: the AB3 convection is stable while dt (|u| + |v|) / h < 0.34 (README, the fluid), and
+        # |u| + |v| reaches about 3 beside the cylinder: 5.7e-4 at the lattice spacing 0.005 of
+        # 220 x 41 cells (2e-3 fails at t = 0.17 on 110 x 20, where 1e-3 runs)
+        "time": {"dt": 5.0e-4, "end": 8.0},
+        "output": {"frames": 40, "probe_every": 5},
+        "accuracy": {"measure": "forces_published", "reference": "published", "values": ["max_drag_coefficient", "strouhal"]},
+    },
     "taylor_green": {
         "description": (
             "decaying Taylor-Green vortex on the unit square (an exact Navier-Stokes solution): the exact velocity on "
@@ -286,6 +378,22 @@ BUILTIN: dict[str, dict[str, Any]] = {
 
 FREE = "free"  # a table whose keys the scene chooses (boundary faces, material parameters, ...)
 
+BODY: dict[str, Any] = {
+    "mesh": FREE,
+    "material": FREE,
+    "fibres": FREE,
+    "tethers": FREE,
+    "pressure": FREE,
+    "volumetric": FREE,
+    "initial": FREE,
+    "clamped": None,
+    "intorder": None,
+    "held": FREE,  # {kappa = ..., subdomains = [...]}: held in place by a penalty
+    "driven": FREE,  # {kappa = ..., position = [expressions in x, y, z, t], subdomains = [...]}
+    "forces": FREE,  # {about = [...], coefficients = {density, speed, length}, published = {...}}
+}
+"""The keys of one body (the ``solid`` table, or each table of ``solids``)."""
+
 SCHEMA: dict[str, Any] = {
     "description": None,
     "effects": None,
@@ -295,17 +403,8 @@ SCHEMA: dict[str, Any] = {
         for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "convection_scheme", "convection_form", "solver", "kernels")
     }
     | {"boundary": FREE, "body_force": None, "initial": None},
-    "solid": {
-        "mesh": FREE,
-        "material": FREE,
-        "fibres": FREE,
-        "tethers": FREE,
-        "pressure": FREE,
-        "volumetric": FREE,
-        "initial": FREE,
-        "clamped": None,
-        "intorder": None,
-    },
+    "solid": BODY,
+    "solids": FREE,  # several bodies: name = a table of BODY's keys (checked by _check_bodies)
     "coupling": {"kernel": None, "integrator": None, "load": None},
     "probes": FREE,
     "reference": FREE,
@@ -541,16 +640,24 @@ def _check_values(scene: Mapping[str, Any]) -> None:
             node = node.get(p) if isinstance(node, dict) else None
         if node is not None and not test(node):
             raise SceneError(f"{key} must be {expected}, got {_given(node)}")
-    solid = scene.get("solid")
-    for table in ("mesh", "tethers", "pressure", "volumetric", "initial", "fibres"):
-        sub = solid.get(table) if isinstance(solid, dict) else None
-        if isinstance(sub, dict):
-            _check_finite(sub, f"solid.{table}", numbers_only=table == "tethers")
-    material = solid.get("material") if isinstance(solid, dict) else None
-    for k, v in material.items() if isinstance(material, dict) else ():
-        # every parameter is a number (the options are names: strings)
-        if k != "name" and (isinstance(v, bool) or (isinstance(v, float) and not np.isfinite(v)) or _unit(v) or isinstance(v, (list, dict))):
-            raise SceneError(f"solid.material: parameter {k!r} (solid.material.{k}) must be a finite number, got {_given(v)}")
+    for key, solid in body_tables(scene):
+        for table in ("mesh", "tethers", "pressure", "volumetric", "initial", "fibres"):
+            sub = solid.get(table) if isinstance(solid, dict) else None
+            if isinstance(sub, dict):
+                _check_finite(sub, f"{key}.{table}", numbers_only=table == "tethers")
+        material = solid.get("material") if isinstance(solid, dict) else None
+        tables = [(f"{key}.material", material)]
+        if by_subdomain(material):  # one material per subdomain: {subdomain = {name = ..., ...}, ...}
+            tables = [(f"{key}.material.{part}", m) for part, m in material.items()]
+        for mkey, mat in tables:
+            for k, v in mat.items() if isinstance(mat, dict) else ():
+                # every parameter is a number (the options are names: strings)
+                if k != "name" and (isinstance(v, bool) or (isinstance(v, float) and not np.isfinite(v)) or _unit(v) or isinstance(v, (list, dict))):
+                    raise SceneError(f"{mkey}: parameter {k!r} ({mkey}.{k}) must be a finite number, got {_given(v)}")
+        for k in ("clamped", "intorder"):
+            test, expected = VALUE_KINDS[f"solid.{k}"]
+            if key != "solid" and isinstance(solid, dict) and solid.get(k) is not None and not test(solid[k]):
+                raise SceneError(f"{key}.{k} must be {expected}, got {_given(solid[k])}")
     for name, p in (scene.get("probes") or {}).items():
         if not isinstance(p, dict):
             raise SceneError(f"probes.{name} must be a table {{point = [...]}} or {{velocity = [...]}}, got {_given(p)}")
@@ -559,7 +666,8 @@ def _check_values(scene: Mapping[str, Any]) -> None:
 
 def _check_finite(node: Any, key: str, numbers_only: bool = False) -> None:
     """No boolean where a number is wanted, no nan or inf, no number with a unit, under ``key``."""
-    what = "a finite number or an expression in t" if key.startswith("solid.pressure") else "a finite number"
+    pressure = ".pressure" in key and key.startswith("solid")
+    what = "a finite number or an expression in t" if pressure else "a finite number"
     if isinstance(node, dict):
         for k, v in node.items():
             _check_finite(v, f"{key}.{k}", numbers_only)
@@ -573,7 +681,7 @@ def _check_finite(node: Any, key: str, numbers_only: bool = False) -> None:
         raise SceneError(f"{key} must be {what}, got {node!r}")
     elif isinstance(node, bool) and numbers_only:
         raise SceneError(f"{key} must be {what}, got {_given(node)}")
-    elif (numbers_only or key.startswith("solid.pressure")) and _unit(node):
+    elif (numbers_only or pressure) and _unit(node):
         raise SceneError(f"{key} must be {what}, got {_given(node)}")
 
 
@@ -600,7 +708,7 @@ def _check(scene: dict[str, Any]) -> None:
     if "fluid" in effects:
         _check_fluid(scene)
     if "solid" in effects:
-        _check_solid(scene)
+        _check_bodies(scene)
     _number(scene, "time.dt")
     if _number(scene, "time.end", strict=False) < scene["time"]["dt"]:
         raise SceneError(f"time.end ({scene['time']['end']}) must be at least time.dt ({scene['time']['dt']})")
@@ -660,24 +768,65 @@ def _check_fluid(scene: dict[str, Any]) -> None:
     _number(scene, "fluid.viscosity", strict=False)
 
 
-def _check_solid(scene: dict[str, Any]) -> None:
-    solid = scene.get("solid")
+def by_subdomain(material: Any) -> bool:
+    """Whether a body's ``material`` table gives one material per subdomain
+    (``{SUBDOMAIN = {name = ..., ...}, ...}``) rather than one (``{name = ..., ...}``)."""
+    return isinstance(material, dict) and bool(material) and "name" not in material and all(isinstance(v, dict) for v in material.values())
+
+
+def body_tables(scene: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """The scene's bodies as ``(key, table)``: ``("solid", scene.solid)``, or one
+    ``("solids.NAME", table)`` per body of ``solids``."""
+    if isinstance(scene.get("solids"), dict):
+        return [(f"solids.{name}", t) for name, t in scene["solids"].items()]
+    return [("solid", scene["solid"])] if "solid" in scene else []
+
+
+def _check_bodies(scene: dict[str, Any]) -> None:
+    if "solid" in scene and "solids" in scene:
+        raise SceneError("give one body as [solid] or several as [solids.NAME], not both")
+    if "solids" in scene:
+        if not scene["solids"]:
+            raise SceneError("solids is empty: give each body as [solids.NAME]")
+        for key, t in body_tables(scene):
+            if not isinstance(t, dict):
+                raise SceneError(f"{key} must be a table (a body: mesh, material, ...), got {t!r}")
+            for k in t:
+                if k not in BODY:
+                    near = difflib.get_close_matches(k, BODY, n=1)
+                    hint = f"; did you mean {key}.{near[0]!r}?" if near else ""
+                    raise SceneError(f"unknown scene key {key}.{k!r}{hint}")
+                if BODY[k] is FREE and not isinstance(t[k], dict):
+                    raise SceneError(f"scene key {key}.{k!r} must be a table, got {t[k]!r}")
+    if not body_tables(scene):
+        raise SceneError("scene needs a [solid] table (or several bodies as [solids.NAME])")
+    for key, solid in body_tables(scene):
+        _check_solid(solid, key)
+
+
+def _check_solid(solid: Any, key: str = "solid") -> None:
     if not isinstance(solid, dict):
-        raise SceneError("scene needs a [solid] table")
-    for key, kind in (("mesh", dict), ("material", dict)):
-        if not isinstance(solid.get(key), kind):
-            raise SceneError(f"solid.{key} must be a table, got {solid.get(key)!r}")
-    if "name" not in solid["material"]:
-        raise SceneError("solid.material.name is missing (the material's name)")
-    for key in ("pressure", "tethers"):
-        for part, v in solid.get(key, {}).items():
-            if key == "pressure" and isinstance(v, str):
-                scalar_expression(v, f"solid.pressure.{part}")
+        raise SceneError(f"scene needs a [{key}] table")
+    if not isinstance(solid.get("mesh"), dict):
+        raise SceneError(f"{key}.mesh must be a table, got {solid.get('mesh')!r}")
+    if "material" in solid or not ("held" in solid or "driven" in solid):
+        if not isinstance(solid.get("material"), dict):
+            raise SceneError(f"{key}.material must be a table, got {solid.get('material')!r} (a body without a material must be held or driven)")
+        if by_subdomain(solid["material"]):
+            for part, m in solid["material"].items():
+                if "name" not in m:
+                    raise SceneError(f"{key}.material.{part}.name is missing (the name of subdomain {part}'s material)")
+        elif "name" not in solid["material"]:
+            raise SceneError(f"{key}.material.name is missing (the material's name; or one table per subdomain, {{SUBDOMAIN = {{name = ...}}}})")
+    for part_key in ("pressure", "tethers"):
+        for part, v in solid.get(part_key, {}).items():
+            if part_key == "pressure" and isinstance(v, str):
+                scalar_expression(v, f"{key}.pressure.{part}")
             elif isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                what = "a finite number or an expression in t" if key == "pressure" else "a finite number"
-                raise SceneError(f"solid.{key}.{part} must be {what}, got {v!r}")
+                what = "a finite number or an expression in t" if part_key == "pressure" else "a finite number"
+                raise SceneError(f"{key}.{part_key}.{part} must be {what}, got {v!r}")
     if not isinstance(solid.get("clamped", []), list):
-        raise SceneError(f"solid.clamped must be a list of boundary parts, got {solid.get('clamped')!r}")
+        raise SceneError(f"{key}.clamped must be a list of boundary parts, got {solid.get('clamped')!r}")
 
 
 # -- scene text: --set values and scenes as TOML ------------------------------------------------

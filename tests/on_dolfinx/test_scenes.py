@@ -24,6 +24,8 @@ SHORT = {
     "valve2d_fibres": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": 3e-4},
     "ventricle3d": {"fluid.cells": [8, 8, 8], "solid.mesh.h": 0.6, "time.end": 3e-4, "solid.intorder": 8},
     "land_beam": {"solid.mesh.cells": [10, 1, 1], "time.dt": 0.5, "solid.intorder": 8},
+    "cylinder_2d1": {"fluid.cells": [55, 10], "solid.mesh.refinements": 2, "time.end": 3 * 0.004},
+    "cylinder_2d2": {"fluid.cells": [55, 10], "solid.mesh.refinements": 2, "time.end": 3 * 0.002},
     # coarse: a tenth of the pressure (at 10 kPa the coarse ventricle inverts an element)
     "land_ventricle": {"solid.mesh.h": 4.0, "time.dt": 0.5, "solid.pressure.endocardium": 1.0, "solid.intorder": 8},
 }

@@ -37,9 +37,17 @@ __all__ = [
     "solid",
 ]
 
-KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "body_force", "solid", "elasticity", "fibres", "pressure", "tethers")
+KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "body_force", "solid", "elasticity", "fibres", "pressure", "tethers", "held", "driven")
 # "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
-EFFECT_KEYS = {"body_force": "fluid.body_force", "fibres": "solid.fibres", "pressure": "solid.pressure", "tethers": "solid.tethers"}
+EFFECT_KEYS = {
+    "body_force": "fluid.body_force",
+    "fibres": "solid.fibres",
+    "pressure": "solid.pressure",
+    "tethers": "solid.tethers",
+    "held": "solid.held",
+    "driven": "solid.driven",
+}
+# (for a scene of several bodies, "solid." stands for each "solids.NAME.")
 
 
 def mesh_builders() -> dict[str, Callable[..., Any]]:
@@ -78,11 +86,25 @@ def effects(scene: Mapping[str, Any]) -> tuple[str, ...]:
         raise SceneError(f"effects: unknown effect(s) {', '.join(map(repr, unknown))}; known: {', '.join(KNOWN_EFFECTS)}")
     if "fluid" not in effects and "solid" not in effects:
         raise SceneError("effects: name 'fluid' (a flow), 'solid' (a quasi-static solid) or both (FSI)")
-    if "solid" in effects and "elasticity" not in effects:
-        raise SceneError("effects: a 'solid' needs 'elasticity' (its material's stress); add it")
+    tables = scenes.body_tables(scene) if "solid" in effects else []
+    if "solid" in effects and "elasticity" not in effects and any("material" in t for _, t in tables):
+        raise SceneError("effects: a 'solid' needs 'elasticity' (its material's stress; only a held or driven body has none); add it")
+    if "solid" in effects and "fluid" not in effects and ("solids" in scene or any("held" in t or "driven" in t for _, t in tables)):
+        raise SceneError("effects: several bodies, and held or driven ones, are bodies in flow: add 'fluid'")
+    for key, t in tables:
+        if "material" not in t and not any(e in effects and e in t for e in ("held", "driven")):
+            raise SceneError(
+                f"{key}: a body without a material must be held or driven (list the effect 'held' or 'driven' and give {key}.held or .driven)"
+            )
     for effect, key in EFFECT_KEYS.items():
         sect, name = key.split(".")
-        if effect in effects and sect in effects and not scene.get(sect, {}).get(name):
+        if effect not in effects or sect not in effects:
+            continue
+        if sect == "solid":
+            if not any(t.get(name) for _, t in tables):
+                where = key if "solids" not in scene else f"no body has it (solids.NAME.{name})"
+                raise SceneError(f"effects: {effect!r} is listed but {where} is missing or empty")
+        elif not scene.get(sect, {}).get(name):
             raise SceneError(f"effects: {effect!r} is listed but {key} is missing or empty")
     return tuple(effects)
 
@@ -176,25 +198,25 @@ def body_force(ctx: Context, fluid) -> Callable[[float], Any]:
 # -- the solid ---------------------------------------------------------------------------------
 
 
-def _mesh(spec: Mapping[str, Any]):
+def _mesh(spec: Mapping[str, Any], key: str = "solid"):
     m = dict(spec)
     kind = m.pop("kind", None)
     builders = mesh_builders()
     if kind not in builders:
-        raise SceneError(f"solid.mesh.kind: unknown mesh {kind!r}; valid: {', '.join(builders)}")
+        raise SceneError(f"{key}.mesh.kind: unknown mesh {kind!r}; valid: {', '.join(builders)}")
     try:
         return kind, builders[kind](**m)
     except (TypeError, ValueError) as e:
-        raise SceneError(f"solid.mesh: {e}") from None
+        raise SceneError(f"{key}.mesh: {e}") from None
 
 
-def fibres(mesh, spec: Mapping[str, Any]) -> dict[str, Any]:
+def fibres(mesh, spec: Mapping[str, Any], prefix: str = "solid") -> dict[str, Any]:
     """Fibre fields from the scene: a vector, ``{subdomain = vector, ...}``, or (2D)
     ``{angle = degrees from the x axis, mirrored = [subdomains with -angle]}``."""
     out: dict[str, Any] = {}
     nel = mesh.nelements
     for fname, v in spec.items():
-        key = f"solid.fibres.{fname}"
+        key = f"{prefix}.fibres.{fname}"
         if isinstance(v, dict) and "angle" in v:
             if mesh.dim != 2:
                 raise SceneError(f"{key}: an angle gives fibres in 2D only; give a vector")
@@ -221,68 +243,172 @@ def fibres(mesh, spec: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _pressures(ctx: Context) -> tuple[dict[str, Any] | None, bool]:
+def _pressures(ctx: Context, sd: Mapping[str, Any], key: str = "solid") -> tuple[dict[str, Any] | None, bool]:
     """The follower pressures (numbers or functions) and whether the loads are functions of
     time: pressures given as expressions in t are of time in FSI, of the load factor (0 to 1) in
     quasi-static scenes."""
-    if "pressure" not in ctx.effects:
+    if "pressure" not in ctx.effects or not sd.get("pressure"):
         return None, False
-    pressures = dict(ctx.scene["solid"]["pressure"])
+    pressures = dict(sd["pressure"])
     in_time = any(isinstance(v, str) for v in pressures.values()) and "fluid" in ctx.effects
     for part, v in pressures.items():
         if isinstance(v, str):
-            pressures[part] = scenes.scalar_expression(v, f"solid.pressure.{part}")
+            pressures[part] = scenes.scalar_expression(v, f"{key}.pressure.{part}")
         elif in_time:
             pressures[part] = lambda t, v=float(v): v
     return pressures, in_time
 
 
-def solid(ctx: Context) -> tuple[Any, bool]:
-    """The :class:`afsi.solid.Solid` of ``scene.solid`` on the back end, and whether its loads
-    are functions of time (for :func:`fsi`)."""
+def _body(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[Any, bool, str]:
+    """One body of the scene (``key``: ``solid`` or ``solids.NAME``): a solid on the back end,
+    or, without a material, a :class:`afsi.bodies.RigidBody` (nothing elastic is built); whether
+    its loads are functions of time; and the plan's lines under ``label``."""
     from afsi import materials
+    from afsi.bodies import RigidBody
 
-    sd = ctx.scene["solid"]
-    kind, mesh = _mesh(sd["mesh"])
-    params = dict(sd["material"])
-    name = params.pop("name")
-    try:
-        material = materials.make(name, mesh.dim, **params)
-    except ValueError as e:
-        raise SceneError(f"solid.material: {e}") from None
+    label = "solid" if key == "solid" else f"body {key.split('.', 1)[1]}"
+    kind, mesh = _mesh(sd["mesh"], key)
+    if "material" not in sd:
+        body = RigidBody(mesh, sd.get("intorder"))
+        ctx.built[label] = (
+            f"{kind} mesh, {mesh.element_name}, {body.n_nodes} nodes, {mesh.nelements} elements; no material (rigid: no elasticity built)"
+        )
+        return body, False, label
+    if scenes.by_subdomain(sd["material"]):
+        material, name, params = _materials_by_subdomain(sd["material"], mesh, key)
+    else:
+        params = dict(sd["material"])
+        name = params.pop("name")
+        try:
+            material = materials.make(name, mesh.dim, **params)
+        except ValueError as e:
+            raise SceneError(f"{key}.material: {e}") from None
     needs = tuple(getattr(material, "fibre_names", ()))
-    if needs and "fibres" not in ctx.effects:
-        raise SceneError(f"solid.material: {name} needs fibre direction(s) {', '.join(needs)}: add the 'fibres' effect and solid.fibres")
-    if "fibres" in ctx.effects and not needs:
+    if needs and ("fibres" not in ctx.effects or not sd.get("fibres")):
+        raise SceneError(f"{key}.material: {name} needs fibre direction(s) {', '.join(needs)}: add the 'fibres' effect and {key}.fibres")
+    if "fibres" in ctx.effects and not needs and key == "solid":
         raise SceneError(f"effects: 'fibres' is listed but the material {name} uses no fibre directions")
-    pressures, in_time = _pressures(ctx)
+    pressures, in_time = _pressures(ctx, sd, key)
+    tethers = sd.get("tethers") if "tethers" in ctx.effects and sd.get("tethers") else None
     try:
         s = ctx.backend.solid(
             mesh,
             material,
             ctx.comm,
-            fibres=fibres(mesh, sd.get("fibres", {})) if needs else None,
-            tethers=sd.get("tethers") if "tethers" in ctx.effects else None,
+            fibres=fibres(mesh, sd.get("fibres", {}), key) if needs else None,
+            tethers=tethers,
             pressures=pressures,
             clamped=sd.get("clamped", []),
             volumetric=sd.get("volumetric"),
             intorder=sd.get("intorder"),
         )
     except ValueError as e:
-        raise SceneError(str(e) if str(e).startswith("solid") else f"solid: {e}") from None
-    ctx.built["solid"] = (
-        f"{kind} mesh, {mesh.element_name}, {s.n_nodes} nodes, {mesh.nelements} elements; "
-        f"material {name} ({', '.join(f'{k} {v:g}' for k, v in params.items() if isinstance(v, (int, float)))})"
+        text = str(e).replace("solid", key, 1) if str(e).startswith("solid") else f"{key}: {e}"
+        raise SceneError(text) from None
+    ctx.built[label] = f"{kind} mesh, {mesh.element_name}, {s.n_nodes} nodes, {mesh.nelements} elements; material {name}" + (
+        f" ({', '.join(f'{k} {v:g}' for k, v in params.items() if isinstance(v, (int, float)))})" if params else ""
     )
     forces = ["elastic stress from the strain energy"] + ([f"fibres {', '.join(needs)}"] if needs else [])
     if s.volumetric:
         forces.append(f"mean-dilatation volumetric penalty ({s.volumetric['penalty']}, kappa {s.volumetric['kappa']:g})")
-    if "tethers" in ctx.effects:
-        forces.append("tethers " + ", ".join(f"{k} (beta {v:g})" for k, v in sd["tethers"].items()))
-    if "pressure" in ctx.effects:
+    if tethers:
+        forces.append("tethers " + ", ".join(f"{k} (beta {v:g})" for k, v in tethers.items()))
+    if pressures:
         forces.append("follower pressure " + ", ".join(f"{k} ({v:g})" if not isinstance(v, str) else f"{k} ({v})" for k, v in sd["pressure"].items()))
-    ctx.built["solid forces"] = "; ".join(forces)
-    return s, in_time
+    ctx.built[f"{label} forces"] = "; ".join(forces)
+    return s, in_time, label
+
+
+def _materials_by_subdomain(spec: Mapping[str, Any], mesh, key: str):
+    """``{SUBDOMAIN = {name = ..., ...}, ...}``: an :class:`afsi.materials.BySubdomain`, its
+    name for the plan, and no parameters of its own (each part's are in its name)."""
+    from afsi import materials
+
+    parts = []
+    for part, m in spec.items():
+        if part not in mesh.subdomains:
+            raise SceneError(f"{key}.material.{part}: unknown subdomain {part!r}; the mesh has {', '.join(sorted(mesh.subdomains)) or 'none'}")
+        params = dict(m)
+        name = params.pop("name")
+        try:
+            parts.append((part, mesh.subdomains[part], materials.make(name, mesh.dim, **params)))
+        except ValueError as e:
+            raise SceneError(f"{key}.material.{part}: {e}") from None
+    try:
+        material = materials.BySubdomain(parts, mesh.nelements)
+    except ValueError as e:
+        raise SceneError(f"{key}.material: {e}") from None
+
+    def numbers(m) -> str:
+        return ", ".join(f"{k} {v:g}" for k, v in m.params.items() if isinstance(v, (int, float)))
+
+    label = ", ".join(f"{part}: {m.name} ({numbers(m)})" for part, _, m in parts)
+    return material, f"by subdomain: {label}", {}
+
+
+def _penalty(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
+    """The body's :class:`afsi.bodies.Penalty` (``held`` or ``driven``, if listed), or None."""
+    from afsi.bodies import Penalty
+
+    given = [k for k in ("held", "driven") if k in sd and k in ctx.effects]
+    if not given:
+        return None
+    if len(given) == 2:
+        raise SceneError(f"{key}: a body is held or driven, not both")
+    which = given[0]
+    spec, pkey = sd[which], f"{key}.{which}"
+    extra = set(spec) - ({"kappa", "subdomains"} | ({"position"} if which == "driven" else set()))
+    if extra:
+        valid = "kappa, subdomains" + (", position" if which == "driven" else "")
+        raise SceneError(f"{pkey}: unknown key(s) {', '.join(sorted(extra))} ({valid})")
+    kappa = spec.get("kappa")
+    if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (np.isfinite(kappa) and kappa > 0):
+        raise SceneError(f"{pkey}.kappa must be a positive number (the penalty's stiffness per unit area or volume), got {kappa!r}")
+    motion = None
+    if which == "driven":
+        if "position" not in spec:
+            raise SceneError(
+                f"{pkey}: a driven body needs its motion: {pkey}.position, one expression per component in x, y, z (the reference point) and t"
+            )
+        motion = scenes.velocity_expression(spec["position"], body.dim, f"{pkey}.position")
+    parts = spec.get("subdomains")
+    elements = None
+    if parts is not None:
+        mesh = body.mesh
+        if not isinstance(parts, list) or not parts or not all(isinstance(p, str) for p in parts):
+            raise SceneError(f"{pkey}.subdomains must be a list of subdomain names, got {parts!r}")
+        unknown = [p for p in parts if p not in mesh.subdomains]
+        if unknown:
+            raise SceneError(
+                f"{pkey}.subdomains: unknown subdomain(s) {', '.join(unknown)}; the mesh has {', '.join(sorted(mesh.subdomains)) or 'none'}"
+            )
+        elements = np.unique(np.concatenate([mesh.subdomains[p] for p in parts]))
+    penalty = Penalty(body.mesh, kappa, motion, elements, sd.get("intorder"))
+    where = f"subdomains {', '.join(parts)}" if parts else "the whole body"
+    what = "held in place" if which == "held" else f"driven to {spec['position']}"
+    ctx.built[f"{label} {which}"] = f"{what} over {where} by a penalty (kappa {kappa:g}, area {penalty.measure:.4g})"
+    return penalty
+
+
+def solid(ctx: Context) -> tuple[Any, bool]:
+    """The solid of the scene and whether its loads are functions of time (for :func:`fsi`):
+    the :class:`afsi.solid.Solid` of ``scene.solid`` on the back end; or, for several bodies
+    (``solids``) or a held or driven one, an :class:`afsi.bodies.Bodies` of them, whose load
+    factor is the time (each body maps it to its own)."""
+    from afsi.bodies import Bodies, Member
+
+    tables = scenes.body_tables(ctx.scene)
+    members = []
+    for key, sd in tables:
+        body, in_time, label = _body(ctx, sd, key)
+        penalty = _penalty(ctx, body, sd, key, label)
+        members.append(Member(key.split(".", 1)[1] if "." in key else "solid", body, penalty, in_time))
+    if len(members) == 1 and members[0].penalty is None and "solids" not in ctx.scene:
+        return members[0].body, members[0].load_in_time
+    dims = {m.body.dim for m in members}
+    if len(dims) != 1:
+        raise SceneError(f"solids: every body needs the same dimension, got {', '.join(f'{m.name} {m.body.dim}D' for m in members)}")
+    return Bodies(members), True
 
 
 # -- the coupling ------------------------------------------------------------------------------
@@ -307,19 +433,60 @@ def check_inside_box(X: np.ndarray, fluid, key: str) -> None:
 
 
 def _initial_positions(ctx: Context, s) -> np.ndarray | None:
-    """``solid.initial``: an affine start about a centre, ``x = c + diag(stretch) (X - c)``."""
-    init = ctx.scene["solid"].get("initial")
-    if init is None:
-        return None
+    """``solid.initial`` (each body's, for several): an affine start about a centre,
+    ``x = c + diag(stretch) (X - c)``."""
+    from afsi.bodies import Bodies
+
+    X = np.array(s.X, dtype=float)
+    moved = False
+    for key, sd in scenes.body_tables(ctx.scene):
+        init = sd.get("initial")
+        if init is None:
+            continue
+        try:
+            centre = np.asarray(init["center"], dtype=float)
+            stretch = np.asarray(init["stretch"], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            raise SceneError(f"{key}.initial: expected {{center = [...], stretch = [...]}}, got {init!r}") from None
+        if centre.shape != (s.dim,) or stretch.shape != (s.dim,) or not np.all(stretch > 0):
+            raise SceneError(f"{key}.initial: center and stretch need {s.dim} numbers (stretch > 0), got {init!r}")
+        rows = s.slice(key.split(".", 1)[1] if "." in key else "solid") if isinstance(s, Bodies) else slice(None)
+        X[rows] = centre + (X[rows] - centre) * stretch
+        moved = True
+        ctx.built["solid start" if key == "solid" else f"body {key.split('.', 1)[1]} start"] = (
+            f"stretched by {stretch.tolist()} about {centre.tolist()}"
+        )
+    return X if moved else None
+
+
+def _found(find, point: np.ndarray) -> bool:
     try:
-        centre = np.asarray(init["center"], dtype=float)
-        stretch = np.asarray(init["stretch"], dtype=float)
-    except (KeyError, TypeError, ValueError):
-        raise SceneError(f"solid.initial: expected {{center = [...], stretch = [...]}}, got {init!r}") from None
-    if centre.shape != (s.dim,) or stretch.shape != (s.dim,) or not np.all(stretch > 0):
-        raise SceneError(f"solid.initial: center and stretch need {s.dim} numbers (stretch > 0), got {init!r}")
-    ctx.built["solid start"] = f"stretched by {stretch.tolist()} about {centre.tolist()}"
-    return centre + (s.X - centre) * stretch
+        return bool(np.asarray(find(*point.reshape(-1, 1)))[0] >= 0)
+    except ValueError:  # outside the mesh
+        return False
+
+
+def _check_overlaps(bodies) -> None:
+    """No two bodies overlap in their reference configurations: no element centre of one lies
+    inside another's mesh (bodies that touch share only boundary points, never an element's
+    centre)."""
+    members = bodies.members
+    for i, a in enumerate(members):
+        for b in members[i + 1 :]:
+            for first, second in ((a, b), (b, a)):
+                m2 = second.body.mesh.mesh
+                centres = (m2.p[:, m2.t].mean(axis=1)).T
+                m1 = first.body.mesh.mesh
+                X1 = first.body.X
+                near = np.flatnonzero(np.all((centres >= X1.min(axis=0)) & (centres <= X1.max(axis=0)), axis=1))
+                find = m1.element_finder()
+                inside = [k for k in near if _found(find, centres[k])]
+                if inside:
+                    k = int(inside[0])
+                    raise SceneError(
+                        f"solids: the bodies {first.name} and {second.name} overlap (an element of {second.name} centred at "
+                        f"({', '.join(f'{v:g}' for v in centres[k])}) lies inside {first.name}); move one, or give them one mesh with subdomains"
+                    )
 
 
 _LOAD_KINDS = {
@@ -331,13 +498,15 @@ _LOAD_KINDS = {
 def fsi(ctx: Context, fluid, s, load_in_time: bool):
     """The :class:`afsi.fsi.ImmersedSolid` of the solid in the fluid (``scene.coupling``)."""
     from afsi import integrators
+    from afsi.bodies import Bodies
     from afsi.fsi import ImmersedSolid
 
     c, scene = ctx.scene.get("coupling", {}), ctx.scene
     fdim = len(scene["fluid"]["cells"])
     if fdim != s.dim:
+        key, sd = scenes.body_tables(scene)[0]
         raise SceneError(
-            f"solid.mesh: a {s.dim}D solid ({scene['solid']['mesh'].get('kind')} mesh) cannot be immersed in the "
+            f"{key}.mesh: a {s.dim}D solid ({sd['mesh'].get('kind')} mesh) cannot be immersed in the "
             f"{fdim}D fluid box (fluid.cells {scene['fluid']['cells']}): give both the same dimension"
         )
     try:
@@ -354,7 +523,14 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
     start = _initial_positions(ctx, s)
     if start is not None:
         coupled.set_positions(start)
-    check_inside_box(np.asarray(coupled.X), fluid, "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
+    if isinstance(s, Bodies):
+        for m in s.members:
+            key = "solid" if m.name == "solid" and "solids" not in scene else f"solids.{m.name}"
+            placed = f" (placed by {key}.initial)" if start is not None and "initial" in dict(scenes.body_tables(scene))[key] else ""
+            check_inside_box(np.asarray(coupled.X)[s.slice(m.name)], fluid, f"{key}.mesh{placed}")
+        _check_overlaps(s)
+    else:
+        check_inside_box(np.asarray(coupled.X), fluid, "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
     ctx.built["coupling"] = (
         f"kernel {coupled.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
         f"every step, {integrators.INTEGRATORS[coupled.integrator].description}; load {_LOAD_KINDS[coupled.ib.load]}"
@@ -367,19 +543,39 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
 
 def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
     """``probes``: ``name = {point = [...]}`` (a solid material point, reference coordinates:
-    its displacement) or ``name = {velocity = [...]}`` (the fluid velocity at a point). Returns
-    the probes built and the keys of those the scene leaves out what they probe."""
+    its displacement; with several bodies ``body = "NAME"`` says whose) or ``name = {velocity =
+    [...]}`` (the fluid velocity at a point). Returns the probes built, ``name -> (kind, point,
+    owner)`` (the owner has ``position_at`` or ``velocity_at``), and the keys of those whose
+    target the scene leaves out."""
+    from afsi.bodies import Bodies
+
     out: dict[str, Any] = {}
     unbuilt: list[str] = []
     for name, p in ctx.scene.get("probes", {}).items():
         key = f"probes.{name}"
-        if not isinstance(p, dict) or len(p) != 1 or next(iter(p)) not in ("point", "velocity"):
-            raise SceneError(f"{key}: expected {{point = [...]}} (solid) or {{velocity = [...]}} (fluid), got {p!r}")
-        kind, where = next(iter(p.items()))
+        spec = dict(p) if isinstance(p, dict) else p
+        body = spec.pop("body", None) if isinstance(spec, dict) else None
+        if (
+            not isinstance(spec, dict)
+            or len(spec) != 1
+            or next(iter(spec)) not in ("point", "velocity")
+            or (body is not None and "point" not in spec)
+        ):
+            raise SceneError(f"{key}: expected {{point = [...]}} (solid, with body = NAME for several) or {{velocity = [...]}} (fluid), got {p!r}")
+        kind, where = next(iter(spec.items()))
         owner = s if kind == "point" else fluid
         if owner is None:  # the scene leaves out what it probes
             unbuilt.append(key)
             continue
+        if isinstance(owner, Bodies):
+            names = [m.name for m in owner.members]
+            if body is None and len(names) > 1:
+                raise SceneError(f"{key}: name the body the point is on ({key}.body, one of {', '.join(names)})")
+            if body is not None and body not in owner.by_name:
+                raise SceneError(f"{key}.body: unknown body {body!r}; the bodies are {', '.join(names)}")
+            owner = owner.by_name[body or names[0]].body
+        elif body is not None and body != "solid":
+            raise SceneError(f"{key}.body: unknown body {body!r}; the scene has one body (solid)")
         dim = owner.dim if kind == "point" else owner.spaces.dim
         try:
             pt = np.asarray(where, dtype=float).reshape(1, -1)
@@ -388,8 +584,8 @@ def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
         if pt.shape != (1, dim) or not np.isfinite(pt).all():
             raise SceneError(f"{key}.{kind}: give {dim} coordinates, got {where!r}")
         try:
-            (s.position_at if kind == "point" else fluid.velocity_at)(pt)
+            (owner.position_at if kind == "point" else fluid.velocity_at)(pt)
         except ValueError as e:
             raise SceneError(f"{key}: {e}") from None
-        out[name] = (kind, pt)
+        out[name] = (kind, pt, owner)
     return out, unbuilt

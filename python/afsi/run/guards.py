@@ -21,6 +21,14 @@ the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time
   disc stable at 6e-4 and unstable at 7e-4, against 9e-4 and 9.5e-4). The limit depends on the
   solid's mesh and shape as well, so it is an estimate: past it the run is warned; past
   ``REFUSE`` times it, refused.
+* penalty (the explicit integrators, for a held or driven body, :mod:`afsi.bodies`):
+  ``dt_p = C_P sqrt(rho / kappa)``, ``kappa`` the penalty's stiffness per unit area (volume): the
+  body's nodes and the fluid they carry are a mass ``rho`` per unit area on a spring ``kappa``,
+  whose forward Euler step has the limit ``~ 2 / omega``. ``C_P = 1.8`` is measured on
+  cylinder_2d1 (forward Euler, ib4, adjoint load): kappa 1e6 on 110 x 20 cells stable at 1e-3 and
+  unstable at 2e-3, on 220 x 41 stable at 1.5e-3; kappa 1e5 on 110 x 20 stable at 6e-3 and
+  unstable at 8e-3 (``tests/test_bodies.py`` checks the two sides). The semi-implicit
+  integrator takes the penalty's tangent implicitly and has no such limit.
 * convective (every integrator: the convection is explicit): ``dt_c = CFL_MAX h / U`` with ``U``
   the largest prescribed boundary velocity over the run (sampled) or the initial velocity,
   ``CFL_MAX = 1``. The only limit of ``semi_implicit``.
@@ -40,16 +48,19 @@ __all__ = [
     "ADJOINT_LOAD",
     "CHECKS",
     "C_ELASTIC",
+    "C_PENALTY",
     "CFL_MAX",
     "REFUSE",
     "check_time_step",
     "elastic_limit",
     "elastic_wave_speed",
     "estimated_limits",
+    "penalty_limit",
     "thickness",
 ]
 
 C_ELASTIC = 2.8
+C_PENALTY = 1.8
 ADJOINT_LOAD = 0.7
 CFL_MAX = 1.0
 REFUSE = 2.0
@@ -57,11 +68,18 @@ CHECKS = ("refuse", "warn", "off")
 
 
 def elastic_wave_speed(solid, rho: float) -> float:
-    """The fastest elastic wave speed of ``solid`` at rest in a medium of density ``rho``."""
+    """The fastest elastic wave speed of ``solid`` at rest in a medium of density ``rho`` (of its
+    stiffest material, for materials by subdomain)."""
     d = solid.dim
     fib = {k: np.asarray(v)[(0,) * (np.ndim(v) - 1)] for k, v in (solid.fibres or {}).items()}
-    A = np.asarray(solid.material.tangent(np.eye(d)[None], fibres=fib or None))[0]  # (i, J, k, L)
     kappa = solid.volumetric["kappa"] if solid.volumetric else 0.0
+    mats = [m for _, _, m in solid.material.parts] if hasattr(solid.material, "parts") else [solid.material]
+    return max(_wave_speed(m, {k: fib[k] for k in m.fibre_names} or None, kappa, d, rho) for m in mats)
+
+
+def _wave_speed(material, fib, kappa: float, d: int, rho: float) -> float:
+    A = np.asarray(material.tangent(np.eye(d)[None], fibres=fib))[0]  # (i, J, k, L)
+    fib = fib or {}
     # directions: the axes, the diagonals and the fibres
     dirs = [np.eye(d)[i] for i in range(d)] + [np.ones(d) / np.sqrt(d)]
     dirs += [np.asarray(v, dtype=float) / np.linalg.norm(v) for v in fib.values()]
@@ -102,6 +120,27 @@ def elastic_limit(solid, spacing: float, kernel: str, rho: float) -> tuple[float
     return float(limit), f"elastic wave speed {c:.4g}, lattice spacing {spacing:.4g}, solid thickness {t:.3g}, kernel width {w:.3g}"
 
 
+def penalty_limit(kappa: float, rho: float) -> float:
+    """The explicit integrators' limit ``C_P sqrt(rho / kappa)`` of a body held or driven by a
+    penalty of stiffness ``kappa`` per unit area (volume) in a fluid of density ``rho``."""
+    return float(C_PENALTY * np.sqrt(rho / kappa))
+
+
+def _elastic_bodies(solid) -> list:
+    """``(name, body)`` of each body with a material (name None for a plain solid)."""
+    from afsi.bodies import Bodies
+
+    if isinstance(solid, Bodies):
+        return [(m.name, m.body) for m in solid.members if m.body.material is not None]
+    return [(None, solid)]
+
+
+def _penalties(solid) -> list:
+    from afsi.bodies import Bodies
+
+    return [(m.name, m.penalty.kappa) for m in solid.members if m.penalty is not None] if isinstance(solid, Bodies) else []
+
+
 def _max_boundary_speed(fluid, end: float) -> float:
     u0 = fluid.spaces.max_abs(fluid.u)
     if not fluid.driven:
@@ -118,11 +157,16 @@ def estimated_limits(sim) -> list[tuple[str, float, str]]:
     h = min(f.spaces.velocity_grid.spacing)
     limits = []
     if sim.fsi is not None and "elastic" in sim.fsi.stepper.limits:
-        limit, why = elastic_limit(sim.solid, h, sim.fsi.ib.kernel, f.rho)
-        if sim.fsi.ib.load == "adjoint":
-            limit, why = ADJOINT_LOAD * limit, f"{why}, adjoint load"
-        if np.isfinite(limit):
-            limits.append(("elastic", limit, why))
+        for name, body in _elastic_bodies(sim.solid):
+            limit, why = elastic_limit(body, h, sim.fsi.ib.kernel, f.rho)
+            if sim.fsi.ib.load == "adjoint":
+                limit, why = ADJOINT_LOAD * limit, f"{why}, adjoint load"
+            if np.isfinite(limit):
+                limits.append(("elastic", limit, why if name is None else f"body {name}: {why}"))
+        for name, kappa in _penalties(sim.solid):
+            limits.append(
+                ("penalty", penalty_limit(kappa, f.rho), f"body {name} held or driven by a penalty of kappa {kappa:g}, fluid density {f.rho:g}")
+            )
     U = _max_boundary_speed(f, sim.scene["time"]["end"])
     if U > 0 and f.convection:
         limits.append(("convective", CFL_MAX * h / U, f"velocity up to {U:.4g}, lattice spacing {h:.4g}"))

@@ -32,12 +32,17 @@ class Outputs:
         total = sim.total_steps
         frames = o.get("frames", 20)
         self.every = o.get("every") or (max(total // frames, 1) if frames else 0)
-        self.probe_every = o.get("probe_every", 1) if sim.probes else 0
+        self.probe_every = o.get("probe_every", 1) if sim.probes or sim.forces else 0
         self.checkpoint_every = o.get("checkpoint_every") or max(total // 10, 1)
         suffix = "" if resumed_from is None else f"_from_{resumed_from}"
         series = root and bool(self.every)
         self.fluid = output.FluidWriter(os.path.join(out, f"fluid{suffix}.xdmf"), sim.fluid.spaces) if series and sim.fluid is not None else None
-        self.solid = output.SolidWriter(os.path.join(out, f"solid{suffix}.xdmf"), sim.solid.mesh) if series and sim.solid is not None else None
+        # one solid series per body: solid.xdmf, or solid_NAME.xdmf for several (rows: its nodes)
+        self.solids: list = []
+        if series and sim.solid is not None:
+            for name, mesh, rows in _bodies(sim.solid):
+                tail = "" if name == "solid" else f"_{name}"
+                self.solids.append((output.SolidWriter(os.path.join(out, f"solid{tail}{suffix}.xdmf"), mesh), rows))
         self.probes = None
         if self.probe_every and root:
             self.probes = output.ProbeCSV(os.path.join(out, "probes.csv"), sim.probe_columns, append=resumed_from is not None)
@@ -73,14 +78,16 @@ class Outputs:
             u, p = sp.to_lattice(sim.fluid.u), sp.to_lattice(sim.fluid.p, "pressure")  # every rank: gathered
             if self.fluid is not None:
                 self.fluid.write(sim.time, u, p)
-        if self.solid is not None:
-            self.solid.write(sim.time, sim.solid.u.reshape(-1, sim.solid.dim))
+        if self.solids:
+            u = sim.solid.u.reshape(-1, sim.solid.dim)
+            for writer, rows in self.solids:
+                writer.write(sim.time, u[rows])
         if probes and self.probe_every:
             self._probe(sim)
 
     def close(self) -> None:
         """Closes the files and draws the probe plot (rank 0)."""
-        for w in (self.fluid, self.solid, self.probes):
+        for w in (self.fluid, *(w for w, _ in self.solids), self.probes):
             if w is not None:
                 w.close()
         if self.probes is not None:
@@ -95,7 +102,19 @@ class Outputs:
             for src in sources:
                 if os.path.exists(references.path(src)):  # a reference that is not there is left out of the plot
                     refs.setdefault(column, []).append((os.path.basename(src), references.load(src)))
+        if self.sim.forces:
+            for column, lines in self.sim.forces.reference_lines(self.sim.scene["time"]["end"]).items():
+                refs.setdefault(column, []).extend(lines)
         return output.plot_probes(os.path.join(self.out, "probes.csv"), os.path.join(self.out, "probes.png"), references=refs, title=self.title)
+
+
+def _bodies(solid) -> list:
+    """``(name, mesh, rows)`` of each body of ``solid`` (one, ``solid``, for a plain solid)."""
+    from afsi.bodies import Bodies
+
+    if isinstance(solid, Bodies):
+        return [(m.name, m.body.mesh, solid.slice(m.name)) for m in solid.members]
+    return [("solid", solid.mesh, slice(None))]
 
 
 def cost_table(summary: dict[str, Any]) -> str:

@@ -22,8 +22,10 @@ import numpy.typing as npt
 
 from afsi import scene as scenes
 from afsi.backends import base as backends
+from afsi.bodies import Bodies
 from afsi.errors import SimulationError, SolidError
 from afsi.run import build, guards
+from afsi.run.forces import BodyForces
 from afsi.run.memory import keep_freed_memory, single_threaded_blas
 
 __all__ = ["PHASES", "Simulation", "SimulationError"]
@@ -50,6 +52,9 @@ class Simulation:
         self.solid, load_in_time = build.solid(ctx) if "solid" in self.effects else (None, False)
         self.fsi = build.fsi(ctx, self.fluid, self.solid, load_in_time) if self.fluid is not None and self.solid is not None else None
         self.probes, self._unbuilt_probes = build.probes(ctx, self.fluid, self.solid)
+        self.forces = BodyForces(scene, self.solid) if self.fsi is not None else None  # the forces on bodies that report them
+        if self.forces:
+            self.built["forces"] = ", ".join(self.forces.columns) + " (every step)"
         self.step_count = 0
         self.wall_time = 0.0
         self.timers: dict[str, float] = self.fsi.timers if self.fsi is not None else {}
@@ -67,15 +72,19 @@ class Simulation:
     @property
     def probe_columns(self) -> list:
         names = []
-        for name, (kind, pt) in self.probes.items():
+        for name, (kind, pt, _) in self.probes.items():
             names += [f"{name}_{c}" for c in (("dx", "dy", "dz") if kind == "point" else ("u", "v", "w"))[: pt.shape[1]]]
+        if self.forces:
+            names += self.forces.columns
         return names
 
     def probe_values(self) -> list:
         """The probes now, in the order of :attr:`probe_columns`."""
         vals: list = []
-        for kind, pt in self.probes.values():
-            vals += list(self.solid.position_at(pt)[0] - pt[0]) if kind == "point" else list(self.fluid.velocity_at(pt)[0])
+        for kind, pt, owner in self.probes.values():
+            vals += list(owner.position_at(pt)[0] - pt[0]) if kind == "point" else list(self.fluid.velocity_at(pt)[0])
+        if self.forces:
+            vals += self.forces.last()
         return [float(v) for v in vals]
 
     @property
@@ -102,13 +111,17 @@ class Simulation:
             limits = guards.estimated_limits(self)
             if limits:
                 lines.append("time step: " + "; ".join(f"estimated {kind} limit {lim:.3g} ({why})" for kind, lim, why in limits))
-        if self.probes:
+        if self.probes or self.forces:
             lines.append(f"probes: {', '.join(self.probe_columns)}")
-        unbuilt = [
-            key
-            for effect, key in build.EFFECT_KEYS.items()
-            if effect not in self.effects and self.scene.get(key.split(".")[0], {}).get(key.split(".")[1])
-        ]
+        unbuilt = []
+        for effect, key in build.EFFECT_KEYS.items():
+            sect, name = key.split(".")
+            if effect in self.effects:
+                continue
+            if sect == "solid":  # each body's table
+                unbuilt += [f"{k}.{name}" for k, t in scenes.body_tables(self.scene) if isinstance(t, dict) and t.get(name)]
+            elif self.scene.get(sect, {}).get(name):
+                unbuilt.append(key)
         if self.fluid is not None and "convection" not in self.effects:
             unbuilt.append("convection")
         if self.fluid is not None and "viscosity" not in self.effects:
@@ -218,6 +231,8 @@ class Simulation:
                         f"reduce time.dt (now {f.dt:g}) or refine fluid.cells"
                     )
                 self.max_velocity = sp.max_abs(f.u)
+                if self.forces:
+                    self.forces.record(f.t, self.fsi)
                 if progress is not None:
                     tp = time.perf_counter()
                     progress(self)
@@ -303,12 +318,17 @@ class Simulation:
             "divergence": f.divergence(),
         }
         if self.solid is not None:
+            key = "solid_area" if self.solid.dim == 2 else "solid_volume"
             try:
-                out["solid_area" if self.solid.dim == 2 else "solid_volume"] = self.solid.volume()
+                out[key] = self.solid.volume()
             except SolidError:
-                out["solid_area" if self.solid.dim == 2 else "solid_volume"] = None
-        if self.probes:
+                out[key] = None
+            if isinstance(self.solid, Bodies):
+                out["bodies"] = {name: {key.split("_")[1]: v} for name, v in self.solid.volumes().items()}
+        if self.probes or self.forces:
             out["probes"] = dict(zip(self.probe_columns, self.probe_values()))
+        if self.forces:
+            out["forces"] = self.forces.summary()
         out["cost"] = self.cost()
         return out
 

@@ -1,0 +1,265 @@
+"""Bodies in flow: held and driven bodies, several bodies in one immersed solid, and the forces
+on them.
+
+* :class:`Penalty`: a body (or some of its subdomains) held at its reference configuration or
+  driven along a prescribed motion ``Y(X, t)`` (the target position of the material point ``X``
+  at time ``t``: translating, rotating, oscillating) by a penalty over its whole area or volume,
+  ``b_A = -kappa w_A (chi_A - Y(X_A, t))`` with ``w_A`` the node's share of the held part's
+  measure (the lumped mass, ``int kappa (chi - Y) phi_A dX`` with the nodal quadrature); its
+  tangent ``kappa diag(w)`` on each component. :meth:`Penalty.deviation` says how far the
+  body is from its target: whether ``kappa`` is stiff enough.
+* :class:`RigidBody`: a body that is nothing but such a penalty: its mesh and its geometry (the
+  nodes, probes, its area), no material, no elasticity built.
+* :class:`Bodies`: several named bodies (each a :class:`afsi.solid.Solid` or a
+  :class:`RigidBody`, with or without a penalty) as the one Lagrangian point set the coupling and
+  the integrators see (their nodes concatenated in order); it has the interface of a solid for
+  them (``force``, ``tangent``, ``positions``, ``X``, ``u``).
+* :func:`hydrodynamic_force`: the force the fluid exerts on a body, the negative of what it spreads
+  into the fluid (``-sum_A b_A`` over its nodes: the elastic stresses sum to zero, so what is left
+  is its penalty, tethers and loads), and in 3D (and as a scalar in 2D) its moment about a point.
+
+Every array here is Lagrangian and replicated (the same on every MPI rank), so one code serves
+both back ends.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import scipy.sparse as sp
+import skfem
+
+from afsi.solid import probe_matrix
+
+__all__ = ["Bodies", "Member", "Penalty", "RigidBody", "hydrodynamic_force"]
+
+FloatArray = npt.NDArray[np.float64]
+Motion = Callable[[FloatArray, float], FloatArray]
+
+
+@skfem.BilinearForm
+def _mass(u, v, w):
+    return u * v
+
+
+class Penalty:
+    """``b_A = -kappa w_A (chi_A - Y(X_A, t))`` on the elements ``elements`` of ``mesh``
+    (a :class:`afsi.meshes.SolidMesh`; None: all of them). ``motion(X, t)``: the target positions
+    ``(d, m)`` of the reference points ``X`` ``(d, m)`` at time ``t`` (None: held at ``X``)."""
+
+    def __init__(self, mesh, kappa: float, motion: Motion | None = None, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> None:
+        kappa = float(kappa)
+        if not (np.isfinite(kappa) and kappa > 0):
+            raise ValueError(f"penalty: kappa must be a positive number, got {kappa!r}")
+        self.kappa, self.motion, self.dim = kappa, motion, mesh.dim
+        kw = {} if elements is None else {"elements": np.asarray(elements)}
+        basis = skfem.Basis(mesh.mesh, mesh.element, intorder=mesh.default_intorder(intorder), **kw)
+        self.X: FloatArray = np.ascontiguousarray(basis.doflocs.T)
+        M = sp.csr_matrix(_mass.assemble(basis))
+        self.measure = float(M.sum())  # the held part's area (volume)
+        # The nodal weights: the mass matrix lumped by scaling its diagonal to the part's measure
+        # (Hinton, Rock and Zienkiewicz 1976; one element type a mesh, so one scale). Positive at
+        # every node: the row sums of the consistent P2 mass vanish at the vertices, which would
+        # hold them by their neighbours only, and a body's surface nodes drift along the flow.
+        diag = M.diagonal()
+        self.weights: FloatArray = diag * (self.measure / diag.sum())
+        self.nodes = np.flatnonzero(self.weights > 0)  # the held part's nodes
+        self._K = sp.diags(np.repeat(kappa * self.weights, self.dim), format="csr")
+        self._target = None if motion is not None else self.X
+
+    def target(self, t: float) -> FloatArray:
+        """The target positions ``(n, d)`` of all the mesh's nodes at time ``t``."""
+        if self._target is not None:
+            return self._target
+        Y = np.asarray(self.motion(self.X.T, t), dtype=float)
+        return np.ascontiguousarray(np.broadcast_to(Y, self.X.T.shape).T)
+
+    def force(self, chi: FloatArray, t: float) -> FloatArray:
+        """``b`` ``(n, d)`` at the nodal positions ``chi`` ``(n, d)``."""
+        return -self.kappa * self.weights[:, None] * (chi - self.target(t))
+
+    def tangent(self) -> sp.csr_matrix:
+        """``-d b / d chi = kappa diag(w)`` on each component (flat node-major)."""
+        return self._K
+
+    def deviation(self, chi: FloatArray, t: float) -> float:
+        """The largest distance of a held node from its target (on a body's surface, where the
+        flow drags the nodes along it, larger than inside)."""
+        d = chi[self.nodes] - self.target(t)[self.nodes]
+        return float(np.sqrt((d * d).sum(axis=1).max())) if d.size else 0.0
+
+    def rms_deviation(self, chi: FloatArray, t: float) -> float:
+        """The root mean square of the nodes' distances from their targets over the held part
+        (weighted by the nodes' shares of its measure)."""
+        d = chi - self.target(t)
+        return float(np.sqrt(np.einsum("a,ai,ai->", self.weights, d, d) / self.measure))
+
+    def energy(self, chi: FloatArray, t: float) -> float:
+        d = chi - self.target(t)
+        return 0.5 * self.kappa * float(np.einsum("a,ai,ai->", self.weights, d, d))
+
+
+class RigidBody:
+    """A body with a mesh and nothing else (no material): what holds or drives it is its
+    :class:`Penalty`, which :class:`Bodies` adds. Its own force and tangent are zero."""
+
+    material = None
+    volumetric = None
+    fibres: dict[str, FloatArray] = {}  # noqa: RUF012 - none, shared and never changed
+
+    def __init__(self, mesh, intorder: int | None = None) -> None:
+        self.mesh, self.dim = mesh, mesh.dim
+        self.intorder = mesh.default_intorder(intorder)
+        self.scalar = mesh.scalar_basis(self.intorder)
+        self.n_nodes = int(self.scalar.N)
+        self.X: FloatArray = np.ascontiguousarray(self.scalar.doflocs.T)
+        self.u: FloatArray = np.zeros(self.n_nodes * self.dim)
+
+    def positions(self, u: FloatArray | None = None) -> FloatArray:
+        return self.X + (self.u if u is None else u).reshape(-1, self.dim)
+
+    def force(self, positions: FloatArray, load: float = 1.0, where: str = "") -> FloatArray:
+        return np.zeros((self.n_nodes, self.dim))
+
+    def tangent(self, u: FloatArray | None = None, load: float = 1.0, where: str = "") -> sp.csr_matrix:
+        n = self.n_nodes * self.dim
+        return sp.csr_matrix((n, n))
+
+    def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
+        pts = np.asarray(reference_points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != self.dim:
+            raise ValueError(f"reference points must have shape (n, {self.dim}), got {pts.shape}")
+        return pts + probe_matrix(self.scalar, pts) @ self.u.reshape(-1, self.dim)
+
+    def volume(self, u: FloatArray | None = None) -> float:
+        """``int det(I + grad u) dX``: the current area (volume)."""
+        u = (self.u if u is None else u).reshape(-1, self.dim)
+        grads = [self.scalar.interpolate(u[:, i]).grad for i in range(self.dim)]  # each (d, nel, nqp)
+        F = np.stack(grads, axis=0) + np.eye(self.dim)[:, :, None, None]
+        J = np.linalg.det(F.transpose(2, 3, 0, 1))
+        return float((J * self.scalar.dx).sum())
+
+
+@dataclass
+class Member:
+    """One body of :class:`Bodies`: its ``name``, the ``body`` (a solid or a :class:`RigidBody`),
+    its ``penalty`` (or None), and whether its loads are functions of time (``load_in_time``: its
+    load factor is then the time, else 1)."""
+
+    name: str
+    body: Any
+    penalty: Penalty | None = None
+    load_in_time: bool = False
+
+
+class Bodies:
+    """Several bodies as one solid for the coupling: nodes in the order of ``members``."""
+
+    def __init__(self, members: list[Member]) -> None:
+        if not members:
+            raise ValueError("bodies: no body given")
+        dims = {m.body.dim for m in members}
+        if len(dims) != 1:
+            raise ValueError(f"bodies: all bodies need the same dimension, got {sorted(dims)}")
+        self.members = members
+        self.dim = dims.pop()
+        sizes = [m.body.n_nodes for m in members]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.n_nodes = int(self.offsets[-1])
+        self.X: FloatArray = np.concatenate([m.body.X for m in members])
+        self.by_name = {m.name: m for m in members}
+
+    def slice(self, name: str) -> slice:
+        """The rows of body ``name`` in the concatenated node arrays."""
+        i = [m.name for m in self.members].index(name)
+        return slice(int(self.offsets[i]), int(self.offsets[i + 1]))
+
+    @property
+    def u(self) -> FloatArray:
+        return np.concatenate([m.body.u for m in self.members])
+
+    @u.setter
+    def u(self, value: FloatArray) -> None:
+        v = np.asarray(value, dtype=float).reshape(-1, self.dim)
+        for m, a, b in zip(self.members, self.offsets[:-1], self.offsets[1:]):
+            m.body.u = v[a:b].ravel().copy()
+
+    def positions(self, u: FloatArray | None = None) -> FloatArray:
+        return self.X + (self.u if u is None else u).reshape(-1, self.dim)
+
+    def _load(self, m: Member, t: float) -> float:
+        return t if m.load_in_time else 1.0
+
+    def force(self, positions: FloatArray, load: float = 0.0, where: str = "") -> FloatArray:
+        """The nodal forces ``(n, d)`` of every body at ``positions``; ``load`` is the time (each
+        body's loads and motion are evaluated at it)."""
+        out = np.empty((self.n_nodes, self.dim))
+        for m, a, b in zip(self.members, self.offsets[:-1], self.offsets[1:]):
+            X = positions[a:b]
+            F = m.body.force(X, load=self._load(m, load), where=f"{where} (body {m.name})" if where else "")
+            if m.penalty is not None:
+                F = F + m.penalty.force(X, load)
+            out[a:b] = F
+        return out
+
+    def tangent(self, u: FloatArray | None = None, load: float = 0.0, where: str = "") -> sp.csr_matrix:
+        """``-d b / d u``, block diagonal over the bodies (flat node-major)."""
+        v = (self.u if u is None else u).reshape(-1, self.dim)
+        blocks = []
+        for m, a, b in zip(self.members, self.offsets[:-1], self.offsets[1:]):
+            K = m.body.tangent(v[a:b].ravel(), load=self._load(m, load), where=where)
+            if m.penalty is not None:
+                K = K + m.penalty.tangent()
+            blocks.append(sp.csr_matrix(K))
+        return sp.block_diag(blocks, format="csr")
+
+    def volumes(self) -> dict[str, float | None]:
+        """Each body's current area (volume); None where an element is inverted."""
+        from afsi.errors import SolidError
+
+        out: dict[str, float | None] = {}
+        for m in self.members:
+            try:
+                out[m.name] = float(m.body.volume())
+            except SolidError:
+                out[m.name] = None
+        return out
+
+    def volume(self, u: FloatArray | None = None) -> float:
+        """The bodies' current area (volume) together."""
+        v = self.u if u is None else u
+        d = self.dim
+        return float(sum(m.body.volume(v[a * d : b * d]) for m, a, b in zip(self.members, self.offsets[:-1], self.offsets[1:])))
+
+    def position_at(self, reference_points: npt.ArrayLike, body: str | None = None) -> FloatArray:
+        """Current positions of material points of ``body`` (the only one when None)."""
+        if body is None:
+            if len(self.members) > 1:
+                raise ValueError(f"position_at: name the body ({', '.join(m.name for m in self.members)})")
+            body = self.members[0].name
+        if body not in self.by_name:
+            raise ValueError(f"position_at: unknown body {body!r}; the bodies are {', '.join(self.by_name)}")
+        return self.by_name[body].body.position_at(reference_points)
+
+    def deviations(self, positions: FloatArray, t: float) -> dict[str, float]:
+        """Each penalized body's largest distance from its target."""
+        return {m.name: m.penalty.deviation(positions[self.slice(m.name)], t) for m in self.members if m.penalty is not None}
+
+
+def hydrodynamic_force(F: FloatArray, positions: FloatArray, about: FloatArray | None = None) -> tuple[FloatArray, FloatArray | None]:
+    """The fluid's force on a body whose nodes at ``positions`` ``(n, d)`` spread the nodal forces
+    ``F`` ``(n, d)``: ``-sum F`` ``(d,)``; and its moment about the point ``about`` (in 2D the
+    scalar ``(1,)`` about the out-of-plane axis, in 3D the vector ``(3,)``), or None."""
+    force = -F.sum(axis=0)
+    if about is None:
+        return force, None
+    r = positions - np.asarray(about, dtype=float)
+    if F.shape[1] == 2:
+        moment = -np.array([float((r[:, 0] * F[:, 1] - r[:, 1] * F[:, 0]).sum())])
+    else:
+        moment = -np.cross(r, F).sum(axis=0)
+    return force, moment

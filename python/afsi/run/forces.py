@@ -1,0 +1,221 @@
+"""The forces on a run's bodies, step by step: their time series (columns of ``probes.csv``) and
+their summary (``summary.json``'s ``forces``).
+
+A body reports its force when it is held or driven, or when its table has ``forces``
+(``forces = {}`` is enough)::
+
+    [solids.cylinder.forces]
+    about = [0.2, 0.2]                                       # the moment's point
+    coefficients = {density = 1.0, speed = 1.0, length = 0.1}  # drag and lift coefficients
+    published = {drag_coefficient = [5.57, 5.59]}            # intervals the summary checks
+
+The force is the fluid's on the body (:func:`afsi.bodies.hydrodynamic_force`: the negative of
+what the body spreads into the fluid), recorded after every step. Its columns are
+``NAME_fx``, ``NAME_fy`` (``NAME_fz``); with ``about`` the moment ``NAME_moment`` (2D, about the
+out-of-plane axis) or ``NAME_mx``, ``NAME_my``, ``NAME_mz`` (3D); with ``coefficients`` the drag
+and lift coefficients ``NAME_drag_coefficient`` and ``NAME_lift_coefficient``,
+``C = 2 F / (rho U^2 L)`` of the force along x and along y (in 3D over the area ``L^2``); for a held
+or driven body ``NAME_deviation`` and ``NAME_rms_deviation``, its nodes' largest and root mean
+square distance from their targets. The summary holds the
+last, minimum and maximum of each, and the Strouhal number ``f L / U`` of a periodic lift
+(``f`` from the upward crossings of its mean over the run's second half; None with fewer than
+three), and each published interval with the measured value and whether it lies inside.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from afsi.bodies import Bodies, hydrodynamic_force
+from afsi.errors import SceneError
+
+__all__ = ["PUBLISHED", "BodyForces", "strouhal"]
+
+PUBLISHED = {
+    "drag_coefficient": "the last drag coefficient",
+    "lift_coefficient": "the last lift coefficient",
+    "max_drag_coefficient": "the largest drag coefficient over the run's second half",
+    "max_lift_coefficient": "the largest lift coefficient over the run's second half",
+    "strouhal": "the Strouhal number",
+}
+"""The values a scene's ``forces.published`` may give intervals for."""
+
+
+def _positive(v: Any, key: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (np.isfinite(v) and v > 0):
+        raise SceneError(f"{key} must be a positive number, got {v!r}")
+    return float(v)
+
+
+class _Report:
+    def __init__(self, name: str, key: str, rows: slice, spec: dict[str, Any], dim: int, penalty) -> None:
+        self.name, self.rows, self.dim, self.penalty = name, rows, dim, penalty
+        extra = set(spec) - {"about", "coefficients", "published"}
+        if extra:
+            raise SceneError(f"{key}.forces: unknown key(s) {', '.join(sorted(extra))} (about, coefficients, published)")
+        self.about = None
+        if "about" in spec:
+            a = spec["about"]
+            if (
+                not isinstance(a, list)
+                or len(a) != dim
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in a)
+            ):
+                raise SceneError(f"{key}.forces.about must be {dim} finite numbers (the moment's point), got {a!r}")
+            self.about = np.asarray(a, dtype=float)
+        self.scale = None
+        if "coefficients" in spec:
+            c = spec["coefficients"]
+            if not isinstance(c, dict) or set(c) != {"density", "speed", "length"}:
+                raise SceneError(f"{key}.forces.coefficients must be {{density = ..., speed = ..., length = ...}} (the reference values), got {c!r}")
+            rho = _positive(c["density"], f"{key}.forces.coefficients.density")
+            self.speed = _positive(c["speed"], f"{key}.forces.coefficients.speed")
+            self.length = _positive(c["length"], f"{key}.forces.coefficients.length")
+            self.scale = 2.0 / (rho * self.speed**2 * self.length ** (dim - 1))
+        self.published: dict[str, tuple[float, float]] = {}
+        for k, v in (spec.get("published") or {}).items():
+            if k not in PUBLISHED:
+                raise SceneError(f"{key}.forces.published: unknown value {k!r}; valid: {', '.join(PUBLISHED)}")
+            if self.scale is None:
+                raise SceneError(f"{key}.forces.published: the coefficients need {key}.forces.coefficients (density, speed, length)")
+            if not isinstance(v, list) or len(v) != 2 or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in v) or v[0] > v[1]:
+                raise SceneError(f"{key}.forces.published.{k} must be an interval [low, high], got {v!r}")
+            self.published[k] = (float(v[0]), float(v[1]))
+        axes = "xyz"[:dim]
+        self.columns = [f"{name}_f{a}" for a in axes]
+        if self.about is not None:
+            self.columns += [f"{name}_moment"] if dim == 2 else [f"{name}_m{a}" for a in axes]
+        if self.scale is not None:
+            self.columns += [f"{name}_drag_coefficient", f"{name}_lift_coefficient"]
+        if penalty is not None:
+            self.columns += [f"{name}_deviation", f"{name}_rms_deviation"]
+
+    def values(self, F: np.ndarray, X: np.ndarray, t: float) -> list[float]:
+        force, moment = hydrodynamic_force(F[self.rows], X[self.rows], self.about)
+        vals = list(force)
+        if moment is not None:
+            vals += list(moment)
+        if self.scale is not None:
+            vals += [self.scale * force[0], self.scale * force[1]]
+        if self.penalty is not None:
+            vals += [self.penalty.deviation(X[self.rows], t), self.penalty.rms_deviation(X[self.rows], t)]
+        return [float(v) for v in vals]
+
+
+class BodyForces:
+    """The forces on the bodies of ``solid`` (a :class:`afsi.bodies.Bodies`; a plain solid with a
+    ``forces`` table counts as one body, ``solid``) that report them, for ``scene``."""
+
+    def __init__(self, scene: dict[str, Any], solid) -> None:
+        from afsi.scene import body_tables
+
+        self.reports: list[_Report] = []
+        for key, sd in body_tables(scene):
+            name = key.split(".", 1)[1] if "." in key else "solid"
+            if isinstance(solid, Bodies):
+                member = solid.by_name[name]
+                rows, penalty = solid.slice(name), member.penalty
+            else:
+                rows, penalty = slice(None), None
+            if penalty is None and "forces" not in sd:
+                continue
+            self.reports.append(_Report(name, key, rows, dict(sd.get("forces") or {}), solid.dim, penalty))
+        self.columns = [c for r in self.reports for c in r.columns]
+        self.times: list[float] = []
+        self.rows: list[list[float]] = []
+
+    def __bool__(self) -> bool:
+        return bool(self.reports)
+
+    def record(self, t: float, fsi) -> None:
+        """The forces of the step that ended at ``t`` (from ``fsi.spread``)."""
+        if fsi.spread is None:
+            return
+        F, X = fsi.spread
+        self.times.append(float(t))
+        self.rows.append([v for r in self.reports for v in r.values(F, X, t)])
+
+    def last(self) -> list[float]:
+        """The last recorded values (NaN before the first step), in the order of :attr:`columns`."""
+        return list(self.rows[-1]) if self.rows else [float("nan")] * len(self.columns)
+
+    def reference_lines(self, end: float) -> dict[str, list]:
+        """The published intervals as horizontal lines over ``[0, end]`` for the probe plot:
+        column -> ``[(label, (2, 2) rows (t, value)), ...]``."""
+        out: dict[str, list] = {}
+        for r in self.reports:
+            for k, (lo, hi) in r.published.items():
+                column = {"drag_coefficient": "drag", "max_drag_coefficient": "drag", "lift_coefficient": "lift", "max_lift_coefficient": "lift"}.get(
+                    k
+                )
+                if column is None:
+                    continue
+                col = f"{r.name}_{column}_coefficient"
+                for label, v in ((f"{k} low", lo), (f"{k} high", hi)):
+                    out.setdefault(col, []).append((f"published {label}", np.array([[0.0, v], [end, v]])))
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """Per body: the last, minimum and maximum of each column, the Strouhal number (with
+        coefficients) and the published intervals with the measured values."""
+        if not self.rows:
+            return {r.name: {} for r in self.reports}
+        data = np.asarray(self.rows)
+        t = np.asarray(self.times)
+        second_half = t >= 0.5 * (t[0] + t[-1])
+        out: dict[str, Any] = {}
+        j = 0
+        for r in self.reports:
+            body: dict[str, Any] = {}
+            cols = {}
+            for c in r.columns:
+                col = data[:, j]
+                j += 1
+                short = c[len(r.name) + 1 :]
+                cols[short] = col
+                body[short] = {"last": float(col[-1]), "min": float(col.min()), "max": float(col.max())}
+            if r.scale is not None:
+                lift = cols["lift_coefficient"]
+                f = _frequency(t[second_half], lift[second_half])
+                body["lift_frequency"] = f
+                body["strouhal"] = None if f is None else f * r.length / r.speed
+                measured = {
+                    "drag_coefficient": float(cols["drag_coefficient"][-1]),
+                    "lift_coefficient": float(lift[-1]),
+                    "max_drag_coefficient": float(cols["drag_coefficient"][second_half].max()),
+                    "max_lift_coefficient": float(lift[second_half].max()),
+                    "strouhal": body["strouhal"],
+                }
+                if r.published:
+                    body["published"] = {
+                        k: {
+                            "interval": [lo, hi],
+                            "measured": measured[k],
+                            "inside": None if measured[k] is None else bool(lo <= measured[k] <= hi),
+                            "relative_error": None if measured[k] is None else float(abs(measured[k] - 0.5 * (lo + hi)) / abs(0.5 * (lo + hi))),
+                        }
+                        for k, (lo, hi) in r.published.items()
+                    }
+            out[r.name] = body
+        return out
+
+
+def _frequency(t: np.ndarray, y: np.ndarray) -> float | None:
+    """The frequency of the periodic signal ``y(t)``: from its upward crossings of its mean
+    (linearly interpolated), None with fewer than three."""
+    if t.size < 4:
+        return None
+    z = y - y.mean()
+    up = np.flatnonzero((z[:-1] < 0) & (z[1:] >= 0))
+    if up.size < 3:
+        return None
+    tc = t[up] - z[up] * (t[up + 1] - t[up]) / (z[up + 1] - z[up])
+    return float((up.size - 1) / (tc[-1] - tc[0]))
+
+
+def strouhal(t: np.ndarray, lift: np.ndarray, length: float, speed: float) -> float | None:
+    """``f L / U`` of the lift series (see :class:`BodyForces`), over all of it."""
+    f = _frequency(np.asarray(t, dtype=float), np.asarray(lift, dtype=float))
+    return None if f is None else f * length / speed
