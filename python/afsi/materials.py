@@ -189,6 +189,7 @@ from symengine.lib import symengine_wrapper as _se_wrapper
 
 __all__ = [
     "MATERIALS",
+    "BySubdomain",
     "Guccione",
     "HolzapfelOgden",
     "Material",
@@ -866,6 +867,79 @@ def define(
         "__doc__": psi.__doc__ or f"Material {name!r} defined by {psi.__name__}.",
     }
     return register(type(cls_name, (Material,), attrs), replace=replace)
+
+
+class BySubdomain:
+    """Several materials on one mesh, each on the elements of its part (a stiff cylinder and a
+    soft flag attached to it): ``parts`` is ``[(name, elements, material), ...]`` whose element
+    sets cover the ``nelements`` elements once each. It evaluates like a :class:`Material` on
+    arrays of ``(nelements, points, ...)``: each part's material on its elements' rows."""
+
+    def __init__(self, parts: Sequence[tuple[str, Any, Material]], nelements: int) -> None:
+        if not parts:
+            raise ValueError("materials by subdomain: no part given")
+        dims = {m.dim for _, _, m in parts}
+        if len(dims) != 1:
+            raise ValueError(f"materials by subdomain: the materials' dimensions differ ({sorted(dims)})")
+        self.dim: int = dims.pop()
+        count = np.zeros(nelements, dtype=np.int64)
+        self.parts: list[tuple[str, np.ndarray, Material]] = []
+        for name, elements, m in parts:
+            el = np.asarray(elements, dtype=np.int64)
+            np.add.at(count, el, 1)
+            self.parts.append((name, el, m))
+        if (count == 0).any():
+            missing = int((count == 0).sum())
+            raise ValueError(f"materials by subdomain: {missing} of {nelements} elements are in no part (the parts must cover the mesh)")
+        if (count > 1).any():
+            raise ValueError(f"materials by subdomain: {int((count > 1).sum())} elements are in more than one part (the parts must not overlap)")
+        self.nelements = int(nelements)
+        self.fibre_names: tuple[str, ...] = tuple(dict.fromkeys(k for _, _, m in self.parts for k in m.fibre_names))
+        self.name = "by subdomain (" + ", ".join(f"{n}: {m.name}" for n, _, m in self.parts) + ")"
+
+    def __repr__(self) -> str:
+        return f"BySubdomain({', '.join(f'{n}={m!r}' for n, _, m in self.parts)})"
+
+    def _rows(self, F: np.ndarray) -> None:
+        if F.ndim < 3 or F.shape[0] != self.nelements:
+            raise ValueError(f"materials by subdomain: F must have shape ({self.nelements}, points, d, d), one row per element; got {F.shape}")
+
+    @staticmethod
+    def _fibres_of(m: Material, fibres: Mapping[str, Any] | None, el: np.ndarray) -> dict[str, Any] | None:
+        if not m.fibre_names:
+            return None
+        out = {}
+        for k in m.fibre_names:
+            v = np.asarray((fibres or {})[k], dtype=float) if fibres is not None and k in fibres else None
+            if v is None:
+                raise ValueError(f"{m.name}: missing fibre {k!r} (needs: {', '.join(m.fibre_names)})")
+            out[k] = v if v.ndim == 1 else v[el]
+        return out
+
+    def packed(self, batch: tuple[int, ...], fibres: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Each part's packed inputs (:meth:`Material.packed`) for ``batch = (nelements, points)``."""
+        return {name: m.packed((len(el),) + tuple(batch[1:]), self._fibres_of(m, fibres, el)) for name, el, m in self.parts}
+
+    def _each(self, what: str, F: Any, fibres: Mapping[str, Any] | None, tail: tuple[int, ...]) -> np.ndarray:
+        F = np.asarray(F, dtype=float)
+        self._rows(F)
+        out = np.empty(F.shape[:-2] + tail)
+        for name, el, m in self.parts:
+            given = fibres.get(name) if isinstance(fibres, dict) and isinstance(fibres.get(name), PackedInputs) else self._fibres_of(m, fibres, el)
+            out[el] = getattr(m, what)(F[el], fibres=given)
+        return out
+
+    def energy(self, F: Any, fibres: Mapping[str, Any] | None = None) -> np.ndarray:
+        return self._each("energy", F, fibres, ())
+
+    def stress(self, F: Any, fibres: Mapping[str, Any] | None = None) -> np.ndarray:
+        return self._each("stress", F, fibres, (self.dim, self.dim))
+
+    def tangent(self, F: Any, fibres: Mapping[str, Any] | None = None) -> np.ndarray:
+        return self._each("tangent", F, fibres, (self.dim,) * 4)
+
+    def stress_and_tangent(self, F: Any, fibres: Mapping[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        return self.stress(F, fibres), self.tangent(F, fibres)
 
 
 def make(name: str, dim: int, **params: Any) -> Material:

@@ -312,3 +312,11 @@ def test_mpi_two_ranks(tmp_path: Path):
     X = d.X
     f1 = d.force(X + 0.03 * np.stack([np.sin(3 * X[:, 0] + 5 * X[:, 1] + k) for k in range(3)], axis=1))
     assert relative(np.load(tmp_path / "f3d.npy"), f1) < 1e-12
+
+
+def test_materials_by_subdomain_are_refused_with_one_line():
+    m = meshes.valve_leaflets(cells_through=2, cells_along=8, element="P2")
+    mat = materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0)
+    both = materials.BySubdomain([("lower", m.subdomains["lower"], mat), ("upper", m.subdomains["upper"], mat)], m.nelements)
+    with pytest.raises(ValueError, match="materials by subdomain run on the scikit-fem back end only"):
+        DolfinxSolid(m, both)

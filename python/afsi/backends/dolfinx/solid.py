@@ -79,6 +79,8 @@ def DolfinxSolid(mesh, material, comm: MPI.Comm | None = None, **options: Any) -
     same arguments and gets the same (replicated) positions, displacements and forces.
     Boundary parts must be exterior facets.
     """
+    if hasattr(material, "parts"):
+        raise ValueError("solid: materials by subdomain run on the scikit-fem back end only (on dolfinx, one material a body)")
     return Solid(mesh, material, assembler=DolfinxSolidAssembler, comm=MPI.COMM_WORLD if comm is None else comm, **options)
 
 

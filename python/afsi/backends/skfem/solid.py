@@ -90,6 +90,7 @@ class SkfemSolidAssembler:
         constant = all(np.shape(v) == (d,) for v in fibres.values())
         self.fibres = {k: np.asarray(v, dtype=float) for k, v in fibres.items()} if constant else dict(fibres_q)
         self._packed = None  # the material's inputs at the quadrature points (_inputs)
+        self._packed_batch: tuple[int, ...] | None = None
         self.basis = mesh.basis(intorder)
         self.scalar = scalar
         if not np.allclose(self.basis.doflocs[:, ::d], scalar.doflocs):
@@ -171,8 +172,9 @@ class SkfemSolidAssembler:
     def _inputs(self, F: FloatArray):
         """The material's kernel input with the fibres at the quadrature points packed once
         (:meth:`afsi.materials.Material.packed`): each evaluation then only writes ``F``."""
-        if self._packed is None or self._packed.batch != F.shape[:-2]:
+        if self._packed is None or self._packed_batch != F.shape[:-2]:
             self._packed = self.material.packed(F.shape[:-2], self.fibres or None)
+            self._packed_batch = F.shape[:-2]
         return self._packed
 
     def force(self, u: FloatArray, pressures: Mapping[str, float], where: str = "") -> FloatArray:
