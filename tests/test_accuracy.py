@@ -156,3 +156,14 @@ def test_a_list_of_sweeps_runs_the_union_of_their_grids():
         {"fluid.cells": [4, 4], "fluid.scheme": "ipcs"},
     ]
     assert res["sweeps"] == {"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin", "ipcs"]}
+
+
+def test_forces_published_measures_the_chosen_published_values():
+    sim = Simulation.from_scene("cylinder_2d1", {"fluid.cells": [55, 10], "solid.mesh.refinements": 2, "time.end": 0.2})
+    sim.run()
+    pub = sim.forces.summary()["solid"]["published"]
+    drag_only = accuracy.MEASURES["forces_published"](sim, {}, {"values": ["drag_coefficient"]})
+    assert drag_only["error"] == pytest.approx(pub["drag_coefficient"]["relative_error"], rel=1e-12)
+    assert drag_only["values"]["solid_lift_coefficient_error"] == pytest.approx(pub["lift_coefficient"]["relative_error"], rel=1e-12)
+    every = accuracy.MEASURES["forces_published"](sim, {}, {})
+    assert every["error"] == pytest.approx(max(p["relative_error"] for p in pub.values()), rel=1e-12)

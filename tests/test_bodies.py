@@ -407,3 +407,36 @@ def test_a_held_table_without_its_effect_is_not_built_and_the_plan_says_so(tmp_p
     sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
     assert sim.solid.by_name["soft"].penalty is None
     assert any("solids.soft.driven" in line for line in sim.plan() if line.startswith("not built"))
+
+
+def test_a_held_cube_in_a_3d_channel_reports_its_force_and_moment(tmp_path):
+    text = """
+description = "a held cube in a 3D channel"
+effects = ["fluid", "viscosity", "convection", "solid", "held"]
+[fluid]
+lower = [0.0, 0.0, 0.0]
+upper = [2.0, 1.0, 1.0]
+cells = [8, 4, 4]
+density = 1.0
+viscosity = 0.1
+boundary = {"x-" = {velocity = ["4 * y * (1 - y)", "0", "0"]}, "x+" = "traction", "y-" = "noslip", "y+" = "noslip", "z-" = "noslip", "z+" = "noslip"}
+[solid]
+mesh = {kind = "box", lower = [0.4, 0.35, 0.35], upper = [0.7, 0.65, 0.65], cells = [2, 2, 2], element = "P1"}
+held = {kappa = 1e3}
+forces = {about = [0.55, 0.5, 0.5], coefficients = {density = 1.0, speed = 1.0, length = 0.3}}
+[coupling]
+load = "adjoint"
+[time]
+dt = 0.02
+end = 0.2
+"""
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    summary = sim.run()
+    f = summary["forces"]["solid"]
+    assert {"fx", "fy", "fz", "mx", "my", "mz", "drag_coefficient", "lift_coefficient"} <= set(f)
+    assert f["fx"]["last"] > 0  # the stream pushes the cube downstream
+    # C_D = 2 F_x / (rho U^2 L^2) in 3D
+    assert f["drag_coefficient"]["last"] == pytest.approx(2 * f["fx"]["last"] / 0.3**2, rel=1e-12)
+    F, X = sim.fsi.spread
+    expected = -np.cross(X - [0.55, 0.5, 0.5], F).sum(axis=0)
+    assert [f["mx"]["last"], f["my"]["last"], f["mz"]["last"]] == pytest.approx(expected, rel=1e-10, abs=1e-14)

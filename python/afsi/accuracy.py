@@ -227,6 +227,30 @@ def probe_curves(sim, history, spec):
     return {"error": max(errs), "unit": "relative RMS tip-curve error", "values": values}
 
 
+@measure("forces_published")
+def forces_published(sim, history, spec):
+    """The forces on the scene's bodies against the published intervals of their
+    ``forces.published`` (:mod:`afsi.run.forces`). Error: the largest relative distance of a
+    measured value from its interval's midpoint over ``accuracy.values`` (names of
+    :data:`afsi.run.forces.PUBLISHED`; default all the published ones), NaN where a value could not
+    be measured (no Strouhal number of a lift that did not oscillate). Values: each measured value
+    and its relative error."""
+    summary = sim.forces.summary() if sim.forces else {}
+    chosen = spec.get("values")
+    errs, values = [], {}
+    for body, s in summary.items():
+        for k, p in s.get("published", {}).items():
+            e = float("nan") if p["relative_error"] is None else p["relative_error"]
+            values[f"{body}_{k}"] = p["measured"]
+            values[f"{body}_{k}_error"] = e
+            if chosen is None or k in chosen:
+                errs.append(e)
+    if not errs:
+        raise SceneError("accuracy: forces_published needs a body with forces.published (and forces.coefficients) of accuracy.values")
+    which = "published values" if chosen is None else ", ".join(chosen)
+    return {"error": max(errs), "unit": f"largest relative error against the published midpoints ({which})", "values": values}
+
+
 @measure("probes_final")
 def probes_final(sim, history, spec):
     """The scene's probe values at the end (for ``reference = "finest"``: compared with the
@@ -555,6 +579,51 @@ STUDIES: dict[str, dict[str, Any]] = {
             {"time.dt": [1.0e-3, 5.0e-4, 2.5e-4, 1.0e-4], "coupling.integrator": ["semi_implicit"]},
             {"time.dt": [1.0e-4, 5.0e-5], "coupling.integrator": ["midpoint"]},
             {"time.dt": [1.0e-4, 5.0e-5, 2.5e-5], "coupling.integrator": ["euler"]},
+        ],
+    },
+    "cylinder_2d1": {
+        "scene": "cylinder_2d1",
+        "about": "Schafer and Turek's steady flow past a cylinder (2D-1, Re 20): the drag and lift coefficients at t = 12 "
+        "against the published intervals, over the lattice (the disc's mesh refined with it), the kernel and the penalty",
+        "note": "The cylinder's diameter spans 5 to 80 lattice spacings (55 x 10 to 880 x 164 cells). The diffuse interface "
+        "(the kernel's support, two lattice spacings either side of the surface) makes the body act larger than it is, so the "
+        "drag comes out high and falls toward the published value as the lattice is refined; the kernel rows show the "
+        "width's part, the kappa row the penalty's compliance (a stiffer penalty holds the surface nodes closer, which "
+        "slip along the surface with the flow: the drag rises). The error falls about 2.5x to 3x a halving of the "
+        "spacing. The lift, a five-hundredth of the drag, is not converged: inside its interval on 440 x 82 cells, a "
+        "third of it on 880 x 164.",
+        "sweeps": [
+            {"fluid.cells": [c], "solid.mesh.refinements": [r], "coupling.kernel": ["ib4"], "solid.held.kappa": [1.0e5], "time.dt": [4.0e-3]}
+            for c, r in (([55, 10], 2), ([110, 20], 3), ([220, 41], 4), ([440, 82], 5), ([880, 164], 6))
+        ]
+        + [
+            {
+                "fluid.cells": [[220, 41]],
+                "solid.mesh.refinements": [4],
+                "coupling.kernel": ["ib3", "ib6"],
+                "solid.held.kappa": [1.0e5],
+                "time.dt": [4.0e-3],
+            },
+            {"fluid.cells": [[220, 41]], "solid.mesh.refinements": [4], "coupling.kernel": ["ib4"], "solid.held.kappa": [1.0e6], "time.dt": [1.0e-3]},
+        ],
+    },
+    "cylinder_2d2": {
+        "scene": "cylinder_2d2",
+        "about": "Schafer and Turek's periodic flow past a cylinder (2D-2, Re 100): the largest drag and lift coefficients "
+        "over the second half of t in [0, 8] and the Strouhal number of the lift, against the published intervals, over the "
+        "lattice (dt with it: the explicit AB3 convection's limit)",
+        "note": "The shedding starts from the round-off asymmetry of the lattice and the mesh; the maxima and the "
+        "frequency are taken over the run's second half, t in [4, 8] (on 110 x 20 cells the lift's amplitude still grows "
+        "slowly there). The penalty is as stiff as the step allows (kappa dt^2 = 2.5, 0.88 of the estimated limit): at "
+        "kappa 1e5 the surface nodes drifted by 0.4 diameters on 110 x 20 cells. The diffuse interface inflates the body "
+        "as in cylinder_2d1: the drag comes out high, the Strouhal number, a ratio of the wake's scales, less so. Each "
+        "halving of the spacing halves the step too (the explicit AB3 convection's limit): a run cost 3x to 7x the one "
+        "before, 8x asymptotically (four times the cells, twice the steps), so 880 x 164 would take about 2 hours here.",
+        # dt halves with the lattice spacing (AB3's limit) and kappa is as stiff as dt allows
+        # (kappa dt^2 = 2.5, the penalty limit 1.14 dt)
+        "sweeps": [
+            {"fluid.cells": [c], "solid.mesh.refinements": [r], "time.dt": [dt], "solid.held.kappa": [2.5 / dt**2]}
+            for c, r, dt in (([55, 10], 2, 2.0e-3), ([110, 20], 3, 1.0e-3), ([220, 41], 4, 5.0e-4), ([440, 82], 5, 2.5e-4))
         ],
     },
 }

@@ -5,8 +5,8 @@ on them.
   driven along a prescribed motion ``Y(X, t)`` (the target position of the material point ``X``
   at time ``t``: translating, rotating, oscillating) by a penalty over its whole area or volume,
   ``b_A = -kappa w_A (chi_A - Y(X_A, t))`` with ``w_A`` the node's share of the held part's
-  measure (the lumped mass, ``int kappa (chi - Y) phi_A dX`` with the nodal quadrature); its
-  tangent ``kappa diag(w)`` on each component. :meth:`Penalty.deviation` says how far the
+  measure (the mass matrix lumped by scaling its diagonal to the measure, positive at every
+  node); its tangent ``kappa diag(w)`` on each component. :meth:`Penalty.deviation` says how far the
   body is from its target: whether ``kappa`` is stiff enough.
 * :class:`RigidBody`: a body that is nothing but such a penalty: its mesh and its geometry (the
   nodes, probes, its area), no material, no elasticity built.
