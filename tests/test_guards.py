@@ -7,6 +7,7 @@ import pytest
 
 import afsi
 from afsi.cli import main
+from afsi.errors import SimulationError
 from afsi.run import guards
 
 
@@ -122,3 +123,18 @@ def _toml(v):
     from afsi.scene import toml_value as _toml_value
 
     return _toml_value(v)
+
+
+def test_the_ab3_convective_estimate_separates_the_measured_cylinder_steps():
+    # cylinder_2d2 on 110 x 20 cells (AB3 convection, kappa 1e5): 1e-3 runs, 2e-3 diverges at
+    # t = 0.17; the estimate 0.34 h / (2 U) with h = 0.01 and the inflow's peak U = 1.5
+    def sim(dt):
+        over = {"fluid.cells": [110, 20], "solid.mesh.refinements": 3, "solid.held.kappa": 1e5, "time.dt": dt, "time.end": 0.2}
+        return afsi.Simulation.from_scene("cylinder_2d2", {**over, "time.stability_check": "warn"})
+
+    limits = {k: v for k, v, _ in guards.estimated_limits(sim(1e-3))}
+    assert limits["convective"] == pytest.approx(guards.CFL_AB3 * 0.01 / (2 * 1.5), rel=1e-12)
+    assert 1e-3 < limits["convective"] < 2e-3
+    sim(1e-3).run()
+    with pytest.raises(SimulationError, match="outside the box"):
+        sim(2e-3).run()

@@ -31,7 +31,11 @@ the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time
   integrator takes the penalty's tangent implicitly and has no such limit.
 * convective (every integrator: the convection is explicit): ``dt_c = CFL_MAX h / U`` with ``U``
   the largest prescribed boundary velocity over the run (sampled) or the initial velocity,
-  ``CFL_MAX = 1``. The only limit of ``semi_implicit``.
+  ``CFL_MAX = 1``; with the AB3 convection (``fluid.convection_scheme = "ab3"``)
+  ``dt_c = CFL_AB3 h / (d U)``, ``CFL_AB3 = 0.34`` (its interval on the imaginary axis, 0.72, over
+  the 1D Q2 convection operator's largest eigenvalue, 2.12 U / h; README, the fluid), ``d U``
+  bounding ``|u| + |v| (+ |w|)``: on cylinder_2d2's 110 x 20 cells the estimate is 1.13e-3, and
+  2e-3 diverges at t = 0.17 where 1e-3 runs. The only limits of ``semi_implicit``.
 
 ``time.stability_check``: ``"refuse"`` (default: warn past the estimate, refuse past ``REFUSE``
 times it), ``"warn"`` (never refuse) or ``"off"``.
@@ -49,6 +53,7 @@ __all__ = [
     "CHECKS",
     "C_ELASTIC",
     "C_PENALTY",
+    "CFL_AB3",
     "CFL_MAX",
     "REFUSE",
     "check_time_step",
@@ -63,6 +68,7 @@ C_ELASTIC = 2.8
 C_PENALTY = 1.8
 ADJOINT_LOAD = 0.7
 CFL_MAX = 1.0
+CFL_AB3 = 0.34
 REFUSE = 2.0
 CHECKS = ("refuse", "warn", "off")
 
@@ -169,7 +175,12 @@ def estimated_limits(sim) -> list[tuple[str, float, str]]:
             )
     U = _max_boundary_speed(f, sim.scene["time"]["end"])
     if U > 0 and f.convection:
-        limits.append(("convective", CFL_MAX * h / U, f"velocity up to {U:.4g}, lattice spacing {h:.4g}"))
+        if f.convection_scheme == "ab3":  # |u| + |v| (+ |w|) up to d U
+            d = f.spaces.dim
+            why = f"third-order Adams-Bashforth: dt (|u| + |v|{' + |w|' if d == 3 else ''}) / h < {CFL_AB3:g}, velocity up to {U:.4g} a component"
+            limits.append(("convective", CFL_AB3 * h / (d * U), f"{why}, lattice spacing {h:.4g}"))
+        else:
+            limits.append(("convective", CFL_MAX * h / U, f"velocity up to {U:.4g}, lattice spacing {h:.4g}"))
     return limits
 
 
