@@ -92,7 +92,8 @@ class _Report:
         if penalty is not None:
             self.columns += [f"{name}_deviation", f"{name}_rms_deviation"]
 
-    def values(self, F: np.ndarray, X: np.ndarray, t: float) -> list[float]:
+    def values(self, F: np.ndarray, X: np.ndarray, now: np.ndarray, t: float) -> list[float]:
+        """The force ``F`` spread from ``X``; the deviation of the positions ``now`` at ``t``."""
         force, moment = hydrodynamic_force(F[self.rows], X[self.rows], self.about)
         vals = list(force)
         if moment is not None:
@@ -100,7 +101,7 @@ class _Report:
         if self.scale is not None:
             vals += [self.scale * force[0], self.scale * force[1]]
         if self.penalty is not None:
-            vals += [self.penalty.deviation(X[self.rows], t), self.penalty.rms_deviation(X[self.rows], t)]
+            vals += [self.penalty.deviation(now[self.rows], t), self.penalty.rms_deviation(now[self.rows], t)]
         return [float(v) for v in vals]
 
 
@@ -130,12 +131,14 @@ class BodyForces:
         return bool(self.reports)
 
     def record(self, t: float, fsi) -> None:
-        """The forces of the step that ended at ``t`` (from ``fsi.spread``)."""
+        """The forces of the step that ended at ``t`` (from ``fsi.spread``), and the deviations of
+        the positions it ended at."""
         if fsi.spread is None:
             return
         F, X = fsi.spread
+        now = np.asarray(fsi.X)
         self.times.append(float(t))
-        self.rows.append([v for r in self.reports for v in r.values(F, X, t)])
+        self.rows.append([v for r in self.reports for v in r.values(F, X, now, t)])
 
     def last(self) -> list[float]:
         """The last recorded values (NaN before the first step), in the order of :attr:`columns`."""
