@@ -262,7 +262,7 @@ def test_solid_and_solids_together_are_refused(tmp_path):
         afsi.Simulation.from_scene(_scene(tmp_path, text))
 
 
-def test_a_held_body_that_the_effects_leave_out_is_not_built(tmp_path):
+def test_a_body_without_a_material_whose_hold_the_effects_leave_out_is_an_error(tmp_path):
     # without the 'held' effect a body with no material has nothing to hold it: an error, not a silent free body
     text = TWO_BODIES.replace(', "held"]', "]")
     with pytest.raises(SceneError, match="a body without a material must be held or driven"):

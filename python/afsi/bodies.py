@@ -33,7 +33,7 @@ import numpy.typing as npt
 import scipy.sparse as sp
 import skfem
 
-from afsi.solid import probe_matrix
+from afsi.solid import positions_at
 
 __all__ = ["Bodies", "Member", "Penalty", "RigidBody", "hydrodynamic_force"]
 
@@ -69,14 +69,16 @@ class Penalty:
         self.weights: FloatArray = diag * (self.measure / diag.sum())
         self.nodes = np.flatnonzero(self.weights > 0)  # the held part's nodes
         self._K = sp.diags(np.repeat(kappa * self.weights, self.dim), format="csr")
-        self._target = None if motion is not None else self.X
+        self._target: tuple[float | None, FloatArray] = (None, self.X)  # (t, Y(t)): the last target
 
     def target(self, t: float) -> FloatArray:
-        """The target positions ``(n, d)`` of all the mesh's nodes at time ``t``."""
-        if self._target is not None:
-            return self._target
+        """The target positions ``(n, d)`` of all the mesh's nodes at time ``t`` (evaluated once a
+        time: the force and the deviations of a step ask for the same one)."""
+        if self.motion is None or self._target[0] == t:
+            return self._target[1]
         Y = np.asarray(self.motion(self.X.T, t), dtype=float)
-        return np.ascontiguousarray(np.broadcast_to(Y, self.X.T.shape).T)
+        self._target = (t, np.ascontiguousarray(np.broadcast_to(Y, self.X.T.shape).T))
+        return self._target[1]
 
     def force(self, chi: FloatArray, t: float) -> FloatArray:
         """``b`` ``(n, d)`` at the nodal positions ``chi`` ``(n, d)``."""
@@ -130,10 +132,7 @@ class RigidBody:
         return sp.csr_matrix((n, n))
 
     def position_at(self, reference_points: npt.ArrayLike) -> FloatArray:
-        pts = np.asarray(reference_points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != self.dim:
-            raise ValueError(f"reference points must have shape (n, {self.dim}), got {pts.shape}")
-        return pts + probe_matrix(self.scalar, pts) @ self.u.reshape(-1, self.dim)
+        return positions_at(self.scalar, self.X, self.u, reference_points)
 
     def volume(self, u: FloatArray | None = None) -> float:
         """``int det(I + grad u) dX``: the current area (volume)."""

@@ -910,10 +910,10 @@ class BySubdomain:
             return None
         out = {}
         for k in m.fibre_names:
-            v = np.asarray((fibres or {})[k], dtype=float) if fibres is not None and k in fibres else None
-            if v is None:
+            if k not in (fibres or {}):
                 raise ValueError(f"{m.name}: missing fibre {k!r} (needs: {', '.join(m.fibre_names)})")
-            out[k] = v if v.ndim == 1 else v[el]
+            v = np.asarray(fibres[k], dtype=float)
+            out[k] = v if v.ndim == 1 else v[el]  # a constant direction, or one per element row
         return out
 
     def packed(self, batch: tuple[int, ...], fibres: Mapping[str, Any] | None = None) -> dict[str, Any]:

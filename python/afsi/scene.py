@@ -42,6 +42,27 @@ __all__ = [
 ]
 
 
+def _cylinder_channel(peak: float) -> dict[str, Any]:
+    """The fluid of Schafer and Turek's channel (2.2 x 0.41, viscosity 1e-3, density 1) with the
+    parabolic inflow of peak speed ``peak`` (mean speed 2/3 of it), traction-free outflow."""
+    return {
+        "lower": [0.0, 0.0],
+        "upper": [2.2, 0.41],
+        "cells": [220, 41],
+        "order": 2,
+        "density": 1.0,
+        "viscosity": 0.001,
+        "scheme": "chorin",
+        "solver": "auto",
+        "boundary": {
+            "x-": {"velocity": [f"4 * {peak} * y * (0.41 - y) / 0.41**2", "0"]},
+            "x+": "traction",
+            "y-": "noslip",
+            "y+": "noslip",
+        },
+    }
+
+
 BUILTIN: dict[str, dict[str, Any]] = {
     "lid_driven_cavity": {
         "description": "unit square, lid velocity (1, 0) on y = 1, no slip elsewhere, density 1 (Re = 1 / viscosity)",
@@ -262,22 +283,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "its area; drag and lift coefficients against the published intervals"
         ),
         "effects": ["fluid", "viscosity", "convection", "solid", "held"],
-        "fluid": {
-            "lower": [0.0, 0.0],
-            "upper": [2.2, 0.41],
-            "cells": [220, 41],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.001,
-            "scheme": "chorin",
-            "solver": "auto",
-            "boundary": {
-                "x-": {"velocity": ["4 * 0.3 * y * (0.41 - y) / 0.41**2", "0"]},
-                "x+": "traction",
-                "y-": "noslip",
-                "y+": "noslip",
-            },
-        },
+        "fluid": _cylinder_channel(0.3),
         "solid": {
             # refinements 4: the P2 nodes about half the velocity lattice's spacing apart (one
             # more per doubling of fluid.cells). kappa: the penalty per unit area; the largest
@@ -307,24 +313,8 @@ BUILTIN: dict[str, dict[str, Any]] = {
         ),
         "effects": ["fluid", "viscosity", "convection", "solid", "held"],
         "__base__": "cylinder_2d1",
-        "fluid": {
-            "lower": [0.0, 0.0],
-            "upper": [2.2, 0.41],
-            "cells": [220, 41],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.001,
-            "scheme": "chorin",
-            # AB3: forward Euler's explicit convection is unstable without viscous damping
-            "convection_scheme": "ab3",
-            "solver": "auto",
-            "boundary": {
-                "x-": {"velocity": ["4 * 1.5 * y * (0.41 - y) / 0.41**2", "0"]},
-                "x+": "traction",
-                "y-": "noslip",
-                "y+": "noslip",
-            },
-        },
+        # AB3: forward Euler's explicit convection is unstable without viscous damping
+        "fluid": _cylinder_channel(1.5) | {"convection_scheme": "ab3"},
         "solid": {
             "mesh": {"kind": "disc", "center": [0.2, 0.2], "radius": 0.05, "refinements": 4, "element": "P2"},
             # stiffer than cylinder_2d1's (the forces are ten times larger; kappa 1e5 lets the

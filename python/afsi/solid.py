@@ -39,7 +39,7 @@ import numpy.typing as npt
 from afsi import materials
 from afsi.errors import InvertedElementError, SolidError
 
-__all__ = ["OUTSIDE_TOLERANCE", "InvertedElementError", "Solid", "SolidError", "probe_matrix", "ramp_loads"]
+__all__ = ["OUTSIDE_TOLERANCE", "InvertedElementError", "Solid", "SolidError", "positions_at", "probe_matrix", "ramp_loads"]
 
 FloatArray = npt.NDArray[np.float64]
 Pressure = float | Callable[[float], float]
@@ -91,28 +91,22 @@ def probe_matrix(scalar, pts: FloatArray, tolerance: float = OUTSIDE_TOLERANCE):
     mesh = scalar.mesh
     corners_of = mesh.p[:, mesh.t].transpose(2, 1, 0)  # (element, vertex, d)
     tree = cKDTree(mesh.p.T)
-    vertex_elements: dict[int, list[int]] = {}
+    elements_of: dict[int, list[int]] = {}  # vertex -> the elements around it
+    for e, verts in enumerate(mesh.t.T):
+        for a in verts:
+            elements_of.setdefault(int(a), []).append(e)
     moved = pts.copy()
     for i, p in enumerate(pts):
         if _finds(scalar, p):
             continue
         _, near = tree.query(p, k=min(4, mesh.p.shape[1]))
-        cands: set[int] = set()
-        for v in np.atleast_1d(near):
-            if not vertex_elements:
-                for e, verts in enumerate(mesh.t.T):
-                    for a in verts:
-                        vertex_elements.setdefault(int(a), []).append(e)
-            cands.update(vertex_elements.get(int(v), []))
-        best, best_d, best_e = None, np.inf, -1
-        for e in sorted(cands):
-            q = _nearest_in_element(corners_of[e], p)
-            dist = float(np.linalg.norm(q - p))
-            if dist < best_d:
-                best, best_d, best_e = q, dist, e
-        corners = corners_of[best_e]
+        cands = sorted({e for v in np.atleast_1d(near) for e in elements_of[int(v)]})
+        nearest = [_nearest_in_element(corners_of[e], p) for e in cands]
+        k = int(np.argmin([np.linalg.norm(q - p) for q in nearest]))
+        best, corners = nearest[k], corners_of[cands[k]]
+        best_d = float(np.linalg.norm(best - p))
         size = max(float(np.linalg.norm(a - b)) for a in corners for b in corners)
-        if best is None or best_d > tolerance * size:
+        if best_d > tolerance * size:
             raise ValueError(
                 f"position_at: the point ({', '.join(f'{v:g}' for v in p)}) is outside the solid's reference mesh "
                 f"({best_d:.3g} from the nearest element, more than {tolerance:g} of its size {size:.3g})"
@@ -120,6 +114,26 @@ def probe_matrix(scalar, pts: FloatArray, tolerance: float = OUTSIDE_TOLERANCE):
         # a hair inside the element, so that the element search finds it
         moved[i] = best + 1e-6 * (corners.mean(axis=0) - best)
     return sp.csr_matrix(scalar.probes(moved.T))
+
+
+def positions_at(scalar, X: FloatArray, u: FloatArray, reference_points: npt.ArrayLike) -> FloatArray:
+    """Current positions ``(n, d)`` of material points given in reference coordinates, on a body
+    whose nodes ``X`` ``(nodes, d)`` of the scalar basis ``scalar`` have moved by ``u``. Points
+    that are nodes (probe points usually are) take the nodal value (scikit-fem's element search
+    can miss points on the boundary by round-off); the others go through :func:`probe_matrix`."""
+    d = X.shape[1]
+    pts = np.asarray(reference_points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != d:
+        raise ValueError(f"reference points must have shape (n, {d}), got {pts.shape}")
+    u = u.reshape(-1, d)
+    out = np.empty_like(pts)
+    scale = 1e-9 * np.abs(X).max()
+    d2, idx = _nearest(X, pts)
+    on_node = d2 <= scale**2
+    out[on_node] = pts[on_node] + u[idx[on_node]]
+    if (~on_node).any():
+        out[~on_node] = pts[~on_node] + probe_matrix(scalar, pts[~on_node]) @ u
+    return out
 
 
 def _finds(scalar, p: FloatArray) -> bool:
@@ -392,20 +406,7 @@ class Solid:
         nearest element's size: a point of the true circle outside a disc's polygon) takes the
         displacement of the nearest point of the nearest element; farther out is a ValueError
         naming the point (:func:`probe_matrix`)."""
-        pts = np.asarray(reference_points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != self.dim:
-            raise ValueError(f"reference points must have shape (n, {self.dim}), got {pts.shape}")
-        u = self.u.reshape(-1, self.dim)
-        out = np.empty_like(pts)
-        # Points that are nodes (probe points usually are) take the nodal value: skfem's element
-        # search can miss points on the boundary by round-off.
-        scale = 1e-9 * np.abs(self.X).max()
-        d2, idx = _nearest(self.X, pts)
-        on_node = d2 <= scale**2
-        out[on_node] = pts[on_node] + u[idx[on_node]]
-        if (~on_node).any():
-            out[~on_node] = pts[~on_node] + probe_matrix(self.scalar, pts[~on_node]) @ u
-        return out
+        return positions_at(self.scalar, self.X, self.u, reference_points)
 
     # -- forces -----------------------------------------------------------------------------
 
