@@ -68,6 +68,19 @@ def disc_node_fibres():
     return mesh, material, {"fibres": fibres, "pressures": {"boundary": lambda load: 0.2 * load**2}}, 0.05
 
 
+def valve_by_subdomain():
+    """A stiff neo-Hookean lower leaflet and a fibre-reinforced upper one (cell fibres)."""
+    mesh = valve()
+    both = materials.BySubdomain(
+        [
+            ("lower", mesh.subdomains["lower"], materials.make("neo_hookean", 2, E=5.6e7, nu=0.4)),
+            ("upper", mesh.subdomains["upper"], materials.make("valve_fibre", 2, C0=2.0e5, C1=1.0e6, kappa_s=1.0e5)),
+        ],
+        mesh.nelements,
+    )
+    return mesh, both, {"fibres": {"f": valve_fibres(mesh)}, "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8}}, 0.02
+
+
 CASES_2D = {
     "valve_neo_hookean_tethers": lambda: (
         valve(),
@@ -81,6 +94,7 @@ CASES_2D = {
         {"fibres": {"f": valve_fibres(valve())}, "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8}},
         0.02,
     ),
+    "valve_by_subdomain": lambda: valve_by_subdomain(),
     "disc_neo_hookean_pressure": lambda: (
         meshes.disc(center=(0.5, 0.5), radius=0.2, refinements=4, element="P2"),
         materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0),
@@ -314,9 +328,15 @@ def test_mpi_two_ranks(tmp_path: Path):
     assert relative(np.load(tmp_path / "f3d.npy"), f1) < 1e-12
 
 
-def test_materials_by_subdomain_are_refused_with_one_line():
-    m = meshes.valve_leaflets(cells_through=2, cells_along=8, element="P2")
-    mat = materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0)
-    both = materials.BySubdomain([("lower", m.subdomains["lower"], mat), ("upper", m.subdomains["upper"], mat)], m.nelements)
-    with pytest.raises(ValueError, match="materials by subdomain run on the scikit-fem back end only"):
-        DolfinxSolid(m, both)
+def test_materials_by_subdomain_evaluate_each_part_with_its_own_material(rng):
+    """Each part's stress on its cells: the stiff leaflet's force is the stiff material's alone."""
+    mesh, both, kw, amplitude = valve_by_subdomain()
+    _, mixed = pair(mesh, both, **kw)
+    _, stiff = pair(mesh, both.parts[0][2], **kw)
+    chi = mixed.X + smooth_displacement(mixed.X, rng, amplitude)
+    lower = np.unique(np.asarray(mixed.scalar.element_dofs)[:, mesh.subdomains["lower"]])
+    upper = np.unique(np.asarray(mixed.scalar.element_dofs)[:, mesh.subdomains["upper"]])
+    only_lower = np.setdiff1d(lower, upper)
+    f, fs = mixed.force(chi), stiff.force(chi)
+    assert relative(f[only_lower], fs[only_lower]) < 1e-12
+    assert relative(f[upper], fs[upper]) > 1e-3  # the upper leaflet's material differs

@@ -63,3 +63,20 @@ def test_scene_runs_on_dolfinx_as_on_skfem(scene):
         scale = np.abs(ref).max()
         assert scale > 0, key
         assert np.abs(got - ref).max() <= tol * scale, (key, np.abs(got - ref).max() / scale)
+
+
+def test_materials_by_subdomain_run_on_dolfinx_as_on_skfem():
+    # a stiff lower and a soft upper leaflet (each part's UFL stress over its tagged cells)
+    mixed = {
+        "lower": {"name": "neo_hookean", "E": 5.6e7, "nu": 0.4},
+        "upper": {"name": "neo_hookean", "E": 5.6e5, "nu": 0.4},
+    }
+    over = {**SHORT["valve2d"], "time.dt": 1e-5, "time.end": 3e-5, "solid.material": mixed}
+    got = {}
+    for backend in ("skfem", "dolfinx"):
+        sim = Simulation.from_scene("valve2d", {**over, "backend": backend})
+        sim.run()
+        got[backend] = sim.solid.positions() - sim.solid.X
+    scale = np.abs(got["skfem"]).max()
+    assert scale > 0
+    assert np.abs(got["dolfinx"] - got["skfem"]).max() <= 1e-10 * scale

@@ -79,8 +79,6 @@ def DolfinxSolid(mesh, material, comm: MPI.Comm | None = None, **options: Any) -
     same arguments and gets the same (replicated) positions, displacements and forces.
     Boundary parts must be exterior facets.
     """
-    if hasattr(material, "parts"):
-        raise ValueError("solid: materials by subdomain run on the scikit-fem back end only (on dolfinx, one material a body)")
     return Solid(mesh, material, assembler=DolfinxSolidAssembler, comm=MPI.COMM_WORLD if comm is None else comm, **options)
 
 
@@ -236,12 +234,30 @@ class DolfinxSolidAssembler:
 
     def _material_terms(self, material, fibres: Mapping[str, FloatArray], F, v, dx):
         """The material's force ``-int P : grad v dX`` with ``P = d psi / d F`` and its stored
-        energy ``int psi dX`` (no follower-pressure part)."""
+        energy ``int psi dX`` (no follower-pressure part); for materials by subdomain
+        (:class:`afsi.materials.BySubdomain`) the sum of each part's over its cells (a cell tag
+        per part)."""
+        fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
+        if not hasattr(material, "parts"):
+            return self._one_material(material, fib, F, v, dx)
+        d = self.dim
+        tag_of_element = np.zeros(material.nelements, np.int32)
+        for k, (_, elements, _) in enumerate(material.parts):
+            tag_of_element[elements] = k + 1
+        cells = np.arange(self._cell_element.size, dtype=np.int32)
+        tags = dmesh.meshtags(self.dmesh, d, cells, tag_of_element[self._cell_element])
+        dx_tagged = ufl.Measure("dx", domain=self.dmesh, subdomain_data=tags, metadata=dx.metadata())
+        b = energy = None
+        for k, (_, _, m) in enumerate(material.parts):
+            bk, ek = self._one_material(m, fib, F, v, dx_tagged(k + 1))
+            b, energy = (bk, ek) if b is None else (b + bk, energy + ek)
+        return b, energy
+
+    def _one_material(self, material, fib, F, v, dx):
         params = {
             k: (fem.Constant(self.dmesh, PETSc.ScalarType(val)) if isinstance(val, (int, float)) and not isinstance(val, bool) else val)
             for k, val in material.params.items()
         }
-        fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
         psi = material.psi(F, params, fib, ufl)
         P = ufl.diff(psi, F)
         return -ufl.inner(P, ufl.grad(v)) * dx, psi * dx
