@@ -11,7 +11,7 @@ import scipy.sparse as sp
 
 import afsi
 from afsi import materials, meshes
-from afsi.bodies import Bodies, Member, Penalty, RigidBody, hydrodynamic_force
+from afsi.bodies import Bodies, Member, Penalty, RigidBody, hydrodynamic_force, part_shares
 from afsi.errors import SceneError, SimulationError
 from afsi.run import Run, guards
 from afsi.run.forces import _frequency, strouhal
@@ -119,6 +119,17 @@ def test_the_hydrodynamic_force_and_moment_are_minus_what_the_body_spreads():
     assert hydrodynamic_force(F, X)[1] is None
 
 
+def test_part_shares_split_each_node_and_add_up_to_one_over_parts_that_cover_the_mesh():
+    m = meshes.valve_leaflets(cells_through=2, cells_along=8, element="P2")
+    lower, upper = (part_shares(m, m.subdomains[p]) for p in ("lower", "upper"))
+    assert np.allclose(lower + upper, 1.0, rtol=0, atol=1e-14)
+    assert np.all((lower >= 0) & (lower <= 1)) and 0 < np.count_nonzero(lower) < lower.size
+    # a node inside one part has all of its share there
+    inner = np.unique(np.asarray(m.scalar_basis().element_dofs)[:, m.subdomains["lower"]])
+    assert np.all(lower[inner] > 0)
+    assert np.all(lower[np.setdiff1d(np.arange(lower.size), inner)] == 0.0)
+
+
 def test_the_frequency_of_a_sampled_sine_and_its_strouhal_number():
     t = np.linspace(0.0, 10.0, 4001)
     y = 0.3 + np.sin(2 * np.pi * 3.1 * t + 0.4)
@@ -191,6 +202,67 @@ def test_a_scene_of_two_bodies_runs_and_reports_the_held_bodys_force(tmp_path):
     written = json.loads((out / "summary.json").read_text())["summary"]["forces"]
     assert written["post"]["fx"]["last"] == pytest.approx(forces["fx"]["last"])
     assert set(summary["bodies"]) == {"soft", "post"}
+
+
+def test_the_forces_on_a_body_s_parts_add_up_to_its_force_and_mirror_each_other(tmp_path):
+    # a disc in the middle of a channel that is symmetric about its centre line: the upper half
+    # is lifted as much as the lower half is pushed down, and both halves take half the drag
+    halves = {"upper": "y > 0.205", "lower": "y < 0.205"}
+    over = {
+        "fluid.cells": [44, 8],
+        "solid.mesh.refinements": 2,
+        "solid.mesh.center": [0.2, 0.205],
+        "solid.mesh.subdomains": halves,
+        "solid.forces.about": [0.2, 0.205],
+        "solid.forces.parts": ["upper", "lower"],
+        "time.end": 0.4,
+    }
+    sim = afsi.Simulation.from_scene("cylinder_2d1", over)
+    assert "solid_upper_fx" in sim.probe_columns and "solid_lower_lift_coefficient" in sim.probe_columns
+    f = sim.run()["forces"]["solid"]
+    up, low = f["parts"]["upper"], f["parts"]["lower"]
+    for k in ("fx", "fy", "moment", "drag_coefficient"):
+        assert up[k]["last"] + low[k]["last"] == pytest.approx(f[k]["last"], rel=1e-10, abs=1e-14)
+    assert up["fy"]["last"] > 0 > low["fy"]["last"]
+    assert up["fy"]["last"] == pytest.approx(-low["fy"]["last"], rel=1e-6)
+    assert up["fx"]["last"] == pytest.approx(low["fx"]["last"], rel=1e-6)
+    assert abs(f["fy"]["last"]) < 1e-6 * f["fx"]["last"]
+    with pytest.raises(SceneError, match=r"solid\.forces\.parts: unknown subdomain 'middle'"):
+        afsi.Simulation.from_scene("cylinder_2d1", {**over, "solid.forces.parts": ["middle"]})
+    with pytest.raises(SceneError, match=r"solid\.forces\.parts must be a list"):
+        afsi.Simulation.from_scene("cylinder_2d1", {**over, "solid.forces.parts": "upper"})
+
+
+def test_a_resumed_run_s_force_summary_covers_the_whole_run(tmp_path):
+    from afsi.cli import main
+
+    base = ["--set", "fluid.cells=[44,8]", "--set", "solid.mesh.refinements=2", "--set", "output.checkpoint_every=25"]
+    assert main(["run", "cylinder_2d1", *base, "--set", "time.end=0.2", "--out", str(tmp_path / "a")]) == 0
+    assert main(["run", "--resume", str(tmp_path / "a"), "--set", "time.end=0.4"]) == 0
+    assert main(["run", "cylinder_2d1", *base, "--set", "time.end=0.4", "--out", str(tmp_path / "b")]) == 0
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text())["summary"]["forces"]["solid"] for d in ("a", "b"))
+    # the impulsive start's drag (the run's largest) is in the resumed run's maximum too
+    assert a["drag_coefficient"] == b["drag_coefficient"]
+    assert a["fx"]["max"] > 2 * a["fx"]["last"]
+    ck = np.load(tmp_path / "a" / "checkpoint.npz")
+    assert ck["forces_rows"].shape == (100, 7) and ck["forces_times"][-1] == pytest.approx(0.4)
+
+
+def test_a_mesh_s_subdomains_by_conditions_on_the_element_centroids():
+    sim = afsi.Simulation.from_scene("cylinder_2d1", {"solid.mesh.subdomains": {"front": "x < 0.2", "back": "x >= 0.2"}})
+    m = sim.solid.by_name["solid"].body.mesh
+    centroids = m.mesh.p[:, m.mesh.t].mean(axis=1)
+    assert np.array_equal(m.subdomains["front"], np.flatnonzero(centroids[0] < 0.2))
+    assert m.subdomains["front"].size + m.subdomains["back"].size == m.nelements
+    for regions, message in (
+        ({"a": "x"}, r"solid\.mesh\.subdomains\.a: 'x' is not a condition"),
+        ({"a": "q < 1"}, r"solid\.mesh\.subdomains\.a: cannot evaluate condition 'q < 1'"),
+        ({"a": "x < 0"}, r"solid\.mesh\.subdomains\.a: no element's centroid meets 'x < 0'"),
+        ({"all": "x < 1"}, r"solid\.mesh\.subdomains\.all: the disc mesh already has a subdomain 'all'"),
+        ("x < 1", r"solid\.mesh\.subdomains must be a table"),
+    ):
+        with pytest.raises(SceneError, match=message):
+            afsi.Simulation.from_scene("cylinder_2d1", {"solid.mesh.subdomains": regions})
 
 
 def test_the_example_scene_of_bodies_runs(tmp_path):

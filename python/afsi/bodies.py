@@ -16,7 +16,8 @@ on them.
   them (``force``, ``tangent``, ``positions``, ``X``, ``u``).
 * :func:`hydrodynamic_force`: the force the fluid exerts on a body, the negative of what it spreads
   into the fluid (``-sum_A b_A`` over its nodes: the elastic stresses sum to zero, so what is left
-  is its penalty, tethers and loads), and in 3D (and as a scalar in 2D) its moment about a point.
+  is its penalty, tethers and loads), and in 3D (and as a scalar in 2D) its moment about a point;
+  :func:`part_shares` splits it over named parts (subdomains) of a body.
 
 Every array here is Lagrangian and replicated (the same on every MPI rank), so one code serves
 both back ends.
@@ -35,7 +36,7 @@ import skfem
 
 from afsi.solid import positions_at
 
-__all__ = ["Bodies", "Member", "Penalty", "RigidBody", "hydrodynamic_force"]
+__all__ = ["Bodies", "Member", "Penalty", "RigidBody", "hydrodynamic_force", "part_shares"]
 
 FloatArray = npt.NDArray[np.float64]
 Motion = Callable[[FloatArray, float], FloatArray]
@@ -247,6 +248,18 @@ class Bodies:
     def deviations(self, positions: FloatArray, t: float) -> dict[str, float]:
         """Each penalized body's largest distance from its target."""
         return {m.name: m.penalty.deviation(positions[self.slice(m.name)], t) for m in self.members if m.penalty is not None}
+
+
+def part_shares(mesh, elements: npt.ArrayLike, intorder: int | None = None) -> FloatArray:
+    """Each node's share (0 to 1) in the part of ``mesh`` (a :class:`afsi.meshes.SolidMesh`)
+    made of ``elements``: the diagonal of the mass matrix over the part's elements over that of
+    the whole mesh. A nodal force ``F_A`` is a force density times the node's (lumped) measure,
+    so ``share_A F_A`` is the part's portion of it; disjoint parts that cover the mesh have shares
+    that add up to one at every node."""
+    order = mesh.default_intorder(intorder)
+    whole = skfem.Basis(mesh.mesh, mesh.element, intorder=order)
+    part = skfem.Basis(mesh.mesh, mesh.element, intorder=order, elements=np.asarray(elements))
+    return _mass.assemble(part).diagonal() / _mass.assemble(whole).diagonal()
 
 
 def hydrodynamic_force(F: FloatArray, positions: FloatArray, about: FloatArray | None = None) -> tuple[FloatArray, FloatArray | None]:

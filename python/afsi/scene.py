@@ -448,6 +448,31 @@ def velocity_expression(components, dim: int, key: str) -> Callable[[np.ndarray,
     return g
 
 
+def region_expression(text: Any, dim: int, key: str) -> Callable[[np.ndarray], np.ndarray]:
+    """``inside(x)``: a condition in ``x``, ``y`` (``z``) (e.g. ``"x > 0.25"``,
+    ``"(x - 0.2)**2 + (y - 0.2)**2 < 0.05**2"``, combined with ``&`` and ``|``) at points ``x``
+    ``(dim, n)`` as a boolean array ``(n,)``."""
+    if not isinstance(text, str):
+        raise SceneError(f"{key}: give a condition in x, y{', z' if dim == 3 else ''} as a string, got {text!r}")
+    try:
+        code = compile(text, key, "eval")
+    except SyntaxError as e:
+        raise SceneError(f"{key}: cannot parse condition {text!r}: {e.msg}") from None
+
+    def inside(x: np.ndarray) -> np.ndarray:
+        env = dict(_EXPR_NAMES, x=x[0], y=x[1], z=x[2] if len(x) > 2 else 0.0 * x[0])
+        try:
+            v = np.asarray(eval(code, {"__builtins__": {}}, env))  # noqa: S307 - restricted namespace
+        except Exception as e:  # noqa: BLE001 - reported with the key
+            raise SceneError(f"{key}: cannot evaluate condition {text!r}: {e}") from None
+        if v.dtype != bool:
+            raise SceneError(f"{key}: {text!r} is not a condition (true or false at each point; compare with <, >, ==)")
+        return np.broadcast_to(v, x[0].shape)
+
+    inside(np.zeros((dim, 1)))  # so that unknown names fail at set-up
+    return inside
+
+
 def scalar_expression(text: str, key: str) -> Callable[[float], float]:
     """``p(t)`` from an expression in ``t`` (e.g. a ramp ``"1e5 * minimum(t / 0.05, 1)"``)."""
     try:

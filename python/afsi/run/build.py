@@ -199,15 +199,36 @@ def body_force(ctx: Context, fluid) -> Callable[[float], Any]:
 
 
 def _mesh(spec: Mapping[str, Any], key: str = "solid"):
+    """The mesh of ``spec`` (``kind`` and its builder's arguments) and, with ``subdomains =
+    {NAME = "condition in x, y, z"}``, those named sets of the elements whose centroids meet the
+    conditions (in the reference configuration; beside the subdomains the mesh has)."""
     m = dict(spec)
     kind = m.pop("kind", None)
+    regions = m.pop("subdomains", None)
     builders = mesh_builders()
     if kind not in builders:
         raise SceneError(f"{key}.mesh.kind: unknown mesh {kind!r}; valid: {', '.join(builders)}")
     try:
-        return kind, builders[kind](**m)
+        mesh = builders[kind](**m)
     except (TypeError, ValueError) as e:
         raise SceneError(f"{key}.mesh: {e}") from None
+    if regions is None:
+        return kind, mesh
+    if not isinstance(regions, dict) or not regions:
+        raise SceneError(f'{key}.mesh.subdomains must be a table {{NAME = "condition in x, y, z", ...}}, got {regions!r}')
+    sk = mesh.mesh
+    centroids = sk.p[:, sk.t].mean(axis=1)
+    named = dict(mesh.subdomains)
+    for name, text in regions.items():
+        where = f"{key}.mesh.subdomains.{name}"
+        if name in named:
+            raise SceneError(f"{where}: the {kind} mesh already has a subdomain {name!r}")
+        elements = np.flatnonzero(scenes.region_expression(text, mesh.dim, where)(centroids))
+        if elements.size == 0:
+            raise SceneError(f"{where}: no element's centroid meets {text!r}")
+        named[name] = elements
+    named.pop("all")
+    return kind, type(mesh)(sk, mesh.element_name, mesh.boundaries, named, check=False)
 
 
 def fibres(mesh, spec: Mapping[str, Any], prefix: str = "solid") -> dict[str, Any]:

@@ -8,6 +8,7 @@ A body reports its force when it is held or driven, or when its table has ``forc
     about = [0.2, 0.2]                                       # the moment's point
     coefficients = {density = 1.0, speed = 1.0, length = 0.1}  # drag and lift coefficients
     published = {drag_coefficient = [5.57, 5.59]}            # intervals the summary checks
+    parts = ["cylinder", "flag"]                             # subdomains with forces of their own
 
 The force is the fluid's on the body (:func:`afsi.bodies.hydrodynamic_force`: the negative of
 what the body spreads into the fluid), recorded after every step. Its columns are
@@ -16,10 +17,13 @@ out-of-plane axis) or ``NAME_mx``, ``NAME_my``, ``NAME_mz`` (3D); with ``coeffic
 and lift coefficients ``NAME_drag_coefficient`` and ``NAME_lift_coefficient``,
 ``C = 2 F / (rho U^2 L)`` of the force along x and along y (in 3D over the area ``L^2``); for a held
 or driven body ``NAME_deviation`` and ``NAME_rms_deviation``, its nodes' largest and root mean
-square distance from their targets. The summary holds the
-last, minimum and maximum of each, and the Strouhal number ``f L / U`` of a periodic lift
-(``f`` from the upward crossings of its mean over the run's second half; None with fewer than
-three), and each published interval with the measured value and whether it lies inside.
+square distance from their targets. Each of ``parts`` (subdomains of the body's mesh) has the
+force, moment and coefficients of its own, ``NAME_PART_fx`` and so on: the fluid's force on the
+part, each node's force weighted by its share in the part (:func:`afsi.bodies.part_shares`; the
+parts of a body that they cover add up to its force). The summary holds the last, minimum and
+maximum of each (the parts' under ``parts``), and the Strouhal number ``f L / U`` of a periodic
+lift (``f`` from the upward crossings of its mean over the run's second half; None with fewer
+than three), and each published interval with the measured value and whether it lies inside.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from afsi.bodies import Bodies, hydrodynamic_force
+from afsi.bodies import Bodies, hydrodynamic_force, part_shares
 from afsi.errors import SceneError
 
 __all__ = ["PUBLISHED", "BodyForces", "strouhal"]
@@ -50,11 +54,11 @@ def _positive(v: Any, key: str) -> float:
 
 
 class _Report:
-    def __init__(self, name: str, key: str, rows: slice, spec: dict[str, Any], dim: int, penalty) -> None:
+    def __init__(self, name: str, key: str, rows: slice, spec: dict[str, Any], dim: int, penalty, mesh) -> None:
         self.name, self.rows, self.dim, self.penalty = name, rows, dim, penalty
-        extra = set(spec) - {"about", "coefficients", "published"}
+        extra = set(spec) - {"about", "coefficients", "published", "parts"}
         if extra:
-            raise SceneError(f"{key}.forces: unknown key(s) {', '.join(sorted(extra))} (about, coefficients, published)")
+            raise SceneError(f"{key}.forces: unknown key(s) {', '.join(sorted(extra))} (about, coefficients, published, parts)")
         self.about = None
         if "about" in spec:
             a = spec["about"]
@@ -83,25 +87,43 @@ class _Report:
             if not isinstance(v, list) or len(v) != 2 or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in v) or v[0] > v[1]:
                 raise SceneError(f"{key}.forces.published.{k} must be an interval [low, high], got {v!r}")
             self.published[k] = (float(v[0]), float(v[1]))
+        parts = spec.get("parts", [])
+        if not isinstance(parts, list) or not all(isinstance(p, str) for p in parts) or len(set(parts)) != len(parts):
+            raise SceneError(f"{key}.forces.parts must be a list of the body's subdomains (names, each once), got {parts!r}")
+        for p in parts:
+            if p not in mesh.subdomains:
+                raise SceneError(f"{key}.forces.parts: unknown subdomain {p!r}; the mesh has {', '.join(sorted(mesh.subdomains))}")
+        self.parts = [(p, part_shares(mesh, mesh.subdomains[p])) for p in parts]
+        # (part or None, the column's name after the body's): the summary's keys
         axes = "xyz"[:dim]
-        self.columns = [f"{name}_f{a}" for a in axes]
+        own = [f"f{a}" for a in axes]
         if self.about is not None:
-            self.columns += [f"{name}_moment"] if dim == 2 else [f"{name}_m{a}" for a in axes]
+            own += ["moment"] if dim == 2 else [f"m{a}" for a in axes]
         if self.scale is not None:
-            self.columns += [f"{name}_drag_coefficient", f"{name}_lift_coefficient"]
+            own += ["drag_coefficient", "lift_coefficient"]
+        self.keys: list[tuple[str | None, str]] = [(None, c) for c in own]
         if penalty is not None:
-            self.columns += [f"{name}_deviation", f"{name}_rms_deviation"]
+            self.keys += [(None, "deviation"), (None, "rms_deviation")]
+        self.keys += [(p, c) for p, _ in self.parts for c in own]
+        self.columns = [f"{name}_{c}" if p is None else f"{name}_{p}_{c}" for p, c in self.keys]
 
-    def values(self, F: np.ndarray, X: np.ndarray, now: np.ndarray, t: float) -> list[float]:
-        """The force ``F`` spread from ``X``; the deviation of the positions ``now`` at ``t``."""
-        force, moment = hydrodynamic_force(F[self.rows], X[self.rows], self.about)
+    def _force(self, F: np.ndarray, X: np.ndarray) -> list[float]:
+        force, moment = hydrodynamic_force(F, X, self.about)
         vals = list(force)
         if moment is not None:
             vals += list(moment)
         if self.scale is not None:
             vals += [self.scale * force[0], self.scale * force[1]]
+        return vals
+
+    def values(self, F: np.ndarray, X: np.ndarray, now: np.ndarray, t: float) -> list[float]:
+        """The force ``F`` spread from ``X``; the deviation of the positions ``now`` at ``t``."""
+        F, X = F[self.rows], X[self.rows]
+        vals = self._force(F, X)
         if self.penalty is not None:
             vals += [self.penalty.deviation(now[self.rows], t), self.penalty.rms_deviation(now[self.rows], t)]
+        for _, share in self.parts:
+            vals += self._force(share[:, None] * F, X)
         return [float(v) for v in vals]
 
 
@@ -122,8 +144,12 @@ class BodyForces:
                 rows, penalty = slice(None), None
             if penalty is None and "forces" not in sd:
                 continue
-            self.reports.append(_Report(name, key, rows, dict(sd.get("forces") or {}), solid.dim, penalty))
+            mesh = member.body.mesh if isinstance(solid, Bodies) else solid.mesh
+            self.reports.append(_Report(name, key, rows, dict(sd.get("forces") or {}), solid.dim, penalty, mesh))
         self.columns = [c for r in self.reports for c in r.columns]
+        twice = sorted({c for c in self.columns if self.columns.count(c) > 1})
+        if twice:
+            raise SceneError(f"forces: the column(s) {', '.join(twice)} would be written twice (rename a body or a part)")
         self.times: list[float] = []
         self.rows: list[list[float]] = []
 
@@ -139,6 +165,23 @@ class BodyForces:
         now = np.asarray(fsi.X)
         self.times.append(float(t))
         self.rows.append([v for r in self.reports for v in r.values(F, X, now, t)])
+
+    def series(self, count: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The first ``count`` (default: all) recorded times ``(n,)`` and rows ``(n, columns)``:
+        what a checkpoint keeps, so that a resumed run's summary covers the whole run."""
+        n = len(self.rows) if count is None else int(count)
+        return np.asarray(self.times[:n], dtype=float), np.asarray(self.rows[:n], dtype=float).reshape(n, len(self.columns))
+
+    def load(self, times: np.ndarray, rows: np.ndarray) -> None:
+        """Replaces the record with a checkpoint's :meth:`series`."""
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != len(self.columns) or rows.shape[0] != np.size(times):
+            raise SceneError(
+                f"checkpoint: its force record has {rows.shape[-1] if rows.ndim == 2 else '?'} columns, this scene's "
+                f"{len(self.columns)} ({', '.join(self.columns)}); resume with the same bodies and forces tables"
+            )
+        self.times = [float(t) for t in np.ravel(times)]
+        self.rows = [list(r) for r in rows]
 
     def last(self) -> list[float]:
         """The last recorded values (NaN before the first step), in the order of :attr:`columns`."""
@@ -173,12 +216,15 @@ class BodyForces:
         for r in self.reports:
             body: dict[str, Any] = {}
             cols = {}
-            for c in r.columns:
+            for part, short in r.keys:
                 col = data[:, j]
                 j += 1
-                short = c[len(r.name) + 1 :]
-                cols[short] = col
-                body[short] = {"last": float(col[-1]), "min": float(col.min()), "max": float(col.max())}
+                values = {"last": float(col[-1]), "min": float(col.min()), "max": float(col.max())}
+                if part is None:
+                    cols[short] = col
+                    body[short] = values
+                else:
+                    body.setdefault("parts", {}).setdefault(part, {})[short] = values
             if r.scale is not None:
                 lift = cols["lift_coefficient"]
                 f = _frequency(t[second_half], lift[second_half])

@@ -143,6 +143,8 @@ class Simulation:
             st["X"] = self.fsi.X
         elif self.solid is not None:
             st["solid_u"] = self.solid.u
+        if self.forces:
+            st["forces_count"] = len(self.forces.rows)  # (the rows themselves only when saved)
         return st
 
     def restore(self, st: Mapping[str, Any]) -> None:
@@ -169,11 +171,18 @@ class Simulation:
             self.fsi.set_positions(np.array(st["X"], dtype=float))
         elif self.solid is not None and "solid_u" in st:
             self.solid.u = np.array(st["solid_u"], dtype=float)
+        if self.forces and "forces_rows" in st:  # a checkpoint's record of the forces
+            self.forces.load(st["forces_times"], st["forces_rows"])
+        elif self.forces and "forces_count" in st:  # a state of this run: the record up to it
+            n = int(st["forces_count"])
+            del self.forces.times[n:], self.forces.rows[n:]
 
     def save(self, path: str, st: Mapping[str, Any] | None = None) -> None:
         """Writes a checkpoint (``.npz``) of ``st`` (default: the current state), fluid fields in
         lattice order. Every rank calls it (the fields are gathered); rank 0 writes."""
         st = dict(self.state() if st is None else st)
+        if self.forces:
+            st["forces_times"], st["forces_rows"] = self.forces.series(st.pop("forces_count", None))
         if self.fluid is not None:
             sp = self.fluid.spaces
             st.update(u=sp.to_lattice(st["u"]), p=sp.to_lattice(st["p"], "pressure"), lattice=True)
