@@ -15,7 +15,7 @@ all: develop
 $(DEPS): pyproject.toml Makefile
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "ruff>=0.17,<0.18"
+	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "imageio-ffmpeg>=0.4" "ruff>=0.17,<0.18"
 	touch $@
 
 # Builds the extension (release, abi3) and installs afsi into .venv in editable form.
@@ -51,7 +51,8 @@ develop-dolfinx: develop $(DDEPS)
 
 # The main job on the default back end: the 2D valve on a coarse fluid mesh (64 x 16 cells, dt
 # 1e-4, the full 3 s); leaves demo-output/probes.png (tip curves over the published ones),
-# ParaView files (fluid.xdmf, solid.xdmf), probes.csv and summary.json.
+# speed_t2.3.png (the flow through the open valve), ParaView files (fluid.xdmf, solid.xdmf),
+# probes.csv and summary.json.
 demo: develop
 	$(VENV)/bin/afsi run valve2d --set fluid.cells=[64,16] --set time.dt=1e-4 --out demo-output --force
 

@@ -11,6 +11,10 @@
 ``afsi accuracy SCENE --sweep key=v1,v2,... [--sweep ...] [--set ...] [--out DIR] [--force]``, ``afsi accuracy --study NAME``
     runs a grid of settings and writes the error against the scene's reference and the run time
     (accuracy.csv, accuracy.json, accuracy.png: see afsi.accuracy and docs/accuracy.md).
+``afsi plot DIR [--field F] [--time T ...] [--frame N ...] [--slice z=0.2] [--mesh] [--animate [--format gif|mp4]] [--out DEST]``
+    draws the run in DIR from its outputs (finished or still running): the field on the box with
+    the deformed solid on top, one PNG per frame (default: the last), or all frames as an
+    animation with the probe curves beside it (see afsi.pictures).
 ``afsi scenes [--show NAME]``
     lists the built-in scenes, or prints one as a complete TOML file to copy and edit.
 
@@ -83,6 +87,27 @@ def _accuracy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot(args: argparse.Namespace) -> int:
+    """``afsi plot``: pictures of a run from its outputs (afsi.pictures)."""
+    from afsi import pictures
+
+    paths = pictures.pictures(
+        args.dir,
+        field=args.field,
+        times=args.time,
+        frames=args.frame,
+        slice=args.slice,
+        mesh=args.mesh,
+        animate=args.animate,
+        fmt=args.format,
+        fps=args.fps,
+        dest=args.out,
+    )
+    for p in paths:
+        print(p)
+    return 0
+
+
 def _rank() -> int:
     """This process's MPI rank (0 without MPI; mpi4py only where it is already imported)."""
     mpi = sys.modules.get("mpi4py.MPI")
@@ -107,6 +132,19 @@ def main(argv: list[str] | None = None) -> int:
     ac.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene key in every run (value as TOML)")
     ac.add_argument("--out", metavar="DIR", help="output folder (default accuracy-SCENE)")
     ac.add_argument("--force", action="store_true", help="overwrite a non-empty output folder")
+    pl = sub.add_parser("plot", help="pictures of a run from its outputs: the field with the solid on top, or an animation")
+    pl.add_argument("dir", metavar="DIR", help="the --out folder of an afsi run (finished or still running)")
+    pl.add_argument("--field", help="speed (default), u, v, w, pressure or vorticity")
+    pl.add_argument("--time", type=float, nargs="+", metavar="T", help="the frames nearest these times (default: the last frame)")
+    pl.add_argument("--frame", type=int, nargs="+", metavar="N", help="frames by index (negative from the end)")
+    pl.add_argument(
+        "--slice", metavar="AXIS=VALUE", help="3D: the plane to draw, e.g. z=0.2 (default: the middle one normal to the box's shortest side)"
+    )
+    pl.add_argument("--mesh", action="store_true", help="draw the solid's element edges, not only its outline")
+    pl.add_argument("--animate", action="store_true", help="all frames as an animation, the probe curves beside them")
+    pl.add_argument("--format", default="gif", choices=("gif", "mp4"), help="the animation's format (mp4 needs imageio-ffmpeg)")
+    pl.add_argument("--fps", type=int, default=8, help="the animation's frames a second")
+    pl.add_argument("--out", metavar="DEST", help="the folder for the pictures (default: DIR)")
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument("--show", metavar="NAME", help="print a built-in scene as a TOML file")
     args = ap.parse_args(argv)
@@ -122,6 +160,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "accuracy":
             return _accuracy(args)
+        if args.command == "plot":
+            return _plot(args)
         return _run(args)
     except (SceneError, SimulationError) as e:
         if _rank() == 0:

@@ -144,7 +144,9 @@ BUILTIN: dict[str, dict[str, Any]] = {
         # dt: the paper's 1e-4 is beyond the explicit coupling's stability limit on 256 x 64
         # cells (about 4.4e-5 with P2 leaflets; see README, FSI).
         "time": {"dt": 4.0e-5, "end": 3.0},
-        "output": {"frames": 30, "probe_every": 10},
+        # the picture of the valve open (the top tip highest at t = 2.34 in the last cycle)
+        "output": {"frames": 30, "probe_every": 10, "pictures": {"times": [2.3]}},
+        "units": {"length": "cm", "time": "s", "mass": "g"},
         # afsi accuracy: the tip curves against Kamensky et al. 2015 over the run (probes every 10 steps).
         "accuracy": {
             "measure": "probe_curves",
@@ -226,6 +228,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
         # dt 5e-5: at 1e-4 the wall stiffened at full load is past the explicit elastic limit
         "time": {"dt": 5.0e-5, "end": 0.3},
         "output": {"frames": 30, "probe_every": 10},
+        "units": {"length": "cm", "time": "s", "mass": "g"},
     },
     "land_beam": {
         "description": (
@@ -243,6 +246,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
         },
         # Quasi-static: the loads ramp with t / end; dt is the load increment.
         "time": {"dt": 0.1, "end": 1.0},
+        "units": {"length": "mm", "pressure": "kPa"},
     },
     "land_ventricle": {
         "description": (
@@ -265,6 +269,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "clamped": ["base"],
             "pressure": {"endocardium": 10.0},
         },
+        "units": {"length": "mm", "pressure": "kPa"},
         "time": {"dt": 0.1, "end": 1.0},  # afsi accuracy: deformed z of the apices against Land et al. 2015 (value: their reported
         # result; band: the spread of the published codes).
         "accuracy": {
@@ -302,6 +307,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
         "coupling": {"kernel": "ib4", "integrator": "euler", "load": "adjoint"},
         "time": {"dt": 0.004, "end": 12.0},
         "output": {"frames": 12, "probe_every": 10},
+        "units": {"length": "m", "time": "s", "mass": "kg", "pressure": "Pa"},  # Schafer and Turek's
         # afsi accuracy: the drag coefficient at the end against the published interval's midpoint
         # (the lift is in the table too)
         "accuracy": {"measure": "forces_published", "reference": "published", "values": ["drag_coefficient"]},
@@ -399,7 +405,9 @@ SCHEMA: dict[str, Any] = {
     "probes": FREE,
     "reference": FREE,
     "time": {"dt": None, "end": None, "stability_check": None},
-    "output": {"frames": None, "every": None, "probe_every": None, "checkpoint_every": None},
+    "output": {"frames": None, "every": None, "probe_every": None, "checkpoint_every": None, "pictures": None},
+    # the names of the scene's units, for pictures and plots (values are plain numbers in them)
+    "units": {"length": None, "time": None, "mass": None, "pressure": None},
     "accuracy": FREE,  # afsi accuracy: the error measure and its reference (afsi/accuracy.py)
 }
 """Every key a scene may have (``None``: a value; ``FREE``: a table of the scene's own keys).
@@ -643,6 +651,14 @@ VALUE_KINDS: dict[str, tuple] = {
     "output.every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
     "output.probe_every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
     "output.checkpoint_every": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
+    "output.pictures": (
+        lambda v: v is True or v is False or isinstance(v, dict),
+        "true, false or a table of afsi plot's options (field, times, ...)",
+    ),
+    **{
+        f"units.{k}": (lambda v: isinstance(v, str) and v.strip() != "", "the name of a unit (a string)")
+        for k in ("length", "time", "mass", "pressure")
+    },
 }
 
 

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from afsi import pictures
 from afsi.errors import SceneError, SimulationError
 from afsi.run.outputs import CHECKPOINT, Outputs, cost_table, write_summary
 from afsi.run.progress import Progress, StepProgress
@@ -51,6 +52,8 @@ class Run:
         self, sim: Simulation, out: str | None = None, resumed_from: int | None = None, title: str | None = None, stream: Any = "stderr"
     ) -> None:
         self.sim, self.out, self.resumed_from, self.title = sim, out, resumed_from, title
+        self.pictures = pictures.scene_pictures(sim.scene)  # output.pictures: checked before the run
+        self.picture_files: list[str] = []
         self.stream = sys.stderr if stream == "stderr" else stream
 
     @classmethod
@@ -141,6 +144,9 @@ class Run:
         if outputs is not None:
             t0 = time.perf_counter()
             outputs.close()
+            if self.pictures is not None and sim.rank == 0:  # drawn from the files just closed
+                self.picture_files = pictures.pictures(out, **self.pictures)
+                self._say(f"afsi: pictures: {', '.join(os.path.basename(p) for p in self.picture_files)}")
             sim.timers["output"] += time.perf_counter() - t0
         summary = sim.summary()
         if out and sim.rank == 0:
