@@ -77,21 +77,28 @@ class PictureError(SceneError):
 @dataclass
 class _Series:
     """One XDMF time series (its files in resume order): the reference points ``(n, d)``, the
-    cells ``(type, (m, k))`` and, per frame, its time and (file, step index)."""
+    cells ``(type, (m, k))`` and, per frame, its time and where its data are (the ``.xdmf`` file
+    and its step's element)."""
 
     points: FloatArray
     cells: tuple[str, np.ndarray]
     times: FloatArray
-    where: list[tuple[str, int]]
+    where: list[tuple[str, Any]]
 
     def read(self, k: int) -> dict[str, np.ndarray]:
-        import meshio.xdmf  # noqa: PLC0415
+        """Frame ``k``'s point data (name -> array), read from the ``.h5`` beside the ``.xdmf``."""
+        import h5py  # noqa: PLC0415
 
-        path, step = self.where[k]
-        with meshio.xdmf.TimeSeriesReader(path) as r:
-            r.read_points_cells()
-            _, point_data, _ = r.read_data(step)
-        return point_data
+        path, grid = self.where[k]
+        out = {}
+        for attr in grid.iter("Attribute"):
+            if attr.get("Center") != "Node":
+                continue
+            item = attr.find("DataItem")
+            name, dataset = item.text.strip().split(":")
+            with h5py.File(os.path.join(os.path.dirname(path), name), "r") as h5:
+                out[attr.get("Name")] = np.asarray(h5[dataset])
+        return out
 
 
 def _series_files(out: str, stem: str) -> list[str]:
@@ -108,37 +115,32 @@ def _series_files(out: str, stem: str) -> list[str]:
 def _read_series(files: Sequence[str]) -> _Series | None:
     """The frames of ``files`` (a later file's frames replace an earlier one's from its first
     time on, as a resumed run goes on from its checkpoint)."""
+    import xml.etree.ElementTree as ET  # noqa: PLC0415
+
     import meshio.xdmf  # noqa: PLC0415
 
     points = cells = None
     times: list[float] = []
-    where: list[tuple[str, int]] = []
+    where: list[tuple[str, Any]] = []
     for path in files:
         try:
-            with meshio.xdmf.TimeSeriesReader(path) as r:
-                p, c = r.read_points_cells()
-                ts = _step_times(path, r.num_steps)
+            if points is None:
+                with meshio.xdmf.TimeSeriesReader(path) as r:
+                    p, c = r.read_points_cells()
+                points, cells = np.asarray(p, dtype=float), (c[0].type, np.asarray(c[0].data))
+            collection = next(g for g in ET.parse(path).getroot().iter("Grid") if g.get("CollectionType") == "Temporal")
+            steps = [g for g in collection if g.tag == "Grid"]
+            ts = [float(g.find("Time").get("Value")) for g in steps]
         except Exception as e:  # noqa: BLE001 - a file being written, or not an XDMF series
             raise PictureError(f"cannot read {path}: {e}") from None
-        if points is None:
-            points, cells = np.asarray(p, dtype=float), (c[0].type, np.asarray(c[0].data))
         if ts:
             keep = [i for i, t in enumerate(times) if t < ts[0]]
             times, where = [times[i] for i in keep], [where[i] for i in keep]
             times += ts
-            where += [(path, k) for k in range(len(ts))]
+            where += [(path, g) for g in steps]
     if points is None or not times:
         return None
     return _Series(points, cells, np.asarray(times), where)
-
-
-def _step_times(path: str, n: int) -> list[float]:
-    """The ``Time`` values of an XDMF temporal collection's steps (from the index alone)."""
-    import xml.etree.ElementTree as ET  # noqa: PLC0415
-
-    root = ET.parse(path).getroot()
-    values = [float(e.get("Value")) for e in root.iter("Time")]
-    return values[:n]
 
 
 class RunFiles:
