@@ -429,7 +429,8 @@ class _FieldPicture:
         length = run.units.get("length")
         ax.set_xlabel(_label(self.h, length or ""))
         ax.set_ylabel(_label(self.v, length or ""))
-        cb = ax.figure.colorbar(self.image, ax=ax, shrink=0.9)
+        # beside the axes and as tall as they are (a wide channel's axes are much lower than the figure)
+        cb = ax.figure.colorbar(self.image, cax=ax.inset_axes((1.03, 0.0, 0.025, 1.0)))
         cb.set_label(_label(FIELDS[field] if field != "vorticity" or plane is None else f"vorticity {'xyz'[plane[0]]}", _unit(run, field)))
         self.lines = {name: ax.add_collection(LineCollection([], colors="k", linewidths=1.2)) for name in run.solids}
         grey = (0.85, 0.85, 0.85, 0.85)
