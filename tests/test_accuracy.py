@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 
 import numpy as np
 import pytest
@@ -32,6 +33,40 @@ def test_grid_is_the_product_with_the_last_key_fastest():
     g = accuracy.grid({"a": [1, 2], "b": ["x", "y", "z"]})
     assert len(g) == 6
     assert g[0] == {"a": 1, "b": "x"} and g[1] == {"a": 1, "b": "y"} and g[-1] == {"a": 2, "b": "z"}
+
+
+def test_keys_that_go_together_take_their_values_at_once():
+    g = accuracy.grid({"a": [1, 2], "b": ["x", "y"], "c": [5, 6]}, together=["a", "c"])
+    assert g == [{"a": 1, "b": "x", "c": 5}, {"a": 1, "b": "y", "c": 5}, {"a": 2, "b": "x", "c": 6}, {"a": 2, "b": "y", "c": 6}]
+    with pytest.raises(SceneError, match="as many values"):
+        accuracy.grid({"a": [1, 2], "c": [5]}, together=["a", "c"])
+    with pytest.raises(SceneError, match="does not sweep"):
+        accuracy.grid({"a": [1, 2]}, together=["a", "d"])
+
+
+def test_the_plot_s_series_follow_the_keys_that_go_with_the_lattice():
+    # a lattice sweep with its mesh refinement, and one extra refinement on one lattice
+    grids = [
+        {
+            "fluid.cells": [[4, 4], [8, 8]],
+            "solid.mesh.refinements": [1, 2],
+            "coupling.kernel": ["ib3"],
+            "together": ["fluid.cells", "solid.mesh.refinements"],
+        },
+        {"fluid.cells": [[8, 8]], "solid.mesh.refinements": [3], "coupling.kernel": ["ib3"]},
+    ]
+    keys = ["fluid.cells", "solid.mesh.refinements", "coupling.kernel"]
+    points = [p for g in grids for p in accuracy.grid({k: g[k] for k in keys}, g.get("together", ()))]
+    result = {"sweeps": {"fluid.cells": [[4, 4], [8, 8]], "solid.mesh.refinements": [1, 2, 3], "coupling.kernel": ["ib3"]}, "grids": grids}
+    result["runs"] = [{"settings": p} for p in points]
+    lines = accuracy.series(result)
+    assert {k: [r["settings"]["fluid.cells"] for r in v] for k, v in lines.items()} == {
+        "kernel=ib3": [[4, 4], [8, 8]],
+        "refinements=3, kernel=ib3": [[8, 8]],
+    }
+    # without the grids (an older result) each refinement is a series of its own
+    del result["grids"]
+    assert len(accuracy.series(result)) == 3
 
 
 TINY = ["--set", "time.end=0.04", "--set", "time.dt=0.02"]
@@ -122,11 +157,13 @@ def test_builtin_studies_name_scenes_with_an_accuracy_table():
         assert sc["accuracy"]["measure"] in accuracy.MEASURES, name
         assert sc["accuracy"]["reference"] in accuracy.REFERENCE_KINDS, name
         for g in st["sweeps"] if isinstance(st["sweeps"], list) else [st["sweeps"]]:
-            for key, values in g.items():
-                resolve(st["scene"], dict(st.get("overrides", {})) | {key: values[-1]})
+            keys = {k: v for k, v in g.items() if k != accuracy.TOGETHER}
+            for point in accuracy.grid(keys, g.get(accuracy.TOGETHER, ())):
+                resolve(st["scene"], dict(st.get("overrides", {})) | point)
 
 
-def test_markdown_is_generated_from_the_json(tmp_path):
+def test_markdown_is_generated_from_the_json(tmp_path, monkeypatch):
+    monkeypatch.setattr(accuracy, "_rayon_threads", lambda: 3)
     folder = tmp_path / "docs" / "accuracy"
     accuracy.run_sweep(
         "taylor_green",
@@ -140,6 +177,13 @@ def test_markdown_is_generated_from_the_json(tmp_path):
     text = open(md).read()
     assert "## taylor_green" in text and "accuracy/taylor_green/accuracy.png" in text
     assert "observed order" in text and "Not run" in text  # the other studies have no JSON here
+    assert "each on 3 threads." in text
+
+
+def test_the_thread_count_recorded_is_rayons(monkeypatch):
+    for env, want in (("2", 2), ("0", os.cpu_count()), ("", os.cpu_count()), ("x", os.cpu_count())):
+        monkeypatch.setenv("RAYON_NUM_THREADS", env)
+        assert accuracy._rayon_threads() == want
 
 
 def test_a_list_of_sweeps_runs_the_union_of_their_grids():
@@ -156,6 +200,18 @@ def test_a_list_of_sweeps_runs_the_union_of_their_grids():
         {"fluid.cells": [4, 4], "fluid.scheme": "ipcs"},
     ]
     assert res["sweeps"] == {"fluid.cells": [[4, 4], [8, 8]], "fluid.scheme": ["chorin", "ipcs"]}
+    # a lattice with its step: two runs, and the grid says which keys went together
+    res = accuracy.run_sweep(
+        "taylor_green",
+        [{"fluid.cells": [[4, 4], [8, 8]], "time.dt": [0.02, 0.01], "together": ["fluid.cells", "time.dt"]}],
+        None,
+        overrides={"time.end": 0.02},
+        stream=None,
+    )
+    runs = [(r["settings"], r["steps"]) for r in res["runs"]]
+    assert runs == [({"fluid.cells": [4, 4], "time.dt": 0.02}, 1), ({"fluid.cells": [8, 8], "time.dt": 0.01}, 2)]
+    assert res["grids"][0]["together"] == ["fluid.cells", "time.dt"]
+    assert list(accuracy.series(res)) == ["cells"]
 
 
 def test_forces_published_measures_the_chosen_published_values():

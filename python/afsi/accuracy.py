@@ -101,11 +101,28 @@ def parse_sweeps(texts: Sequence[str]) -> dict[str, list[Any]]:
     return out
 
 
-def grid(sweeps: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
+TOGETHER = "together"
+"""A study grid's key naming the swept keys that go together: their i-th values make one point
+(a lattice with its mesh refinement and its step), the other keys vary over every combination."""
+
+
+def grid(sweeps: Mapping[str, Sequence[Any]], together: Sequence[str] = ()) -> list[dict[str, Any]]:
     """Every combination of the swept values, the last key varying fastest (so the last grid point
-    takes every key's last value)."""
+    takes every key's last value); the keys in ``together`` (lists of one length) take their i-th
+    values at once, as one key at the place of the first of them."""
     keys = list(sweeps)
-    return [dict(zip(keys, combo)) for combo in itertools.product(*(sweeps[k] for k in keys))]
+    tied = [k for k in keys if k in together]
+    if unknown := [k for k in together if k not in sweeps]:
+        raise SceneError(f"accuracy: {TOGETHER} names {', '.join(unknown)}, which the grid does not sweep")
+    if len({len(sweeps[k]) for k in tied}) > 1:
+        raise SceneError(f"accuracy: the keys that go together ({', '.join(tied)}) need as many values each")
+    axes = [
+        [dict(zip(tied, vs)) for vs in zip(*(sweeps[t] for t in tied))] if tied and k == tied[0] else [{k: v} for v in sweeps[k]]
+        for k in keys
+        if k not in tied[1:]
+    ]
+    points = [{k: v for part in combo for k, v in part.items()} for combo in itertools.product(*axes)]
+    return [{k: p[k] for k in keys} for p in points]
 
 
 # --- error measures ---------------------------------------------------------------------------
@@ -346,9 +363,10 @@ def run_sweep(
     sweeps = {}
     for g in grids:
         for k, vs in g.items():
-            sweeps.setdefault(k, [])
-            sweeps[k] += [v for v in vs if v not in sweeps[k]]
-    if any(set(g) != set(sweeps) for g in grids):
+            if k != TOGETHER:
+                sweeps.setdefault(k, [])
+                sweeps[k] += [v for v in vs if v not in sweeps[k]]
+    if any(set(g) - {TOGETHER} != set(sweeps) for g in grids):
         raise SceneError("accuracy: every grid of a study sweeps the same keys")
     base = scenes.resolve(scene, overrides)  # fails early on a bad scene or override
     spec = dict(base.get("accuracy") or {})
@@ -368,7 +386,7 @@ def run_sweep(
         if os.path.isdir(out) and os.listdir(out) and not force:
             raise SceneError(f"output folder {out} exists and is not empty; use --force to overwrite it")
         os.makedirs(out, exist_ok=True)
-    points = [p for g in grids for p in grid({k: g[k] for k in sweeps})]
+    points = [p for g in grids for p in grid({k: g[k] for k in sweeps}, g.get(TOGETHER, ()))]
     _warm_up(scene, overrides | points[0])
     bar = Progress(len(points), stream, interval=0.0, pipe_interval=0.0, width=24)
     bar.update(0, f"runs 0/{len(points)}", f"{scene}: {len(points)} runs")
@@ -394,19 +412,25 @@ def run_sweep(
         "study": study,
         "overrides": overrides,
         "sweeps": {k: list(v) for k, v in sweeps.items()},
-        "grids": [{k: list(g[k]) for k in sweeps} for g in grids],
+        "grids": [{k: list(g[k]) for k in sweeps} | ({TOGETHER: list(g[TOGETHER])} if g.get(TOGETHER) else {}) for g in grids],
         "reference": kind,
         "measure": spec["measure"],
         "unit": "largest value difference from the finest run, relative"
         if kind == "finest"
         else next((r.get("unit") for r in runs if r.get("unit")), ""),
         "accuracy": spec,
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "machine": {"cpus": os.cpu_count(), "threads": _rayon_threads(), "platform": platform.platform(), "python": platform.python_version()},
         "runs": runs,
     }
     if out is not None:
         write_outputs(result, out)
     return result
+
+
+def _rayon_threads() -> int:
+    """The core's threads: rayon's global pool, ``RAYON_NUM_THREADS`` or one per CPU."""
+    t = os.environ.get("RAYON_NUM_THREADS", "")
+    return int(t) if t.isdigit() and int(t) > 0 else (os.cpu_count() or 1)
 
 
 def _compare_to_finest(runs: list[dict[str, Any]]) -> None:
@@ -462,12 +486,21 @@ def _fmt(v: Any) -> str:
 
 def series(result: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
     """The runs grouped for the plot: one series per combination of the swept keys other than the
-    first (the points of a series go along the first key), keyed by its label."""
+    first (the points of a series go along the first key), keyed by its label; in a grid whose
+    keys go together with the first (the lattice with its mesh and step), those keys move along
+    the series too."""
     keys = list(result["sweeps"])
     along, rest = keys[0], keys[1:]
+    grids = result.get("grids") or [result["sweeps"]]
+    # the runs are the grids' points in order: each run's keys that go with the first
+    tied = [
+        set(g.get(TOGETHER, ())) if along in g.get(TOGETHER, ()) else set() for g in grids for _ in grid({k: g[k] for k in keys}, g.get(TOGETHER, ()))
+    ]
+    if len(tied) != len(result["runs"]):
+        tied = [set()] * len(result["runs"])
     out: dict[str, list[dict[str, Any]]] = {}
-    for r in result["runs"]:
-        label = _label({k: r["settings"][k] for k in rest}) if rest else _label({along: "..."}).replace("=...", "")
+    for r, ties in zip(result["runs"], tied):
+        label = _label({k: r["settings"][k] for k in rest if k not in ties}) or _label({along: "..."}).replace("=...", "")
         out.setdefault(label, []).append(r)
     return out
 
@@ -584,27 +617,40 @@ STUDIES: dict[str, dict[str, Any]] = {
     "cylinder_2d1": {
         "scene": "cylinder_2d1",
         "about": "Schafer and Turek's steady flow past a cylinder (2D-1, Re 20): the drag and lift coefficients at t = 12 "
-        "against the published intervals, over the lattice (the disc's mesh refined with it), the kernel and the penalty",
+        "against the published intervals, over the lattice (the disc's mesh refined with it) for the kernels ib3 (the "
+        "scene's) and ib4, and on 220 x 41 cells the kernel ib6, the disc's mesh, the penalty and the step",
         "note": "The cylinder's diameter spans 5 to 80 lattice spacings (55 x 10 to 880 x 164 cells). The diffuse interface "
-        "(the kernel's support, two lattice spacings either side of the surface) makes the body act larger than it is, so the "
-        "drag comes out high and falls toward the published value as the lattice is refined; the kernel rows show the "
-        "width's part, the kappa row the penalty's compliance (a stiffer penalty holds the surface nodes closer, which "
-        "slip along the surface with the flow: the drag rises). The error falls about 2.5x to 3x a halving of the "
-        "spacing. The lift, a five-hundredth of the drag, is not converged: inside its interval on 440 x 82 cells, a "
-        "third of it on 880 x 164.",
+        "(the kernel's support, 1.5 lattice spacings either side of the surface for ib3, 2 for ib4, 3 for ib6) makes the "
+        "body act larger than it is, so the drag comes out high and falls toward the published value as the lattice is "
+        "refined, 2x to 4x a halving of the spacing: with ib3 0.9% high on 880 x 164 cells, with ib4 2.4%; ib3's error is "
+        "below ib4's on every lattice and ib6's above both. The other rows on 220 x 41 cells: the disc's mesh one "
+        "refinement coarser lowers the drag (its nodes a lattice spacing apart let the fluid through between them) and "
+        "one finer changes it by 0.2% (the mesh is resolved); a penalty ten times stiffer raises it by 2.7% (the surface "
+        "nodes slip less along the surface with the flow); a step four times smaller changes it by 0.1%. The lift, a "
+        "five-hundredth of the drag, is not converged (ib3: 0.0140, 0.0096, 0.0068 on 220 x 41 to 880 x 164 cells). The "
+        "runs went one at a time on one thread, beside the cylinder_2d2 study on the machine's other core.",
         "sweeps": [
-            {"fluid.cells": [c], "solid.mesh.refinements": [r], "coupling.kernel": ["ib4"], "solid.held.kappa": [1.0e5], "time.dt": [4.0e-3]}
-            for c, r in (([55, 10], 2), ([110, 20], 3), ([220, 41], 4), ([440, 82], 5), ([880, 164], 6))
+            {
+                "fluid.cells": [[55, 10], [110, 20], [220, 41], [440, 82], [880, 164]],
+                "solid.mesh.refinements": [2, 3, 4, 5, 6],
+                "coupling.kernel": [k],
+                "solid.held.kappa": [1.0e5],
+                "time.dt": [4.0e-3],
+                "together": ["fluid.cells", "solid.mesh.refinements"],
+            }
+            for k in ("ib3", "ib4")
         ]
         + [
+            {"fluid.cells": [[220, 41]], "solid.mesh.refinements": [4], "coupling.kernel": ["ib6"], "solid.held.kappa": [1.0e5], "time.dt": [4.0e-3]},
             {
                 "fluid.cells": [[220, 41]],
-                "solid.mesh.refinements": [4],
-                "coupling.kernel": ["ib3", "ib6"],
+                "solid.mesh.refinements": [3, 5],
+                "coupling.kernel": ["ib3"],
                 "solid.held.kappa": [1.0e5],
                 "time.dt": [4.0e-3],
             },
-            {"fluid.cells": [[220, 41]], "solid.mesh.refinements": [4], "coupling.kernel": ["ib4"], "solid.held.kappa": [1.0e6], "time.dt": [1.0e-3]},
+            {"fluid.cells": [[220, 41]], "solid.mesh.refinements": [4], "coupling.kernel": ["ib3"], "solid.held.kappa": [1.0e6], "time.dt": [1.0e-3]},
+            {"fluid.cells": [[220, 41]], "solid.mesh.refinements": [4], "coupling.kernel": ["ib3"], "solid.held.kappa": [1.0e5], "time.dt": [1.0e-3]},
         ],
     },
     "cylinder_2d2": {
@@ -622,8 +668,19 @@ STUDIES: dict[str, dict[str, Any]] = {
         # dt halves with the lattice spacing (AB3's limit) and kappa is as stiff as dt allows
         # (kappa dt^2 = 2.5, the penalty limit 1.14 dt)
         "sweeps": [
-            {"fluid.cells": [c], "solid.mesh.refinements": [r], "time.dt": [dt], "solid.held.kappa": [2.5 / dt**2]}
-            for c, r, dt in (([55, 10], 2, 2.0e-3), ([110, 20], 3, 1.0e-3), ([220, 41], 4, 5.0e-4), ([440, 82], 5, 2.5e-4))
+            {
+                "fluid.cells": cells,
+                "solid.mesh.refinements": refs,
+                "time.dt": dts,
+                "solid.held.kappa": [2.5 / dt**2 for dt in dts],
+                "coupling.kernel": [k],
+                "together": ["fluid.cells", "solid.mesh.refinements", "time.dt", "solid.held.kappa"],
+            }
+            for cells, refs, dts, k in (
+                ([[55, 10], [110, 20], [220, 41]], [2, 3, 4], [2.0e-3, 1.0e-3, 5.0e-4], "ib3"),
+                ([[220, 41]], [4], [5.0e-4], "ib4"),
+                ([[660, 123]], [6], [5.0e-4 / 3], "ib3"),
+            )
         ],
     },
 }
@@ -783,10 +840,10 @@ def write_markdown(folder: str, path: str) -> str:
         "```",
         "",
         "Each study writes `accuracy.csv`, `accuracy.json` (settings, error, stepping and set-up time, steps, status) and "
-        "`accuracy.png` (error against run time, log-log: one series per combination of the swept keys other than the first, "
-        "its points along the first). The error measure and its reference (exact, published, or the finest run) are the "
-        "scene's `accuracy` table (`afsi scenes --show taylor_green`); the measures are `afsi.accuracy.MEASURES`. "
-        "In the readings, ratios compare runs that differ in one key only.",
+        "`accuracy.png` (error against run time, log-log: one series per combination of the swept keys other than the first "
+        "and those that go with it, a study's `together` keys, its points along the first). The error measure and its "
+        "reference (exact, published, or the finest run) are the scene's `accuracy` table (`afsi scenes --show taylor_green`); "
+        "the measures are `afsi.accuracy.MEASURES`. In the readings, ratios compare runs that differ in one key only.",
         "",
     ]
     machine = None
@@ -807,7 +864,8 @@ def write_markdown(folder: str, path: str) -> str:
             f"{st['about']}. Scene `{res['scene']}`"
             + (f" with {fixed}" if fixed else "")
             + f"; reference: {res['reference']} (measure `{res['measure']}`: {res.get('unit', '')}). "
-            f"{len(res['runs'])} runs, {total:.0f} s in all.",
+            f"{len(res['runs'])} runs, {total:.0f} s in all"
+            + (f", each on {threads} thread{'s' if threads > 1 else ''}." if (threads := res.get("machine", {}).get("threads")) else "."),
             "",
             f"![work-precision]({rel}/{name}/accuracy.png)",
             "",

@@ -304,7 +304,10 @@ BUILTIN: dict[str, dict[str, Any]] = {
         # Forward Euler: its penalty limit 1.8 sqrt(rho / kappa) = 5.7e-3 is above the step the
         # flow needs, and a semi-implicit step (the penalty's tangent implicit) costs several
         # explicit ones here (the kernel couples each node with the hundreds in its reach).
-        "coupling": {"kernel": "ib4", "integrator": "euler", "load": "adjoint"},
+        # ib3: the narrowest kernel's support (1.5 lattice spacings either side of the surface)
+        # inflates the held body least: its drag error is below ib4's on every lattice of the
+        # accuracy study (docs/accuracy.md), and its penalty limit the same (measured).
+        "coupling": {"kernel": "ib3", "integrator": "euler", "load": "adjoint"},
         "time": {"dt": 0.004, "end": 12.0},
         "output": {"frames": 12, "probe_every": 10},
         "units": {"length": "m", "time": "s", "mass": "kg", "pressure": "Pa"},  # Schafer and Turek's
