@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -200,6 +202,14 @@ def test_output_pictures_are_drawn_at_the_end_of_a_run(tmp_path):
     assert (out / "vorticity_t0.005.png").exists()
 
 
+def test_a_picture_time_past_a_shortened_run_s_end_draws_the_last_frame(tmp_path):
+    out, said = tmp_path / "p", io.StringIO()
+    run = Run.start("ellipse_relaxation", {**DISC, "output.pictures": {"times": [0.005, 2.3]}}, out=str(out), stream=said)
+    assert said.getvalue() == "afsi: warning: output.pictures.times: 2.3 past time.end = 0.01: the last frame is drawn instead\n"
+    run.execute(progress=False)
+    assert [p.rsplit("/", 1)[1] for p in run.picture_files] == ["speed_t0.005.png", "speed_t0.01.png"]
+
+
 def test_the_valve_scene_draws_its_open_valve(tmp_path):
     # what make demo leaves beside probes.png (on a coarser lattice, to t = 0.4 here)
     over = {"fluid.cells": [32, 8], "time.dt": 2e-4, "time.end": 0.4, "output.frames": 4, "output.pictures": {"times": [0.3]}}
@@ -239,7 +249,8 @@ def test_a_folder_without_outputs_and_a_slice_outside_the_box_are_errors(tmp_pat
 def test_bad_output_pictures_are_refused_before_the_run(tmp_path):
     for spec, message in (
         ({"colour": 1}, r"output\.pictures: unknown key\(s\) colour"),
-        ({"times": [9.0]}, r"output\.pictures\.times: 9\.0 is not a time of the run"),
+        ({"times": [-1.0]}, r"output\.pictures\.times: -1\.0 is not a time of the run"),
+        ({"times": 0.01}, r"output\.pictures\.times must be a list"),
         ({"field": "vort"}, r"output\.pictures\.field: unknown field 'vort'"),
         ({"slice": "z=0.1"}, r"output\.pictures\.slice: a slice is for 3D scenes"),
         ({"format": "avi"}, r"output\.pictures\.format must be"),

@@ -674,9 +674,11 @@ def _animation(run: RunFiles, field: str, plane, mesh: bool, path: str, fmt: str
     return path
 
 
-def scene_pictures(scene: Mapping[str, Any]) -> dict[str, Any] | None:
+def scene_pictures(scene: Mapping[str, Any], warnings: list[str] | None = None) -> dict[str, Any] | None:
     """The options of :func:`pictures` from ``scene``'s ``output.pictures`` (``true`` for the
-    defaults, or a table of :data:`PICTURE_KEYS`), checked before the run; None without them."""
+    defaults, or a table of :data:`PICTURE_KEYS`), checked before the run; None without them. A
+    time past ``time.end`` (a scene's picture time in a run shortened by ``--set time.end``) is
+    drawn at the last frame, with a line in ``warnings``."""
     spec = (scene.get("output") or {}).get("pictures")
     key = "output.pictures"
     if spec is None or spec is False:
@@ -697,11 +699,15 @@ def scene_pictures(scene: Mapping[str, Any]) -> dict[str, Any] | None:
         except PictureError as e:
             raise PictureError(f"{key}.field: {e}") from None
     end = float(scene.get("time", {}).get("end", 0.0))
-    for t in opts.get("times") or []:
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0.0 <= t <= end:
-            raise PictureError(f"{key}.times: {t!r} is not a time of the run (0 to time.end = {end:g})")
     if "times" in opts and not isinstance(opts["times"], list):
         raise PictureError(f"{key}.times must be a list of times, got {opts['times']!r}")
+    for t in opts.get("times") or []:
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or t < 0.0:
+            raise PictureError(f"{key}.times: {t!r} is not a time of the run (0 to time.end = {end:g})")
+    if past := [t for t in opts.get("times") or [] if t > end]:
+        if warnings is not None:
+            warnings.append(f"{key}.times: {', '.join(f'{t:g}' for t in past)} past time.end = {end:g}: the last frame is drawn instead")
+        opts["times"] = list(dict.fromkeys(min(t, end) for t in opts["times"]))
     if "frames" in opts and not (isinstance(opts["frames"], list) and all(isinstance(k, int) and not isinstance(k, bool) for k in opts["frames"])):
         raise PictureError(f"{key}.frames must be a list of frame indices, got {opts['frames']!r}")
     for flag in ("mesh", "animate"):

@@ -52,9 +52,12 @@ class Run:
         self, sim: Simulation, out: str | None = None, resumed_from: int | None = None, title: str | None = None, stream: Any = "stderr"
     ) -> None:
         self.sim, self.out, self.resumed_from, self.title = sim, out, resumed_from, title
-        self.pictures = pictures.scene_pictures(sim.scene)  # output.pictures: checked before the run
-        self.picture_files: list[str] = []
         self.stream = sys.stderr if stream == "stderr" else stream
+        notes: list[str] = []
+        self.pictures = pictures.scene_pictures(sim.scene, notes)  # output.pictures: checked before the run
+        for line in notes:
+            self._say(f"afsi: warning: {line}")
+        self.picture_files: list[str] = []
 
     @classmethod
     def start(
