@@ -3,7 +3,8 @@
 # environment made with the machine's python3 pip-installs it (dependencies from PyPI, pip's cache
 # reused) and, from a folder outside the repository (so that the repository's python/ cannot be
 # imported), runs the `afsi` command: a short ellipse_relaxation run, valve2d --plan, and a short
-# valve2d run whose probes.png is plotted over the reference curves shipped in the wheel.
+# valve2d run whose probes.png is plotted over the reference curves shipped in the wheel, and its
+# picture of the last frame.
 #
 #   tests/wheel/check_wheel.sh            # `make test-wheel` runs it with .venv's maturin
 #
@@ -71,9 +72,9 @@ step "afsi run valve2d --plan"
 [ -s "$tmp/plan.log" ] || fail "valve2d --plan printed nothing"
 
 step "afsi run valve2d (16 x 4 cells, 20 steps) and its probes plot"
-"$afsi" run valve2d --set 'fluid.cells=[16,4]' --set time.end=0.002 --set time.dt=1e-4 --out "$tmp/valve" >"$tmp/valve.log" 2>&1 \
-  || { cat "$tmp/valve.log"; fail "valve2d run"; }
-for f in summary.json probes.csv probes.png; do [ -s "$tmp/valve/$f" ] || { cat "$tmp/valve.log"; fail "valve2d wrote no $f"; }; done
+"$afsi" run valve2d --set 'fluid.cells=[16,4]' --set time.end=0.002 --set time.dt=1e-4 --set 'output.pictures={times = [0.002]}' \
+  --out "$tmp/valve" >"$tmp/valve.log" 2>&1 || { cat "$tmp/valve.log"; fail "valve2d run"; }
+for f in summary.json probes.csv probes.png speed_t0.002.png; do [ -s "$tmp/valve/$f" ] || { cat "$tmp/valve.log"; fail "valve2d wrote no $f"; }; done
 no_warnings "$tmp/valve.log" "valve2d"
 # Every reference curve the run's scene names must load from the installed package (a missing one
 # would be left out of probes.png without a word).
