@@ -657,14 +657,20 @@ STUDIES: dict[str, dict[str, Any]] = {
         "scene": "cylinder_2d2",
         "about": "Schafer and Turek's periodic flow past a cylinder (2D-2, Re 100): the largest drag and lift coefficients "
         "over the second half of t in [0, 8] and the Strouhal number of the lift, against the published intervals, over the "
-        "lattice (dt with it: the explicit AB3 convection's limit)",
+        "lattice (the disc's mesh, dt and the penalty with it: dt at the explicit AB3 convection's limit) with the kernel "
+        "ib3 (the scene's), and ib4 on 220 x 41 cells",
         "note": "The shedding starts from the round-off asymmetry of the lattice and the mesh; the maxima and the "
-        "frequency are taken over the run's second half, t in [4, 8] (on 110 x 20 cells the lift's amplitude still grows "
-        "slowly there). The penalty is as stiff as the step allows (kappa dt^2 = 2.5, 0.88 of the estimated limit): at "
-        "kappa 1e5 the surface nodes drifted by 0.4 diameters on 110 x 20 cells. The diffuse interface inflates the body "
-        "as in cylinder_2d1: the drag comes out high, the Strouhal number, a ratio of the wake's scales, less so. Each "
-        "halving of the spacing halves the step too (the explicit AB3 convection's limit): a run cost 3x to 7x the one "
-        "before, 8x asymptotically (four times the cells, twice the steps), so 880 x 164 would take about 2 hours here.",
+        "frequency are taken over the run's second half, t in [4, 8]. The penalty is as stiff as the step allows (kappa "
+        "dt^2 = 2.5, 0.88 of the estimated limit): at kappa 1e5 the surface nodes drifted by 0.4 diameters on 110 x 20 "
+        "cells. The diffuse interface inflates the body as in cylinder_2d1: the largest drag comes out high and falls "
+        "with the spacing, 3.99 on 220 x 41 cells and 3.40 on 660 x 123 (5.4% above the published midpoint, 5.0% above "
+        "the interval), with ib4 above ib3 as in cylinder_2d1. The Strouhal number, a ratio of the wake's scales, is "
+        "nearer: 0.279, then 0.2951, inside the published interval (1.6% below its midpoint). The largest lift overshoots "
+        "on 220 x 41 cells (1.67) and is 8.8% high on 660 x 123 (1.09). The step shrinks with the spacing (the explicit "
+        "AB3 convection's limit), so 660 x 123 cells took 81 minutes on one thread (48000 steps; the machine's other core "
+        "ran the cylinder_2d1 study, a valve run and the test suite meanwhile), and 880 x 164 would take about 3.5 hours "
+        "on two threads: 199 ms a step over its first 400 steps (`afsi run cylinder_2d2 --set fluid.cells=[880,164] --set "
+        "solid.mesh.refinements=6 --set time.dt=1.25e-4 --set solid.held.kappa=1.6e8 --set time.end=0.05`), 64000 steps.",
         # dt halves with the lattice spacing (AB3's limit) and kappa is as stiff as dt allows
         # (kappa dt^2 = 2.5, the penalty limit 1.14 dt)
         "sweeps": [
