@@ -29,6 +29,7 @@ import math
 import os
 import platform
 import sys
+import textwrap
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -532,7 +533,7 @@ def plot(result: dict[str, Any], path: str) -> str:
             ax.annotate("reference run", (r["total_time_s"], 0.5), xycoords=("data", "axes fraction"), rotation=90, fontsize=7, color="grey")
     failed = sum(r["status"].startswith("failed") for r in result["runs"])
     ax.set_xlabel("run time: set-up + stepping [s]")
-    ax.set_ylabel(f"error ({result.get('unit') or result['measure']})")
+    ax.set_ylabel("\n".join(textwrap.wrap(f"error ({result.get('unit') or result['measure']})", 60)))  # a long unit on two lines
     title = f"{result.get('study') or result['scene']}: against {result['reference']} ({result['measure']}); points along {keys[0]}"
     if failed:
         title += f"; {failed} failed"
