@@ -672,7 +672,7 @@ STUDIES: dict[str, dict[str, Any]] = {
         "ran the cylinder_2d1 study, a valve run and the test suite meanwhile), and 880 x 164 would take about 3.5 hours "
         "on two threads: 199 ms a step over its first 400 steps (`afsi run cylinder_2d2 --set fluid.cells=[880,164] --set "
         "solid.mesh.refinements=6 --set time.dt=1.25e-4 --set solid.held.kappa=1.6e8 --set time.end=0.05`), 64000 steps.",
-        # dt halves with the lattice spacing (AB3's limit) and kappa is as stiff as dt allows
+        # dt in proportion to the lattice spacing (AB3's limit) and kappa as stiff as dt allows
         # (kappa dt^2 = 2.5, the penalty limit 1.14 dt)
         "sweeps": [
             {
