@@ -99,6 +99,31 @@ def test_the_response_is_one_inviscid_step_of_the_load(dim):
         assert abs(dist.response(X) - ref).max() < 1e-13 * abs(ref).max()
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_the_matrix_free_response_is_the_formed_one(dim):
+    """:class:`afsi.coupling.Response` applies ``R`` as two sparse products over the touched
+    lattice nodes: it equals the formed :func:`afsi.coupling.response` on vectors and on several
+    columns at once, for both loads, on the serial and the distributed coupling, points at the
+    walls included; its diagonal is ``R``'s."""
+    from afsi.coupling import DistributedIBInterpolation
+
+    s = BoxFluidSpaces((0.0,) * dim, (1.0, 2.0, 1.5)[:dim], (4, 6, 3)[:dim], 2)
+    rng = np.random.default_rng(11 + dim)
+    X = np.vstack([rng.random((30, dim)) * np.array((1.0, 2.0, 1.5)[:dim]), np.zeros((1, dim))])
+    F = rng.standard_normal(X.shape)
+    owned = np.ones(s.velocity_grid.num_nodes, bool)
+    for load in ("mass", "adjoint"):
+        ib = IBInterpolation(s, "ib4", load)
+        R, op = ib.response(X), ib.response_operator(X)
+        assert op.shape == R.shape
+        scale = abs(R).max()
+        np.testing.assert_allclose(op.apply(F), R @ F, rtol=0, atol=1e-13 * scale)
+        np.testing.assert_allclose(op.apply(F[:, 0]), R @ F[:, 0], rtol=0, atol=1e-13 * scale)
+        np.testing.assert_allclose(op.diagonal(), R.diagonal(), rtol=1e-13)
+        dist = DistributedIBInterpolation(s.velocity_grid, "ib4", s.velocity_grid.node_coordinates(), owned, load=load)
+        np.testing.assert_allclose(dist.response_operator(X).apply(F), R @ F, rtol=0, atol=1e-13 * scale)
+
+
 def test_solid_forces_reach_the_fluid():
     fluid = BoxFluidSpaces((0.0, 0.0), (1.0, 1.0), (16, 16), 2)
     disc = meshes.rectangle((0.3, 0.4), (0.7, 0.6), (8, 4))

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import afsi
+from afsi.errors import SimulationError
 from afsi.scene import SceneError
 
 
@@ -91,29 +92,56 @@ def test_a_new_integrator_is_one_class_and_one_registration(monkeypatch):
     np.testing.assert_array_equal(sim.fsi.X, ref.fsi.X)
 
 
-def test_the_semi_implicit_lagrangian_solve_both_ways():
-    """The Lagrangian system ``(I + c (G (x) I_d) K) x = b`` solved by preconditioned GMRES and by
-    the direct factorization gives the dense solution, on a valve's tangent and overlap: at a
-    thousandth of the step's ``c`` GMRES converges; at the step's own it gives up (the diagonal
-    preconditioner misses the overlap along the thin leaflet) and the direct solve takes over."""
+def test_the_semi_implicit_lagrangian_solve_is_matrix_free_and_exact():
+    """The Lagrangian system ``(I + c (R (x) I_d) K) x = b`` solved by matrix-free GMRES (``R``
+    applied as two sparse products, the product ``R K`` never formed) gives the dense solution on
+    a valve's tangent and response, at a thousandth of the step's ``c`` and at the step's own
+    (the thin, tethered leaflets, where the earlier diagonally preconditioned GMRES gave up); the
+    second solve starts from the first's solution. Capped at too few iterations, the solve is a
+    SimulationError that says how far it got."""
     import scipy.sparse as sp
 
     from afsi import integrators
 
-    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": [64, 16], "time.dt": 1e-3, "coupling.integrator": "semi_implicit"})
+    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": [128, 32], "time.dt": 1e-3, "coupling.integrator": "semi_implicit"})
     fsi = sim.fsi
-    G, K = fsi.ib.overlap(fsi.X), sim.solid.tangent()
-    assert abs(integrators._vector_operator(G, 2) - sp.kron(G, sp.identity(2))).max() == 0
+    K = sim.solid.tangent()
+    R, op = fsi.ib.response(fsi.X), fsi.ib.response_operator(fsi.X)
     b = np.random.default_rng(3).standard_normal(K.shape[0])
-    c_scene = 1e-3**2 / (sim.fluid.rho * fsi.ib.grid.lattice_cell_volume)  # dt^2 / (rho |cell|) at dt 1e-3
+    c_scene = 1e-3**2 / sim.fluid.rho  # dt^2 / rho at dt 1e-3
+    stepper = integrators.SemiImplicit()
     for c in (1e-3 * c_scene, c_scene):
-        A = np.eye(K.shape[0]) + c * (sp.kron(G, sp.identity(2)) @ K).toarray()
+        A = np.eye(K.shape[0]) + c * (sp.kron(R, sp.identity(2)) @ K).toarray()
         want = np.linalg.solve(A, b)
-        stepper = integrators.SemiImplicit()
-        x = stepper._solve(G, K, c, b, 2)
-        assert np.abs(x - want).max() <= 1e-7 * np.abs(want).max()
-        direct = integrators.SemiImplicit()
-        direct.direct = True
-        assert np.abs(direct._solve(G, K, c, b, 2) - want).max() <= 1e-9 * np.abs(want).max()
-        print(f"c = {c:g}: GMRES {'gave up' if stepper.direct else f'in {stepper.iterations} iterations'}")
-        assert stepper.direct == (c == c_scene)  # the leaflets at the scene's step: the direct solve
+        before = stepper.iterations
+        x = stepper._solve(op, K, c, b, 2)
+        assert np.abs(x - want).max() <= 1e-6 * np.abs(want).max()
+        print(f"c = {c:g}: {stepper.iterations - before} GMRES iterations")
+    capped = integrators.SemiImplicit()
+    capped.max_iterations, capped.restart = 5, 5
+    with pytest.raises(SimulationError, match=r"Lagrangian solve did not converge at t = 1: relative residual .* after 5 GMRES iterations"):
+        capped._solve(op, K, c_scene, b, 2, "at t = 1")
+    # in 2D, past formed_after iterations, the formed product's LU, kept for the run where its
+    # factor is small (the thin leaflets)
+    assert abs(integrators._vector_operator(R, 2) - sp.kron(R, sp.identity(2))).max() == 0
+    formed = integrators.SemiImplicit()
+    assert np.abs(formed._solve(op, K, c_scene, b, 2, "", lambda: R) - want).max() <= 1e-9 * np.abs(want).max()
+    assert formed.direct is True and formed.iterations == formed.formed_after
+    assert np.abs(formed._solve(op, K, c_scene, 2 * b, 2, "", lambda: R) - 2 * want).max() <= 2e-9 * np.abs(want).max()
+    assert formed.iterations == formed.formed_after  # no GMRES once formed
+
+
+def test_a_bulky_stiff_disc_goes_on_matrix_free_and_the_valve_formed():
+    """The 2D choice between the two ways, made on the matrices alone: the stiff disc (1000x its
+    stiffness) at 12x its explicit step needs more than ``formed_after`` GMRES iterations, but
+    its formed product fills in, so it goes on by GMRES; the valve's leaflets at dt 1e-3 take the
+    formed product. Both steps stay finite."""
+    disc = afsi.Simulation.from_scene(
+        "ellipse_relaxation", {"solid.material.mu": 1000.0, "solid.material.lmbda": 1000.0, "time.dt": 6e-3, "coupling.integrator": "semi_implicit"}
+    )
+    valve = afsi.Simulation.from_scene("valve2d", {"fluid.cells": [128, 32], "time.dt": 1e-3, "coupling.integrator": "semi_implicit"})
+    for sim, formed in ((disc, False), (valve, True)):
+        for _ in range(3):
+            sim.fsi.step()
+        assert sim.fsi.stepper.direct is formed and np.all(np.isfinite(sim.fsi.X))
+    assert disc.fsi.stepper.iterations > 3 * disc.fsi.stepper.formed_after

@@ -51,6 +51,7 @@ __all__ = [
     "IBInterpolation",
     "IBMesh",
     "OutsideBoxError",
+    "Response",
     "node_masses",
     "overlap",
     "response",
@@ -109,6 +110,40 @@ def response(plan: core.Plan, load: str, masses: FloatArray | None = None) -> sp
     W = stencil_matrix(plan)
     w = node_masses(plan.grid) if masses is None else masses
     return (W @ sp.diags(1.0 / w) @ W.T).tocsr()
+
+
+class Response:
+    """The lattice's response :func:`response` between the points of ``plan``, applied without
+    forming it: ``R F = W (s * (W^T F))`` with ``W`` the interpolation's stencil rows
+    (:func:`stencil_matrix`) restricted to the lattice nodes they touch and ``s`` the lattice's
+    inverse masses (``1 / w`` for the adjoint load, ``1 / |cell|`` for the mass load). Two sparse
+    products of ``m * width^d`` nonzeros each, where the formed ``R`` couples every point with all
+    those within two kernel radii (hundreds in 3D). Frozen at the points it was made at."""
+
+    def __init__(self, plan: core.Plan, load: str, masses: FloatArray | None = None) -> None:
+        W = stencil_matrix(plan).tocsc()
+        touched = np.flatnonzero(np.diff(W.indptr))  # the lattice nodes some stencil reaches
+        W = W[:, touched]
+        self._W, self._WT = W.tocsr(), W.T.tocsr()
+        if _check_load(load) == "mass":
+            self._s = np.full(touched.size, 1.0 / plan.grid.lattice_cell_volume)
+        else:
+            w = node_masses(plan.grid) if masses is None else masses
+            self._s = 1.0 / w[touched]
+        self.shape = (W.shape[0], W.shape[0])
+        #: the stencil rows' nonzeros (one of the two products of :meth:`apply`, per column)
+        self.nnz = int(W.nnz)
+
+    def apply(self, F: FloatArray) -> FloatArray:
+        """``R F`` for point values ``F`` ``(m,)`` or ``(m, k)`` (each column alone)."""
+        F = np.asarray(F, dtype=float)
+        y = self._WT @ F
+        y *= self._s if y.ndim == 1 else self._s[:, None]
+        return self._W @ y
+
+    def diagonal(self) -> FloatArray:
+        """``R_AA`` ``(m,)``: each point's own response."""
+        return np.asarray(self._W.multiply(self._W) @ self._s).ravel()
 
 
 def overlap(plan: core.Plan) -> sp.csr_matrix:
@@ -203,6 +238,11 @@ class IBInterpolation:
         """The lattice's response :func:`response` between the nodes ``(m, m)``, for this coupling's
         :attr:`load` (at ``X``, or the current points)."""
         return response(self._points(X), self.load or "mass", self._masses())
+
+    def response_operator(self, X: FloatArray | None = None) -> Response:
+        """The lattice's response between the nodes as a matrix-free :class:`Response` (at ``X``,
+        or the current points), for this coupling's :attr:`load`."""
+        return Response(self._points(X), self.load or "mass", self._masses())
 
     def _masses(self) -> FloatArray | None:
         """The lattice's node masses (:func:`node_masses`), once, for the adjoint load's response."""
@@ -347,6 +387,11 @@ class DistributedIBInterpolation:
         """The lattice's response :func:`response` between the nodes ``(m, m)``, for this coupling's
         :attr:`load`; like :meth:`overlap`, the same on every rank, without communication."""
         return response(self._whole_plan(X), self.load, self._masses())
+
+    def response_operator(self, X: FloatArray | None = None) -> Response:
+        """The lattice's response between the nodes as a matrix-free :class:`Response`; like
+        :meth:`response`, the same on every rank, without communication."""
+        return Response(self._whole_plan(X), self.load, self._masses())
 
     _masses = IBInterpolation._masses
 

@@ -112,9 +112,9 @@ class SemiImplicit(Integrator):
     positions, ``F(X^{n+1}) ~ F0 - K dX`` with ``dX = X^{n+1} - X^n = dt S* u^{n+1}``. The fluid's
     response to a force at the nodes over one step is replaced by the lattice's local mobility
     ``M0 = c dt / rho R`` (``R`` the response of an unprojected, inviscid lattice,
-    :func:`afsi.coupling.response`: ``G / |cell|`` with ``G`` the kernel overlap for the mass load,
-    ``W diag(1 / w) W^T`` with the lattice's node masses ``w`` for the adjoint one;
-    ``c = mobility_scale``), which gives the predicted displacement from a sparse solve over the
+    :class:`afsi.coupling.Response`: ``G / |cell|`` with ``G`` the kernel overlap for the mass
+    load, ``W diag(1 / w) W^T`` with the lattice's node masses ``w`` for the adjoint one;
+    ``c = mobility_scale``), which gives the predicted displacement from a system over the
     solid's nodes only:
 
         (I + dt M0 K) dX = dt S* u^n + dt M0 F0.
@@ -129,9 +129,9 @@ class SemiImplicit(Integrator):
     remaining limit is the fluid's own (explicit convection, CFL): on the valve at 256 x 64 the
     full 3 s run at 1.5e-3 and fails at 2e-3 (docs/coupling.md).
 
-    Per step: one force, one tangent, one overlap, the Lagrangian solve over the solid's
-    ``dim * n`` unknowns (:meth:`_solve`), one fluid solve (as forward Euler), two
-    interpolations and one spread.
+    Per step: one force, one tangent, the Lagrangian solve over the solid's ``dim * n`` unknowns
+    (:meth:`_solve`: matrix-free GMRES, a few sparse products an iteration), one fluid solve (as
+    forward Euler), two interpolations and one spread.
     """
 
     name = "semi_implicit"
@@ -139,37 +139,104 @@ class SemiImplicit(Integrator):
     limits = ("convective",)
     mobility_scale = 1.0
 
-    #: GMRES's relative tolerance and its most iterations before the direct solve takes over
-    rtol = 1e-9
-    max_iterations = 40
+    #: GMRES's relative tolerance (of the right-hand side's norm), its restart length and its
+    #: most iterations in one step before the step fails
+    rtol = 1e-8
+    restart = 100
+    max_iterations = 2000
+    #: in 2D, GMRES iterations after which the solve goes over to the formed product for the run
+    formed_after = 60
 
     def __init__(self) -> None:
-        self._order: tuple | None = None  # (tangent's pattern, node order, DoF order) of the direct solve
-        self.direct: bool | None = None  # None: not decided yet; then whether GMRES gave up
-        self._preconditioner = None  # GMRES's, kept while it serves
         self.iterations = 0  # GMRES iterations, over the run
+        self.solves = 0  # Lagrangian solves, over the run
+        self._last: FloatArray | None = None  # the last step's dX: the next one's first guess
+        #: whether the solve went over to the formed product (2D only, see :meth:`_solve`; None:
+        #: not decided yet)
+        self.direct: bool | None = None
+        self._order: tuple | None = None  # (tangent's pattern, node order, DoF order) of the direct solve
 
-    def _solve(self, R: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray:
-        """``x`` with ``(I + c (R (x) I_d) K) x = b``.
+    def _solve(self, R, K: sp.csr_matrix, c: float, b: FloatArray, d: int, where: str = "", formed=None) -> FloatArray:
+        """``x`` with ``(I + c (R (x) I_d) K) x = b``, ``R`` applied matrix-free
+        (:class:`afsi.coupling.Response`: two sparse products) and ``K`` as a sparse product: the
+        product ``R K`` is never formed (in 3D each node's stencil overlaps those of hundreds of
+        others, so the formed product is nearly dense).
 
-        First by GMRES on the operator (two sparse products an iteration, the product matrix
-        never formed) preconditioned by a sparse LU of ``I + c diag(R) (x) I_d K`` (the pattern
-        of ``K``; kept between steps while GMRES needs at most a quarter of its iterations): a
-        few iterations for a bulky, soft solid, whose ``R K`` is dense (a disc's product has
-        hundreds of entries a row). When GMRES does not converge in
-        ``max_iterations`` (a stiff, thin, tethered leaflet at a large step: the diagonal misses
-        the kernel's coupling along it), the product is formed and factorized (SuperLU) from
-        then on, with the nodes in the reverse Cuthill-McKee order of the solid's mesh (once):
-        for thin structures the matrix is then nearly banded."""
+        Restarted GMRES without a preconditioner, from the last step's solution. The preconditioners
+        tried (the sparse LU of ``I + c D K`` with ``D`` the diagonal or the row sums of ``R``, a
+        Woodbury correction on top of the row sums, node-block Jacobi) all need more iterations
+        than none on the valve's leaflets, the stiff disc and the coarse ventricle, and their
+        factorization is dearer than the whole solve at the ventricle's paper scale
+        (docs/coupling.md). A solve that does not reach ``rtol`` in ``max_iterations`` is a
+        :class:`afsi.errors.SimulationError`.
+
+        In 2D the formed product stays affordable for thin structures (a leaflet's nodes in the
+        reverse Cuthill-McKee order of its mesh make it nearly banded), and there GMRES needs
+        hundreds of iterations (the valve's leaflets at dt 1e-3: 326): where ``formed`` (the
+        formed ``R``, on request) is given and a solve first takes more than ``formed_after``
+        iterations, the product is formed and factorized (SuperLU), and the run goes on that way
+        if ten passes over the factor cost less than ``formed_after`` matrix-free iterations (in
+        nonzeros touched): the thin leaflets do, a bulky disc's product
+        fills in and goes on by GMRES. The choice depends on the matrices only, so every rank and
+        every rerun makes the same one."""
         n = b.size
-        if not self.direct:
-            x = self._gmres(R, K, c, b, d)
-            if x is not None:
-                self.direct = False
-                return x
-            self.direct = True
+        self.solves += 1
+        if float(np.linalg.norm(b)) == 0.0:
+            return np.zeros(n)
+        if self.direct and formed is not None:
+            return self._direct(formed(), K, c, b, d)[0]
+        trial = formed is not None and self.direct is None
+        x, count, residual = self._gmres(R, K, c, b, d, self._last, self.formed_after if trial else self.max_iterations)
+        if trial and not residual <= 10.0 * self.rtol:
+            x_formed, factor_nnz = self._direct(formed(), K, c, b, d)
+            # the formed way's cost, a few passes over its factor, against GMRES's lower bound
+            self.direct = 10 * factor_nnz < self.formed_after * (K.nnz + 2 * d * R.nnz)
+            if self.direct:
+                return x_formed
+            x, more, residual = self._gmres(R, K, c, b, d, x, self.max_iterations)
+            count += more
+        if not residual <= 10.0 * self.rtol:
+            raise SimulationError(
+                f"fsi: the semi-implicit Lagrangian solve did not converge {where}: relative residual {residual:.2e} "
+                f"after {count} GMRES iterations (rtol {self.rtol:g}); the step is far past the explicit elastic limit: a smaller time.dt"
+            )
+        self._last = x
+        return x
+
+    def _gmres(self, R, K: sp.csr_matrix, c: float, b: FloatArray, d: int, x0: FloatArray | None, cap: int) -> tuple[FloatArray, int, float]:
+        """Restarted GMRES on the operator from ``x0``, at most ``cap`` iterations: the solution,
+        the iterations and the relative residual."""
+        n = b.size
+
+        def apply(x: FloatArray) -> FloatArray:
+            return x + c * R.apply((K @ x).reshape(-1, d)).ravel()
+
+        count = [0]
+
+        def counted(_residual) -> None:
+            count[0] += 1
+
+        restart = min(self.restart, n, cap)
+        x, _ = spla.gmres(
+            spla.LinearOperator((n, n), matvec=apply, dtype=float),
+            b,
+            x0=x0 if x0 is not None and x0.shape == b.shape else None,
+            restart=restart,
+            maxiter=max(1, -(-cap // restart)),
+            atol=0.0,
+            callback=counted,
+            callback_type="pr_norm",
+            **{_GMRES_RTOL: self.rtol},
+        )
+        self.iterations += count[0]
+        return x, count[0], float(np.linalg.norm(b - apply(x))) / float(np.linalg.norm(b))
+
+    def _direct(self, R: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> tuple[FloatArray, int]:
+        """``x`` with ``(I + c (R (x) I_d) K) x = b`` by the sparse LU of the formed product, with
+        the nodes in the reverse Cuthill-McKee order of the solid's mesh (once), and the factor's
+        nonzeros."""
         key = (K.shape, K.nnz)
-        if self._order is None or self._order[0] != key:  # the nodes in the RCM order of the mesh
+        if self._order is None or self._order[0] != key:
             nodes = reverse_cuthill_mckee(sp.csr_matrix(K[0::d, 0::d]), symmetric_mode=True)
             self._order = (key, nodes, (nodes[:, None] * d + np.arange(d)).ravel())
         nodes, p = self._order[1], self._order[2]
@@ -177,47 +244,10 @@ class SemiImplicit(Integrator):
         A *= c
         A.setdiag(A.diagonal() + 1.0)
         lu = spla.splu(A.tocsc(), permc_spec="NATURAL")
-        x = np.empty(n)
+        x = np.empty(b.size)
         x[p] = lu.solve(b[p])
-        return x
-
-    def _gmres(self, R: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> FloatArray | None:
-        n = b.size
-        scale = float(np.linalg.norm(b))
-        if scale == 0.0:
-            return np.zeros(n)
-
-        def apply(x: FloatArray) -> FloatArray:
-            return x + c * (R @ (K @ x).reshape(-1, d)).ravel()
-
-        fresh = self._preconditioner is None
-        if fresh:
-            P = sp.identity(n, format="csr") + sp.diags(c * np.repeat(R.diagonal(), d)) @ K
-            self._preconditioner = spla.splu(P.tocsc())
-        lu = self._preconditioner
-        count = [0]
-
-        def counted(_residual) -> None:
-            count[0] += 1
-
-        x, _ = spla.gmres(
-            spla.LinearOperator((n, n), matvec=apply, dtype=float),
-            b,
-            M=spla.LinearOperator((n, n), matvec=lu.solve, dtype=float),
-            restart=self.max_iterations,
-            maxiter=1,
-            atol=0.0,
-            callback=counted,
-            callback_type="pr_norm",
-            **{_GMRES_RTOL: self.rtol},
-        )
-        self.iterations += count[0]
-        converged = float(np.linalg.norm(b - apply(x))) <= 10.0 * self.rtol * scale
-        if not converged or count[0] > self.max_iterations // 4:
-            self._preconditioner = None  # made afresh at the next call
-            if not converged and not fresh:
-                return self._gmres(R, K, c, b, d)
-        return x if converged else None
+        self._last = x
+        return x, int(lu.L.nnz + lu.U.nnz)
 
     def step(self, fsi, external: FloatArray | None, where: str) -> None:
         f, ib, solid, tm, clock = fsi.fluid, fsi.ib, fsi.solid, fsi.timers, time.perf_counter
@@ -230,9 +260,10 @@ class SemiImplicit(Integrator):
         t1 = clock()
         U0 = ib.fluid_to_solid(f.u, X0)  # sorts the nodes at X^n: S and S* frozen there
         t2 = clock()
-        R = ib.response()
+        R = ib.response_operator()
         c = self.mobility_scale * dt / f.rho  # M0 = c R
-        dX = self._solve(R, K, dt * c, dt * U0.ravel() + dt * c * (R @ F0).ravel(), d)
+        formed = ib.response if d == 2 else None  # in 3D the formed product is nearly dense
+        dX = self._solve(R, K, dt * c, dt * U0.ravel() + dt * c * R.apply(F0).ravel(), d, where, formed)
         if not np.all(np.isfinite(dX)):
             raise SimulationError(f"fsi: the semi-implicit system over the solid's nodes is singular {where}")
         F = F0 - (K @ dX).reshape(m, d)
