@@ -105,11 +105,7 @@ def response(plan: core.Plan, load: str, masses: FloatArray | None = None) -> sp
     density itself); with the adjoint load ``R = W M^-1 W^T`` (``W`` the interpolation), taken
     with the mass matrix lumped by rows, ``W diag(1 / w) W^T`` (``masses``: ``w``, by default
     :func:`node_masses`)."""
-    if _check_load(load) == "mass":
-        return overlap(plan) / plan.grid.lattice_cell_volume
-    W = stencil_matrix(plan)
-    w = node_masses(plan.grid) if masses is None else masses
-    return (W @ sp.diags(1.0 / w) @ W.T).tocsr()
+    return Response(plan, load, masses).matrix()
 
 
 class Response:
@@ -140,6 +136,10 @@ class Response:
         y = self._WT @ F
         y *= self._s if y.ndim == 1 else self._s[:, None]
         return self._W @ y
+
+    def matrix(self) -> sp.csr_matrix:
+        """``R`` formed, ``W diag(s) W^T`` ``(m, m)``: nonzero wherever two stencils share a node."""
+        return (self._W @ sp.diags(self._s) @ self._WT).tocsr()
 
     def diagonal(self) -> FloatArray:
         """``R_AA`` ``(m,)``: each point's own response."""

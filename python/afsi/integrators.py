@@ -262,7 +262,7 @@ class SemiImplicit(Integrator):
         t2 = clock()
         R = ib.response_operator()
         c = self.mobility_scale * dt / f.rho  # M0 = c R
-        formed = ib.response if d == 2 else None  # in 3D the formed product is nearly dense
+        formed = R.matrix if d == 2 else None  # in 3D the formed product is nearly dense
         dX = self._solve(R, K, dt * c, dt * U0.ravel() + dt * c * R.apply(F0).ravel(), d, where, formed)
         if not np.all(np.isfinite(dX)):
             raise SimulationError(f"fsi: the semi-implicit system over the solid's nodes is singular {where}")
