@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
 import afsi
 from afsi.cli import main
-from afsi.errors import SimulationError
+from afsi.errors import SceneError, SimulationError
 from afsi.run import guards
 
 
@@ -138,3 +140,102 @@ def test_the_ab3_convective_estimate_separates_the_measured_cylinder_steps():
     sim(1e-3).run()
     with pytest.raises(SimulationError, match="outside the box"):
         sim(2e-3).run()
+
+
+def test_the_elastic_estimate_is_below_the_measured_limit_of_a_bulky_stiff_disc():
+    """The estimate is calibrated on the thin valve leaflets; the bulky stiff disc checks it:
+    ellipse_relaxation with mu = lmbda = 1000 (forward Euler, 32 x 32 cells) relaxes at 9e-4 and
+    not at 9.5e-4 (tests/stability); the estimate must not be above that and not far below."""
+    sim = afsi.Simulation.from_scene("ellipse_relaxation", {"solid.material.mu": 1000.0, "solid.material.lmbda": 1000.0})
+    e = {k: v for k, v, _ in guards.estimated_limits(sim)}["elastic"]
+    assert 0.75 * 9e-4 <= e <= 9e-4
+
+
+def test_the_loaded_wave_speed_is_the_spatial_acoustic_tensors():
+    """At rest it is the estimate's own wave speed; under a uniform deformation ``x = F0 X`` it is
+    the largest ``sqrt(lambda_max(Q(n)) / rho)`` with ``Q_ik = dP_iJ/dF_kL F_jJ F_lL n_j n_l / J``,
+    here by central differences of the material's stress over 720 directions."""
+    sim = afsi.Simulation.from_scene("valve2d", {"fluid.cells": [64, 16], "time.dt": 1e-4})
+    solid, rho = sim.solid, 1.0
+    X = solid.X
+    assert guards.loaded_wave_speed(solid, np.zeros(X.size), rho, 0.05) == pytest.approx(guards.elastic_wave_speed(solid, rho), rel=1e-9)
+    F0 = np.array([[1.3, 0.2], [0.0, 0.85]])
+    c = guards.loaded_wave_speed(solid, (X @ F0.T - X).ravel(), rho, 0.05)
+    mat, eps = solid.material, 1e-6
+    A = np.empty((2, 2, 2, 2))
+    for k in range(2):
+        for L in range(2):
+            dF = np.zeros((2, 2))
+            dF[k, L] = eps
+            A[:, :, k, L] = (np.asarray(mat.stress((F0 + dF)[None]))[0] - np.asarray(mat.stress((F0 - dF)[None]))[0]) / (2 * eps)
+    J = np.linalg.det(F0)
+    want = 0.0
+    for a in np.linspace(0.0, np.pi, 720, endpoint=False):
+        n = np.array([np.cos(a), np.sin(a)])
+        Q = np.einsum("iJkL,J,L->ik", A, F0.T @ n, F0.T @ n) / J
+        want = max(want, float(np.linalg.eigvalsh(0.5 * (Q + Q.T)).max()))
+    assert c == pytest.approx(np.sqrt(want / rho), rel=0.02)
+    assert abs(c / guards.elastic_wave_speed(solid, rho) - 1) > 0.02  # (it is not the one at rest)
+
+
+def test_an_inverted_element_names_the_elastic_limit_at_the_last_good_state():
+    """ventricle3d on 16^3 cells at 3e-4, above its at-rest estimate (2.6e-4; measured: 1e-4 runs
+    to the end, 1.5e-4 inverts an element at t = 0.087 with the wall loaded, 3e-4 within 12
+    steps): the message gives the estimate at the state it stopped at."""
+    sim = afsi.Simulation.from_scene("ventricle3d", {"time.dt": 3e-4, "time.end": 0.015, "time.stability_check": "off"})
+    with pytest.raises(SimulationError, match="inverted element") as err:
+        sim.run()
+    m = re.search(r"the estimated elastic limit at the last good state is ([0-9.e+-]+) \(wave speed", str(err.value))
+    assert m and float(m.group(1)) < 3e-4
+
+
+def _auto(scene, over):
+    return afsi.Simulation.from_scene(scene, {**over, "time.dt": "auto"})
+
+
+def test_time_step_auto_follows_the_valve_lattice():
+    """``time.dt = "auto"``: 0.8 x the estimate, below the measured stable steps of forward Euler
+    (64 x 16: 2.75e-4; 128 x 32: 1.1e-4); on 64 x 16 it runs past the peak inflow, where 3e-4
+    inverts an element at t = 0.39."""
+    steps = {}
+    for cells, stable in (((64, 16), 2.75e-4), ((128, 32), 1.1e-4)):
+        sim = _auto("valve2d", {"fluid.cells": list(cells), "time.end": 0.5})
+        e = {k: v for k, v, _ in guards.estimated_limits(sim)}["elastic"]
+        assert sim.fluid.dt == pytest.approx(guards.AUTO_SAFETY * e, rel=0.05) and sim.fluid.dt <= stable
+        assert sim.scene["time"]["dt"] == sim.fluid.dt and sim.auto_step.startswith('time.dt = "auto"')
+        steps[cells] = sim
+    assert steps[(64, 16)].fluid.dt / steps[(128, 32)].fluid.dt == pytest.approx(2**1.5, rel=0.1)
+    summary = steps[(64, 16)].run()
+    assert summary["time"] == pytest.approx(0.5, abs=steps[(64, 16)].fluid.dt) and np.isfinite(summary["max_velocity"])
+
+
+def test_time_step_auto_follows_the_cylinder_lattice():
+    """cylinder_2d2 refined to 440 x 82 cells at the scene's dt 5e-4 (1.8x the convective
+    estimate) lets a node leave the box before t = 0.3; with ``"auto"`` (2.2e-4, 0.8 x the
+    convective estimate) it runs there. On 110 x 20 the convective estimate is four times larger
+    and the held body's penalty (kappa 1e7, forward Euler) sets the step."""
+    fine = {"fluid.cells": [440, 82], "time.end": 0.3}
+    with pytest.raises(SimulationError, match="outside the box"):
+        afsi.Simulation.from_scene("cylinder_2d2", {**fine, "time.stability_check": "warn"}).run()
+    sim = _auto("cylinder_2d2", fine)
+    coarse = _auto("cylinder_2d2", {"fluid.cells": [110, 20], "time.end": 0.3})
+    assert sim.fluid.dt == pytest.approx(2.2e-4) and "convective" in sim.auto_step
+    limits = {k: v for k, v, _ in guards.estimated_limits(coarse)}
+    assert limits["penalty"] < limits["convective"] and "penalty" in coarse.auto_step
+    assert coarse.fluid.dt == pytest.approx(guards.AUTO_SAFETY * limits["penalty"], rel=0.02)
+    assert sim.run()["time"] == pytest.approx(0.3, abs=sim.fluid.dt)
+
+
+def test_time_step_auto_says_where_no_limit_applies():
+    with pytest.raises(SceneError, match="no estimated time-step limit applies"):
+        _auto("ventricle3d", {"coupling.integrator": "semi_implicit"})
+    with pytest.raises(SceneError, match="this scene has no fluid"):
+        _auto("land_beam", {})
+
+
+def test_the_plan_shows_both_integrators_limits_and_the_auto_step(capsys):
+    assert main(["run", "valve2d", "--plan", "--set", "time.dt=auto"]) == 0
+    out = capsys.readouterr().out
+    assert "time step under coupling.integrator = 'semi_implicit': estimated limits convective 0.00185" in out
+    assert 'time.dt = "auto": 3.2e-05, 0.8 x the estimated elastic limit 4.1e-05' in out
+    assert "93750 steps of dt 3.2e-05" in out

@@ -119,9 +119,9 @@ class ProjectionFluid:
         vel_faces = [f for f, bc in self.bcs.items() if bc[0] in ("noslip", "velocity")]
         trac_faces = [f for f, bc in self.bcs.items() if bc[0] == "traction"]
         self.pressure_pinned = not trac_faces  # pressure defined up to a constant: zero mean
-        alpha = self.rho / self.dt
         inflow = any(bc[0] == "velocity" for bc in self.bcs.values())
-        self._momentum = s.helmholtz("velocity", alpha, self.mu, vel_faces, self.solver, lift=inflow)
+        self._vel_faces, self._inflow = vel_faces, inflow
+        self._momentum = s.helmholtz("velocity", self.rho / self.dt, self.mu, vel_faces, self.solver, lift=inflow)
         self._mass = s.helmholtz("velocity", 1.0, 0.0, vel_faces, self.solver, lift=False)
         self._mass_gradient = hasattr(self._mass, "solve_gradient")  # M^-1 G in one operator
         self._poisson = s.helmholtz("pressure", 0.0, 1.0, trac_faces, self.solver, lift=False, pin=self.pressure_pinned)
@@ -173,6 +173,15 @@ class ProjectionFluid:
             for dofs in self._noslip_dofs:  # no-slip wins at shared edges and corners
                 g[:, dofs] = 0.0
         return g
+
+    def set_time_step(self, dt: float) -> None:
+        """Makes the step ``dt`` (the momentum operator ``rho/dt M + mu L`` is rebuilt: the only
+        one that depends on it)."""
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"fluid: time step must be a positive finite number, got {dt!r}")
+        if float(dt) != self.dt:
+            self.dt = float(dt)
+            self._momentum = self.spaces.helmholtz("velocity", self.rho / self.dt, self.mu, self._vel_faces, self.solver, lift=self._inflow)
 
     def set_velocity(self, u: Callable[[FloatArray], FloatArray]) -> None:
         """Sets the velocity to the nodal interpolant of ``u(x)`` (x of shape (dim, n))."""

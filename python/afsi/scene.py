@@ -225,7 +225,8 @@ BUILTIN: dict[str, dict[str, Any]] = {
         # the adjoint load: the mass load makes energy in this loaded, nearly resting solid
         "coupling": {"kernel": "ib4", "integrator": "euler", "load": "adjoint"},
         "probes": {"endocardial_apex": {"point": [0.0, 0.0, -1.7]}, "epicardial_apex": {"point": [0.0, 0.0, -2.0]}},
-        # dt 5e-5: at 1e-4 the wall stiffened at full load is past the explicit elastic limit
+        # dt 5e-5, half the measured limit: 1e-4 runs to the end, 1.5e-4 inverts an element at
+        # t = 0.087 once the wall has stiffened under load (2e-4 at 0.057, 3e-4 within 12 steps)
         "time": {"dt": 5.0e-5, "end": 0.3},
         "output": {"frames": 30, "probe_every": 10},
         "units": {"length": "cm", "time": "s", "mass": "g"},
@@ -647,7 +648,7 @@ VALUE_KINDS: dict[str, tuple] = {
     "coupling.kernel": (lambda v: isinstance(v, str), 'the name of a delta kernel (a string, e.g. "ib4")'),
     "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler", "midpoint" or "semi_implicit")'),
     "coupling.load": (lambda v: v in ("adjoint", "mass"), 'the kind of load vector (a string: "adjoint" or "mass")'),
-    "time.dt": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a time step)"),
+    "time.dt": (lambda v: v == "auto" or (_is_number(v) and v > 0), 'a finite number > 0 (a time step), or "auto"'),
     "time.end": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a time)"),
     "time.stability_check": (lambda v: isinstance(v, str), 'the name of a time-step check (a string, e.g. "refuse" or "warn")'),
     "output.frames": (lambda v: _is_int(v) and v >= 0, "a whole number >= 0"),
@@ -743,8 +744,9 @@ def _check(scene: dict[str, Any]) -> None:
         _check_fluid(scene)
     if "solid" in effects:
         _check_bodies(scene)
-    _number(scene, "time.dt")
-    if _number(scene, "time.end", strict=False) < scene["time"]["dt"]:
+    if scene.get("time", {}).get("dt") == "auto":  # the step is chosen once the scene is built
+        _number(scene, "time.end", strict=False)
+    elif _number(scene, "time.dt") and _number(scene, "time.end", strict=False) < scene["time"]["dt"]:
         raise SceneError(f"time.end ({scene['time']['end']}) must be at least time.dt ({scene['time']['dt']})")
     for key in ("frames", "every", "probe_every", "checkpoint_every"):
         v = scene.get("output", {}).get(key)

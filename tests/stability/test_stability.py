@@ -204,7 +204,7 @@ def test_stiff_solid_near_the_explicit_limit(stability_run):
     """ellipse_relaxation with mu = lmbda = 1000 (1000x the scene's) at dt 9e-4. Measured limit
     (32 x 32 cells, P2 disc of 4 refinements): 9e-4 relaxes cleanly; at 9.5e-4 the energy at
     t = 0.2 is 50x that of 9e-4 and growing; at 1e-3 elements invert within 0.05 (afsi.run.guards
-    estimates 1.0e-3). To t = 0.2. Closed box: total <= 1.01 total(0) (measured: never above
+    estimates 8.0e-4). To t = 0.2. Closed box: total <= 1.01 total(0) (measured: never above
     its start); area drift <= 3% (measured 1.2%: the fast relaxation leaks through the smeared
     interface)."""
     h = stability_run("ellipse_relaxation", {"solid.material.mu": 1000.0, "solid.material.lmbda": 1000.0, "time.dt": 9e-4, "time.end": 0.2})

@@ -39,6 +39,10 @@ the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time
 
 ``time.stability_check``: ``"refuse"`` (default: warn past the estimate, refuse past ``REFUSE``
 times it), ``"warn"`` (never refuse) or ``"off"``.
+
+``time.dt = "auto"`` (:func:`auto_step`): the step is ``AUTO_SAFETY = 0.8`` times the smallest
+of the integrator's estimated limits, rounded down to two significant digits, so that refining the
+lattice or stiffening a body changes the step with it; ``--plan`` prints the step and why.
 """
 
 from __future__ import annotations
@@ -50,13 +54,17 @@ from afsi.errors import SceneError
 
 __all__ = [
     "ADJOINT_LOAD",
+    "AUTO_SAFETY",
     "CHECKS",
     "C_ELASTIC",
     "C_PENALTY",
     "CFL_AB3",
     "CFL_MAX",
     "REFUSE",
+    "auto_step",
     "check_time_step",
+    "loaded_elastic_limits",
+    "loaded_wave_speed",
     "elastic_limit",
     "elastic_wave_speed",
     "estimated_limits",
@@ -70,6 +78,7 @@ ADJOINT_LOAD = 0.7
 CFL_MAX = 1.0
 CFL_AB3 = 0.34
 REFUSE = 2.0
+AUTO_SAFETY = 0.8
 CHECKS = ("refuse", "warn", "off")
 
 
@@ -126,6 +135,61 @@ def elastic_limit(solid, spacing: float, kernel: str, rho: float) -> tuple[float
     return float(limit), f"elastic wave speed {c:.4g}, lattice spacing {spacing:.4g}, solid thickness {t:.3g}, kernel width {w:.3g}"
 
 
+def loaded_wave_speed(solid, u, rho: float, width: float) -> float:
+    """The fastest elastic wave speed of ``solid`` at displacement ``u``, as the lattice sees it:
+    at each quadrature point the largest eigenvalue of the spatial acoustic tensor
+    ``Q_ik = A_iJkL F_jJ F_lL n_j n_l / J`` (over the directions of :func:`elastic_wave_speed`,
+    the fibres where the deformation has taken them),
+    with the volumetric penalty's ``kappa`` added, averaged over each element, then over the
+    elements whose (reference) centroids lie within ``width`` (the kernel's effective width) of
+    each element's, and the largest such average. A material that stiffens under load (the
+    exponential laws of the myocardium) has a smaller elastic limit loaded than at rest, and one
+    stiff quadrature point does not set it: the kernel spreads a node's force over its width."""
+    from scipy.spatial import cKDTree
+
+    d = solid.dim
+    F = np.asarray(solid.deformation_gradient(np.asarray(u, dtype=float).ravel()))  # (nel, nqp, d, d)
+    A = np.asarray(solid.material.tangent(F, fibres=solid.fibres or None))
+    J = np.linalg.det(F)
+    dirs = [np.eye(d)[i] for i in range(d)] + [np.ones(d) / np.sqrt(d)] + list(np.random.default_rng(0).normal(size=(16, d)))
+    dirs = [np.broadcast_to(n / np.linalg.norm(n), F.shape[:2] + (d,)) for n in dirs]
+    for f0 in (solid.fibres or {}).values():  # the fibres where they are now, F f0
+        n = np.einsum("eqiJ,eqJ->eqi", F, np.broadcast_to(f0, F.shape[:2] + (d,)))
+        dirs.append(n / np.linalg.norm(n, axis=-1, keepdims=True))
+    best = np.zeros(F.shape[:2])
+    for n in dirs:
+        Fn = np.einsum("eqjJ,eqj->eqJ", F, n)  # F^T n
+        Q = np.einsum("eqiJkL,eqJ,eqL->eqik", A, Fn, Fn) / J[..., None, None]
+        best = np.maximum(best, np.linalg.eigvalsh(0.5 * (Q + np.swapaxes(Q, -1, -2)))[..., -1])
+    kappa = solid.volumetric["kappa"] if solid.volumetric else 0.0
+    c2 = np.maximum(best, 0.0).mean(axis=1) + kappa  # per element
+    m = solid.mesh.mesh
+    centroids = m.p[:, m.t].mean(axis=1).T
+    near = cKDTree(centroids).query_ball_point(centroids, width)
+    return float(np.sqrt(max(c2[i].mean() for i in near) / rho))
+
+
+def loaded_elastic_limits(sim) -> list[tuple[float, str]]:
+    """The explicit integrators' elastic limit of each body at its present state,
+    :func:`elastic_limit` with the wave speed :func:`loaded_wave_speed`, and why (an inverted
+    element's message names it; the estimate before the run is at rest)."""
+    if sim.fsi is None or "elastic" not in sim.fsi.stepper.limits:
+        return []
+    f, ib = sim.fluid, sim.fsi.ib
+    h = min(f.spaces.velocity_grid.spacing)
+    w = 2.0 / 3.0 * core.kernel_width(ib.kernel) * h
+    out = []
+    X = np.asarray(sim.fsi.X)
+    for name, body in _elastic_bodies(sim.solid):
+        x = X if name is None else X[sim.solid.slice(name)]
+        c0, c = elastic_wave_speed(body, f.rho), loaded_wave_speed(body, x - body.X, f.rho, w)
+        rest, why = elastic_limit(body, h, ib.kernel, f.rho)
+        limit = rest * c0 / c * (ADJOINT_LOAD if ib.load == "adjoint" else 1.0)
+        text = f"wave speed {c:.4g}, {c / c0:.2g}x its value at rest, averaged over the kernel's width {w:.3g}"
+        out.append((float(limit), text if name is None else f"body {name}: {text}"))
+    return out
+
+
 def penalty_limit(kappa: float, rho: float) -> float:
     """The explicit integrators' limit ``C_P sqrt(rho / kappa)`` of a body held or driven by a
     penalty of stiffness ``kappa`` per unit area (volume) in a fluid of density ``rho``."""
@@ -155,14 +219,19 @@ def _max_boundary_speed(fluid, end: float) -> float:
     return max([u0] + [fluid.spaces.max_abs(fluid.boundary_velocity(float(t))) for t in ts])
 
 
-def estimated_limits(sim) -> list[tuple[str, float, str]]:
-    """``(kind, limit, why)`` of each time-step limit that applies to ``sim`` (its integrator's)."""
+def estimated_limits(sim, integrator: str | None = None) -> list[tuple[str, float, str]]:
+    """``(kind, limit, why)`` of each time-step limit that applies to ``sim`` under its integrator,
+    or under the one named ``integrator`` (``--plan`` shows the explicit and the semi-implicit
+    ones side by side)."""
+    from afsi.integrators import INTEGRATORS
+
     f = sim.fluid
     if f is None:
         return []
     h = min(f.spaces.velocity_grid.spacing)
     limits = []
-    if sim.fsi is not None and "elastic" in sim.fsi.stepper.limits:
+    kinds = INTEGRATORS[integrator].limits if integrator is not None else sim.fsi.stepper.limits if sim.fsi is not None else ()
+    if sim.fsi is not None and "elastic" in kinds:
         for name, body in _elastic_bodies(sim.solid):
             limit, why = elastic_limit(body, h, sim.fsi.ib.kernel, f.rho)
             if sim.fsi.ib.load == "adjoint":
@@ -182,6 +251,22 @@ def estimated_limits(sim) -> list[tuple[str, float, str]]:
         else:
             limits.append(("convective", CFL_MAX * h / U, f"velocity up to {U:.4g}, lattice spacing {h:.4g}"))
     return limits
+
+
+def auto_step(sim) -> tuple[float, str]:
+    """``time.dt = "auto"``: ``AUTO_SAFETY`` times the smallest of :func:`estimated_limits`
+    (rounded down to two significant digits), and why; a :class:`SceneError` where no limit
+    applies (a closed box with no prescribed velocity under ``semi_implicit``: its flow's speed
+    is not known before the run)."""
+    limits = estimated_limits(sim)
+    if not limits:
+        raise SceneError(
+            'time.dt = "auto": no estimated time-step limit applies to this scene (its integrator has only the convective '
+            "limit, and no prescribed or initial velocity bounds the flow); set time.dt"
+        )
+    kind, limit, _ = min(limits, key=lambda k: k[1])
+    dt = min(_round_down(AUTO_SAFETY * limit), float(sim.scene["time"]["end"]) or np.inf)
+    return dt, f'time.dt = "auto": {dt:g}, {AUTO_SAFETY:g} x the estimated {kind} limit {limit:.3g}'
 
 
 def check_time_step(sim) -> tuple[list[str], str | None]:
@@ -210,5 +295,5 @@ def check_time_step(sim) -> tuple[list[str], str | None]:
 
 def _round_down(x: float) -> float:
     """``x`` rounded down to two significant digits."""
-    e = np.floor(np.log10(x)) - 1
-    return float(np.floor(x / 10**e) * 10**e)
+    e = int(np.floor(np.log10(x))) - 1
+    return float(f"{int(np.floor(x / 10.0**e))}e{e}")  # a clean decimal (no 2.6000000000000003e-4)

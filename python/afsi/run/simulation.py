@@ -23,7 +23,7 @@ import numpy.typing as npt
 from afsi import scene as scenes
 from afsi.backends import base as backends
 from afsi.bodies import Bodies
-from afsi.errors import SimulationError, SolidError
+from afsi.errors import SceneError, SimulationError, SolidError
 from afsi.run import build, guards
 from afsi.run.forces import BodyForces
 from afsi.run.memory import keep_freed_memory, single_threaded_blas
@@ -45,12 +45,24 @@ class Simulation:
         self.comm = backend.communicator()  # an mpi4py communicator, or None (serial)
         self.rank = 0 if self.comm is None else self.comm.rank
         self.size = 1 if self.comm is None else self.comm.size
+        auto = scene["time"].get("dt") == "auto"
+        if auto:
+            if "fluid" not in self.effects:
+                raise SceneError('time.dt = "auto" takes the step from the fluid\'s limits, and this scene has no fluid: set time.dt')
+            # built at a provisional step (the fluid's momentum operator is rebuilt at the chosen one)
+            scene["time"]["dt"] = float(scene["time"]["end"]) or 1.0
         ctx = build.Context(scene, self.effects, backend, self.comm)
         self.built = ctx.built  # what was built, for the plan
         self.fluid = build.fluid(ctx) if "fluid" in self.effects else None
         self._body_force = build.body_force(ctx, self.fluid) if self.fluid is not None and "body_force" in self.effects else None
         self.solid, load_in_time = build.solid(ctx) if "solid" in self.effects else (None, False)
         self.fsi = build.fsi(ctx, self.fluid, self.solid, load_in_time) if self.fluid is not None and self.solid is not None else None
+        #: why the step is what it is, for ``time.dt = "auto"`` (None: the scene's own step)
+        self.auto_step: str | None = None
+        if auto:
+            dt, self.auto_step = guards.auto_step(self)
+            self.fluid.set_time_step(dt)
+            scene["time"]["dt"] = dt
         self.probes, self._unbuilt_probes = build.probes(ctx, self.fluid, self.solid)
         self.forces = BodyForces(scene, self.solid) if self.fsi is not None else None  # the forces on bodies that report them
         if self.forces:
@@ -111,6 +123,13 @@ class Simulation:
             limits = guards.estimated_limits(self)
             if limits:
                 lines.append("time step: " + "; ".join(f"estimated {kind} limit {lim:.3g} ({why})" for kind, lim, why in limits))
+            if self.fsi is not None:  # what the other kind of integrator would allow
+                other = "semi_implicit" if "elastic" in self.fsi.stepper.limits else "euler"
+                alt = guards.estimated_limits(self, other)
+                alt_text = "; ".join(f"{kind} {lim:.3g}" for kind, lim, _ in alt) if alt else "none estimated"
+                lines.append(f"time step under coupling.integrator = {other!r}: estimated limits {alt_text}")
+            if self.auto_step:
+                lines.append(self.auto_step)
         if self.probes or self.forces:
             lines.append(f"probes: {', '.join(self.probe_columns)}")
         unbuilt = []
@@ -226,6 +245,7 @@ class Simulation:
                     message = f"{e} (step {self.step_count + 1}); reduce time.dt (now {f.dt:g}) or check the solid's material"
                     self.last_good = previous
                     self.restore(previous)
+                    message += self._limit_now(f.dt)
                     raise SimulationError(message) from None
                 if self.fsi is None:
                     self.timers["fluid solve"] += time.perf_counter() - ts
@@ -249,6 +269,18 @@ class Simulation:
         finally:
             self.wall_time += time.perf_counter() - t0 - outside
         return self.summary()
+
+    def _limit_now(self, dt: float) -> str:
+        """What an inverted element's message adds under an explicit integrator: the elastic limit
+        estimated at the (restored) last good state, where the solid may be stiffer than at rest."""
+        try:
+            limits = guards.loaded_elastic_limits(self)
+        except (SolidError, ValueError):  # the state itself is degenerate
+            return ""
+        if not limits:
+            return ""
+        limit, why = min(limits)
+        return f"; the estimated elastic limit at the last good state is {limit:.3g} ({why}), dt is {dt / limit:.2g}x it"
 
     def check(self) -> list:
         """The guards before a run (:func:`afsi.run.guards.check_time_step`): returns the warnings
