@@ -7,7 +7,9 @@ Each case is one scene run twice from rest in this process, for the same number 
 forward Euler at its explicit step and ``semi_implicit`` at one or two larger steps. Per step:
 the wall time of the stepping, its phases (``force`` holds the semi-implicit step's tangent
 assembly too, ``implicit solve`` the Lagrangian solve), the GMRES iterations and whether the
-solve went over to the formed product (2D only). ``--paper`` adds ventricle3d at the AFSI paper's
+solve went over to the formed product (2D only). ``--lagged`` measures instead whether an
+earlier step's LU would do as GMRES's preconditioner on the valve (the iterations it leaves).
+``--paper`` adds ventricle3d at the AFSI paper's
 resolution (64^3 cells, solid.mesh.h 0.1; about 2 s a semi-implicit step here, so use few steps).
 
 Note the window: the first steps of a run from rest (the load ramp's start) are not the loaded
@@ -51,12 +53,58 @@ def measure(scene: str, overrides: dict, integrator: str, dt: float, steps: int)
     return line
 
 
+def lagged_preconditioner(steps: int) -> str:
+    """The valve at 256 x 64 and dt 1e-3 under ``semi_implicit`` (the formed product): at each
+    step after the first, GMRES's iterations (to 1e-8) on the step's own formed system with the
+    previous step's LU as a right preconditioner."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from afsi.integrators import _vector_operator
+    from afsi.solvers import rtol_keyword
+
+    rtol = rtol_keyword(spla.gmres)
+
+    sim = Simulation.from_scene("valve2d", {"fluid.cells": [256, 64], "coupling.integrator": "semi_implicit", "time.dt": 1e-3})
+    stepper, direct = sim.fsi.stepper, sim.fsi.stepper._direct
+    previous: list = []
+    counts: list[int] = []
+
+    def probe(R, K, c, b, d):
+        A = (sp.identity(b.size, format="csr") + c * (_vector_operator(R, d) @ K)).tocsc()
+        if previous:
+            lu, count = previous[0], [0]
+            op = spla.LinearOperator(A.shape, matvec=lambda y: A @ lu.solve(y), dtype=float)
+            spla.gmres(
+                op,
+                b,
+                atol=0.0,
+                restart=200,
+                maxiter=1,
+                callback=lambda _r: count.__setitem__(0, count[0] + 1),
+                callback_type="pr_norm",
+                **{rtol: 1e-8},
+            )
+            counts.append(count[0])
+        previous[:] = [spla.splu(A)]
+        return direct(R, K, c, b, d)
+
+    stepper._direct = probe
+    for _ in range(steps):
+        sim.fsi.step()
+    return f"  the previous step's LU as GMRES's preconditioner: {min(counts)} to {max(counts)} iterations a step (median {int(np.median(counts))}, {len(counts)} steps; 200 is the cap)"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--case", action="append", choices=sorted(CASES), help="default: all")
     ap.add_argument("--paper", action="store_true", help="also ventricle3d at the paper's resolution")
+    ap.add_argument("--lagged", action="store_true", help="only the valve's solve preconditioned by the previous step's LU")
     args = ap.parse_args()
+    if args.lagged:
+        print(lagged_preconditioner(min(args.steps, 30)), flush=True)
+        return
     cases = {name: CASES[name] for name in args.case or CASES}
     if args.paper:
         cases["ventricle3d (paper scale)"] = PAPER

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import afsi
 from afsi.backends.skfem import BoxFluidSpaces
 from afsi.fluid import ProjectionFluid
 
@@ -186,3 +187,26 @@ def test_combine_refuses_what_it_cannot_do_in_place():
     assert not core.combine(out, 1.0, 1.0, [(1.0, np.arange(4.0))])  # shapes
     assert not core.combine(np.ones((2, 4))[:, ::2], 1.0, 1.0)  # not contiguous
     assert not core.combine(out.astype(np.float32), 1.0, 1.0)
+
+
+def test_the_lattice_roughness_of_known_fields():
+    """0 for a linear field; the odd-even checkerboard 1, white noise sqrt(6)/4 and a sine of
+    wavelength L on lattice spacing s along one of the three axes (2 sin(pi s / L))^2 / (4 sqrt(3)),
+    each times about sqrt(15/17) on 17 nodes an axis (15 second differences a line); after the Taylor-Green vortex has run, its flow is
+    resolved (below 0.01)."""
+    from afsi import core
+    from afsi.fluid import lattice_roughness
+
+    grid = core.Grid([0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [8, 8, 8], 2)
+    idx = np.indices((17, 17, 17)).reshape(3, -1)
+    x = idx / 16.0
+    ends = np.sqrt(15 / 17)
+    assert lattice_roughness(np.stack([1 + x[0], 2 * x[1] - x[2], x[0] + x[1]]), grid) == pytest.approx(0.0, abs=1e-12)
+    assert lattice_roughness(((-1.0) ** idx.sum(axis=0))[None], grid) == pytest.approx(ends, rel=1e-12)
+    noise = np.random.default_rng(1).normal(size=(3, idx.shape[1]))
+    assert lattice_roughness(noise, grid) == pytest.approx(ends * np.sqrt(6) / 4, rel=0.02)
+    sine = np.cos(2 * np.pi * x[0] / 0.5)[None]  # eight lattice spacings a wavelength
+    assert lattice_roughness(sine, grid) == pytest.approx(ends * (2 * np.sin(np.pi / 8)) ** 2 / (4 * np.sqrt(3)), rel=0.08)
+    sim = afsi.Simulation.from_scene("taylor_green", {"fluid.cells": [16, 16], "time.end": 0.1})
+    summary = sim.run()
+    assert 0 < summary["roughness"] < 0.01

@@ -60,7 +60,7 @@ import numpy.typing as npt
 
 from afsi import core
 
-__all__ = ["ProjectionFluid", "SCHEMES", "CONVECTION_SCHEMES", "CONVECTION_FORMS", "BC_KINDS"]
+__all__ = ["ProjectionFluid", "SCHEMES", "CONVECTION_SCHEMES", "CONVECTION_FORMS", "BC_KINDS", "lattice_roughness"]
 
 FloatArray = npt.NDArray[np.float64]
 VelocityFn = Callable[[FloatArray, float], FloatArray]
@@ -256,6 +256,26 @@ class ProjectionFluid:
         """``max_i |(div u, q_i)|`` over the pressure test functions: the discrete divergence."""
         return self.spaces.max_abs(self.spaces.divergence(self.u))
 
+    def roughness(self) -> float:
+        """The velocity's lattice roughness, ``sqrt(sum |D2 u|^2 / (d sum |u|^2)) / 4`` with ``D2``
+        the second differences along each axis of the velocity lattice (every component, the
+        whole box): 0 for a linear field, ``(2 sin(pi / n))^2 / 4`` for a wave of ``n`` lattice spacings
+        along every axis (0.095 for ten, 0.024 for twenty), 0.61 for white noise and 1 for the
+        odd-even checkerboard (0 for a fluid at rest)."""
+        return lattice_roughness(self.spaces.to_lattice(self.u), self.spaces.velocity_grid)
+
     def velocity_at(self, points: FloatArray) -> FloatArray:
         """The velocity at points ``(n, dim)``: ``(n, dim)``."""
         return self.spaces.evaluate(self.u, np.asarray(points, dtype=float))
+
+
+def lattice_roughness(u: FloatArray, grid) -> float:
+    """:meth:`ProjectionFluid.roughness` of velocity rows ``u`` ``(dim, num_nodes)`` in lattice
+    (C) order on ``grid`` (an :class:`afsi.core.Grid`)."""
+    shape = tuple(int(k) * int(grid.order) + 1 for k in grid.cells)
+    u = np.asarray(u, dtype=float).reshape((-1,) + shape)
+    total = float(np.square(u).sum())
+    if total == 0.0:
+        return 0.0
+    rough = sum(float(np.square(np.diff(u, 2, axis=a + 1)).sum()) for a in range(len(shape)))
+    return float(np.sqrt(rough / (len(shape) * total)) / 4.0)

@@ -357,6 +357,7 @@ class Simulation:
             "ms_per_step": 1e3 * self.wall_time / max(self.step_count, 1),
             "max_velocity": f.spaces.max_abs(f.u),
             "divergence": f.divergence(),
+            "roughness": f.roughness(),
         }
         if self.solid is not None:
             key = "solid_area" if self.solid.dim == 2 else "solid_volume"
