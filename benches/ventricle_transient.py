@@ -2,7 +2,7 @@
 """The ventricle's early transient by load vector and lattice: roughness, leakage, apex.
 
     .venv/bin/python benches/ventricle_transient.py [--cells 16 32 64] [--load adjoint mass pair] [--end 0.02] [--dt 5e-5]
-        [--set KEY=VALUE ...] [--split]
+        [--set KEY=VALUE ...] [--split] [--grad-div GAMMA]
 
 For each lattice (``fluid.cells = [n, n, n]``, ``solid.mesh.h`` 0.2 at 16^3 and 0.1 finer, so the
 solid's P2 nodes are about as dense as the lattice's) and each load, ventricle3d (forward Euler,
@@ -27,7 +27,9 @@ change of one unprojected step the spread density itself (docs/coupling.md).
 ``--split`` adds, at the end, one more step's velocity change split into the tentative step's and
 the projection's correction (each one's roughness), and the roughness after eight more pressure
 corrections (the projection made nearly exact). ``--set`` takes scene overrides as ``afsi run``
-does (a wider kernel, a taller box, a slower pressure ramp).
+does (a wider kernel, a taller box, a slower pressure ramp); ``--grad-div GAMMA`` adds an explicit
+grad-div term ``-GAMMA (div u, div v)`` on the Q2 velocity (against the pointwise divergence that
+the Q1 pressure does not see).
 """
 
 from __future__ import annotations
@@ -101,6 +103,36 @@ class Cavity:
         self.inflow -= float((uz * self.areas).sum()) * sim.fluid.dt
 
 
+def install_grad_div(sim, gamma: float) -> None:
+    """Adds ``-gamma (div u^n, div v)`` to every step's load (explicit grad-div, on the Q2 velocity
+    itself: sum-factorized from the 1D mass, stiffness and derivative matrices of each axis)."""
+    import skfem
+
+    spaces, d = sim.fluid.spaces, sim.fluid.spaces.dim
+    deriv = []  # per axis, (phi_j, phi_i'): test j, trial i, in lattice order
+    for lo, hi, n in zip(spaces.lower, spaces.upper, spaces.cells):
+        basis = skfem.Basis(skfem.MeshLine(np.linspace(lo, hi, n + 1)), skfem.ElementLineP2(), intorder=4)
+        order = np.argsort(np.rint((basis.doflocs[0] - lo) / ((hi - lo) / n / 2)).astype(int))
+        deriv.append(skfem.BilinearForm(lambda u, v, w: u.grad[0] * v).assemble(basis).tocsr()[order][:, order])
+    ax = spaces.axes
+    ops = {}
+    for b in range(d):  # test component
+        for a in range(d):  # trial component
+            ops[b, a] = core.KronOperator(
+                [
+                    (ax[c].Kv if c == a else ax[c].Mv) if a == b else (deriv[c] if c == a else deriv[c].T.tocsr() if c == b else ax[c].Mv)
+                    for c in range(d)
+                ]
+            )
+    spread = sim.fsi.ib.solid_to_fluid
+
+    def solid_to_fluid(F, X=None):
+        u = sim.fluid.u
+        return spread(F, X) - gamma * np.stack([sum(ops[b, a].apply(u[a]) for a in range(d)) for b in range(d)])
+
+    sim.fsi.ib.solid_to_fluid = solid_to_fluid
+
+
 def decompose(sim) -> None:
     """One more step's velocity change split into the tentative step's and the projection's, and
     the roughness after eight more projections (the divergence driven down by each)."""
@@ -123,12 +155,14 @@ def decompose(sim) -> None:
     )
 
 
-def run(load: str, cells: int, end: float, dt: float, overrides: dict, split: bool) -> None:
+def run(load: str, cells: int, end: float, dt: float, overrides: dict, split: bool, grad_div: float) -> None:
     h = 0.2 if cells <= 16 else 0.1
     over = {"fluid.cells": [cells] * 3, "solid.mesh.h": h, "time.dt": dt, "time.end": end, "time.stability_check": "off"}
     sim = afsi.Simulation.from_scene("ventricle3d", {**over, "coupling.load": "mass" if load == "pair" else load, **overrides})
     if load == "pair":
         install_pair(sim)
+    if grad_div:
+        install_grad_div(sim, grad_div)
     cavity = Cavity(sim)
     steps, t0 = sim.total_steps, time.perf_counter()
     for k in range(steps):
@@ -159,11 +193,12 @@ def main() -> None:
     ap.add_argument("--dt", type=float, default=5e-5)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scene override, as afsi run's (after the bench's own)")
     ap.add_argument("--split", action="store_true", help="at the end, split one more step's velocity change (decompose)")
+    ap.add_argument("--grad-div", type=float, default=0.0, metavar="GAMMA", help="explicit grad-div of this weight in the momentum (0: none)")
     args = ap.parse_args()
     overrides = parse_overrides(args.set)
     for cells in args.cells:
         for load in args.load:
-            run(load, cells, args.end, args.dt, overrides, args.split)
+            run(load, cells, args.end, args.dt, overrides, args.split, args.grad_div)
 
 
 if __name__ == "__main__":
