@@ -80,3 +80,16 @@ def test_materials_by_subdomain_run_on_dolfinx_as_on_skfem():
     scale = np.abs(got["skfem"]).max()
     assert scale > 0
     assert np.abs(got["dolfinx"] - got["skfem"]).max() <= 1e-10 * scale
+
+
+def test_time_step_auto_is_the_same_on_both_back_ends():
+    """``time.dt = "auto"`` comes from the same estimates on dolfinx as on scikit-fem, and the
+    fluid steps at it (its momentum operator rebuilt there)."""
+    over = {"fluid.cells": [64, 16], "time.dt": "auto", "time.end": 2e-3}
+    sims = {b: Simulation.from_scene("valve2d", {**over, "backend": b}) for b in ("skfem", "dolfinx")}
+    assert sims["dolfinx"].fluid.dt == sims["skfem"].fluid.dt == pytest.approx(2.6e-4)
+    u = {}
+    for b, sim in sims.items():
+        sim.run()
+        u[b] = sim.fluid.spaces.to_lattice(sim.fluid.u)
+    assert np.abs(u["dolfinx"] - u["skfem"]).max() <= 1e-10 * np.abs(u["skfem"]).max()
