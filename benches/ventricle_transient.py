@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The ventricle's early transient by load vector and lattice: roughness, leakage, apex.
 
-    .venv/bin/python benches/ventricle_transient.py [--cells 16 32 64] [--load adjoint mass pair] [--end 0.02] [--dt 5e-5]
+    .venv/bin/python benches/ventricle_transient.py [--cells 16 32 64] [--load adjoint mass mass_adjoint] [--end 0.02] [--dt 5e-5]
         [--set KEY=VALUE ...] [--split] [--grad-div GAMMA]
 
 For each lattice (``fluid.cells = [n, n, n]``, ``solid.mesh.h`` 0.2 at 16^3 and 0.1 finer, so the
@@ -13,16 +13,12 @@ dt 5e-5 unless ``--dt``) from rest to ``--end``, printing at four times:
 * the cavity's volume change (the endocardial surface's, by the divergence theorem with the field
   ``(x, y, 0) / 2``, whose flux through the base plane is zero, so the opening need not be closed)
   against the fluid that came in through the base opening (``-u_z`` integrated over the disc
-  ``z = 0.5``, ``r < 0.669``, multilinear on the velocity lattice, every step): in a wall that lets no fluid through they are equal; the
-  rest is fluid that passed through the wall (leakage);
+  ``z = 0.5``, ``r < 0.669``, multilinear on the velocity lattice, every step): in a wall that
+  lets no fluid through they are equal; the rest is fluid that passed through the wall (leakage);
 * the endocardial apex's displacement and max |u|.
 
-Loads: ``adjoint`` (the scene's), ``mass`` (``coupling.load = "mass"``) and ``pair``, an
-experiment that is not in the package: the mass load with its exact adjoint as interpolation,
-``b = M W^T (F / c) / |cell|`` and ``U = W (M u) / (c |cell|)`` with ``W`` the stencil rows, ``M``
-the consistent velocity mass matrix and ``c_A = (W w)_A / |cell|`` (``w`` its row sums), which
-keeps the power balance exactly (``b . u = F . U``), reproduces constants, and makes the velocity
-change of one unprojected step the spread density itself (docs/coupling.md).
+Loads (``coupling.load``): ``adjoint`` (the scene's), ``mass`` and ``mass_adjoint`` (the mass load
+with its exact adjoint as the interpolation, :mod:`afsi.coupling`).
 
 ``--split`` adds, at the end, one more step's velocity change split into the tentative step's and
 the projection's correction (each one's roughness), and the roughness after eight more pressure
@@ -41,32 +37,12 @@ import numpy as np
 
 import afsi
 from afsi import core
-from afsi.coupling import node_masses
+from afsi.coupling import LOADS
 from afsi.errors import SimulationError, SolidError
 from afsi.fluid import lattice_roughness
 from afsi.scene import parse_overrides
 
 Z_BASE, R_OPENING = 0.5, 0.669  # the scene's base plane and its endocardial radius there
-
-
-def install_pair(sim) -> None:
-    """Replaces the coupling's spreading and interpolation by the mass load and its adjoint."""
-    ib, spaces = sim.fsi.ib, sim.fsi.ib.spaces
-    vol = ib.grid.lattice_cell_volume
-    weights = (node_masses(ib.grid) / vol)[:, None]
-
-    def c_of(plan):
-        return plan.interpolate(weights.copy())[:, 0]
-
-    def fluid_to_solid(u, X=None):
-        plan = ib._points(X)
-        return plan.interpolate(core.transpose(spaces.mass(np.asarray(u)) / vol)) / c_of(plan)[:, None]
-
-    def solid_to_fluid(F, X=None):
-        plan = ib._points(X)
-        return spaces.mass(core.transpose(plan.spread(np.asarray(F, dtype=float) / c_of(plan)[:, None])))
-
-    ib.fluid_to_solid, ib.solid_to_fluid = fluid_to_solid, solid_to_fluid
 
 
 class Cavity:
@@ -158,9 +134,7 @@ def decompose(sim) -> None:
 def run(load: str, cells: int, end: float, dt: float, overrides: dict, split: bool, grad_div: float) -> None:
     h = 0.2 if cells <= 16 else 0.1
     over = {"fluid.cells": [cells] * 3, "solid.mesh.h": h, "time.dt": dt, "time.end": end, "time.stability_check": "off"}
-    sim = afsi.Simulation.from_scene("ventricle3d", {**over, "coupling.load": "mass" if load == "pair" else load, **overrides})
-    if load == "pair":
-        install_pair(sim)
+    sim = afsi.Simulation.from_scene("ventricle3d", {**over, "coupling.load": load, **overrides})
     if grad_div:
         install_grad_div(sim, grad_div)
     cavity = Cavity(sim)
@@ -188,7 +162,7 @@ def run(load: str, cells: int, end: float, dt: float, overrides: dict, split: bo
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=int, nargs="+", default=[16, 32])
-    ap.add_argument("--load", nargs="+", choices=["adjoint", "mass", "pair"], default=["adjoint", "mass", "pair"])
+    ap.add_argument("--load", nargs="+", choices=list(LOADS), default=list(LOADS))
     ap.add_argument("--end", type=float, default=0.02)
     ap.add_argument("--dt", type=float, default=5e-5)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scene override, as afsi run's (after the bench's own)")

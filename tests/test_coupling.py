@@ -54,6 +54,44 @@ def test_the_adjoint_load_keeps_the_power_balance_and_the_mass_load_does_not(dim
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_the_mass_adjoint_pair_keeps_the_power_balance_reproduces_constants_and_acts_locally(dim):
+    """``coupling.load = "mass_adjoint"``: ``b . v = sum_A F_A . V_A`` to round-off and a constant
+    field interpolated exactly, at the walls and in the corner too (where the stencils are cut);
+    one unprojected step's velocity change of a point force, ``M^-1 b``, is zero outside the
+    kernel's reach, where the adjoint load's spreads over the lattice (the inverse mass's tail);
+    the distributed coupling (serial) gives the same."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from afsi.coupling import DistributedIBInterpolation
+
+    s = BoxFluidSpaces((0.0,) * dim, (1.0,) * dim, (6,) * dim, 2)
+    rng = np.random.default_rng(5 + dim)
+    X = np.vstack([rng.random((30, dim)), np.zeros((1, dim)), np.r_[0.02, np.ones(dim - 1)][None]])
+    F = rng.standard_normal(X.shape)
+    v = rng.standard_normal((dim, s.n_velocity))
+    pair = IBInterpolation(s, "ib4", "mass_adjoint")
+    b, V = pair.solid_to_fluid(F, X), pair.fluid_to_solid(v, X)
+    assert abs((b * v).sum() - (F * V).sum()) < 1e-12 * np.abs(F).sum() * np.abs(v).max()
+    np.testing.assert_allclose(pair.fluid_to_solid(np.ones((dim, s.n_velocity)), X), 1.0, rtol=0, atol=1e-13)
+    grid = s.velocity_grid
+    dist = DistributedIBInterpolation(grid, "ib4", grid.node_coordinates(), np.ones(s.n_velocity, bool), mass=s.mass, load="mass_adjoint")
+    np.testing.assert_allclose(dist.solid_to_fluid(F, X), b, rtol=0, atol=1e-13 * np.abs(b).max())
+    np.testing.assert_allclose(dist.fluid_to_solid(v, X), V, rtol=0, atol=1e-13 * np.abs(V).max())
+    M = s.axes[0].Mv
+    for a in s.axes[1:]:
+        M = sp.kron(M, a.Mv)
+    M = sp.csc_matrix(M)
+    h = s.velocity_grid.spacing[0]
+    point, force = np.full((1, dim), 0.5 + 0.3 * h), np.eye(dim)[:1]
+    far = np.abs(s.velocity_points - point.T).max(axis=0) > 2.01 * h  # beyond ib4's reach
+    for load, local in (("mass_adjoint", True), ("adjoint", False)):
+        change = spla.spsolve(M, IBInterpolation(s, "ib4", load).solid_to_fluid(force, point)[0])
+        outside = np.abs(change[far]).max() / np.abs(change).max()
+        assert outside < 1e-12 if local else outside > 1e-3
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 def test_the_overlap_is_interpolation_after_spreading(dim):
     """``S* S F = G F / |cell|`` for the kernel overlap ``G``, at the walls too (truncated
     stencils; points on the walls and in the corner); ``G`` symmetric, positive semi-definite,
@@ -103,7 +141,7 @@ def test_the_response_is_one_inviscid_step_of_the_load(dim):
 def test_the_matrix_free_response_is_the_formed_one(dim):
     """:class:`afsi.coupling.Response` applies ``R`` as two sparse products over the touched
     lattice nodes: it equals the formed :func:`afsi.coupling.response` on vectors and on several
-    columns at once, for both loads, on the serial and the distributed coupling, points at the
+    columns at once, for each load, on the serial and the distributed coupling, points at the
     walls included; its diagonal is ``R``'s."""
     from afsi.coupling import DistributedIBInterpolation
 
@@ -112,7 +150,7 @@ def test_the_matrix_free_response_is_the_formed_one(dim):
     X = np.vstack([rng.random((30, dim)) * np.array((1.0, 2.0, 1.5)[:dim]), np.zeros((1, dim))])
     F = rng.standard_normal(X.shape)
     owned = np.ones(s.velocity_grid.num_nodes, bool)
-    for load in ("mass", "adjoint"):
+    for load in ("mass", "adjoint", "mass_adjoint"):
         ib = IBInterpolation(s, "ib4", load)
         R, op = ib.response(X), ib.response_operator(X)
         assert op.shape == R.shape

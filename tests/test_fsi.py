@@ -145,3 +145,16 @@ def test_a_bulky_stiff_disc_goes_on_matrix_free_and_the_valve_formed():
             sim.fsi.step()
         assert sim.fsi.stepper.direct is formed and np.all(np.isfinite(sim.fsi.X))
     assert disc.fsi.stepper.iterations > 3 * disc.fsi.stepper.formed_after
+
+
+def test_the_mass_adjoint_pair_makes_the_ventricle_flow_smoother_than_the_adjoint_load():
+    """ventricle3d (16^3 cells, forward Euler at 5e-5) to t = 0.005: the adjoint load's flow is
+    lattice noise (roughness 0.60; white noise 0.61), the mass-adjoint pair's is not (0.40;
+    docs/coupling.md: its wall also holds more of the fluid, and both fall with the lattice)."""
+    rough = {}
+    for load in ("adjoint", "mass_adjoint"):
+        sim = afsi.Simulation.from_scene("ventricle3d", {"coupling.load": load, "time.end": 0.005})
+        summary = sim.run()
+        assert np.isfinite(summary["max_velocity"])
+        rough[load] = summary["roughness"]
+    assert rough["adjoint"] > 0.55 and rough["mass_adjoint"] < 0.45

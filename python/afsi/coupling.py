@@ -18,7 +18,15 @@ of the background mesh (the core's lattice), the Lagrangian ones the solid's nod
   - ``"adjoint"``: ``b = |cell| f``, ``b_i = sum_A phi_iA F_A``, the transpose of interpolation.
     The power the fluid takes is exactly what the solid gives, ``b . u = sum_A F_A . U_A``; the
     velocity change it makes goes through ``M^-1``, larger at the lattice's scale, so an explicit
-    coupling's elastic step limit is about 0.7 of the mass load's (docs/coupling.md).
+    coupling's elastic step limit is about 0.7 of the mass load's (docs/coupling.md). In the
+    pressurized ventricle its lattice noise carries the fluid through the wall;
+  - ``"mass_adjoint"``: the mass load with its exact adjoint as the interpolation: ``b = M f'``
+    with ``f'`` the spread density of ``F_A / c_A``, and ``U_A = (W (M u))_A / (c_A |cell|)``,
+    where ``c_A = (W w)_A / |cell|`` (``w`` the row sums of ``M``; ``c = 1`` in the interior with
+    ib4's even-odd sums). Exact power balance, constants reproduced up to the walls, and one
+    unprojected step's velocity change is ``f'`` itself, local, as the mass load's: the
+    ventricle's wall then holds the fluid as the lattice is refined (docs/coupling.md). It needs
+    the velocity mass matrix for the interpolation too (one product per interpolation).
 
 The two core operations are exact adjoints (``sum_A F_A . U_A = sum_i f_i . u_i * |cell|``, with
 ``|cell|`` the lattice cell volume).
@@ -59,7 +67,7 @@ __all__ = [
 ]
 
 #: the kinds of load vector a coupling gives the fluid (see the module's description)
-LOADS = ("adjoint", "mass")
+LOADS = ("adjoint", "mass", "mass_adjoint")
 
 
 def _check_load(load: str) -> str:
@@ -104,28 +112,41 @@ def response(plan: core.Plan, load: str, masses: FloatArray | None = None) -> sp
     mass load it is exact, ``R = G / |cell|`` (:func:`overlap`: the velocity change is the spread
     density itself); with the adjoint load ``R = W M^-1 W^T`` (``W`` the interpolation), taken
     with the mass matrix lumped by rows, ``W diag(1 / w) W^T`` (``masses``: ``w``, by default
-    :func:`node_masses`)."""
+    :func:`node_masses`); with the mass-adjoint pair ``D W M W^T D / |cell|^2``, ``D = diag(1 / c)``,
+    lumped alike: ``D W diag(w) W^T D / |cell|^2``."""
     return Response(plan, load, masses).matrix()
+
+
+def _pair_scale(plan: core.Plan, masses: FloatArray | None) -> FloatArray:
+    """``c_A = (W w)_A / |cell|`` at the points of ``plan`` (``w``: the lattice's node masses)."""
+    w = node_masses(plan.grid) if masses is None else masses
+    return plan.interpolate(np.ascontiguousarray(w[:, None] / plan.grid.lattice_cell_volume))[:, 0]
 
 
 class Response:
     """The lattice's response :func:`response` between the points of ``plan``, applied without
     forming it: ``R F = W (s * (W^T F))`` with ``W`` the interpolation's stencil rows
     (:func:`stencil_matrix`) restricted to the lattice nodes they touch and ``s`` the lattice's
-    inverse masses (``1 / w`` for the adjoint load, ``1 / |cell|`` for the mass load). Two sparse
+    inverse masses (``1 / w`` for the adjoint load, ``1 / |cell|`` for the mass load; for the
+    mass-adjoint pair ``w / |cell|^2``, with each point's row divided by its ``c``). Two sparse
     products of ``m * width^d`` nonzeros each, where the formed ``R`` couples every point with all
     those within two kernel radii (hundreds in 3D). Frozen at the points it was made at."""
 
     def __init__(self, plan: core.Plan, load: str, masses: FloatArray | None = None) -> None:
         W = stencil_matrix(plan).tocsc()
         touched = np.flatnonzero(np.diff(W.indptr))  # the lattice nodes some stencil reaches
-        W = W[:, touched]
-        self._W, self._WT = W.tocsr(), W.T.tocsr()
+        W = W[:, touched].tocsr()
+        vol = plan.grid.lattice_cell_volume
         if _check_load(load) == "mass":
-            self._s = np.full(touched.size, 1.0 / plan.grid.lattice_cell_volume)
+            self._s = np.full(touched.size, 1.0 / vol)
         else:
-            w = node_masses(plan.grid) if masses is None else masses
-            self._s = 1.0 / w[touched]
+            w = (node_masses(plan.grid) if masses is None else masses)[touched]
+            if load == "adjoint":
+                self._s = 1.0 / w
+            else:
+                W = sp.diags(vol / (W @ w)) @ W  # the rows over c
+                self._s = w / vol**2
+        self._W, self._WT = W.tocsr(), W.T.tocsr()
         self.shape = (W.shape[0], W.shape[0])
         #: the stencil rows' nonzeros (one of the two products of :meth:`apply`, per column)
         self.nnz = int(W.nnz)
@@ -245,8 +266,9 @@ class IBInterpolation:
         return Response(self._points(X), self.load or "mass", self._masses())
 
     def _masses(self) -> FloatArray | None:
-        """The lattice's node masses (:func:`node_masses`), once, for the adjoint load's response."""
-        if self.load != "adjoint":
+        """The lattice's node masses (:func:`node_masses`), once, for the adjoint load's response
+        and the mass-adjoint pair."""
+        if self.load not in ("adjoint", "mass_adjoint"):
             return None
         if self._node_masses is None:
             self._node_masses = node_masses(self.grid)
@@ -257,7 +279,14 @@ class IBInterpolation:
         plan = self._points(X)
         if self.dofmap is not None:
             return plan.interpolate(self.dofmap.to_lattice(np.asarray(u, dtype=float)))
+        if self.load == "mass_adjoint":
+            Mu = self.spaces.mass(np.asarray(u, dtype=float))
+            return plan.interpolate(core.transpose(Mu, 1.0 / self.grid.lattice_cell_volume)) / self._scale(plan)[:, None]
         return plan.interpolate(core.transpose(u))
+
+    def _scale(self, plan: core.Plan) -> FloatArray:
+        """``c_A = (W w)_A / |cell|`` of the mass-adjoint pair at the points of ``plan``."""
+        return _pair_scale(plan, self._masses())
 
     def force_density(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The Eulerian force density of nodal forces ``F`` ``(m, dim)``: ``(dim, n)`` (or a back-end DoF vector)."""
@@ -277,6 +306,9 @@ class IBInterpolation:
             return self.force_density(F, X)
         if self.load == "adjoint":
             return self._density(F, X, self.grid.lattice_cell_volume)
+        if self.load == "mass_adjoint":
+            plan = self._points(X)
+            F = np.asarray(F, dtype=float) / self._scale(plan)[:, None]
         return self.spaces.mass(self.force_density(F, X))
 
 
@@ -415,6 +447,8 @@ class DistributedIBInterpolation:
         u = np.asarray(u, dtype=float)
         if u.shape != (self.dim, self.n_local):
             raise ValueError(f"u must have shape {(self.dim, self.n_local)}, got {u.shape}")
+        if self.load == "mass_adjoint":
+            u = self._mass()(u) / self.grid.lattice_cell_volume
         out = np.zeros((m, self.dim))
         if self._plan is not None and self._mine.size:
             local = np.where(self.owned, u, 0.0)  # each lattice node counted once over the ranks
@@ -423,7 +457,14 @@ class DistributedIBInterpolation:
             from mpi4py import MPI
 
             self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
+        if self.load == "mass_adjoint":
+            out /= _pair_scale(self._whole_plan(None), self._masses())[:, None]
         return out
+
+    def _mass(self) -> Callable[[FloatArray], FloatArray]:
+        if self.mass is None:
+            raise ValueError(f"coupling: load {self.load!r} needs the velocity mass matrix (pass mass=...)")
+        return self.mass
 
     def force_density(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The Eulerian force density of nodal forces ``F`` ``(m, dim)``: local ``(dim, n_local)``, ghosts included."""
@@ -441,6 +482,8 @@ class DistributedIBInterpolation:
         (``|cell| f`` or ``M f``): local ``(dim, n_local)``, ghosts consistent."""
         if self.load == "adjoint":
             return self.grid.lattice_cell_volume * self.force_density(F, X)
-        if self.mass is None:
-            raise ValueError("coupling: solid_to_fluid with load 'mass' needs the velocity mass matrix (pass mass=...)")
-        return self.mass(self.force_density(F, X))
+        if self.load == "mass_adjoint":
+            self._points(X)
+            F = np.asarray(F, dtype=float) / _pair_scale(self._whole_plan(None), self._masses())[:, None]
+            return self._mass()(self.force_density(F))
+        return self._mass()(self.force_density(F, X))

@@ -38,7 +38,8 @@ class ImmersedSolid:
     ``load_of_time(t)``: the solid's load factor at time ``t`` (1 by default; ``t`` itself for
     loads given as functions of time). ``load``: the kind of load vector the nodal forces give the
     fluid (:data:`afsi.coupling.LOADS`: ``"mass"``, as the AFSI code; ``"adjoint"``, the transpose
-    of interpolation, which keeps the power balance exact)."""
+    of interpolation, which keeps the power balance exact; ``"mass_adjoint"``, the mass load with
+    the interpolation made its exact adjoint)."""
 
     def __init__(
         self,

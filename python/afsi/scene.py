@@ -647,7 +647,7 @@ VALUE_KINDS: dict[str, tuple] = {
     "solid.intorder": (lambda v: _is_int(v) and v > 0, "a positive integer (a quadrature order)"),
     "coupling.kernel": (lambda v: isinstance(v, str), 'the name of a delta kernel (a string, e.g. "ib4")'),
     "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler", "midpoint" or "semi_implicit")'),
-    "coupling.load": (lambda v: v in ("adjoint", "mass"), 'the kind of load vector (a string: "adjoint" or "mass")'),
+    "coupling.load": (lambda v: v in ("adjoint", "mass", "mass_adjoint"), 'the kind of load vector (a string: "adjoint", "mass" or "mass_adjoint")'),
     "time.dt": (lambda v: v == "auto" or (_is_number(v) and v > 0), 'a finite number > 0 (a time step), or "auto"'),
     "time.end": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a time)"),
     "time.stability_check": (lambda v: isinstance(v, str), 'the name of a time-step check (a string, e.g. "refuse" or "warn")'),

@@ -25,9 +25,9 @@ def _mpirun(n, *args, out):
     return proc
 
 
-@pytest.mark.parametrize("integrator", ["euler", "semi_implicit"])
-def test_two_ranks_equal_one_rank(tmp_path, integrator):
-    args = [*VALVE, "--set", f'coupling.integrator="{integrator}"']
+@pytest.mark.parametrize(("integrator", "load"), [("euler", None), ("semi_implicit", None), ("semi_implicit", "mass_adjoint")])
+def test_two_ranks_equal_one_rank(tmp_path, integrator, load):
+    args = [*VALVE, "--set", f'coupling.integrator="{integrator}"'] + (["--set", f'coupling.load="{load}"'] if load else [])
     one = _mpirun(1, "valve2d", *args, out=tmp_path / "n1")
     _mpirun(2, "valve2d", *args, out=tmp_path / "n2")
     assert "dolfinx on 2 MPI processes" not in one.stdout  # (the plan line is not printed in a run)

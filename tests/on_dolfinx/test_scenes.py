@@ -93,3 +93,14 @@ def test_time_step_auto_is_the_same_on_both_back_ends():
         sim.run()
         u[b] = sim.fluid.spaces.to_lattice(sim.fluid.u)
     assert np.abs(u["dolfinx"] - u["skfem"]).max() <= 1e-10 * np.abs(u["skfem"]).max()
+
+
+def test_the_mass_adjoint_pair_is_the_same_on_both_back_ends():
+    over = {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": 3e-4, "coupling.load": "mass_adjoint"}
+    out = {}
+    for b in ("skfem", "dolfinx"):
+        sim = Simulation.from_scene("valve2d", {**over, "backend": b})
+        sim.run()
+        out[b] = (sim.fluid.spaces.to_lattice(sim.fluid.u), np.array(sim.fsi.X))
+    (u0, X0), (u1, X1) = out["skfem"], out["dolfinx"]
+    assert np.abs(u1 - u0).max() <= 1e-10 * np.abs(u0).max() and np.abs(X1 - X0).max() <= 1e-12

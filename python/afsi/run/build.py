@@ -513,6 +513,7 @@ def _check_overlaps(bodies) -> None:
 _LOAD_KINDS = {
     "adjoint": "the transpose of interpolation (exact power balance)",
     "mass": "the mass matrix times the force density (as the AFSI code)",
+    "mass_adjoint": "the mass matrix times the force density, with its exact adjoint as the interpolation",
 }
 
 
