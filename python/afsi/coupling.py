@@ -117,10 +117,9 @@ def response(plan: core.Plan, load: str, masses: FloatArray | None = None) -> sp
     return Response(plan, load, masses).matrix()
 
 
-def _pair_scale(plan: core.Plan, masses: FloatArray | None) -> FloatArray:
-    """``c_A = (W w)_A / |cell|`` at the points of ``plan`` (``w``: the lattice's node masses)."""
-    w = node_masses(plan.grid) if masses is None else masses
-    return plan.interpolate(np.ascontiguousarray(w[:, None] / plan.grid.lattice_cell_volume))[:, 0]
+def _pair_weights(grid: core.Grid, masses: FloatArray) -> FloatArray:
+    """``w / |cell|`` ``(num_nodes, 1)``: what the mass-adjoint pair's ``c`` interpolates."""
+    return np.ascontiguousarray(masses[:, None] / grid.lattice_cell_volume)
 
 
 class Response:
@@ -225,6 +224,8 @@ class IBInterpolation:
         self.kernel = kernel
         self._plan: core.Plan | None = None
         self._node_masses: FloatArray | None = None
+        self._weights: FloatArray | None = None  # the mass-adjoint pair's w / |cell|
+        self._c: FloatArray | None = None
 
     def evaluate_current_points(self, X: FloatArray) -> None:
         """The AFSI name of :meth:`set_points`."""
@@ -243,6 +244,7 @@ class IBInterpolation:
             self._plan = core.Plan(self.grid, self.kernel, X)
         else:
             self._plan.set_points(X)
+        self._c = None  # the mass-adjoint pair's c at these points (on first use)
 
     def _points(self, X: FloatArray | None) -> core.Plan:
         if X is not None:
@@ -285,8 +287,12 @@ class IBInterpolation:
         return plan.interpolate(core.transpose(u))
 
     def _scale(self, plan: core.Plan) -> FloatArray:
-        """``c_A = (W w)_A / |cell|`` of the mass-adjoint pair at the points of ``plan``."""
-        return _pair_scale(plan, self._masses())
+        """``c_A = (W w)_A / |cell|`` of the mass-adjoint pair at the current points (once a move)."""
+        if self._c is None:
+            if self._weights is None:
+                self._weights = _pair_weights(self.grid, self._masses())
+            self._c = plan.interpolate(self._weights)[:, 0]
+        return self._c
 
     def force_density(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The Eulerian force density of nodal forces ``F`` ``(m, dim)``: ``(dim, n)`` (or a back-end DoF vector)."""
@@ -362,6 +368,8 @@ class DistributedIBInterpolation:
         self._X = np.zeros((0, dim))
         self._global_plan: core.Plan | None = None  # for the overlap and the response
         self._node_masses: FloatArray | None = None
+        self._c: FloatArray | None = None  # the mass-adjoint pair's c at the current points
+        self._weights: FloatArray | None = None  # its w / |cell| on the global lattice
         if self.n_local == 0:
             return
         shape = np.asarray(grid.shape)
@@ -391,6 +399,7 @@ class DistributedIBInterpolation:
             raise ValueError(f"points must have shape (m, {self.dim}), got shape {X.shape}")
         X = core.clip_to_box(self.grid, X, self.WALL_TOLERANCE)  # every rank sees the same X: all raise alike
         self._num_points, self._X = X.shape[0], X
+        self._c = None
         if self.subgrid is None:
             self._mine = np.zeros(0, np.int64)
             return
@@ -458,8 +467,17 @@ class DistributedIBInterpolation:
 
             self.comm.Allreduce(MPI.IN_PLACE, out, op=MPI.SUM)
         if self.load == "mass_adjoint":
-            out /= _pair_scale(self._whole_plan(None), self._masses())[:, None]
+            out /= self._scale()[:, None]
         return out
+
+    def _scale(self) -> FloatArray:
+        """``c_A = (W w)_A / |cell|`` of the mass-adjoint pair at the current points, from the
+        global lattice (the same on every rank, without communication; once a move)."""
+        if self._c is None:
+            if self._weights is None:
+                self._weights = _pair_weights(self.grid, self._masses())
+            self._c = self._whole_plan(None).interpolate(self._weights)[:, 0]
+        return self._c
 
     def _mass(self) -> Callable[[FloatArray], FloatArray]:
         if self.mass is None:
@@ -484,6 +502,6 @@ class DistributedIBInterpolation:
             return self.grid.lattice_cell_volume * self.force_density(F, X)
         if self.load == "mass_adjoint":
             self._points(X)
-            F = np.asarray(F, dtype=float) / _pair_scale(self._whole_plan(None), self._masses())[:, None]
+            F = np.asarray(F, dtype=float) / self._scale()[:, None]
             return self._mass()(self.force_density(F))
         return self._mass()(self.force_density(F, X))
