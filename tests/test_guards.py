@@ -59,6 +59,10 @@ def test_the_adjoint_load_lowers_the_elastic_estimate():
     assert adjoint["elastic"] == pytest.approx(guards.ADJOINT_LOAD * mass["elastic"], rel=1e-12)
     assert adjoint["convective"] == mass["convective"]
     assert 2e-4 <= adjoint["elastic"] <= 1.15 * 2.25e-4
+    # the mass-adjoint pair: measured (forward Euler) stable at 2.25e-4 to t = 1, unstable at
+    # 2.5e-4 (an element inverts within 9 steps)
+    pair = _limits((64, 16), load="mass_adjoint")
+    assert pair["elastic"] == adjoint["elastic"] and 2.25e-4 <= pair["elastic"] < 2.5e-4
 
 
 def test_the_semi_implicit_integrator_has_the_convective_limit_only():

@@ -18,7 +18,9 @@ the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time
   (``tests/test_guards.py``), with the default (mass) load vector; the adjoint load
   (``coupling.load``) takes ``ADJOINT_LOAD = 0.7`` of it (measured: the valve on 64 x 16 cells
   stable at 2e-4 and unstable at 2.25e-4, against 2.75e-4 and 3e-4 with the mass load; the stiff
-  disc stable at 6e-4 and unstable at 7e-4, against 9e-4 and 9.5e-4). The limit depends on the
+  disc stable at 6e-4 and unstable at 7e-4, against 9e-4 and 9.5e-4), and so does the mass-adjoint
+  pair (``"mass_adjoint"``; the valve on 64 x 16 cells stable at 2.25e-4 to t = 1, unstable at
+  2.5e-4 within 9 steps; the estimate 2.3e-4). The limit depends on the
   solid's mesh and shape as well, so it is an estimate: past it the run is warned; past
   ``REFUSE`` times it, refused.
 * penalty (the explicit integrators, for a held or driven body, :mod:`afsi.bodies`):
@@ -184,7 +186,7 @@ def loaded_elastic_limits(sim) -> list[tuple[float, str]]:
         x = X if name is None else X[sim.solid.slice(name)]
         c0, c = elastic_wave_speed(body, f.rho), loaded_wave_speed(body, x - body.X, f.rho, w)
         rest, why = elastic_limit(body, h, ib.kernel, f.rho)
-        limit = rest * c0 / c * (ADJOINT_LOAD if ib.load == "adjoint" else 1.0)
+        limit = rest * c0 / c * (ADJOINT_LOAD if ib.load in ("adjoint", "mass_adjoint") else 1.0)
         text = f"wave speed {c:.4g}, {c / c0:.2g}x its value at rest, averaged over the kernel's width {w:.3g}"
         out.append((float(limit), text if name is None else f"body {name}: {text}"))
     return out
@@ -234,8 +236,8 @@ def estimated_limits(sim, integrator: str | None = None) -> list[tuple[str, floa
     if sim.fsi is not None and "elastic" in kinds:
         for name, body in _elastic_bodies(sim.solid):
             limit, why = elastic_limit(body, h, sim.fsi.ib.kernel, f.rho)
-            if sim.fsi.ib.load == "adjoint":
-                limit, why = ADJOINT_LOAD * limit, f"{why}, adjoint load"
+            if sim.fsi.ib.load in ("adjoint", "mass_adjoint"):
+                limit, why = ADJOINT_LOAD * limit, f"{why}, {sim.fsi.ib.load.replace('_', '-')} load"
             if np.isfinite(limit):
                 limits.append(("elastic", limit, why if name is None else f"body {name}: {why}"))
         for name, kappa in _penalties(sim.solid):
