@@ -26,7 +26,8 @@ of the background mesh (the core's lattice), the Lagrangian ones the solid's nod
     ib4's even-odd sums). Exact power balance, constants reproduced up to the walls, and one
     unprojected step's velocity change is ``f'`` itself, local, as the mass load's: the
     ventricle's wall then holds the fluid as the lattice is refined (docs/coupling.md). It needs
-    the velocity mass matrix for the interpolation too (one product per interpolation).
+    the velocity mass matrix for the interpolation too (one product per interpolation); its
+    explicit elastic limit is about the adjoint load's.
 
 The two core operations are exact adjoints (``sum_A F_A . U_A = sum_i f_i . u_i * |cell|``, with
 ``|cell|`` the lattice cell volume).
