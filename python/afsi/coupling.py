@@ -314,8 +314,8 @@ class IBInterpolation:
         if self.load == "adjoint":
             return self._density(F, X, self.grid.lattice_cell_volume)
         if self.load == "mass_adjoint":
-            plan = self._points(X)
-            F = np.asarray(F, dtype=float) / self._scale(plan)[:, None]
+            F = np.asarray(F, dtype=float) / self._scale(self._points(X))[:, None]
+            X = None  # the points are set: not sorted again
         return self.spaces.mass(self.force_density(F, X))
 
 

@@ -272,7 +272,7 @@ class ProjectionFluid:
 def lattice_roughness(u: FloatArray, grid) -> float:
     """:meth:`ProjectionFluid.roughness` of velocity rows ``u`` ``(dim, num_nodes)`` in lattice
     (C) order on ``grid`` (an :class:`afsi.core.Grid`)."""
-    shape = tuple(int(k) * int(grid.order) + 1 for k in grid.cells)
+    shape = tuple(int(n) for n in grid.shape)
     u = np.asarray(u, dtype=float).reshape((-1,) + shape)
     total = float(np.square(u).sum())
     if total == 0.0:

@@ -188,13 +188,10 @@ class SemiImplicit(Integrator):
         trial = formed is not None and self.direct is None
         x, count, residual = self._gmres(R, K, c, b, d, self._last, self.formed_after if trial else self.max_iterations)
         if trial and not residual <= 10.0 * self.rtol:
-            x_formed, factor_nnz = self._direct(formed(), K, c, b, d)
+            x, factor_nnz = self._direct(formed(), K, c, b, d)  # this step's solution either way
             # the formed way's cost, a few passes over its factor, against GMRES's lower bound
             self.direct = 10 * factor_nnz < self.formed_after * (K.nnz + 2 * d * R.nnz)
-            if self.direct:
-                return x_formed
-            x, more, residual = self._gmres(R, K, c, b, d, x, self.max_iterations)
-            count += more
+            return x
         if not residual <= 10.0 * self.rtol:
             raise SimulationError(
                 f"fsi: the semi-implicit Lagrangian solve did not converge {where}: relative residual {residual:.2e} "

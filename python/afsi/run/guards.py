@@ -126,9 +126,10 @@ def thickness(solid) -> float:
     return 2.0 * solid.volume(np.zeros(solid.n_nodes * solid.dim)) / S
 
 
-def elastic_limit(solid, spacing: float, kernel: str, rho: float) -> tuple[float, str]:
-    """The explicit integrators' elastic limit ``C_E (h / c) sqrt(max(w / t, 1))`` and why."""
-    c = elastic_wave_speed(solid, rho)
+def elastic_limit(solid, spacing: float, kernel: str, rho: float, c: float | None = None) -> tuple[float, str]:
+    """The explicit integrators' elastic limit ``C_E (h / c) sqrt(max(w / t, 1))`` and why
+    (``c``: the wave speed, by default :func:`elastic_wave_speed` at rest)."""
+    c = elastic_wave_speed(solid, rho) if c is None else c
     if c <= 0:
         return float("inf"), "no elastic waves"
     w = 2.0 / 3.0 * core.kernel_width(kernel) * spacing
@@ -184,12 +185,17 @@ def loaded_elastic_limits(sim) -> list[tuple[float, str]]:
     X = np.asarray(sim.fsi.X)
     for name, body in _elastic_bodies(sim.solid):
         x = X if name is None else X[sim.solid.slice(name)]
-        c0, c = elastic_wave_speed(body, f.rho), loaded_wave_speed(body, x - body.X, f.rho, w)
-        rest, why = elastic_limit(body, h, ib.kernel, f.rho)
-        limit = rest * c0 / c * (ADJOINT_LOAD if ib.load in ("adjoint", "mass_adjoint") else 1.0)
-        text = f"wave speed {c:.4g}, {c / c0:.2g}x its value at rest, averaged over the kernel's width {w:.3g}"
+        c = loaded_wave_speed(body, x - body.X, f.rho, w)
+        limit = elastic_limit(body, h, ib.kernel, f.rho, c)[0] * _load_factor(ib.load)
+        text = f"wave speed {c:.4g}, {c / elastic_wave_speed(body, f.rho):.2g}x its value at rest, averaged over the kernel's width {w:.3g}"
         out.append((float(limit), text if name is None else f"body {name}: {text}"))
     return out
+
+
+def _load_factor(load: str | None) -> float:
+    """What the load vector does to the elastic limit: ``ADJOINT_LOAD`` for the adjoint load and
+    the mass-adjoint pair, 1 for the mass load."""
+    return ADJOINT_LOAD if load in ("adjoint", "mass_adjoint") else 1.0
 
 
 def penalty_limit(kappa: float, rho: float) -> float:
@@ -236,8 +242,8 @@ def estimated_limits(sim, integrator: str | None = None) -> list[tuple[str, floa
     if sim.fsi is not None and "elastic" in kinds:
         for name, body in _elastic_bodies(sim.solid):
             limit, why = elastic_limit(body, h, sim.fsi.ib.kernel, f.rho)
-            if sim.fsi.ib.load in ("adjoint", "mass_adjoint"):
-                limit, why = ADJOINT_LOAD * limit, f"{why}, {sim.fsi.ib.load.replace('_', '-')} load"
+            if _load_factor(sim.fsi.ib.load) != 1.0:
+                limit, why = _load_factor(sim.fsi.ib.load) * limit, f"{why}, {sim.fsi.ib.load.replace('_', '-')} load"
             if np.isfinite(limit):
                 limits.append(("elastic", limit, why if name is None else f"body {name}: {why}"))
         for name, kappa in _penalties(sim.solid):
