@@ -575,6 +575,17 @@ STUDIES: dict[str, dict[str, Any]] = {
             {"solid.mesh.h": [2.5, 2.0, 1.5, 1.25], "solid.mesh.element": ["P2"]},
         ],
     },
+    "land_ventricle_active": {
+        "scene": "land_ventricle_active",
+        "about": "Land et al. 2015 problem 3 (quasi-static, active contraction), the two apices against one refined participant's result",
+        "note": "The error is the apex displacement's distance from that result relative to it (no band across the codes is "
+        "published; the goal is 0.5 mm). The fibre turns by 180 degrees through the wall: meshes with four layers of "
+        "tetrahedra through it against gmsh's (about two through it at h = 1.5).",
+        "sweeps": [
+            {"solid.mesh.h": [3.0, 2.0, 1.5], "solid.mesh.layers": [4]},
+            {"solid.mesh.h": [2.0, 1.5], "solid.mesh.layers": [None]},
+        ],
+    },
     "ellipse_relaxation": {
         "scene": "ellipse_relaxation",
         "about": "an ellipse relaxing to its circle of equal area (radius 0.2), RMS radius deviation at t = 1",

@@ -268,6 +268,22 @@ class ProjectionFluid:
         """The velocity at points ``(n, dim)``: ``(n, dim)``."""
         return self.spaces.evaluate(self.u, np.asarray(points, dtype=float))
 
+    def pressure_at(self, points: FloatArray) -> FloatArray:
+        """The pressure at points ``(n, dim)`` of the box: ``(n,)``. The pressure is continuous
+        and multilinear on each cell of its lattice (Q1), so this interpolation is exact; the
+        same on every back end and rank (the lattice vector is gathered)."""
+        from scipy.interpolate import RegularGridInterpolator
+
+        g = self.spaces.pressure_grid
+        shape = tuple(int(n) for n in g.shape)
+        axes = [np.linspace(lo, hi, n) for lo, hi, n in zip(g.lower, g.upper, shape)]
+        values = np.asarray(self.spaces.to_lattice(self.p, "pressure"), dtype=float).reshape(shape)
+        pts = np.asarray(points, dtype=float)
+        try:
+            return RegularGridInterpolator(axes, values, method="linear", bounds_error=True)(pts)
+        except ValueError:
+            raise ValueError(f"a point of {pts.tolist()} is outside the fluid box") from None
+
 
 def lattice_roughness(u: FloatArray, grid) -> float:
     """:meth:`ProjectionFluid.roughness` of velocity rows ``u`` ``(dim, num_nodes)`` in lattice

@@ -37,7 +37,7 @@ from typing import Union
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["FluidWriter", "ProbeCSV", "SolidWriter", "plot_probes", "read_probes"]
+__all__ = ["FluidWriter", "ProbeCSV", "SolidWriter", "cardiac_cycle", "plot_probes", "plot_pv_loop", "pv_columns", "read_probes"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -500,6 +500,73 @@ def plot_probes(
     axes[-1].set_xlabel("time")
     if title:
         fig.suptitle(title)
+    png_path = os.fspath(png_path)
+    fig.savefig(png_path, dpi=120, format="png")
+    return png_path
+
+
+# ------------------------------------------------------------------------------- cardiac cycle
+
+
+def pv_columns(columns: Sequence[str]) -> tuple[str, str | None] | None:
+    """The probe columns of a pressure-volume loop: the first cavity volume (``NAME_volume``)
+    and the first fluid pressure (``NAME_p``, or None); None without a volume."""
+    volumes = [c for c in columns if c.endswith("_volume")]
+    pressures = [c for c in columns if c.endswith("_p")]
+    if not volumes:
+        return None
+    return volumes[0], (pressures[0] if pressures else None)
+
+
+def cardiac_cycle(t: npt.ArrayLike, volume: npt.ArrayLike, period: float | None = None) -> dict[str, float]:
+    """End-diastolic and end-systolic volumes (the largest and the smallest), stroke volume
+    (their difference) and ejection fraction (stroke over end-diastolic volume) of a cavity's
+    volume over time: over the last full ``period`` of the record (or the whole record, and
+    ``cycles`` 0, when it is shorter or no period is given)."""
+    t, v = np.asarray(t, dtype=float), np.asarray(volume, dtype=float)
+    cycles = 0 if period is None or len(t) == 0 else int(np.floor((t[-1] - t[0]) / period + 1e-9))
+    if cycles >= 1:
+        end = t[0] + cycles * period
+        keep = (t >= end - period - 1e-12) & (t <= end + 1e-12)
+        t, v = t[keep], v[keep]
+    edv, esv = float(v.max()), float(v.min())
+    return {
+        "end_diastolic_volume": edv,
+        "end_systolic_volume": esv,
+        "stroke_volume": edv - esv,
+        "ejection_fraction": (edv - esv) / edv if edv > 0 else float("nan"),
+        "cycles": cycles,
+        "window": [float(t[0]), float(t[-1])] if len(t) else [],
+    }
+
+
+def plot_pv_loop(csv_path: PathLike, png_path: PathLike, period: float | None = None, title: str | None = None) -> str | None:
+    """``pv_loop.png`` of a probe CSV with a cavity volume and a fluid pressure
+    (:func:`pv_columns`): pressure against volume, each cycle of ``period`` in its own shade
+    (the last darkest), its start marked. None (nothing drawn) without those columns."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415
+    from matplotlib.figure import Figure  # noqa: PLC0415
+
+    columns, data = read_probes(csv_path)
+    cols = pv_columns(columns)
+    if cols is None or cols[1] is None or data.shape[0] < 2:
+        return None
+    t, v, p = data[:, 0], data[:, 1 + columns.index(cols[0])], data[:, 1 + columns.index(cols[1])]
+    fig = Figure(figsize=(5.5, 4.5), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    cycle = np.zeros(len(t), dtype=int) if not period else np.floor((t - t[0]) / period + 1e-9).astype(int)
+    n = int(cycle.max()) + 1
+    for k in range(n):
+        sel = cycle == k
+        ax.plot(v[sel], p[sel], "-", lw=1.4, color=str(0.75 - 0.75 * (k + 1) / n), label=f"cycle {k + 1}" if n > 1 else None)
+    ax.plot(v[0], p[0], "o", color="tab:red", label="start")
+    ax.set_xlabel(cols[0])
+    ax.set_ylabel(cols[1])
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize="small")
+    if title:
+        ax.set_title(title, fontsize="small")
     png_path = os.fspath(png_path)
     fig.savefig(png_path, dpi=120, format="png")
     return png_path

@@ -20,6 +20,9 @@ frame (the ``.xdmf`` index is rewritten every few seconds; HDF5's file lock is n
   lattice plane).
 * Frames: ``times`` (the nearest frame to each) or ``frames`` (indices, negative from the end);
   the default is the last frame.
+* A cavity's volume and a fluid pressure among the probes (a beating ventricle): the
+  pressure-volume loop too, ``pv_loop.png`` (:func:`afsi.output.plot_pv_loop`, one shade per
+  cycle of the cavity probe's ``period``).
 * ``animate=True``: every frame into ``FIELD.gif`` (Pillow) or ``FIELD.mp4`` (``fmt="mp4"``: ffmpeg
   from the ``imageio-ffmpeg`` package), with the probe curves of ``probes.csv`` beside the field,
   drawn up to each frame's time.
@@ -575,13 +578,14 @@ def pictures(
             p = os.path.join(dest, f"solid_{_stamp(t)}.png")
             paths.append(_surface_picture(run, k, p) if run.dim == 3 else _solid_only_picture(run, k, p, mesh))
         return [p for p in paths if p]
+    loop = _pv_loop(run, dest)
     field = _field_name(field, run.dim)
     plane = parse_slice(slice, run)
     where = "" if plane is None else f"_{'xyz'[plane[0]]}{plane[1]:g}"
     if animate:
         return [_animation(run, field, plane, mesh, os.path.join(dest, f"{field}{where}.{fmt}"), fmt, fps)]
     ks = run.frame_indices(times, frames)
-    paths = []
+    paths = [loop] if loop else []
     for k in ks:
         fig, _ = field_figure(run, field, k, plane, mesh)
         t = float(run.times[k])
@@ -593,6 +597,19 @@ def pictures(
             if s:
                 paths.append(s)
     return paths
+
+
+def _pv_loop(run: RunFiles, dest: str) -> str | None:
+    """``pv_loop.png`` in ``dest`` when the run's probes have a cavity volume and a pressure."""
+    from afsi.output import plot_pv_loop  # noqa: PLC0415
+
+    if not os.path.exists(run.probes_csv):
+        return None
+    period = next((p.get("period") for p in (run.scene.get("probes") or {}).values() if isinstance(p, dict) and "cavity" in p), None)
+    try:
+        return plot_pv_loop(run.probes_csv, os.path.join(dest, "pv_loop.png"), period, _title(run).rstrip(": ") or None)
+    except ValueError:
+        return None
 
 
 def field_figure(run: RunFiles, field: str, k: int, plane: tuple[int, float] | None = None, mesh: bool = False):

@@ -32,6 +32,7 @@ __all__ = [
     "SceneError",
     "body_tables",
     "by_subdomain",
+    "field_expression",
     "parse_overrides",
     "parse_value",
     "resolve",
@@ -231,6 +232,37 @@ BUILTIN: dict[str, dict[str, Any]] = {
         "output": {"frames": 30, "probe_every": 10},
         "units": {"length": "cm", "time": "s", "mass": "g"},
     },
+    "ventricle3d_beating": {
+        "description": (
+            "the ventricle3d left ventricle beating in its box of fluid (density 1, viscosity 0.04 g/(cm s)): an "
+            "active tension along fibres that turn from +90 (endocardium) to -90 degrees (epicardium) through the "
+            "wall, a twitch of 60 kPa every 0.8 s lasting 0.3 s, no endocardial load; the cavity's volume and its "
+            "fluid pressure every step, the pressure-volume loop, stroke volume and ejection fraction"
+        ),
+        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "active", "tethers"],
+        "__base__": "ventricle3d",  # its box, fluid, mesh, material, coupling and step
+        "solid": {
+            "mesh": {"kind": "ventricle", "h": 0.2, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
+            "material": {"name": "guccione", "C": 1.0e5, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
+            "volumetric": {"kappa": 1.0e6, "penalty": "log"},
+            "fibres": {
+                "f": {"rule": "helix", "endo": 90.0, "epi": -90.0},
+                "s": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "sheet"},
+                "n": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "normal"},
+            },
+            "tethers": {"base": 1.0e7},
+            # T_a(t) = 6e5 sin^2(pi s / 0.3) for s = t mod 0.8 below 0.3, else 0 (dyn/cm^2)
+            "active": {"tension": "6e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3)", "fibre": "f"},
+        },
+        "probes": {
+            "endocardial_apex": {"point": [0.0, 0.0, -1.7]},
+            "epicardial_apex": {"point": [0.0, 0.0, -2.0]},
+            "cavity": {"cavity": "endocardium", "closed_by": "base", "period": 0.8},
+            "cavity_pressure": {"pressure": [0.0, 0.0, -0.6]},
+        },
+        "time": {"dt": 5.0e-5, "end": 2.4},
+        "output": {"frames": 48, "probe_every": 1},
+    },
     "land_beam": {
         "description": (
             "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)"
@@ -279,6 +311,42 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "points": {
                 "endocardial_apex": {"point": [0.0, 0.0, -17.0], "axis": 2, "value": -26.6, "band": [-26.9, -26.4]},
                 "epicardial_apex": {"point": [0.0, 0.0, -20.0], "axis": 2, "value": -28.3, "band": [-28.5, -28.1]},
+            },
+        },
+    },
+    "land_ventricle_active": {
+        "description": (
+            "Land et al. 2015 problem 3: the problem-2 ventricle contracting, Guccione C = 2 kPa, bf 8, bt 2, bfs 4, "
+            "fibres from +90 (endocardium) to -90 degrees (epicardium) through the wall, base fixed, 15 kPa "
+            "endocardial pressure and 60 kPa active tension along the fibres, both ramped (quasi-static)"
+        ),
+        "effects": ["solid", "elasticity", "fibres", "active", "pressure"],
+        "__base__": "land_ventricle",  # its units
+        "solid": {
+            # Four layers of tetrahedra through the wall (the fibre turns by 180 degrees through it:
+            # gmsh's tetrahedra, about two through it, are off by 0.8 mm at h = 1.5); near
+            # incompressibility and the material's barrier as in land_ventricle.
+            "mesh": {"kind": "ventricle", "h": 2.0, "layers": 4, "element": "P2"},
+            "volumetric": {"kappa": 1000.0, "penalty": "log"},
+            "clamped": ["base"],
+            "material": {"name": "guccione", "C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0, "kappa": 1.0, "penalty": "log"},
+            "fibres": {
+                "f": {"rule": "helix", "endo": 90.0, "epi": -90.0},
+                "s": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "sheet"},
+                "n": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "normal"},
+            },
+            "active": {"tension": 60.0, "fibre": "f"},
+            "pressure": {"endocardium": 15.0},
+        },
+        "time": {"dt": 0.05, "end": 1.0},
+        # afsi accuracy: deformed z of the apices against the one refined participant's result that
+        # Land et al. 2015 report for problem 3 (no band across the codes is published).
+        "accuracy": {
+            "measure": "apex_published",
+            "reference": "published",
+            "points": {
+                "endocardial_apex": {"point": [0.0, 0.0, -17.0], "axis": 2, "value": -12.35},
+                "epicardial_apex": {"point": [0.0, 0.0, -20.0], "axis": 2, "value": -15.45},
             },
         },
     },
@@ -382,6 +450,7 @@ BODY: dict[str, Any] = {
     "mesh": FREE,
     "material": FREE,
     "fibres": FREE,
+    "active": FREE,  # {tension = number or expression in t, x, y, z, fibre = a name in fibres}
     "tethers": FREE,
     "pressure": FREE,
     "volumetric": FREE,
@@ -429,7 +498,8 @@ def _inherit() -> None:
 _inherit()
 
 _EXPR_NAMES = {
-    name: getattr(np, name) for name in ("sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "sinh", "cosh", "arctan", "minimum", "maximum")
+    name: getattr(np, name)
+    for name in ("sin", "cos", "tan", "exp", "log", "sqrt", "abs", "tanh", "sinh", "cosh", "arctan", "minimum", "maximum", "mod", "where")
 }
 _EXPR_NAMES["pi"] = np.pi
 
@@ -500,6 +570,27 @@ def scalar_expression(text: str, key: str) -> Callable[[float], float]:
 
     p(0.0)
     return p
+
+
+def field_expression(text: str, key: str) -> Callable[[float, np.ndarray], np.ndarray]:
+    """``g(t, X)``: an expression in ``t`` and ``x``, ``y`` (``z``) (e.g. a twitch
+    ``"6e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3)"``) at points ``X`` ``(dim, n)``
+    as an array ``(n,)``."""
+    try:
+        code = compile(str(text), key, "eval")
+    except SyntaxError as e:
+        raise SceneError(f"{key}: cannot parse expression {text!r}: {e.msg}") from None
+
+    def g(t: float, X: np.ndarray) -> np.ndarray:
+        env = dict(_EXPR_NAMES, t=float(t), x=X[0], y=X[1], z=X[2] if len(X) > 2 else 0.0 * X[0])
+        try:
+            v = np.asarray(eval(code, {"__builtins__": {}}, env), dtype=float)  # noqa: S307 - restricted namespace
+        except Exception as e:  # noqa: BLE001 - reported with the key
+            raise SceneError(f"{key}: cannot evaluate expression {text!r}: {e}") from None
+        return np.broadcast_to(v, X[0].shape)
+
+    g(0.0, np.zeros((3, 1)))  # so that unknown names fail at set-up
+    return g
 
 
 def _load(name_or_path: str) -> dict[str, Any]:

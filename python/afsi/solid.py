@@ -11,6 +11,10 @@ immersed-boundary coupling uses). For the displacement ``u = chi - X``:
 * follower pressure loads on marked surfaces, ``b_A = -int_Gamma0 p J F^-T N phi_A dA`` (the
   pressure pushes against the outward normal of the deformed surface: on a cavity's wall, outwards
   from the cavity);
+* optionally an active stress along a fibre ``f0``: the second Piola-Kirchhoff stress
+  ``S_a = T_a f0 (x) f0`` (Land et al. 2015's active-stress approach), ``P_a = T_a (F f0) (x) f0``,
+  the derivative of ``T_a / 2 (f0 . C f0 - 1)`` at the tension ``T_a`` of the moment (a given
+  function of time and the reference position; the solid's energy holds that term at it);
 * optionally a mean-dilatation volumetric penalty ``sum_e V_e U(Jbar_e)`` of the element-mean
   Jacobian, ``U`` one of :data:`afsi.materials.PENALTIES` (:func:`afsi.materials.volumetric`);
 * the tangent ``K = -d b / d chi`` (material, tether and follower-load parts), for Newton's method.
@@ -39,10 +43,21 @@ import numpy.typing as npt
 from afsi import materials
 from afsi.errors import InvertedElementError, SolidError
 
-__all__ = ["OUTSIDE_TOLERANCE", "InvertedElementError", "Solid", "SolidError", "positions_at", "probe_matrix", "ramp_loads"]
+__all__ = ["OUTSIDE_TOLERANCE", "InvertedElementError", "Loads", "Solid", "SolidError", "positions_at", "probe_matrix", "ramp_loads"]
 
 FloatArray = npt.NDArray[np.float64]
 Pressure = float | Callable[[float], float]
+#: an active tension: a number (scaled by the load factor, like a pressure) or a function of the
+#: load factor / time and the reference positions ``(dim, n)`` giving ``(n,)``
+Tension = float | Callable[[float, FloatArray], FloatArray]
+
+
+class Loads(dict):
+    """The loads at one load factor or time, as an assembler takes them: boundary part ->
+    follower pressure, and :attr:`active` the active tension at the nodes ``(n_nodes,)`` (None
+    for a solid without an active stress)."""
+
+    active: FloatArray | None = None
 
 
 def _nearest(X: FloatArray, pts: FloatArray):
@@ -245,14 +260,21 @@ class Solid:
     """A hyperelastic solid on ``mesh`` with ``material`` (an :class:`afsi.materials.Material`).
 
     ``fibres``: dict name -> direction, each a constant vector ``(dim,)``, a per-node field
-    ``(n_nodes, dim)`` or a per-cell field ``(n_cells, dim)``; interpolated to the quadrature points
-    and normalized (:attr:`fibres`). ``tethers``: dict boundary part -> beta. ``pressures``: dict
+    ``(n_nodes, dim)``, a per-cell field ``(n_cells, dim)`` or a function of the reference
+    position, ``g(X (dim, n)) -> (n, dim)``; interpolated to (or, a function, evaluated at) the
+    quadrature points and normalized (:attr:`fibres`). A field that turns fast through a thin
+    wall (a helix rotating by 180 degrees across a ventricle's wall one or two elements thick)
+    wants the function: per-node vectors of opposite sense interpolate to nearly nothing between
+    the nodes. ``tethers``: dict boundary part -> beta. ``pressures``: dict
     boundary part -> pressure (a number, scaled by the load factor, or a function of the load
     factor / time). ``clamped``: boundary parts with zero displacement in quasi-static solves.
     ``volumetric``: ``{"kappa": k, "penalty": name}`` adds a volumetric penalty ``U(J)``
     (:func:`afsi.materials.volumetric`; ``name`` one of :data:`afsi.materials.PENALTIES`, default
     "log": ``k/2 (ln J)^2``) of the element-mean Jacobian (mean dilatation), for nearly
-    incompressible solids; use it with a material whose own penalty is off.
+    incompressible solids; use it with a material whose own penalty is off. ``active``:
+    ``{"fibre": name, "tension": T}`` adds the active stress ``S_a = T f0 (x) f0`` along the fibre
+    field ``name`` (one of ``fibres``), ``T`` a :data:`Tension` (evaluated at the nodes and
+    interpolated to the quadrature points like a per-node fibre).
 
     ``assembler``: the class of the :class:`afsi.backends.base.SolidAssembler` that assembles on
     a back end's spaces (default scikit-fem's); ``comm`` is handed to it (the dolfinx one
@@ -273,6 +295,7 @@ class Solid:
         volumetric: Mapping[str, object] | None = None,
         assembler: Callable[..., Any] | None = None,
         comm: Any = None,
+        active: Mapping[str, Any] | None = None,
     ) -> None:
         self.mesh, self.material = mesh, material
         self.dim = d = mesh.dim
@@ -299,6 +322,7 @@ class Solid:
         self.pressures: dict[str, Pressure] = dict(pressures or {})
         self.clamped: tuple[str, ...] = tuple(clamped)
         self.volumetric = self._check_volumetric(volumetric)
+        self.active: dict[str, Any] | None = self._check_active(active, raw_fibres)
         make = _skfem_assembler() if assembler is None else assembler
         self.assembler = make(
             mesh,
@@ -313,6 +337,7 @@ class Solid:
             volumetric=self.volumetric,
             comm=comm,
             penalty=None if self.volumetric is None else materials.volumetric_penalty(**self.volumetric),
+            active=None if self.active is None else self.active["fibre"],
         )
         self.comm = self.assembler.comm
         self.u: FloatArray = np.zeros(self.n_nodes * d)  # displacement, node-major flat
@@ -320,11 +345,15 @@ class Solid:
 
     # -- argument checks --------------------------------------------------------------------
 
-    def _check_fibres(self, fibres: Mapping[str, npt.ArrayLike]) -> dict[str, FloatArray]:
-        """Each direction as a float array of one of the accepted shapes (else ValueError)."""
+    def _check_fibres(self, fibres: Mapping[str, Any]) -> dict[str, Any]:
+        """Each direction as a float array of one of the accepted shapes, or a function (else
+        ValueError)."""
         nel, d = self.scalar.nelems, self.dim
         out = {}
         for name, value in fibres.items():
+            if callable(value):
+                out[name] = value
+                continue
             a = np.asarray(value, dtype=float)
             if a.shape not in ((d,), (self.n_nodes, d), (nel, d)):
                 raise ValueError(
@@ -333,12 +362,18 @@ class Solid:
             out[name] = a
         return out
 
-    def _fibres_at_quadrature(self, fibres: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
+    def _fibres_at_quadrature(self, fibres: Mapping[str, Any]) -> dict[str, FloatArray]:
         """Unit directions ``(nel, nqp, dim)`` at the quadrature points of :attr:`scalar`."""
         nel, nqp = self.scalar.nelems, self.scalar.X.shape[1]
         out = {}
         for name, a in fibres.items():
-            if a.shape == (self.dim,):
+            if callable(a):
+                points = np.asarray(self.scalar.mapping.F(self.scalar.X)).reshape(self.dim, -1)  # (d, nel * nqp)
+                q = np.asarray(a(points), dtype=float)
+                if q.shape != (points.shape[1], self.dim):
+                    raise ValueError(f"solid fibres {name!r}: the function gave shape {q.shape} for {points.shape[1]} points, not (n, {self.dim})")
+                q = q.reshape(nel, nqp, self.dim)
+            elif a.shape == (self.dim,):
                 q = np.broadcast_to(a, (nel, nqp, self.dim))
             elif a.shape == (self.n_nodes, self.dim):
                 q = np.stack([np.asarray(self.scalar.interpolate(a[:, c])) for c in range(self.dim)], axis=-1)
@@ -374,15 +409,52 @@ class Solid:
             raise ValueError(f"solid volumetric: unknown penalty {penalty!r}; valid: {', '.join(materials.PENALTIES)}")
         return {"kappa": float(kappa), "penalty": penalty}
 
+    @staticmethod
+    def _check_active(active: Mapping[str, Any] | None, fibres: Mapping[str, FloatArray]) -> dict[str, Any] | None:
+        if active is None:
+            return None
+        unknown = sorted(set(active) - {"fibre", "tension"})
+        if unknown:
+            raise ValueError(f"solid active: unknown key(s) {', '.join(unknown)}; valid: fibre, tension")
+        if "fibre" not in active or "tension" not in active:
+            raise ValueError("solid active: give both fibre (the name of a fibre field) and tension")
+        name = active["fibre"]
+        if name not in fibres:
+            have = ", ".join(sorted(fibres)) or "none"
+            raise ValueError(f"solid active: unknown fibre {name!r}; the solid's fibres: {have}")
+        T = active["tension"]
+        if not callable(T):
+            if isinstance(T, bool) or not isinstance(T, (int, float)) or not np.isfinite(T):
+                raise ValueError(f"solid active: tension must be a finite number or a function of (t, X), got {T!r}")
+            T = float(T)
+        return {"fibre": str(name), "tension": T}
+
     # -- loads ------------------------------------------------------------------------------
 
     @staticmethod
     def _pressure_value(p: Pressure, load: float) -> float:
         return float(p(load)) if callable(p) else float(p) * load
 
-    def pressure_values(self, load: float) -> dict[str, float]:
-        """The pressure of each loaded part at the load factor (or time) ``load``."""
-        return {part: self._pressure_value(p, load) for part, p in self.pressures.items()}
+    def pressure_values(self, load: float) -> Loads:
+        """The pressure of each loaded part at the load factor (or time) ``load``, and the active
+        tension at the nodes (:class:`Loads`)."""
+        out = Loads({part: self._pressure_value(p, load) for part, p in self.pressures.items()})
+        if self.active is not None:
+            out.active = self.active_tension(load)
+        return out
+
+    def active_tension(self, load: float) -> FloatArray:
+        """The active tension at the nodes ``(n_nodes,)`` at the load factor (or time) ``load``:
+        a number times ``load``, or the function's values at the reference positions."""
+        if self.active is None:
+            raise ValueError("solid: no active stress")
+        T = self.active["tension"]
+        if not callable(T):
+            return np.full(self.n_nodes, T * float(load))
+        values = np.broadcast_to(np.asarray(T(float(load), self.X.T), dtype=float), (self.n_nodes,)).copy()
+        if not np.all(np.isfinite(values)):
+            raise SolidError(f"solid active: the tension is not finite at {int((~np.isfinite(values)).sum())} node(s) at {load:g}")
+        return values
 
     # -- kinematics -------------------------------------------------------------------------
 
@@ -524,10 +596,12 @@ class Solid:
     def energy(self, u: FloatArray | None = None, load: float = 1.0) -> float:
         """The stored energy at displacement ``u``: ``int Psi(F) dX`` of the material, plus the
         mean-dilatation energy ``sum_e V_e U(Jbar_e)`` when :attr:`volumetric` is set, plus the
-        tethers' ``beta/2 int |u|^2 dA``. Follower pressure loads have no potential in general and
-        are left out (so is their work): ``load`` is accepted for symmetry with :meth:`residual`
-        and does not enter. Checks ``det F > 0`` like :meth:`deformation_gradient`."""
-        return self.assembler.energy(self.u if u is None else u)
+        tethers' ``beta/2 int |u|^2 dA``, plus with an active stress ``int T_a / 2 (f0 . C f0 - 1)
+        dX`` at the tension of ``load`` (its potential at that tension: the active force is its
+        negative gradient). Follower pressure loads have no potential in general and are left out
+        (so is their work). Checks ``det F > 0`` like :meth:`deformation_gradient`."""
+        active = None if self.active is None else self.active_tension(load)
+        return self.assembler.energy(self.u if u is None else u, active)
 
     def volume(self, u: FloatArray | None = None) -> float:
         """The current volume (area in 2D), ``int J dX``; checks ``det F > 0``."""

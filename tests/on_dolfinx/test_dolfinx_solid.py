@@ -68,6 +68,16 @@ def disc_node_fibres():
     return mesh, material, {"fibres": fibres, "pressures": {"boundary": lambda load: 0.2 * load**2}}, 0.05
 
 
+def disc_active(function: bool = False):
+    """An active stress along per-node fibres (or a function of the position, evaluated at the
+    quadrature points), its tension varying in space and with the load."""
+    mesh = meshes.disc(center=(0.5, 0.5), radius=0.2, refinements=3, element="P2")
+    x = mesh.nodes()
+    fibres = {"f": (lambda X: np.c_[1.0 + 3.0 * X[1], 0.5 + X[0] ** 2]) if function else np.c_[1.0 + 3.0 * x[:, 1], 0.5 + x[:, 0] ** 2]}
+    active = {"fibre": "f", "tension": lambda t, X: t * (1.0 + X[0] * X[1])}
+    return mesh, materials.make("neo_hookean", 2, mu=1.0, lmbda=1.0), {"fibres": fibres, "active": active}, 0.05
+
+
 def valve_by_subdomain():
     """A stiff neo-Hookean lower leaflet and a fibre-reinforced upper one (cell fibres)."""
     mesh = valve()
@@ -102,6 +112,8 @@ CASES_2D = {
         0.05,
     ),
     "disc_node_fibres_callable_pressure": lambda: disc_node_fibres(),
+    "disc_active_node_fibres": lambda: disc_active(),
+    "disc_active_function_fibres": lambda: disc_active(function=True),
     "rectangle_volumetric_log": lambda: (
         meshes.rectangle((0.0, 0.0), (1.0, 0.2), (8, 2), "P2"),
         materials.make("neo_hookean_penalty", 2, mu=10.0, kappa=0.0),
@@ -340,3 +352,13 @@ def test_materials_by_subdomain_evaluate_each_part_with_its_own_material(rng):
     f, fs = mixed.force(chi), stiff.force(chi)
     assert relative(f[only_lower], fs[only_lower]) < 1e-12
     assert relative(f[upper], fs[upper]) > 1e-3  # the upper leaflet's material differs
+
+
+def test_active_energy_agrees(rng):
+    """The stored energy with the active term at the load's tension, on both back ends."""
+    mesh, material, kw, amplitude = disc_active()
+    s, d = pair(mesh, material, **kw)
+    u = smooth_displacement(s.X, rng, amplitude).ravel()
+    for load in (0.0, 0.6):
+        assert abs(d.energy(u, load) - s.energy(u, load)) < 1e-12 * abs(s.energy(u, load))
+    assert abs(s.energy(u, 0.6) - s.energy(u, 0.0)) > 1e-3 * abs(s.energy(u, 0.0))

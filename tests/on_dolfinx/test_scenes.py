@@ -23,13 +23,29 @@ SHORT = {
     "valve2d": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": 3e-4},
     "valve2d_fibres": {"fluid.cells": [64, 16], "time.dt": 1e-4, "time.end": 3e-4},
     "ventricle3d": {"fluid.cells": [8, 8, 8], "solid.mesh.h": 0.6, "time.end": 3e-4, "solid.intorder": 8},
+    "ventricle3d_beating": {"fluid.cells": [8, 8, 8], "solid.mesh.h": 0.6, "time.end": 3e-4, "solid.intorder": 8},
     "land_beam": {"solid.mesh.cells": [10, 1, 1], "time.dt": 0.5, "solid.intorder": 8},
     "cylinder_2d1": {"fluid.cells": [55, 10], "solid.mesh.refinements": 2, "time.end": 3 * 0.004},
     "cylinder_2d2": {"fluid.cells": [55, 10], "solid.mesh.refinements": 2, "time.end": 3 * 0.002},
     # coarse: a tenth of the pressure (at 10 kPa the coarse ventricle inverts an element)
     "land_ventricle": {"solid.mesh.h": 4.0, "time.dt": 0.5, "solid.pressure.endocardium": 1.0, "solid.intorder": 8},
+    # coarse: a tenth of the loads, the rotating fibres and the active stress as in the scene
+    "land_ventricle_active": {
+        "solid.mesh.h": 4.0,
+        "time.dt": 0.5,
+        "solid.pressure.endocardium": 1.5,
+        "solid.active.tension": 6.0,
+        "solid.intorder": 8,
+    },
 }
-TOL = {"ventricle3d": 1e-6, "land_beam": 1e-6, "land_ventricle": 1e-6}  # tetrahedra (module notes)
+# Tetrahedra (module notes). The helix fibres of land_ventricle_active and ventricle3d_beating are
+# evaluated at each rule's own points, and on the long axis the field has no limit (the
+# circumferential direction is undefined there): the elements at the apex integrate a field that
+# is not smooth, and the two rules differ by more. Measured (relative): land_ventricle_active's
+# displacements 8.6e-2 at degree 4, 1.2e-2 at 8, falling with the degree; ventricle3d_beating's
+# velocity 1.3e-2 at degree 8. With matching rules (2D) the active stress on a function fibre
+# agrees to 1e-12 (test_dolfinx_solid.py).
+TOL = {"ventricle3d": 1e-6, "land_beam": 1e-6, "land_ventricle": 1e-6, "land_ventricle_active": 3e-2, "ventricle3d_beating": 3e-2}
 
 
 def test_every_builtin_scene_is_covered():

@@ -114,13 +114,15 @@ class SolidAssembler(Protocol):
     :class:`afsi.solid.Solid` checks the arguments and holds the model (loads, Newton's method
     with its line search, probes); it builds its assembler once as
     ``assembler(mesh, material, scalar=, intorder=, fibres=, fibres_q=, tethers=, pressures=,
-    clamped=, volumetric=, comm=, penalty=)``: ``scalar`` is scikit-fem's scalar basis (the node order of
+    clamped=, volumetric=, comm=, penalty=, active=)``: ``scalar`` is scikit-fem's scalar basis (the node order of
     every back end), ``intorder`` the resolved quadrature order, ``fibres`` the checked raw
     directions (constant, per node or per cell) and ``fibres_q`` the same normalized at the
     quadrature points of ``scalar``, ``tethers`` part -> beta, ``pressures`` the loaded parts'
     names (their values come with every call, part -> pressure), ``clamped`` the clamped parts,
     ``volumetric`` ``{"kappa", "penalty"}`` or None with ``penalty`` its ``J -> (U, U', U'')`` on
-    numpy arrays (:func:`afsi.materials.volumetric_penalty`), ``comm`` an MPI communicator or None.
+    numpy arrays (:func:`afsi.materials.volumetric_penalty`), ``comm`` an MPI communicator or None,
+    ``active`` the fibre of an active stress or None (its tension at the nodes comes with every call
+    beside the pressures, :class:`afsi.solid.Loads`).
 
     Displacements ``u`` and forces are replicated flat node-major arrays ``(n_nodes * dim,)``.
     Newton's method works on the assembler's own *Newton vectors*: :meth:`newton_start` maps a

@@ -43,7 +43,7 @@ from .io import from_meshio, read
 from .mesh import ELEMENTS, SolidMesh
 from .structured import LAND_BEAM_PROBE, box, disc, land_beam, rectangle
 from .valve import VALVE_TIP_PROBE, valve_leaflets, valve_tip_probe
-from .ventricle import VENTRICLE_PROBES, truncated_ellipsoid_volume, ventricle, ventricle_volume
+from .ventricle import VENTRICLE_PROBES, truncated_ellipsoid_volume, ventricle, ventricle_fibres, ventricle_volume, wall_coordinate
 
 __all__ = [
     "ELEMENTS",
@@ -61,5 +61,7 @@ __all__ = [
     "valve_leaflets",
     "valve_tip_probe",
     "ventricle",
+    "ventricle_fibres",
     "ventricle_volume",
+    "wall_coordinate",
 ]

@@ -313,6 +313,39 @@ class SolidMesh:
         f = self.mesh.facets[:, self.facets(name)]
         return np.ascontiguousarray(self.mesh.p[:, f].mean(axis=1).T)
 
+    def surface_triangles(self, name: str | Sequence[str]) -> IntArray:
+        """The named boundary of a tetrahedral mesh as flat triangles over the nodes of
+        :meth:`nodes`, ``(n, 3)``, each oriented with the solid's outward normal: a facet's three
+        vertices for P1, its four sub-triangles through the edge nodes for P2 (so that the deformed
+        positions of every node of the facet enter, as for a volume under the surface)."""
+        if self._kind != "tet":
+            raise ValueError(f"surface_triangles: a tetrahedral mesh is needed, this one is {self._kind}")
+        m = self.mesh
+        facets = self.facets(name)
+        tri = m.facets[:, facets].T.copy()  # (n, 3) vertices
+        # orient: the element's fourth vertex lies inside, against the normal
+        elem = m.f2t[0, facets]
+        pts = m.p.T
+        inner = np.array([np.setdiff1d(m.t[:, e], f)[0] for e, f in zip(elem, tri)])
+        a, b, c = pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]]
+        flip = np.einsum("ij,ij->i", np.cross(b - a, c - a), a - pts[inner]) < 0
+        tri[flip] = tri[flip][:, [0, 2, 1]]
+        if self.order == 1:
+            return tri
+        # P2: the edge node of edge k is node nvertices + k (scikit-fem's numbering; checked)
+        edge_of = {tuple(sorted(e)): k for k, e in enumerate(m.edges.T.tolist())}
+        nv = self.nvertices
+
+        def mid(i: int, j: int) -> IntArray:
+            return np.array([nv + edge_of[(min(x, y), max(x, y))] for x, y in zip(tri[:, i], tri[:, j])])
+
+        ab, bc, ca = mid(0, 1), mid(1, 2), mid(2, 0)
+        nodes = self.nodes()
+        if not np.allclose(nodes[ab], 0.5 * (nodes[tri[:, 0]] + nodes[tri[:, 1]])):
+            raise ValueError("surface_triangles: the P2 edge nodes are not numbered as expected")
+        A, B, C = tri[:, 0], tri[:, 1], tri[:, 2]
+        return np.concatenate([np.c_[A, ab, ca], np.c_[ab, B, bc], np.c_[ca, bc, C], np.c_[ab, bc, ca]])
+
     # ------------------------------------------------------------------------------------ output
     def to_meshio(self):
         """A ``meshio.Mesh`` of the vertices and cells, with the groups as gmsh physical groups.

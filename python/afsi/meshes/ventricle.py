@@ -11,7 +11,7 @@ import skfem
 
 from .mesh import SolidMesh, _check_cells, _compact, _match_facets, _parse_element
 
-__all__ = ["VENTRICLE_PROBES", "truncated_ellipsoid_volume", "ventricle", "ventricle_volume"]
+__all__ = ["VENTRICLE_PROBES", "truncated_ellipsoid_volume", "ventricle", "ventricle_fibres", "ventricle_volume", "wall_coordinate"]
 
 VENTRICLE_PROBES: dict[str, tuple[float, float, float]] = {
     "endocardial_apex": (0.0, 0.0, -17.0),
@@ -32,6 +32,68 @@ def truncated_ellipsoid_volume(rs: float, rl: float, z_base: float) -> float:
 def ventricle_volume(rs_endo: float = 7.0, rl_endo: float = 17.0, rs_epi: float = 10.0, rl_epi: float = 20.0, z_base: float = 5.0) -> float:
     """The exact wall volume of the truncated-ellipsoid ventricle (epicardial minus endocardial)."""
     return truncated_ellipsoid_volume(rs_epi, rl_epi, z_base) - truncated_ellipsoid_volume(rs_endo, rl_endo, z_base)
+
+
+def wall_coordinate(
+    X: np.ndarray, rs_endo: float = 7.0, rl_endo: float = 17.0, rs_epi: float = 10.0, rl_epi: float = 20.0, iterations: int = 60
+) -> np.ndarray:
+    """Land et al.'s transmural coordinate ``t`` ``(n,)`` of points ``X`` ``(n, 3)``: the ``t`` in
+    [0, 1] (0 on the endocardium, 1 on the epicardium) of the spheroid (x^2 + y^2) / rs(t)^2 +
+    z^2 / rl(t)^2 = 1 through the point, with rs(t), rl(t) linear between the two surfaces. By
+    bisection (the left side falls as t grows); points just off the wall (a straight cell's
+    nodes) are clipped to the nearer surface."""
+    X = np.asarray(X, dtype=float)
+    rho2, z2 = X[:, 0] ** 2 + X[:, 1] ** 2, X[:, 2] ** 2
+
+    def g(t: np.ndarray) -> np.ndarray:
+        return rho2 / (rs_endo + t * (rs_epi - rs_endo)) ** 2 + z2 / (rl_endo + t * (rl_epi - rl_endo)) ** 2 - 1.0
+
+    lo, hi = np.zeros(len(X)), np.ones(len(X))
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        out = g(mid) > 0  # still outside the spheroid at mid: t is larger
+        lo, hi = np.where(out, mid, lo), np.where(out, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def ventricle_fibres(
+    X: np.ndarray,
+    endo: float = 90.0,
+    epi: float = -90.0,
+    rs_endo: float = 7.0,
+    rl_endo: float = 17.0,
+    rs_epi: float = 10.0,
+    rl_epi: float = 20.0,
+) -> dict[str, np.ndarray]:
+    """The fibre frame of Land et al. (2015) problem 3 at points ``X`` ``(n, 3)`` of the wall:
+    ``f``, ``s``, ``n`` unit vectors ``(n, 3)``.
+
+    From the wall's parametrization x = rs(t) sin u cos v, y = rs(t) sin u sin v, z = rl(t) cos u
+    (:func:`wall_coordinate` gives t): ``e_v`` the circumferential direction dx/dv, ``e_u`` the
+    longitudinal one dx/du (apex to base, on the surface of constant t) and ``s`` the outward
+    normal of that surface (transmural). The fibre makes the helix angle ``alpha`` with the
+    circumferential direction, ``f = cos(alpha) e_v + sin(alpha) e_u``, with alpha linear in t from
+    ``endo`` (t = 0) to ``epi`` (t = 1) degrees; ``n = f x s``. On the long axis (the apex), where
+    v is undefined, v = 0 is taken."""
+    X = np.asarray(X, dtype=float)
+    t = wall_coordinate(X, rs_endo, rl_endo, rs_epi, rl_epi)
+    rs, rl = rs_endo + t * (rs_epi - rs_endo), rl_endo + t * (rl_epi - rl_endo)
+    x, y, z = X.T
+    rho = np.hypot(x, y)
+    axis = rho < 1e-9 * max(rs_epi, rl_epi)
+    cv, sv = np.where(axis, 1.0, x / np.where(axis, 1.0, rho)), np.where(axis, 0.0, y / np.where(axis, 1.0, rho))
+    e_v = np.stack([-sv, cv, np.zeros_like(x)], axis=1)
+    # u in [-pi, 0) on the wall below the equator and above it up to the base: sin u = -rho / rs
+    # (rho clipped to the spheroid through the point), cos u = z / rl
+    su, cu = -np.minimum(rho / rs, 1.0), np.clip(z / rl, -1.0, 1.0)
+    # dx/du = (rs cos u cos v', rs cos u sin v', -rl sin u) with (cos v', sin v') = -(cv, sv) (sin u < 0)
+    e_u = np.stack([-rs * cu * cv, -rs * cu * sv, -rl * su], axis=1)
+    e_u /= np.linalg.norm(e_u, axis=1, keepdims=True)
+    s = np.stack([x / rs**2, y / rs**2, z / rl**2], axis=1)
+    s /= np.linalg.norm(s, axis=1, keepdims=True)
+    alpha = np.deg2rad(endo + t * (epi - endo))[:, None]
+    f = np.cos(alpha) * e_v + np.sin(alpha) * e_u
+    return {"f": f, "s": s, "n": np.cross(f, s)}
 
 
 def _import_gmsh():

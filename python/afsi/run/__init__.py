@@ -152,6 +152,10 @@ class Run:
                 self._say(f"afsi: pictures: {', '.join(os.path.basename(p) for p in self.picture_files)}")
             sim.timers["output"] += time.perf_counter() - t0
         summary = sim.summary()
+        if outputs is not None and sim.rank == 0:
+            cardiac = outputs.cardiac()
+            if cardiac is not None:
+                summary["cardiac"] = cardiac
         if out and sim.rank == 0:
             write_summary(out, sim.scene, summary)
         return summary

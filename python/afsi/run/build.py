@@ -24,6 +24,8 @@ from afsi.errors import OutsideBoxError, SceneError
 
 __all__ = [
     "EFFECT_KEYS",
+    "PROBE_KINDS",
+    "Cavity",
     "KNOWN_EFFECTS",
     "Context",
     "body_force",
@@ -37,11 +39,25 @@ __all__ = [
     "solid",
 ]
 
-KNOWN_EFFECTS = ("fluid", "viscosity", "convection", "body_force", "solid", "elasticity", "fibres", "pressure", "tethers", "held", "driven")
+KNOWN_EFFECTS = (
+    "fluid",
+    "viscosity",
+    "convection",
+    "body_force",
+    "solid",
+    "elasticity",
+    "fibres",
+    "active",
+    "pressure",
+    "tethers",
+    "held",
+    "driven",
+)
 # "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
 EFFECT_KEYS = {
     "body_force": "fluid.body_force",
     "fibres": "solid.fibres",
+    "active": "solid.active",
     "pressure": "solid.pressure",
     "tethers": "solid.tethers",
     "held": "solid.held",
@@ -231,14 +247,23 @@ def _mesh(spec: Mapping[str, Any], key: str = "solid"):
     return kind, type(mesh)(sk, mesh.element_name, mesh.boundaries, named, check=False)
 
 
-def fibres(mesh, spec: Mapping[str, Any], prefix: str = "solid") -> dict[str, Any]:
-    """Fibre fields from the scene: a vector, ``{subdomain = vector, ...}``, or (2D)
-    ``{angle = degrees from the x axis, mirrored = [subdomains with -angle]}``."""
+HELIX_PARTS = ("fibre", "sheet", "normal")
+
+
+def fibres(mesh, spec: Mapping[str, Any], prefix: str = "solid", geometry: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Fibre fields from the scene: a vector, ``{subdomain = vector, ...}``, (2D)
+    ``{angle = degrees from the x axis, mirrored = [subdomains with -angle]}``, or on the
+    ventricle mesh (``geometry``: its mesh table) ``{rule = "helix", endo = 90, epi = -90, part =
+    "fibre"}``: the helix angle from the circumferential direction, linear through the wall
+    (:func:`afsi.meshes.ventricle_fibres`, at the quadrature points), ``part`` one of :data:`HELIX_PARTS` (the
+    fibre, the transmural sheet direction or the normal of the two)."""
     out: dict[str, Any] = {}
     nel = mesh.nelements
     for fname, v in spec.items():
         key = f"{prefix}.fibres.{fname}"
-        if isinstance(v, dict) and "angle" in v:
+        if isinstance(v, dict) and "rule" in v:
+            out[fname] = _helix(mesh, v, key, geometry or {})
+        elif isinstance(v, dict) and "angle" in v:
             if mesh.dim != 2:
                 raise SceneError(f"{key}: an angle gives fibres in 2D only; give a vector")
             extra = set(v) - {"angle", "mirrored"}
@@ -264,6 +289,32 @@ def fibres(mesh, spec: Mapping[str, Any], prefix: str = "solid") -> dict[str, An
     return out
 
 
+def _helix(mesh, v: Mapping[str, Any], key: str, geometry: Mapping[str, Any]) -> Callable[[np.ndarray], np.ndarray]:
+    """The field of a ``rule = "helix"`` fibre table (:func:`fibres`), a function of the
+    reference position that the solid evaluates at its quadrature points."""
+    from afsi import meshes
+
+    extra = set(v) - {"rule", "endo", "epi", "part"}
+    if extra:
+        raise SceneError(f"{key}: unknown key(s) {', '.join(sorted(extra))} (rule, endo, epi, part)")
+    if v["rule"] != "helix":
+        raise SceneError(f"{key}.rule: unknown rule {v['rule']!r}; valid: helix")
+    if geometry.get("kind") != "ventricle":
+        raise SceneError(f"{key}: the helix rule follows the ventricle's wall: it needs mesh.kind = 'ventricle', not {geometry.get('kind')!r}")
+    part = v.get("part", "fibre")
+    if part not in HELIX_PARTS:
+        raise SceneError(f"{key}.part: {part!r} is not one of {', '.join(HELIX_PARTS)}")
+    angles = {}
+    for end, default in (("endo", 90.0), ("epi", -90.0)):
+        a = v.get(end, default)
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not np.isfinite(a):
+            raise SceneError(f"{key}.{end}: an angle in degrees, got {a!r}")
+        angles[end] = float(a)
+    radii = {k: float(geometry[k]) for k in ("rs_endo", "rl_endo", "rs_epi", "rl_epi") if k in geometry}
+    name = {"fibre": "f", "sheet": "s", "normal": "n"}[part]
+    return lambda X: meshes.ventricle_fibres(X.T, **angles, **radii)[name]
+
+
 def _pressures(ctx: Context, sd: Mapping[str, Any], key: str = "solid") -> tuple[dict[str, Any] | None, bool]:
     """The follower pressures (numbers or functions) and whether the loads are functions of
     time: pressures given as expressions in t are of time in FSI, of the load factor (0 to 1) in
@@ -278,6 +329,38 @@ def _pressures(ctx: Context, sd: Mapping[str, Any], key: str = "solid") -> tuple
         elif in_time:
             pressures[part] = lambda t, v=float(v): v
     return pressures, in_time
+
+
+def _active(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[dict[str, Any] | None, bool]:
+    """The body's active stress, ``{fibre, tension}`` with the tension a number or a function of
+    (t, X), and whether it is a function of time (an expression, in FSI); None without the effect
+    ``active`` or the table."""
+    if "active" not in ctx.effects or not sd.get("active"):
+        return None, False
+    spec = sd["active"]
+    where = f"{key}.active"
+    if not isinstance(spec, dict):
+        raise SceneError(f"{where} must be a table {{tension = ..., fibre = ...}}, got {spec!r}")
+    unknown = sorted(set(spec) - {"tension", "fibre"})
+    if unknown:
+        raise SceneError(f"{where}: unknown key(s) {', '.join(unknown)} (tension, fibre)")
+    if "tension" not in spec or "fibre" not in spec:
+        raise SceneError(f"{where}: give tension (a number or an expression in t, x, y, z) and fibre (a name in {key}.fibres)")
+    fib = sd.get("fibres") or {}
+    if "fibres" not in ctx.effects or not fib:
+        raise SceneError(f"{where}: an active stress acts along a fibre: add the 'fibres' effect and {key}.fibres.{spec['fibre']}")
+    if spec["fibre"] not in fib:
+        raise SceneError(f"{where}.fibre: unknown fibre {spec['fibre']!r}; {key}.fibres has {', '.join(sorted(fib))}")
+    T = spec["tension"]
+    in_time = isinstance(T, str) and "fluid" in ctx.effects
+    if isinstance(T, str):
+        T = scenes.field_expression(T, f"{where}.tension")
+    elif isinstance(T, bool) or not isinstance(T, (int, float)):
+        raise SceneError(f"{where}.tension: a number or an expression in t, x, y, z, got {T!r}")
+    elif "fluid" in ctx.effects:
+        T = (lambda v: lambda t, X: np.full(X.shape[1], v))(float(T))
+        in_time = True
+    return {"fibre": spec["fibre"], "tension": T}, in_time
 
 
 def _body(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[Any, bool, str]:
@@ -307,21 +390,24 @@ def _body(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[Any, bool, str
     needs = tuple(getattr(material, "fibre_names", ()))
     if needs and ("fibres" not in ctx.effects or not sd.get("fibres")):
         raise SceneError(f"{key}.material: {name} needs fibre direction(s) {', '.join(needs)}: add the 'fibres' effect and {key}.fibres")
-    if "fibres" in ctx.effects and not needs and key == "solid":
+    active, active_in_time = _active(ctx, sd, key)
+    if "fibres" in ctx.effects and not needs and active is None and key == "solid":
         raise SceneError(f"effects: 'fibres' is listed but the material {name} uses no fibre directions")
     pressures, in_time = _pressures(ctx, sd, key)
+    in_time = in_time or active_in_time
     tethers = sd.get("tethers") if "tethers" in ctx.effects and sd.get("tethers") else None
     try:
         s = ctx.backend.solid(
             mesh,
             material,
             ctx.comm,
-            fibres=fibres(mesh, sd.get("fibres", {}), key) if needs else None,
+            fibres=fibres(mesh, sd.get("fibres", {}), key, sd["mesh"]) if needs or active else None,
             tethers=tethers,
             pressures=pressures,
             clamped=sd.get("clamped", []),
             volumetric=sd.get("volumetric"),
             intorder=sd.get("intorder"),
+            **({"active": active} if active else {}),
         )
     except ValueError as e:
         text = str(e).replace("solid", key, 1) if str(e).startswith("solid") else f"{key}: {e}"
@@ -334,6 +420,8 @@ def _body(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[Any, bool, str
         forces.append(f"mean-dilatation volumetric penalty ({s.volumetric['penalty']}, kappa {s.volumetric['kappa']:g})")
     if tethers:
         forces.append("tethers " + ", ".join(f"{k} (beta {v:g})" for k, v in tethers.items()))
+    if active:
+        forces.append(f"active stress along {active['fibre']} ({sd['active']['tension']})")
     if pressures:
         forces.append("follower pressure " + ", ".join(f"{k} ({v:g})" if not isinstance(v, str) else f"{k} ({v})" for k, v in sd["pressure"].items()))
     ctx.built[f"{label} forces"] = "; ".join(forces)
@@ -563,12 +651,41 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
 # -- probes ------------------------------------------------------------------------------------
 
 
+class Cavity:
+    """The volume of a solid's cavity: inside the surface part ``part`` (the triangles of
+    :meth:`afsi.meshes.SolidMesh.surface_triangles`, their normals out of the solid and so into
+    the cavity) and closed by the plane through the nodes that ``part`` shares with the part
+    ``closed_by`` (a ventricle's endocardium and its base). ``period``: a cardiac cycle's length,
+    for the stroke volume of the last one (:func:`afsi.output.cardiac_cycle`), or None."""
+
+    def __init__(self, mesh, part: str, closed_by: str, period: float | None) -> None:
+        self.triangles = mesh.surface_triangles(part)
+        rim_of = {name: np.unique(mesh.mesh.facets[:, mesh.facets(name)]) for name in (part, closed_by)}
+        self.rim = np.intersect1d(rim_of[part], rim_of[closed_by])
+        if self.rim.size < 3:
+            raise ValueError(f"the parts {part!r} and {closed_by!r} share {self.rim.size} vertices: no rim to close the cavity with")
+        self.period = period
+
+    def volume(self, positions: np.ndarray) -> float:
+        """The cavity's volume at the nodes' ``positions`` ``(n, 3)``: the cone of every
+        triangle from the rim's centre (the closing plane's cones have no volume where the rim is
+        planar)."""
+        o = positions[self.rim].mean(axis=0)
+        a, b, c = (positions[self.triangles[:, k]] - o for k in range(3))
+        return float(-np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+PROBE_KINDS = ("point", "velocity", "pressure", "cavity")
+
+
 def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
     """``probes``: ``name = {point = [...]}`` (a solid material point, reference coordinates:
-    its displacement; with several bodies ``body = "NAME"`` says whose) or ``name = {velocity =
-    [...]}`` (the fluid velocity at a point). Returns the probes built, ``name -> (kind, point,
-    owner)`` (the owner has ``position_at`` or ``velocity_at``), and the keys of those whose
-    target the scene leaves out."""
+    its displacement; with several bodies ``body = "NAME"`` says whose), ``name = {velocity =
+    [...]}`` or ``{pressure = [...]}`` (the fluid's at a point), or ``name = {cavity = PART,
+    closed_by = PART, period = T}`` (the volume a 3D solid's surface part encloses with the plane
+    of its rim, :class:`Cavity`; ``period`` optional). Returns the probes built, ``name -> (kind,
+    point, owner)`` (the owner has ``position_at``, or is the fluid; for a cavity ``point`` is the
+    :class:`Cavity`), and the keys of those whose target the scene leaves out."""
     from afsi.bodies import Bodies
 
     out: dict[str, Any] = {}
@@ -577,15 +694,17 @@ def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
         key = f"probes.{name}"
         spec = dict(p) if isinstance(p, dict) else p
         body = spec.pop("body", None) if isinstance(spec, dict) else None
-        if (
-            not isinstance(spec, dict)
-            or len(spec) != 1
-            or next(iter(spec)) not in ("point", "velocity")
-            or (body is not None and "point" not in spec)
-        ):
-            raise SceneError(f"{key}: expected {{point = [...]}} (solid, with body = NAME for several) or {{velocity = [...]}} (fluid), got {p!r}")
-        kind, where = next(iter(spec.items()))
-        owner = s if kind == "point" else fluid
+        kinds = [k for k in PROBE_KINDS if isinstance(spec, dict) and k in spec]
+        extra = set(spec) - set(PROBE_KINDS) - ({"closed_by", "period"} if kinds == ["cavity"] else set()) if isinstance(spec, dict) else set()
+        if not isinstance(spec, dict) or len(kinds) != 1 or extra or (body is not None and kinds[0] not in ("point", "cavity")):
+            raise SceneError(
+                f"{key}: expected {{point = [...]}} (solid, with body = NAME for several), {{velocity = [...]}} or "
+                f"{{pressure = [...]}} (fluid), or {{cavity = PART, closed_by = PART}} (a solid's cavity), got {p!r}"
+            )
+        kind = kinds[0]
+        where = spec[kind]
+        solid_kind = kind in ("point", "cavity")
+        owner = s if solid_kind else fluid
         if owner is None:  # the scene leaves out what it probes
             unbuilt.append(key)
             continue
@@ -598,7 +717,10 @@ def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
             owner = owner.by_name[body or names[0]].body
         elif body is not None and body != "solid":
             raise SceneError(f"{key}.body: unknown body {body!r}; the scene has one body (solid)")
-        dim = owner.dim if kind == "point" else owner.spaces.dim
+        if kind == "cavity":
+            out[name] = (kind, _cavity(owner, spec, key), owner)
+            continue
+        dim = owner.dim if solid_kind else owner.spaces.dim
         try:
             pt = np.asarray(where, dtype=float).reshape(1, -1)
         except (TypeError, ValueError):
@@ -606,8 +728,28 @@ def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
         if pt.shape != (1, dim) or not np.isfinite(pt).all():
             raise SceneError(f"{key}.{kind}: give {dim} coordinates, got {where!r}")
         try:
-            (owner.position_at if kind == "point" else fluid.velocity_at)(pt)
+            (owner.position_at if kind == "point" else fluid.velocity_at if kind == "velocity" else fluid.pressure_at)(pt)
         except ValueError as e:
             raise SceneError(f"{key}: {e}") from None
         out[name] = (kind, pt, owner)
     return out, unbuilt
+
+
+def _cavity(solid, spec: Mapping[str, Any], key: str) -> Cavity:
+    """The :class:`Cavity` of a cavity probe's table, checked."""
+    mesh = solid.mesh
+    if mesh.dim != 3:
+        raise SceneError(f"{key}: a cavity's volume is a 3D solid's")
+    parts = []
+    for k in ("cavity", "closed_by"):
+        part = spec.get(k)
+        if part not in mesh.boundaries:
+            raise SceneError(f"{key}.{k}: give a boundary part of the solid ({', '.join(sorted(mesh.boundaries))}), got {part!r}")
+        parts.append(part)
+    period = spec.get("period")
+    if period is not None and (isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0):
+        raise SceneError(f"{key}.period: a cycle's length (> 0), got {period!r}")
+    try:
+        return Cavity(mesh, parts[0], parts[1], None if period is None else float(period))
+    except ValueError as e:
+        raise SceneError(f"{key}: {e}") from None

@@ -92,6 +92,7 @@ class Outputs:
                 w.close()
         if self.probes is not None:
             self.plot()
+            self.plot_pv_loop()
 
     def plot(self) -> str | None:
         """``probes.png``: the probe curves with the scene's reference curves."""
@@ -106,6 +107,33 @@ class Outputs:
             for column, lines in self.sim.forces.reference_lines(self.sim.scene["time"]["end"]).items():
                 refs.setdefault(column, []).extend(lines)
         return output.plot_probes(os.path.join(self.out, "probes.csv"), os.path.join(self.out, "probes.png"), references=refs, title=self.title)
+
+    def cavity_period(self) -> float | None:
+        """The period of the scene's first cavity probe (None without one or a period)."""
+        for kind, cavity, _ in self.sim.probes.values():
+            if kind == "cavity":
+                return cavity.period
+        return None
+
+    def plot_pv_loop(self) -> str | None:
+        """``pv_loop.png`` when the probes have a cavity's volume and a fluid pressure."""
+        from afsi import output
+
+        return output.plot_pv_loop(os.path.join(self.out, "probes.csv"), os.path.join(self.out, "pv_loop.png"), self.cavity_period(), self.title)
+
+    def cardiac(self) -> dict[str, Any] | None:
+        """The cardiac cycle of the recorded cavity volume (:func:`afsi.output.cardiac_cycle`),
+        or None without a cavity probe."""
+        from afsi import output
+
+        path = os.path.join(self.out, "probes.csv")
+        if self.probes is None or not os.path.exists(path):
+            return None
+        columns, data = output.read_probes(path)
+        cols = output.pv_columns(columns)
+        if cols is None or data.shape[0] == 0:
+            return None
+        return output.cardiac_cycle(data[:, 0], data[:, 1 + columns.index(cols[0])], self.cavity_period())
 
 
 def _bodies(solid) -> list:

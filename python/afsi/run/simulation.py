@@ -85,6 +85,9 @@ class Simulation:
     def probe_columns(self) -> list:
         names = []
         for name, (kind, pt, _) in self.probes.items():
+            if kind in ("pressure", "cavity"):
+                names.append(f"{name}_{'p' if kind == 'pressure' else 'volume'}")
+                continue
             names += [f"{name}_{c}" for c in (("dx", "dy", "dz") if kind == "point" else ("u", "v", "w"))[: pt.shape[1]]]
         if self.forces:
             names += self.forces.columns
@@ -94,7 +97,14 @@ class Simulation:
         """The probes now, in the order of :attr:`probe_columns`."""
         vals: list = []
         for kind, pt, owner in self.probes.values():
-            vals += list(owner.position_at(pt)[0] - pt[0]) if kind == "point" else list(self.fluid.velocity_at(pt)[0])
+            if kind == "point":
+                vals += list(owner.position_at(pt)[0] - pt[0])
+            elif kind == "velocity":
+                vals += list(self.fluid.velocity_at(pt)[0])
+            elif kind == "pressure":
+                vals.append(self.fluid.pressure_at(pt)[0])
+            else:  # a cavity's volume
+                vals.append(pt.volume(owner.positions()))
         if self.forces:
             vals += self.forces.last()
         return [float(v) for v in vals]

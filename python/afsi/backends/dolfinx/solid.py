@@ -89,7 +89,9 @@ class DolfinxSolidAssembler:
     the points; ``fibres_q`` (scikit-fem's quadrature points) are not used. Quadrature is
     ``quadrature_degree = intorder`` for cells and facets. The volumetric penalty's ``U(J)`` is
     :func:`afsi.materials.volumetric` in UFL; ``penalty`` (``J -> (U, U', U'')`` on numpy arrays)
-    gives ``U''`` for the tangent.
+    gives ``U''`` for the tangent. ``active``: the fibre of the active stress ``P_a = T (F f0)
+    (x) f0``, its tension a P_k Function of the nodal values each call brings
+    (:class:`afsi.solid.Loads`), interpolated at the points as scikit-fem's assembler does.
     """
 
     def __init__(
@@ -107,6 +109,7 @@ class DolfinxSolidAssembler:
         volumetric: Mapping[str, Any] | None,
         comm: MPI.Comm | None = None,
         penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] | None = None,
+        active: str | None = None,
     ) -> None:
         self.comm: MPI.Comm = MPI.COMM_WORLD if comm is None else comm
         self.dim = mesh.dim
@@ -119,7 +122,7 @@ class DolfinxSolidAssembler:
         self._build_mesh(mesh, tol)
         self._build_space(mesh.order, tol)
         part_ids = self._tag_boundary_parts(mesh, sorted(set(tethers) | set(pressures) | set(clamped)), tol)
-        self._build_forms(material, fibres, tethers, pressures, part_ids, penalty, mesh.cell_type)
+        self._build_forms(material, fibres, tethers, pressures, part_ids, penalty, mesh.cell_type, active, mesh.order, tol)
         self._owned_cells = np.arange(self._n_owned_cells, dtype=np.int32)
         self._clamped_parts = tuple(clamped)
         self._newton_data: tuple | None = None
@@ -208,10 +211,14 @@ class DolfinxSolidAssembler:
         part_ids: Mapping[str, tuple[int, ...]],
         penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] | None,
         kind: str,
+        active: str | None = None,
+        order: int = 1,
+        tol: float = 0.0,
     ) -> None:
         """The force form ``b`` (kept in UFL for the tangent), the stored energy, the volume
         ``int J dX`` and ``J`` at the quadrature points of a ``kind`` cell: the material's
-        stress, then the mean-dilatation penalty, the tethers and the follower pressures."""
+        stress, the active stress along the fibre ``active``, then the mean-dilatation penalty,
+        the tethers and the follower pressures."""
         msh = self.dmesh
         md = {"quadrature_degree": self.intorder}
         dx = ufl.Measure("dx", domain=msh, metadata=md)
@@ -219,7 +226,20 @@ class DolfinxSolidAssembler:
         u, v = self._u, ufl.TestFunction(self.V)
         F = ufl.variable(ufl.Identity(self.dim) + ufl.grad(u))
         J = ufl.det(F)
-        b, energy = self._material_terms(material, fibres, F, v, dx)
+        fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
+        b, energy = self._material_terms(material, fib, F, v, dx)
+        self._active = None  # the active tension, a P_k Function, and its DoFs' nodes
+        if active is not None:
+            S = fem.FunctionSpace(msh, ("Lagrange", order))
+            nodes, ok = _match(self.X, S.tabulate_dof_coordinates()[:, : self.dim], tol)
+            if not ok.all():
+                raise RuntimeError("DolfinxSolid: the scalar DoF points do not match the SolidMesh nodes")
+            T = fem.Function(S)
+            self._active = (T, nodes)
+            f = fib[active]
+            Ff = ufl.dot(F, f)
+            b = b - ufl.inner(T * ufl.outer(Ff, f), ufl.grad(v)) * dx
+            energy = energy + T / 2 * (ufl.dot(Ff, Ff) - 1) * dx
         if self.volumetric is not None:
             b, energy = self._mean_dilatation_terms(b, energy, F, J, v, dx, penalty)
         b, energy = self._tether_terms(b, energy, tethers, part_ids, u, v, ds)
@@ -232,12 +252,11 @@ class DolfinxSolidAssembler:
         qp, _ = basix.make_quadrature(_BASIX_CELL[kind], self.intorder)
         self._J_expr = fem.Expression(J, qp)
 
-    def _material_terms(self, material, fibres: Mapping[str, FloatArray], F, v, dx):
+    def _material_terms(self, material, fib: Mapping[str, Any], F, v, dx):
         """The material's force ``-int P : grad v dX`` with ``P = d psi / d F`` and its stored
-        energy ``int psi dX`` (no follower-pressure part); for materials by subdomain
-        (:class:`afsi.materials.BySubdomain`) the sum of each part's over its cells (a cell tag
-        per part)."""
-        fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
+        energy ``int psi dX`` (no follower-pressure part), ``fib`` the fibres' UFL fields; for
+        materials by subdomain (:class:`afsi.materials.BySubdomain`) the sum of each part's over
+        its cells (a cell tag per part)."""
         if not hasattr(material, "parts"):
             return self._one_material(material, fib, F, v, dx)
         d = self.dim
@@ -307,10 +326,13 @@ class DolfinxSolidAssembler:
             b = b - pc * J * ufl.inner(ufl.dot(ufl.inv(F).T, N), v) * ds(part_ids[part])
         return b
 
-    def _fibre_field(self, name: str, a: FloatArray):
+    def _fibre_field(self, name: str, a):
         """The UFL field of a fibre direction (shapes already checked): a Constant, a P_k
-        Function (per node) or a DG0 Function (per cell), of unit length at the points."""
+        Function (per node), a DG0 Function (per cell) or, for a function of the position, a
+        Function of the quadrature element at the forms' points; of unit length at the points."""
         d, msh = self.dim, self.dmesh
+        if callable(a):
+            return self._quadrature_fibre(a)
         if a.shape == (d,):
             return fem.Constant(msh, PETSc.ScalarType(a / np.linalg.norm(a)))
         if a.shape == (self.n_nodes, d):
@@ -326,6 +348,24 @@ class DolfinxSolidAssembler:
             vals[dofs] = unit[self._cell_element]
             return f
         return f / ufl.sqrt(ufl.dot(f, f))
+
+    def _quadrature_fibre(self, g):
+        """A unit direction ``g(X (d, n)) -> (n, d)`` evaluated at the quadrature points of the
+        forms (basix's default rule of degree ``intorder``, as ``dx``), in a Function of the
+        quadrature element; every cell, ghosts included."""
+        d, msh = self.dim, self.dmesh
+        kind = {v: k for k, v in _UFL_CELL.items()}[msh.ufl_cell().cellname()]
+        qp, _ = basix.make_quadrature(_BASIX_CELL[kind], self.intorder)
+        Q = fem.FunctionSpace(msh, ufl.VectorElement("Quadrature", msh.ufl_cell(), self.intorder, quad_scheme="default"))
+        n_cells = len(self._cell_element)
+        cells = np.arange(n_cells, dtype=np.int32)
+        x = fem.Expression(ufl.SpatialCoordinate(msh), qp).eval(cells).reshape(n_cells * len(qp), -1)[:, :d]
+        values = np.asarray(g(np.ascontiguousarray(x.T)), dtype=float)
+        values = values / np.linalg.norm(values, axis=1, keepdims=True)
+        f = fem.Function(Q)
+        dofs = np.asarray(Q.dofmap.list.array, dtype=np.int64).reshape(n_cells, len(qp))
+        f.x.array.reshape(-1, d)[dofs.ravel()] = values
+        return f
 
     # -- state ------------------------------------------------------------------------------
 
@@ -379,6 +419,10 @@ class DolfinxSolidAssembler:
             self._Jbar.x.scatter_forward()
         for part, pc in self._pressures.items() if pressures is not None else ():
             pc.value = pressures[part]
+        tension = getattr(pressures, "active", None)
+        if self._active is not None and tension is not None:
+            T, nodes = self._active
+            T.x.array[:] = np.asarray(tension, dtype=float)[nodes]
 
     def _assemble_force(self) -> PETSc.Vec:
         vec = self._b_vec
@@ -444,11 +488,15 @@ class DolfinxSolidAssembler:
         self._check_inverted("")
         return float(self.comm.allreduce(fem.assemble_scalar(self._J_form), op=MPI.SUM))
 
-    def energy(self, u: FloatArray) -> float:
+    def energy(self, u: FloatArray, active: FloatArray | None = None) -> float:
         """The stored energy, over all ranks: ``int Psi dX``, the mean-dilatation ``sum_e V_e
-        U(Jbar_e)`` and the tethers' ``beta/2 int |u|^2 dA`` (no follower-pressure part)."""
+        U(Jbar_e)``, the tethers' ``beta/2 int |u|^2 dA`` and the active term at the nodal
+        tension ``active`` (no follower-pressure part)."""
         self._set_displacement(u)
         self._update(None, "")
+        if self._active is not None:
+            T, nodes = self._active
+            T.x.array[:] = 0.0 if active is None else np.asarray(active, dtype=float)[nodes]
         return float(self.comm.allreduce(fem.assemble_scalar(self._energy_form), op=MPI.SUM))
 
     # -- Newton: this rank's owned entries of the distributed displacement ------------------

@@ -63,7 +63,9 @@ class SkfemSolidAssembler:
     those :class:`afsi.solid.Solid` has checked; ``fibres`` raw, ``fibres_q`` at the quadrature
     points of ``scalar``, ``pressures`` the loaded parts' names). Serial: ``comm`` is None and
     the Newton vector is the full displacement. ``penalty``: ``J -> (U, U', U'')`` of the
-    volumetric penalty (:func:`afsi.materials.volumetric_penalty`), with ``volumetric``."""
+    volumetric penalty (:func:`afsi.materials.volumetric_penalty`), with ``volumetric``.
+    ``active``: the name of the fibre of the active stress (its tension comes with every call,
+    :class:`afsi.solid.Loads`), or None."""
 
     comm = None
 
@@ -82,6 +84,7 @@ class SkfemSolidAssembler:
         volumetric: Mapping[str, Any] | None,
         comm: Any = None,
         penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] | None = None,
+        active: str | None = None,
     ) -> None:
         self.dim = d = mesh.dim
         self.material = material
@@ -119,6 +122,8 @@ class SkfemSolidAssembler:
         self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
         self.linear_stats = {"solves": 0, "factor_failed": 0, "superlu": 0, "general": 0}  # Newton's linear solves (_linear_solve)
         self._block: dict[str, Any] | None = None  # the free DoFs' block of the tangent (_free_block)
+        # the active stress's unit fibre at the quadrature points (element, point, i)
+        self._active_f = None if active is None else np.ascontiguousarray(fibres_q[active])
 
     # -- helpers ----------------------------------------------------------------------------
 
@@ -167,6 +172,13 @@ class SkfemSolidAssembler:
         """``F = I + grad u`` at the quadrature points, ``(nel, nqp, d, d)``; checks ``det F > 0``."""
         return self._kinematics(u, where)[0]
 
+    def _active_terms(self, tension: FloatArray | None) -> tuple[FloatArray, FloatArray] | None:
+        """The active tension and fibre at the quadrature points, ``(e, q)`` and ``(e, q, i)``,
+        or None (no active stress, or no tension given)."""
+        if self._active_f is None or tension is None:
+            return None
+        return np.asarray(self.scalar.interpolate(np.asarray(tension, dtype=float))), self._active_f
+
     # -- forces -----------------------------------------------------------------------------
 
     def _inputs(self, F: FloatArray):
@@ -183,6 +195,10 @@ class SkfemSolidAssembler:
         the energy ``sum_e V_e U(Jbar_e)``)."""
         F, jbar = self._kinematics(u, where)
         P = self.material.stress(F, fibres=self._inputs(F))  # (e, q, i, J)
+        active = self._active_terms(getattr(pressures, "active", None))
+        if active is not None:  # P_a = T (F f0) (x) f0
+            T, f = active
+            P = P + np.einsum("eq,eqiJ,eqJ,eqL->eqiL", T, F, f, f, optimize=True)
         if self.volumetric is not None:
             b = self._core.force(P, F, self._penalty(jbar)[1])
         else:
@@ -197,6 +213,14 @@ class SkfemSolidAssembler:
         """``K = -d b / d u``: material, volumetric, tether and follower-pressure parts."""
         F, jbar = self._kinematics(u, where)
         A = self.material.tangent(F, fibres=self._inputs(F))  # (e, q, i, J, k, L)
+        active = self._active_terms(getattr(pressures, "active", None))
+        if active is not None:  # dP_a[i, J] / dF[k, L] = T delta_ik f0_J f0_L
+            T, f = active
+            Tff = T[..., None, None] * f[..., :, None] * f[..., None, :]
+            if not A.flags.writeable:
+                A = A.copy()
+            for i in range(self.dim):
+                A[:, :, i, :, i, :] += Tff
         if self.volumetric is not None:
             _, dU, d2U = self._penalty(jbar)
             data = self._core.tangent(A, F, dU, d2U)
@@ -209,10 +233,16 @@ class SkfemSolidAssembler:
         n = self.basis.N
         return sp.csr_matrix((data, self._core.indices, self._core.indptr), shape=(n, n))  # the pattern's arrays, not copied
 
-    def energy(self, u: FloatArray) -> float:
-        """``int Psi(F) dX`` + ``sum_e V_e U(Jbar_e)`` (with the volumetric penalty) + ``1/2 u . (T u)``."""
+    def energy(self, u: FloatArray, active: FloatArray | None = None) -> float:
+        """``int Psi(F) dX`` + ``sum_e V_e U(Jbar_e)`` (with the volumetric penalty) + ``1/2 u . (T u)``
+        + ``int T_a / 2 (|F f0|^2 - 1) dX`` (with an active stress, ``active`` its tension at the nodes)."""
         F, jbar = self._kinematics(u)
         W = self.material.energy(F, fibres=self._inputs(F))  # (e, q)
+        terms = self._active_terms(active)
+        if terms is not None:
+            T, f = terms
+            Ff = np.einsum("eqiJ,eqJ->eqi", F, f)
+            W = W + 0.5 * T * (np.einsum("eqi,eqi->eq", Ff, Ff) - 1.0)
         e = float((W * self._dx).sum())
         if self.volumetric is not None:
             e += float((self._core.volumes * self._penalty(jbar)[0]).sum())
