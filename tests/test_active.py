@@ -125,21 +125,27 @@ def simulation(tmp_path, scene, overrides=None) -> Simulation:
 
 
 def test_active_block_contracts_in_a_closed_box_and_its_energy_budget_holds(tmp_path):
-    """The block shortens along its fibres; once the tension is constant the active term is
-    conservative, so the fluid's kinetic energy plus the solid's stored energy (its active part
-    included, at that tension) falls, by the viscous dissipation, and never rises."""
-    sim = simulation(tmp_path, closed_box_scene(0.5, 0.1))
-    solid = sim.fsi.solid
-    x0 = np.ptp(sim.fsi.X[:, 0])
-    totals = []
-    while sim.fluid.t < 0.6 - 1e-12:
-        sim.fsi.step()
-        t = sim.fluid.t
-        if t > 0.1 + 1e-9:
-            totals.append(sim.fluid.kinetic_energy() + solid.energy((sim.fsi.X - solid.X).ravel(), load=t))
-    assert np.ptp(sim.fsi.X[:, 0]) < 0.97 * x0  # contracted along the fibres
-    totals = np.asarray(totals)
-    assert np.all(np.diff(totals) <= 1e-9 * abs(totals[0]))
+    """The block shortens along its fibres under every integrator, alike; once the tension is
+    constant the active term is conservative, so the fluid's kinetic energy plus the solid's
+    stored energy (its active part included, at that tension) falls, by the viscous dissipation,
+    at every step. (Without the active part that sum rises: the active term's work goes into the
+    others.) Semi-implicit at 5x the step of the explicit two."""
+    stretch = {}
+    for integrator, dt in (("euler", 2e-3), ("midpoint", 2e-3), ("semi_implicit", 1e-2)):
+        sim = simulation(tmp_path, closed_box_scene(0.5, 0.1), {"coupling.integrator": integrator, "time.dt": dt})
+        solid = sim.fsi.solid
+        x0 = np.ptp(sim.fsi.X[:, 0])
+        totals = []
+        while sim.fluid.t < 0.6 - 1e-12:
+            sim.fsi.step()
+            t = sim.fluid.t
+            if t > 0.1 + 1e-9:
+                totals.append(sim.fluid.kinetic_energy() + solid.energy((sim.fsi.X - solid.X).ravel(), load=t))
+        stretch[integrator] = np.ptp(sim.fsi.X[:, 0]) / x0
+        totals = np.asarray(totals)
+        assert np.all(np.diff(totals) <= 1e-9 * abs(totals[0])), integrator
+    assert stretch["euler"] < 0.95  # contracted along the fibres
+    assert abs(stretch["midpoint"] - stretch["euler"]) < 1e-3 and abs(stretch["semi_implicit"] - stretch["euler"]) < 3e-3
 
 
 def test_bad_active_input_is_one_error_line(tmp_path):
@@ -237,3 +243,15 @@ def test_the_beating_ventricle_ejects_short_form(tmp_path):
     assert (out / "pv_loop.png").stat().st_size > 0
     header = (out / "probes.csv").read_text().splitlines()[0]
     assert "cavity_volume" in header and "cavity_pressure_p" in header
+
+
+def test_a_numeric_pressure_stays_constant_beside_a_tension_in_time(tmp_path):
+    """In FSI a number is a constant load whatever the body's other loads are: beside an active
+    tension that is a function of time, a numeric pressure is not scaled by t."""
+    scene = closed_box_scene(0.5, 0.1)
+    scene["effects"].append("pressure")
+    scene["solid"]["pressure"] = {"x+": 0.25}
+    sim = simulation(tmp_path, scene)
+    loads = sim.fsi.solid.pressure_values(sim.fsi.load_of_time(0.05))
+    assert loads["x+"] == 0.25
+    assert np.allclose(loads.active, 0.5 * 0.05 / 0.1)

@@ -233,7 +233,8 @@ def test_layered_ventricle_has_the_layers_through_the_wall():
         assert abs(total) < 1e-9 * s.boundary_measure("base")
     assert errors[(1.5, 2)] < errors[(3.0, 2)]
     with pytest.raises(ValueError, match="layers must be a positive integer"):
-        meshes.ventricle(3.0, layers=0)
+        meshes.ventricle(3.0, layers=-1)
+    assert meshes.ventricle(3.0, layers=0).nelements == meshes.ventricle(3.0).nelements  # 0: gmsh's own tetrahedra
 
 
 def test_ventricle_keeps_an_open_gmsh_session():

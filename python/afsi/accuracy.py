@@ -580,10 +580,10 @@ STUDIES: dict[str, dict[str, Any]] = {
         "about": "Land et al. 2015 problem 3 (quasi-static, active contraction), the two apices against one refined participant's result",
         "note": "The error is the apex displacement's distance from that result relative to it (no band across the codes is "
         "published; the goal is 0.5 mm). The fibre turns by 180 degrees through the wall: meshes with four layers of "
-        "tetrahedra through it against gmsh's (about two through it at h = 1.5).",
+        "tetrahedra through it against gmsh's (layers 0: about two through it at h = 1.5).",
         "sweeps": [
             {"solid.mesh.h": [3.0, 2.0, 1.5], "solid.mesh.layers": [4]},
-            {"solid.mesh.h": [2.0, 1.5], "solid.mesh.layers": [None]},
+            {"solid.mesh.h": [2.0, 1.5], "solid.mesh.layers": [0]},  # gmsh's tetrahedra
         ],
     },
     "ellipse_relaxation": {

@@ -555,7 +555,8 @@ def plot_pv_loop(csv_path: PathLike, png_path: PathLike, period: float | None = 
     fig = Figure(figsize=(5.5, 4.5), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    cycle = np.zeros(len(t), dtype=int) if not period else np.floor((t - t[0]) / period + 1e-9).astype(int)
+    # a sample at the end of a cycle closes it (the last sample of a run of whole cycles too)
+    cycle = np.zeros(len(t), dtype=int) if not period else np.maximum(np.floor((t - t[0]) / period - 1e-9), 0).astype(int)
     n = int(cycle.max()) + 1
     for k in range(n):
         sel = cycle == k

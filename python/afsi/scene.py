@@ -236,7 +236,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
         "description": (
             "the ventricle3d left ventricle beating in its box of fluid (density 1, viscosity 0.04 g/(cm s)): an "
             "active tension along fibres that turn from +90 (endocardium) to -90 degrees (epicardium) through the "
-            "wall, a twitch of 60 kPa every 0.8 s lasting 0.3 s, no endocardial load; the cavity's volume and its "
+            "wall, a twitch of 20 kPa every 0.8 s lasting 0.3 s, no endocardial load; the cavity's volume and its "
             "fluid pressure every step, the pressure-volume loop, stroke volume and ejection fraction"
         ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "active", "tethers"],
@@ -251,8 +251,8 @@ BUILTIN: dict[str, dict[str, Any]] = {
                 "n": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "normal"},
             },
             "tethers": {"base": 1.0e7},
-            # T_a(t) = 6e5 sin^2(pi s / 0.3) for s = t mod 0.8 below 0.3, else 0 (dyn/cm^2)
-            "active": {"tension": "6e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3)", "fibre": "f"},
+            # T_a(t) = 2e5 sin^2(pi s / 0.3) for s = t mod 0.8 below 0.3, else 0 (dyn/cm^2)
+            "active": {"tension": "2e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3)", "fibre": "f"},
         },
         "probes": {
             "endocardial_apex": {"point": [0.0, 0.0, -1.7]},

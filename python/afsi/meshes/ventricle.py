@@ -134,7 +134,7 @@ def ventricle(
     2262 / 776 / 4587, 2.8e-3, about 0.25 s; h = 1.5: 6001 / 1685 / 10726, 1.9e-3; h = 1:
     17924 / 4398 / 29704, 6.9e-4, about 0.7 s (the AFSI paper's LV mesh has 17,879 tetrahedra).
 
-    ``layers``: instead of gmsh's tetrahedra of the solid, ``layers`` layers of tetrahedra
+    ``layers``: instead of gmsh's tetrahedra of the solid (None or 0), ``layers`` layers of tetrahedra
     through the wall (prisms along Land et al.'s parametrization, each cut into three: gmsh
     triangulates only the mid-wall surface at size ``h``). gmsh's Delaunay tetrahedra of
     ``h >= 2.5`` span the 3 mm wall in one (1,343 of 1,434 at h = 2.5). With
@@ -151,10 +151,10 @@ def ventricle(
     family, order = _parse_element(element, "tet")
     if not (0 < rs_endo < rs_epi and 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo):
         raise ValueError("degenerate input: ventricle needs 0 < rs_endo < rs_epi, 0 < rl_endo < rl_epi and -rl_endo < z_base < rl_endo")
-    if layers is not None and (isinstance(layers, bool) or not isinstance(layers, int) or layers < 1):
-        raise ValueError(f"ventricle layers must be a positive integer (or None for gmsh's tetrahedra), got {layers!r}")
+    if layers is not None and (isinstance(layers, bool) or not isinstance(layers, int) or layers < 0):
+        raise ValueError(f"ventricle layers must be a positive integer (or 0 or None for gmsh's tetrahedra), got {layers!r}")
     gmsh = _import_gmsh()
-    if layers is not None:
+    if layers:
         return _layered(gmsh, h, layers, order, rs_endo, rl_endo, rs_epi, rl_epi, z_base)
     with _gmsh_model(gmsh, _MODEL, _mesh_options(h)):
         wall = _wall_geometry(gmsh.model.occ, rs_endo, rl_endo, rs_epi, rl_epi, z_base)

@@ -317,12 +317,12 @@ def _helix(mesh, v: Mapping[str, Any], key: str, geometry: Mapping[str, Any]) ->
 
 def _pressures(ctx: Context, sd: Mapping[str, Any], key: str = "solid") -> tuple[dict[str, Any] | None, bool]:
     """The follower pressures (numbers or functions) and whether the loads are functions of
-    time: pressures given as expressions in t are of time in FSI, of the load factor (0 to 1) in
-    quasi-static scenes."""
+    time: in FSI they are (expressions in t, numbers constant in time), in quasi-static scenes
+    they are of the load factor (0 to 1; numbers scaled by it)."""
     if "pressure" not in ctx.effects or not sd.get("pressure"):
         return None, False
     pressures = dict(sd["pressure"])
-    in_time = any(isinstance(v, str) for v in pressures.values()) and "fluid" in ctx.effects
+    in_time = "fluid" in ctx.effects  # numbers then constant: the body's other loads may be of time
     for part, v in pressures.items():
         if isinstance(v, str):
             pressures[part] = scenes.scalar_expression(v, f"{key}.pressure.{part}")
@@ -333,8 +333,9 @@ def _pressures(ctx: Context, sd: Mapping[str, Any], key: str = "solid") -> tuple
 
 def _active(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[dict[str, Any] | None, bool]:
     """The body's active stress, ``{fibre, tension}`` with the tension a number or a function of
-    (t, X), and whether it is a function of time (an expression, in FSI); None without the effect
-    ``active`` or the table."""
+    (t, X), and whether it is a function of time (in FSI, where a number is constant in time; in
+    a quasi-static scene t is the load factor and a number is scaled by it); None without the
+    effect ``active`` or the table."""
     if "active" not in ctx.effects or not sd.get("active"):
         return None, False
     spec = sd["active"]
@@ -352,14 +353,13 @@ def _active(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[dict[str, An
     if spec["fibre"] not in fib:
         raise SceneError(f"{where}.fibre: unknown fibre {spec['fibre']!r}; {key}.fibres has {', '.join(sorted(fib))}")
     T = spec["tension"]
-    in_time = isinstance(T, str) and "fluid" in ctx.effects
+    in_time = "fluid" in ctx.effects  # as the pressures (_pressures)
     if isinstance(T, str):
         T = scenes.field_expression(T, f"{where}.tension")
     elif isinstance(T, bool) or not isinstance(T, (int, float)):
         raise SceneError(f"{where}.tension: a number or an expression in t, x, y, z, got {T!r}")
-    elif "fluid" in ctx.effects:
+    elif in_time:
         T = (lambda v: lambda t, X: np.full(X.shape[1], v))(float(T))
-        in_time = True
     return {"fibre": spec["fibre"], "tension": T}, in_time
 
 

@@ -33,6 +33,16 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 
+def _interpolation_matrix(scalar: skfem.CellBasis) -> sp.csr_matrix:
+    """Nodal values -> values at the quadrature points ``(element * point, node)`` of
+    ``scalar`` (its ``interpolate``, as one sparse product)."""
+    phi = np.stack([np.asarray(b[0]) for b in scalar.basis], axis=-1)  # (element, point, local dof)
+    nel, nq, nloc = phi.shape
+    cols = np.repeat(np.asarray(scalar.element_dofs).T[:, None, :], nq, axis=1)  # (element, point, local dof)
+    rows = np.repeat(np.arange(nel * nq), nloc)
+    return sp.csr_matrix((phi.ravel(), (rows, cols.ravel())), shape=(nel * nq, scalar.N))
+
+
 @skfem.BilinearForm
 def _vector_mass(u, v, w):
     return dot(u, v)
@@ -124,6 +134,7 @@ class SkfemSolidAssembler:
         self._block: dict[str, Any] | None = None  # the free DoFs' block of the tangent (_free_block)
         # the active stress's unit fibre at the quadrature points (element, point, i)
         self._active_f = None if active is None else np.ascontiguousarray(fibres_q[active])
+        self._nodes_to_points = None if active is None else _interpolation_matrix(scalar)  # the tension's
 
     # -- helpers ----------------------------------------------------------------------------
 
@@ -177,7 +188,8 @@ class SkfemSolidAssembler:
         or None (no active stress, or no tension given)."""
         if self._active_f is None or tension is None:
             return None
-        return np.asarray(self.scalar.interpolate(np.asarray(tension, dtype=float))), self._active_f
+        nel, nq = self._active_f.shape[:2]
+        return (self._nodes_to_points @ np.asarray(tension, dtype=float)).reshape(nel, nq), self._active_f
 
     # -- forces -----------------------------------------------------------------------------
 
@@ -198,7 +210,8 @@ class SkfemSolidAssembler:
         active = self._active_terms(getattr(pressures, "active", None))
         if active is not None:  # P_a = T (F f0) (x) f0
             T, f = active
-            P = P + np.einsum("eq,eqiJ,eqJ,eqL->eqiL", T, F, f, f, optimize=True)
+            TFf = T[..., None] * np.einsum("eqiJ,eqJ->eqi", F, f)
+            P = P + TFf[..., :, None] * f[..., None, :]
         if self.volumetric is not None:
             b = self._core.force(P, F, self._penalty(jbar)[1])
         else:
