@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The cost of a semi-implicit step against a forward-Euler one, side by side in one run.
 
-    .venv/bin/python benches/semi_implicit_cost.py [--steps 100] [--case NAME ...] [--paper]
+    .venv/bin/python benches/semi_implicit_cost.py [--steps 100] [--case NAME ...] [--paper] [--set KEY=VALUE ...]
 
 Each case is one scene run twice from rest in this process, for the same number of steps:
 forward Euler at its explicit step and ``semi_implicit`` at one or two larger steps. Per step:
@@ -10,7 +10,9 @@ assembly too, ``implicit solve`` the Lagrangian solve), the GMRES iterations and
 solve went over to the formed product (2D only). ``--lagged`` measures instead whether an
 earlier step's LU would do as GMRES's preconditioner on the valve (the iterations it leaves).
 ``--paper`` adds ventricle3d at the AFSI paper's
-resolution (64^3 cells, solid.mesh.h 0.1; about 2 s a semi-implicit step here, so use few steps).
+resolution (64^3 cells, solid.mesh.h 0.1; forward Euler at 5e-5, ``semi_implicit`` at 2e-4 and
+5e-4; 1.3 to 2.3 s a semi-implicit step here, so use few steps). ``--set`` overrides scene keys in
+every case (e.g. ``coupling.load=mass_adjoint``).
 
 Note the window: the first steps of a run from rest (the load ramp's start) are not the loaded
 wall; a window of 100 steps at two step sizes ends at two different times.
@@ -24,6 +26,7 @@ import time
 import numpy as np
 
 from afsi.run.simulation import Simulation
+from afsi.scene import parse_overrides
 
 CASES = {
     "ventricle3d": ({}, [("euler", 5e-5), ("semi_implicit", 2e-4), ("semi_implicit", 5e-4)]),
@@ -34,7 +37,7 @@ CASES = {
     ),
 }
 SCENES = {"stiff_disc": "ellipse_relaxation"}
-PAPER = ({"fluid.cells": [64, 64, 64], "solid.mesh.h": 0.1}, [("euler", 5e-5), ("semi_implicit", 2e-4)])
+PAPER = ({"fluid.cells": [64, 64, 64], "solid.mesh.h": 0.1}, [("euler", 5e-5), ("semi_implicit", 2e-4), ("semi_implicit", 5e-4)])
 
 
 def measure(scene: str, overrides: dict, integrator: str, dt: float, steps: int) -> str:
@@ -101,7 +104,9 @@ def main() -> None:
     ap.add_argument("--case", action="append", choices=sorted(CASES), help="default: all")
     ap.add_argument("--paper", action="store_true", help="also ventricle3d at the paper's resolution")
     ap.add_argument("--lagged", action="store_true", help="only the valve's solve preconditioned by the previous step's LU")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a scene override for every case (value as TOML)")
     args = ap.parse_args()
+    extra = parse_overrides(args.set)
     if args.lagged:
         print(lagged_preconditioner(min(args.steps, 30)), flush=True)
         return
@@ -112,7 +117,7 @@ def main() -> None:
         print(f"{name} {overrides or ''}", flush=True)
         scene = SCENES.get(name, name.split()[0])
         for integrator, dt in runs:
-            print(measure(scene, overrides, integrator, dt, args.steps), flush=True)
+            print(measure(scene, {**overrides, **extra}, integrator, dt, args.steps), flush=True)
 
 
 if __name__ == "__main__":

@@ -255,3 +255,17 @@ def test_a_numeric_pressure_stays_constant_beside_a_tension_in_time(tmp_path):
     loads = sim.fsi.solid.pressure_values(sim.fsi.load_of_time(0.05))
     assert loads["x+"] == 0.25
     assert np.allclose(loads.active, 0.5 * 0.05 / 0.1)
+
+
+def test_bad_cavity_and_pressure_probes_are_one_error_line():
+    coarse = {"fluid.cells": [8, 8, 8], "solid.mesh.h": 0.6}
+    with pytest.raises(SceneError, match=r"probes.cavity.cavity: give a boundary part of the solid \(base, endocardium, epicardium\)"):
+        Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity.cavity": "endocardum"})
+    with pytest.raises(SceneError, match=r"probes.cavity.period: a cycle's length"):
+        Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity.period": -0.8})
+    with pytest.raises(SceneError, match="share 0 vertices"):
+        Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity.closed_by": "epicardium"})
+    with pytest.raises(SceneError, match="outside the fluid box"):
+        Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity_pressure.pressure": [0.0, 0.0, 9.0]})
+    with pytest.raises(SceneError, match=r"probes.cavity: expected"):
+        Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity.volume": 1.0})

@@ -362,3 +362,17 @@ def test_active_energy_agrees(rng):
     for load in (0.0, 0.6):
         assert abs(d.energy(u, load) - s.energy(u, load)) < 1e-12 * abs(s.energy(u, load))
     assert abs(s.energy(u, 0.6) - s.energy(u, 0.0)) > 1e-3 * abs(s.energy(u, 0.0))
+
+
+@pytest.mark.parametrize("element", ["P1", "Q1"])
+def test_active_stress_on_a_function_fibre_agrees_3d_same_rules(element, rng):
+    """3D, rules alike (P1 tetrahedra, hexahedra): a fibre field given as a function, evaluated at
+    each back end's quadrature points, and the active stress along it agree to round-off."""
+    mesh = meshes.box((0.0, 0.0, 0.0), (1.0, 0.5, 0.5), (3, 2, 2), element)
+    fibres = {"f": lambda X: np.c_[1.0 + X[1], 0.3 + X[0] * X[2], 0.2 - X[1]]}
+    active = {"fibre": "f", "tension": lambda t, X: t * (1.0 + X[0])}
+    s, d = pair(mesh, materials.make("neo_hookean", 3, E=10.0, nu=0.3), fibres=fibres, active=active, tethers={"x-": 5.0})
+    chi = s.X + smooth_displacement(s.X, rng, 0.05)
+    assert relative(d.force(chi, load=0.8), s.force(chi, load=0.8)) < 1e-12
+    u = (chi - s.X).ravel()
+    assert abs(d.tangent(u, 0.8) - s.tangent(u, 0.8)).max() < 1e-11 * abs(s.tangent(u, 0.8)).max()
