@@ -236,11 +236,12 @@ BUILTIN: dict[str, dict[str, Any]] = {
         "description": (
             "the ventricle3d left ventricle beating in its box of fluid (density 1, viscosity 0.04 g/(cm s)): an "
             "active tension along fibres that turn from +90 (endocardium) to -90 degrees (epicardium) through the "
-            "wall, a twitch of 20 kPa every 0.8 s lasting 0.3 s, no endocardial load; the cavity's volume and its "
-            "fluid pressure every step, the pressure-volume loop, stroke volume and ejection fraction"
+            "wall, a twitch of 20 kPa every 0.8 s lasting 0.3 s (tapered to 0 on the long axis), no endocardial "
+            "load, semi_implicit at dt 2e-4; the cavity's volume and its fluid pressure every step, the "
+            "pressure-volume loop, stroke volume and ejection fraction"
         ),
         "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "active", "tethers"],
-        "__base__": "ventricle3d",  # its box, fluid, mesh, material, coupling and step
+        "__base__": "ventricle3d",  # its box and fluid
         "solid": {
             "mesh": {"kind": "ventricle", "h": 0.2, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
             "material": {"name": "guccione", "C": 1.0e5, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
@@ -251,8 +252,15 @@ BUILTIN: dict[str, dict[str, Any]] = {
                 "n": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "normal"},
             },
             "tethers": {"base": 1.0e7},
-            # T_a(t) = 2e5 sin^2(pi s / 0.3) for s = t mod 0.8 below 0.3, else 0 (dyn/cm^2)
-            "active": {"tension": "2e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3)", "fibre": "f"},
+            # T_a = 2e5 sin^2(pi s / 0.3) for s = t mod 0.8 below 0.3, else 0 (dyn/cm^2), tapered
+            # to 0 on the long axis over 0.15 cm: there the fibre field has no limit (it turns
+            # round the axis), and with the full tension an apical element inverts in the third
+            # contraction (element 1663 at t = 1.714, under forward Euler at 5e-5 and
+            # semi_implicit at 2e-4 alike).
+            "active": {
+                "tension": "2e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3) * (1 - exp(-(x**2 + y**2) / 0.15**2))",
+                "fibre": "f",
+            },
         },
         "probes": {
             "endocardial_apex": {"point": [0.0, 0.0, -1.7]},
@@ -260,7 +268,12 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "cavity": {"cavity": "endocardium", "closed_by": "base", "period": 0.8},
             "cavity_pressure": {"pressure": [0.0, 0.0, -0.6]},
         },
-        "time": {"dt": 5.0e-5, "end": 2.4},
+        # The contracted wall's wave speed is 8.7x its value at rest (the guard's estimate at
+        # t = 1.714: an explicit limit of 3e-5, below ventricle3d's 5e-5); the implicit elastic
+        # force has no such limit, and at 2e-4 costs about what forward Euler at 5e-5 does per
+        # simulated time (68 against 15 ms a step, measured).
+        "coupling": {"kernel": "ib4", "integrator": "semi_implicit", "load": "adjoint"},
+        "time": {"dt": 2.0e-4, "end": 2.4},
         "output": {"frames": 48, "probe_every": 1},
     },
     "land_beam": {

@@ -43,7 +43,7 @@ SHORT = {
 # circumferential direction is undefined there): the elements at the apex integrate a field that
 # is not smooth, and the two rules differ by more. Measured (relative): land_ventricle_active's
 # displacements 8.6e-2 at degree 4, 1.2e-2 at 8, falling with the degree; ventricle3d_beating's
-# velocity 1.2e-2 and displacements 1.3e-2 at degree 8. With matching rules (2D) the active
+# velocity 1.2e-2 and displacements 1.4e-2 at degree 8. With matching rules (2D) the active
 # stress on a function fibre agrees to 1e-12 (test_dolfinx_solid.py).
 TOL = {"ventricle3d": 1e-6, "land_beam": 1e-6, "land_ventricle": 1e-6, "land_ventricle_active": 3e-2, "ventricle3d_beating": 3e-2}
 
