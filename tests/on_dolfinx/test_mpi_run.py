@@ -59,3 +59,21 @@ def test_two_ranks_plan_names_the_processes(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.count("scene:") == 1  # printed once, by rank 0
     assert "dolfinx on 2 MPI processes" in proc.stdout
+
+
+def test_the_beating_ventricle_on_two_ranks_equals_one_rank(tmp_path):
+    """The active stress along the helix fibres (a quadrature-element field on each rank's cells,
+    ghosts included), the semi-implicit step and the cavity and pressure probes: 2 ranks as 1."""
+    args = ["--set", "fluid.cells=[8,8,8]", "--set", "solid.mesh.h=0.6", "--set", "time.end=1e-3", "--set", "output.frames=1"]
+    _mpirun(1, "ventricle3d_beating", *args, out=tmp_path / "n1")
+    _mpirun(2, "ventricle3d_beating", *args, out=tmp_path / "n2")
+    a, b = np.load(tmp_path / "n1" / "checkpoint.npz"), np.load(tmp_path / "n2" / "checkpoint.npz")
+    assert int(a["step"]) == int(b["step"]) == 5
+    for key in ("X", "u", "p"):
+        scale = np.abs(a[key]).max()
+        assert scale > 0
+        assert np.abs(a[key] - b[key]).max() <= 1e-10 * scale, key
+    pa = np.loadtxt(tmp_path / "n1" / "probes.csv", delimiter=",", skiprows=1)
+    pb = np.loadtxt(tmp_path / "n2" / "probes.csv", delimiter=",", skiprows=1)
+    assert pa.shape == pb.shape and np.allclose(pa, pb, rtol=1e-9, atol=1e-12)
+    assert (tmp_path / "n2" / "pv_loop.png").exists()
