@@ -199,6 +199,11 @@ def test_cavity_volume_converges_to_the_truncated_ellipsoid(element):
         R = np.array([[np.cos(0.3), -np.sin(0.3), 0.0], [np.sin(0.3), np.cos(0.3), 0.0], [0.0, 0.0, 1.0]])
         assert abs(cavity.volume(X @ R.T + [1.0, -2.0, 0.5]) - cavity.volume(X)) < 1e-9 * exact
     assert errors[1] < 0.6 * errors[0] and errors[1] < 0.02
+    # its centroid: on the axis, at the truncated spheroid's z = int z A(z) dz / V
+    z = np.linspace(-17.0, 5.0, 20001)
+    area = np.pi * 49.0 * (1.0 - z**2 / 17.0**2)
+    centre = cavity.centroid(X)
+    assert np.abs(centre[:2]).max() < 0.05 and abs(centre[2] - np.trapezoid(z * area, z) / np.trapezoid(area, z)) < 0.05
 
 
 def test_pressure_probe_is_exact_for_a_multilinear_pressure(tmp_path):
@@ -267,5 +272,7 @@ def test_bad_cavity_and_pressure_probes_are_one_error_line():
         Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity.closed_by": "epicardium"})
     with pytest.raises(SceneError, match="outside the fluid box"):
         Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity_pressure.pressure": [0.0, 0.0, 9.0]})
+    with pytest.raises(SceneError, match=r"probes.cavity_pressure.pressure: 'apex' is not a cavity probe"):
+        Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity_pressure.pressure": "apex"})
     with pytest.raises(SceneError, match=r"probes.cavity: expected"):
         Simulation.from_scene("ventricle3d_beating", {**coarse, "probes.cavity.volume": 1.0})

@@ -266,12 +266,12 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "endocardial_apex": {"point": [0.0, 0.0, -1.7]},
             "epicardial_apex": {"point": [0.0, 0.0, -2.0]},
             "cavity": {"cavity": "endocardium", "closed_by": "base", "period": 0.8},
-            "cavity_pressure": {"pressure": [0.0, 0.0, -0.6]},
+            "cavity_pressure": {"pressure": "cavity"},  # at the cavity's centroid
         },
         # The contracted wall's wave speed is 8.7x its value at rest (the guard's estimate at
         # t = 1.714: an explicit limit of 3e-5, below ventricle3d's 5e-5); the implicit elastic
         # force has no such limit, and at 2e-4 costs about what forward Euler at 5e-5 does per
-        # simulated time (68 against 15 ms a step, measured).
+        # simulated time (62 against 15 ms a step, measured).
         "coupling": {"kernel": "ib4", "integrator": "semi_implicit", "load": "adjoint"},
         "time": {"dt": 2.0e-4, "end": 2.4},
         "output": {"frames": 48, "probe_every": 1},

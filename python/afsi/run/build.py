@@ -26,6 +26,7 @@ __all__ = [
     "EFFECT_KEYS",
     "PROBE_KINDS",
     "Cavity",
+    "CavityCentre",
     "KNOWN_EFFECTS",
     "Context",
     "body_force",
@@ -670,9 +671,31 @@ class Cavity:
         """The cavity's volume at the nodes' ``positions`` ``(n, 3)``: the cone of every
         triangle from the rim's centre (the closing plane's cones have no volume where the rim is
         planar)."""
+        return float(self._cones(positions)[0].sum())
+
+    def centroid(self, positions: np.ndarray) -> np.ndarray:
+        """The cavity's centroid ``(3,)`` at the nodes' ``positions``: the cones' centroids
+        weighted by their volumes."""
+        v, centres = self._cones(positions)
+        return (v[:, None] * centres).sum(axis=0) / v.sum()
+
+    def _cones(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The signed volumes ``(n,)`` and centroids ``(n, 3)`` of the triangles' cones from the
+        rim's centre."""
         o = positions[self.rim].mean(axis=0)
         a, b, c = (positions[self.triangles[:, k]] - o for k in range(3))
-        return float(-np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+        return -np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0, o + (a + b + c) / 4.0
+
+
+class CavityCentre:
+    """The moving point of a pressure probe given as a cavity probe's name: that cavity's
+    centroid (:meth:`Cavity.centroid`) at the solid's positions now."""
+
+    def __init__(self, cavity: Cavity, solid) -> None:
+        self.cavity, self.solid = cavity, solid
+
+    def point(self) -> np.ndarray:
+        return self.cavity.centroid(self.solid.positions())[None, :]
 
 
 PROBE_KINDS = ("point", "velocity", "pressure", "cavity")
@@ -681,7 +704,8 @@ PROBE_KINDS = ("point", "velocity", "pressure", "cavity")
 def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
     """``probes``: ``name = {point = [...]}`` (a solid material point, reference coordinates:
     its displacement; with several bodies ``body = "NAME"`` says whose), ``name = {velocity =
-    [...]}`` or ``{pressure = [...]}`` (the fluid's at a point), or ``name = {cavity = PART,
+    [...]}`` or ``{pressure = [...]}`` (the fluid's at a point; ``{pressure = "NAME"}`` at the
+    centroid of the cavity probe ``NAME``, moving with the solid), or ``name = {cavity = PART,
     closed_by = PART, period = T}`` (the volume a 3D solid's surface part encloses with the plane
     of its rim, :class:`Cavity`; ``period`` optional). Returns the probes built, ``name -> (kind,
     point, owner)`` (the owner has ``position_at``, or is the fluid; for a cavity ``point`` is the
@@ -720,6 +744,9 @@ def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
         if kind == "cavity":
             out[name] = (kind, _cavity(owner, spec, key), owner)
             continue
+        if kind == "pressure" and isinstance(where, str):  # at a cavity's centroid
+            out[name] = (kind, _cavity_centre(ctx, s, where, key), owner)
+            continue
         dim = owner.dim if solid_kind else owner.spaces.dim
         try:
             pt = np.asarray(where, dtype=float).reshape(1, -1)
@@ -733,6 +760,21 @@ def probes(ctx: Context, fluid, s) -> tuple[dict[str, Any], list[str]]:
             raise SceneError(f"{key}: {e}") from None
         out[name] = (kind, pt, owner)
     return out, unbuilt
+
+
+def _cavity_centre(ctx: Context, s, name: str, key: str) -> CavityCentre:
+    """The :class:`CavityCentre` of the cavity probe ``name`` (``probes.NAME``)."""
+    from afsi.bodies import Bodies
+
+    spec = ctx.scene.get("probes", {}).get(name)
+    if not isinstance(spec, dict) or "cavity" not in spec:
+        raise SceneError(f"{key}.pressure: {name!r} is not a cavity probe; give a point [x, y, z] or the name of a {{cavity = ...}} probe")
+    if s is None:
+        raise SceneError(f"{key}.pressure: the cavity {name!r} needs the solid")
+    spec = dict(spec)
+    body = spec.pop("body", None)
+    solid = s.by_name[body or s.members[0].name].body if isinstance(s, Bodies) else s
+    return CavityCentre(_cavity(solid, spec, f"probes.{name}"), solid)
 
 
 def _cavity(solid, spec: Mapping[str, Any], key: str) -> Cavity:

@@ -101,8 +101,8 @@ class Simulation:
                 vals += list(owner.position_at(pt)[0] - pt[0])
             elif kind == "velocity":
                 vals += list(self.fluid.velocity_at(pt)[0])
-            elif kind == "pressure":
-                vals.append(self.fluid.pressure_at(pt)[0])
+            elif kind == "pressure":  # at a point, or at a cavity's centroid now
+                vals.append(self.fluid.pressure_at(pt.point() if hasattr(pt, "point") else pt)[0])
             else:  # a cavity's volume
                 vals.append(pt.volume(owner.positions()))
         if self.forces:
