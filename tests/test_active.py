@@ -248,6 +248,10 @@ def test_the_beating_ventricle_ejects_short_form(tmp_path):
     assert (out / "pv_loop.png").stat().st_size > 0
     header = (out / "probes.csv").read_text().splitlines()[0]
     assert "cavity_volume" in header and "cavity_pressure_p" in header
+    from afsi.pictures import pictures  # afsi plot draws the loop too
+
+    drawn = pictures(str(out), dest=str(tmp_path / "plot"))
+    assert str(tmp_path / "plot" / "pv_loop.png") in drawn and (tmp_path / "plot" / "pv_loop.png").stat().st_size > 0
 
 
 def test_a_numeric_pressure_stays_constant_beside_a_tension_in_time(tmp_path):

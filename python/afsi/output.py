@@ -32,7 +32,7 @@ import pathlib
 import time as _time
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
-from typing import Union
+from typing import Any, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -518,7 +518,7 @@ def pv_columns(columns: Sequence[str]) -> tuple[str, str | None] | None:
     return volumes[0], (pressures[0] if pressures else None)
 
 
-def cardiac_cycle(t: npt.ArrayLike, volume: npt.ArrayLike, period: float | None = None) -> dict[str, float]:
+def cardiac_cycle(t: npt.ArrayLike, volume: npt.ArrayLike, period: float | None = None) -> dict[str, Any]:
     """End-diastolic and end-systolic volumes (the largest and the smallest), stroke volume
     (their difference) and ejection fraction (stroke over end-diastolic volume) of a cavity's
     volume over time: over the last full ``period`` of the record (or the whole record, and
