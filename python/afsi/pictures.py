@@ -578,13 +578,13 @@ def pictures(
             p = os.path.join(dest, f"solid_{_stamp(t)}.png")
             paths.append(_surface_picture(run, k, p) if run.dim == 3 else _solid_only_picture(run, k, p, mesh))
         return [p for p in paths if p]
-    loop = _pv_loop(run, dest)
     field = _field_name(field, run.dim)
     plane = parse_slice(slice, run)
     where = "" if plane is None else f"_{'xyz'[plane[0]]}{plane[1]:g}"
     if animate:
         return [_animation(run, field, plane, mesh, os.path.join(dest, f"{field}{where}.{fmt}"), fmt, fps)]
     ks = run.frame_indices(times, frames)
+    loop = _pv_loop(run, dest)  # once the request is checked
     paths = [loop] if loop else []
     for k in ks:
         fig, _ = field_figure(run, field, k, plane, mesh)

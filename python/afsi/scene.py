@@ -517,27 +517,42 @@ _EXPR_NAMES = {
 _EXPR_NAMES["pi"] = np.pi
 
 
+def _compile(text: Any, key: str, what: str):
+    """``text`` compiled as one expression; a SyntaxError is one line naming ``key``."""
+    try:
+        return compile(str(text), key, "eval")
+    except SyntaxError as e:
+        raise SceneError(f"{key}: cannot parse {what} {text!r}: {e.msg}") from None
+
+
+def _evaluate(code, env: Mapping[str, Any], key: str, text: Any, what: str, cast: Callable[[Any], Any] = lambda v: v) -> Any:
+    """``cast`` of the compiled expression's value with the names ``env`` beside
+    :data:`_EXPR_NAMES`; any error is one line naming ``key``."""
+    try:
+        return cast(eval(code, {"__builtins__": {}}, dict(_EXPR_NAMES, **env)))  # noqa: S307 - restricted namespace
+    except Exception as e:  # noqa: BLE001 - reported with the key
+        raise SceneError(f"{key}: cannot evaluate {what} {text!r}: {e}") from None
+
+
+def _coordinates(x: np.ndarray) -> dict[str, np.ndarray]:
+    """The names ``x``, ``y``, ``z`` of points ``(dim, n)`` (``z`` zero in 2D)."""
+    return {"x": x[0], "y": x[1], "z": x[2] if len(x) > 2 else 0.0 * x[0]}
+
+
 def velocity_expression(components, dim: int, key: str) -> Callable[[np.ndarray, float], np.ndarray]:
     """``g(x, t)`` from one expression string per component; errors name ``key``."""
     if not isinstance(components, (list, tuple)) or len(components) != dim or not all(isinstance(c, (str, int, float)) for c in components):
         raise SceneError(f"{key}: give {dim} velocity expressions (strings in x, y, z, t), got {components!r}")
-    codes = []
-    for c in components:
-        try:
-            codes.append(compile(str(c), key, "eval"))
-        except SyntaxError as e:
-            raise SceneError(f"{key}: cannot parse velocity expression {c!r}: {e.msg}") from None
+    codes = [_compile(c, key, "velocity expression") for c in components]
 
     def g(x: np.ndarray, t: float) -> np.ndarray:
-        env = dict(_EXPR_NAMES, x=x[0], y=x[1], z=x[2] if len(x) > 2 else 0.0 * x[0], t=float(t))
-        out = []
-        for c, code in zip(components, codes):
-            try:
-                v = eval(code, {"__builtins__": {}}, env)  # noqa: S307 - restricted namespace
-            except Exception as e:  # noqa: BLE001 - reported with the key
-                raise SceneError(f"{key}: cannot evaluate velocity expression {c!r}: {e}") from None
-            out.append(np.broadcast_to(np.asarray(v, dtype=float), x[0].shape))
-        return np.array(out)
+        env = dict(_coordinates(x), t=float(t))
+        return np.array(
+            [
+                np.broadcast_to(np.asarray(_evaluate(code, env, key, c, "velocity expression"), dtype=float), x[0].shape)
+                for c, code in zip(components, codes)
+            ]
+        )
 
     g(np.zeros((dim, 1)), 0.0)  # evaluate once so that unknown names fail at set-up
     return g
@@ -549,17 +564,10 @@ def region_expression(text: Any, dim: int, key: str) -> Callable[[np.ndarray], n
     ``(dim, n)`` as a boolean array ``(n,)``."""
     if not isinstance(text, str):
         raise SceneError(f"{key}: give a condition in x, y{', z' if dim == 3 else ''} as a string, got {text!r}")
-    try:
-        code = compile(text, key, "eval")
-    except SyntaxError as e:
-        raise SceneError(f"{key}: cannot parse condition {text!r}: {e.msg}") from None
+    code = _compile(text, key, "condition")
 
     def inside(x: np.ndarray) -> np.ndarray:
-        env = dict(_EXPR_NAMES, x=x[0], y=x[1], z=x[2] if len(x) > 2 else 0.0 * x[0])
-        try:
-            v = np.asarray(eval(code, {"__builtins__": {}}, env))  # noqa: S307 - restricted namespace
-        except Exception as e:  # noqa: BLE001 - reported with the key
-            raise SceneError(f"{key}: cannot evaluate condition {text!r}: {e}") from None
+        v = _evaluate(code, _coordinates(x), key, text, "condition", np.asarray)
         if v.dtype != bool:
             raise SceneError(f"{key}: {text!r} is not a condition (true or false at each point; compare with <, >, ==)")
         return np.broadcast_to(v, x[0].shape)
@@ -570,16 +578,10 @@ def region_expression(text: Any, dim: int, key: str) -> Callable[[np.ndarray], n
 
 def scalar_expression(text: str, key: str) -> Callable[[float], float]:
     """``p(t)`` from an expression in ``t`` (e.g. a ramp ``"1e5 * minimum(t / 0.05, 1)"``)."""
-    try:
-        code = compile(str(text), key, "eval")
-    except SyntaxError as e:
-        raise SceneError(f"{key}: cannot parse expression {text!r}: {e.msg}") from None
+    code = _compile(text, key, "expression")
 
     def p(t: float) -> float:
-        try:
-            return float(eval(code, {"__builtins__": {}}, dict(_EXPR_NAMES, t=float(t))))  # noqa: S307
-        except Exception as e:  # noqa: BLE001 - reported with the key
-            raise SceneError(f"{key}: cannot evaluate expression {text!r}: {e}") from None
+        return _evaluate(code, {"t": float(t)}, key, text, "expression", float)
 
     p(0.0)
     return p
@@ -589,18 +591,11 @@ def field_expression(text: str, key: str) -> Callable[[float, np.ndarray], np.nd
     """``g(t, X)``: an expression in ``t`` and ``x``, ``y`` (``z``) (e.g. a twitch
     ``"6e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3)"``) at points ``X`` ``(dim, n)``
     as an array ``(n,)``."""
-    try:
-        code = compile(str(text), key, "eval")
-    except SyntaxError as e:
-        raise SceneError(f"{key}: cannot parse expression {text!r}: {e.msg}") from None
+    code = _compile(text, key, "expression")
 
     def g(t: float, X: np.ndarray) -> np.ndarray:
-        env = dict(_EXPR_NAMES, t=float(t), x=X[0], y=X[1], z=X[2] if len(X) > 2 else 0.0 * X[0])
-        try:
-            v = np.asarray(eval(code, {"__builtins__": {}}, env), dtype=float)  # noqa: S307 - restricted namespace
-        except Exception as e:  # noqa: BLE001 - reported with the key
-            raise SceneError(f"{key}: cannot evaluate expression {text!r}: {e}") from None
-        return np.broadcast_to(v, X[0].shape)
+        value = _evaluate(code, dict(_coordinates(X), t=float(t)), key, text, "expression", lambda v: np.asarray(v, dtype=float))
+        return np.broadcast_to(value, X[0].shape)
 
     g(0.0, np.zeros((3, 1)))  # so that unknown names fail at set-up
     return g

@@ -368,7 +368,7 @@ class Solid:
         out = {}
         for name, a in fibres.items():
             if callable(a):
-                points = np.asarray(self.scalar.mapping.F(self.scalar.X)).reshape(self.dim, -1)  # (d, nel * nqp)
+                points = np.asarray(self.scalar.global_coordinates()).reshape(self.dim, -1)  # (d, nel * nqp)
                 q = np.asarray(a(points), dtype=float)
                 if q.shape != (points.shape[1], self.dim):
                     raise ValueError(f"solid fibres {name!r}: the function gave shape {q.shape} for {points.shape[1]} points, not (n, {self.dim})")

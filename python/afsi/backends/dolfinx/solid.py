@@ -226,6 +226,8 @@ class DolfinxSolidAssembler:
         u, v = self._u, ufl.TestFunction(self.V)
         F = ufl.variable(ufl.Identity(self.dim) + ufl.grad(u))
         J = ufl.det(F)
+        self._qp = basix.make_quadrature(_BASIX_CELL[kind], self.intorder)[0]  # the forms' points on the reference cell
+        self._quadrature_space: tuple | None = None  # for fibres given as functions (_quadrature_fibre)
         fib = {name: self._fibre_field(name, value) for name, value in fibres.items()}
         b, energy = self._material_terms(material, fib, F, v, dx)
         self._active = None  # the active tension, a P_k Function, and its DoFs' nodes
@@ -249,8 +251,7 @@ class DolfinxSolidAssembler:
         self._b_form = fem.form(b)
         self._b_vec = fpetsc.create_vector(self._b_form)
         self._J_form = fem.form(J * dx)
-        qp, _ = basix.make_quadrature(_BASIX_CELL[kind], self.intorder)
-        self._J_expr = fem.Expression(J, qp)
+        self._J_expr = fem.Expression(J, self._qp)
 
     def _material_terms(self, material, fib: Mapping[str, Any], F, v, dx):
         """The material's force ``-int P : grad v dX`` with ``P = d psi / d F`` and its stored
@@ -353,18 +354,16 @@ class DolfinxSolidAssembler:
         """A unit direction ``g(X (d, n)) -> (n, d)`` evaluated at the quadrature points of the
         forms (basix's default rule of degree ``intorder``, as ``dx``), in a Function of the
         quadrature element; every cell, ghosts included."""
-        d, msh = self.dim, self.dmesh
-        kind = {v: k for k, v in _UFL_CELL.items()}[msh.ufl_cell().cellname()]
-        qp, _ = basix.make_quadrature(_BASIX_CELL[kind], self.intorder)
-        Q = fem.FunctionSpace(msh, ufl.VectorElement("Quadrature", msh.ufl_cell(), self.intorder, quad_scheme="default"))
-        n_cells = len(self._cell_element)
-        cells = np.arange(n_cells, dtype=np.int32)
-        x = fem.Expression(ufl.SpatialCoordinate(msh), qp).eval(cells).reshape(n_cells * len(qp), -1)[:, :d]
-        values = np.asarray(g(np.ascontiguousarray(x.T)), dtype=float)
-        values = values / np.linalg.norm(values, axis=1, keepdims=True)
+        if self._quadrature_space is None:  # the space, its points (d, n) and their DoFs, once
+            msh, n_cells, n_q = self.dmesh, len(self._cell_element), len(self._qp)
+            Q = fem.FunctionSpace(msh, ufl.VectorElement("Quadrature", msh.ufl_cell(), self.intorder, quad_scheme="default"))
+            x = fem.Expression(ufl.SpatialCoordinate(msh), self._qp).eval(np.arange(n_cells, dtype=np.int32))
+            points = np.ascontiguousarray(x.reshape(n_cells * n_q, -1)[:, : self.dim].T)
+            self._quadrature_space = (Q, points, np.asarray(Q.dofmap.list.array, dtype=np.int64).reshape(-1)[: n_cells * n_q])
+        Q, points, dofs = self._quadrature_space
+        values = np.asarray(g(points), dtype=float)
         f = fem.Function(Q)
-        dofs = np.asarray(Q.dofmap.list.array, dtype=np.int64).reshape(n_cells, len(qp))
-        f.x.array.reshape(-1, d)[dofs.ravel()] = values
+        f.x.array.reshape(-1, self.dim)[dofs] = values / np.linalg.norm(values, axis=1, keepdims=True)
         return f
 
     # -- state ------------------------------------------------------------------------------
