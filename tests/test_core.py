@@ -1297,6 +1297,7 @@ def test_stub_properties_are_properties():
         "Plan": core.Plan(g, "ib4", np.full((2, 2), 0.5))._native,
         "DofMap": core.DofMap.interleaved(g, g.node_coordinates(), 2)._native,
         "FastDiag": core.FastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0)._native,
+        "SlabFastDiag": core.SlabFastDiagSolver(g, [("dirichlet", "dirichlet")] * 2, 1.0, 1.0, (0, 3), (0, 1))._native,
         "Kron": core.KronOperator([np.eye(3), np.eye(2)])._native,
         "SolidAssembly": core.SolidAssembly([[0, 1, 2]], np.zeros((1, 1, 3, 2)), np.ones((1, 1)), 3)._native,
         "SymmetricFactor": core.SymmetricFactor([0, 1], [0], 1)._native,

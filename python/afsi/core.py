@@ -44,6 +44,7 @@ __all__ = [
     "Grid",
     "KronOperator",
     "Plan",
+    "SlabFastDiagSolver",
     "SolidAssembly",
     "SymmetricFactor",
     "clip_to_box",
@@ -391,6 +392,68 @@ class FastDiagSolver:
         return self._native.solve(v, out)
 
 
+class SlabFastDiagSolver:
+    """One MPI rank's part of :class:`FastDiagSolver`'s solve on a lattice split into slabs of
+    planes along its first axis (the core's ``SlabFastDiag``).
+
+    ``planes = (x0, x1)``: this rank's lattice planes; ``modes = (y0, y1)``: the range of the second
+    axis' unknowns whose lines along the first axis this rank solves. A solve is
+    :meth:`forward` (the slab's unknowns, the other axes diagonalized: rows ``(m, nx_local, n_1,
+    ...)`` flattened), a transpose to ``(m, n_x, n_1 local, ...)`` (every free plane, this rank's
+    modes), :meth:`lines`, the transpose back and :meth:`backward`; the transposes are the
+    caller's (:class:`afsi.backends.lattice.SlabFluidSpaces` makes them with MPI).
+    """
+
+    __slots__ = ("_native", "grid", "planes", "modes")
+
+    def __init__(
+        self, grid: Grid, bcs: Sequence[tuple[str, str]], alpha: float, beta: float, planes: tuple[int, int], modes: tuple[int, int]
+    ) -> None:
+        pairs = [tuple(p) for p in bcs]
+        if any(len(p) != 2 for p in pairs):
+            raise SolverError(f"bcs must give (lower, upper) for each of the {grid.dim} axes, got {bcs!r}")
+        self.grid, self.planes, self.modes = grid, (int(planes[0]), int(planes[1])), (int(modes[0]), int(modes[1]))
+        self._native = _core.SlabFastDiag(grid._native, [(str(lo), str(hi)) for lo, hi in pairs], float(alpha), float(beta), self.planes, self.modes)
+
+    @property
+    def is_singular(self) -> bool:
+        """Whether this rank holds the null mode of a singular operator."""
+        return self._native.is_singular
+
+    @property
+    def free_planes(self) -> tuple[int, int]:
+        """Positions ``(f0, f1)`` of this slab's planes among the first axis' unknowns."""
+        return tuple(self._native.free_planes)
+
+    @property
+    def unknowns_per_axis(self) -> list[int]:
+        return list(self._native.unknowns_per_axis)
+
+    @property
+    def lines_len(self) -> int:
+        """The length of :meth:`lines`' rows."""
+        return self._native.lines_len
+
+    # (the outputs are made uninitialized: every entry is written; zeroing them would cost a pass)
+
+    def forward(self, b: ArrayLike) -> FloatArray:
+        """Rows ``(m, slab_len)`` of slab values to the rows ``(m, forward_len)`` of stage 1."""
+        bb = _floats(b)
+        return self._native.forward(bb, np.empty((bb.shape[0], self._native.forward_len)))
+
+    def lines(self, t: ArrayLike) -> FloatArray:
+        """The banded solves of this rank's lines: rows ``(m, lines_len)`` in and out."""
+        tt = _floats(t)
+        return self._native.lines(tt, np.empty((tt.shape[0], self._native.lines_len)))
+
+    def backward(self, t: ArrayLike) -> FloatArray:
+        """Rows ``(m, forward_len)`` to slab rows ``(m, slab_len)`` (zero on Dirichlet faces). A
+        C-contiguous writable float64 ``t`` is overwritten (the work space); others are copied."""
+        own = isinstance(t, np.ndarray) and t.dtype == np.float64 and t.flags.c_contiguous and t.flags.writeable
+        tt = t if own else np.array(t, dtype=np.float64, order="C")
+        return self._native.backward(tt, np.empty((tt.shape[0], self._native.slab_len)))
+
+
 class KronOperator:
     """The Kronecker product ``A_0 (x) A_1 (x) ...`` of 1D operators, one per axis, acting on
     C-order tensors flattened to vectors (lattice vectors, or values at tensor quadrature points).
@@ -469,17 +532,21 @@ def max_abs(x: ArrayLike) -> float:
     return float(_core.max_abs(_floats(x).reshape(-1)))
 
 
-def convection(grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = None, skew: bool = False) -> FloatArray:
+def convection(
+    grid: Grid, w: ArrayLike, u: ArrayLike, out: FloatArray | None = None, skew: bool = False, cell: Sequence[float] | None = None
+) -> FloatArray:
     """The convection load ``((w . grad) u_c, v_i)`` of Q_k fields on the grid's lattice (k =
     ``grid.order``): ``w`` ``(dim, num_nodes)``, ``u`` ``(nc, num_nodes)``, result like ``u``.
     Matrix-free by sum factorization, exact Gauss quadrature (``k + 2`` points per axis). With
     ``skew``, the skew-symmetric form ``1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)]``,
-    which does no work on ``u`` (``sum_c u_c . out_c = 0`` to round-off) whatever ``w``."""
+    which does no work on ``u`` (``sum_c u_c . out_c = 0`` to round-off) whatever ``w``. ``cell``:
+    the cell lengths per axis in place of the grid's ``(upper - lower) / cells`` (a part of a larger
+    grid, computed as the whole grid computes it, to the bit)."""
     uu = _floats(u)
     ww = _floats(w)
     if uu.ndim != 2 or ww.ndim != 2:
         raise ShapeError(f"w and u must be 2D arrays (components, num_nodes), got shapes {ww.shape} and {uu.shape}")
-    return _core.convection(grid._native, ww, uu, out, skew)
+    return _core.convection(grid._native, ww, uu, out, skew, None if cell is None else [float(h) for h in cell])
 
 
 class SolidAssembly:

@@ -1,6 +1,7 @@
 """DistributedIBInterpolation: serially it is IBInterpolation; on 2 MPI ranks (this file run by
-``mpirun`` as a script, see the bottom) the coupling, the operators and a solve equal the 1-rank
-and the serial scikit-fem results."""
+``mpirun`` as a script, see the bottom) the coupling, the operators and the solves of the dolfinx
+back end's two fluids (the slab-split lattice and the UFL-assembled one) equal the 1-rank and the
+serial scikit-fem results."""
 
 from __future__ import annotations
 
@@ -220,11 +221,12 @@ def _worker(out: str) -> None:
     from mpi4py import MPI
 
     from afsi.backends.dolfinx import DolfinxFluidSpaces
+    from afsi.backends.lattice import SlabFluidSpaces
 
     comm = MPI.COMM_WORLD
     res = {}
     for dim, (lo, hi, cells) in BOXES.items():
-        d = DolfinxFluidSpaces(lo, hi, cells, comm=comm)
+        d = SlabFluidSpaces(lo, hi, cells, comm=comm)  # the default: the lattice in slabs
         X, F = points(dim), forces(dim)
         u = velocity(d.velocity_points)
         p = pressure(d.pressure_points)
@@ -242,7 +244,7 @@ def _worker(out: str) -> None:
         res[f"{dim}d_gradient"] = d.to_lattice(d.gradient(p))
         res[f"{dim}d_convection"] = d.to_lattice(d.convection(u, u))
         res[f"{dim}d_skew_convection"] = d.to_lattice(d.skew_convection(u, u))
-        da = DolfinxFluidSpaces(lo, hi, cells, comm=comm, kernels="assembled")  # UFL convection, Krylov solves
+        da = DolfinxFluidSpaces(lo, hi, cells, comm=comm)  # UFL forms, Krylov solves
         ua = velocity(da.velocity_points)
         res[f"{dim}d_convection_assembled"] = da.to_lattice(da.convection(ua, ua))
         res[f"{dim}d_skew_convection_assembled"] = da.to_lattice(da.skew_convection(ua, ua))
@@ -250,12 +252,16 @@ def _worker(out: str) -> None:
         faces = ["x-"] + [f for f in d.faces if f[0] != "x"]
         g = _inflow(d, u)
         res[f"{dim}d_momentum"] = d.to_lattice(d.helmholtz("velocity", 100.0, 0.1, faces, "auto", lift=True).solve(d.mass(u), g))
-        res[f"{dim}d_momentum_direct"] = d.to_lattice(d.helmholtz("velocity", 100.0, 0.1, faces, "direct", lift=True).solve(d.mass(u), g))
-        res[f"{dim}d_momentum_cg"] = d.to_lattice(d.helmholtz("velocity", 100.0, 0.1, faces, "cg", lift=True).solve(d.mass(u), g))
-        q = d.divergence(u)
-        for strategy in ("auto", "cg", "direct"):
-            pinned = d.helmholtz("pressure", 0.0, 1.0, [], strategy, lift=False, pin=True)
-            res[f"{dim}d_poisson" + ("" if strategy == "auto" else "_" + strategy)] = d.to_lattice(pinned.solve(q), "pressure")
+        ga = _inflow(da, ua)
+        for strategy in ("direct", "cg"):
+            res[f"{dim}d_momentum_{strategy}"] = da.to_lattice(
+                da.helmholtz("velocity", 100.0, 0.1, faces, strategy, lift=True).solve(da.mass(ua), ga)
+            )
+        res[f"{dim}d_poisson"] = d.to_lattice(d.helmholtz("pressure", 0.0, 1.0, [], "auto", lift=False, pin=True).solve(d.divergence(u)), "pressure")
+        qa = da.divergence(ua)
+        for strategy in ("cg", "direct"):
+            pinned = da.helmholtz("pressure", 0.0, 1.0, [], strategy, lift=False, pin=True)
+            res[f"{dim}d_poisson_{strategy}"] = da.to_lattice(pinned.solve(qa), "pressure")
     if comm.rank == 0:
         np.savez(out, **res)
         print(f"ranks={comm.size} ok", flush=True)

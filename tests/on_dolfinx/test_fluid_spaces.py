@@ -1,11 +1,14 @@
-"""DolfinxFluidSpaces against scikit-fem's BoxFluidSpaces: the same discrete operators and solves,
-compared after reordering the dolfinx DoFs by their coordinates (scikit-fem is in lattice order)."""
+"""The dolfinx back end's two fluids, the slab-split lattice (SlabFluidSpaces, "lattice") and the
+UFL-assembled one (DolfinxFluidSpaces, "assembled"), against scikit-fem's BoxFluidSpaces: the same
+discrete operators and solves, compared after reordering the DoFs by their coordinates (scikit-fem
+is in lattice order). On one rank here; on two in test_distributed_coupling.py."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from afsi.backends import base, lattice
 from afsi.backends.dolfinx import KERNELS, SOLVERS, DolfinxFluidSpaces
 from afsi.backends.skfem import BoxFluidSpaces
 
@@ -34,15 +37,39 @@ class Pair:
     def __init__(self, dim, kernels):
         lo, hi, cells = BOXES[dim]
         self.dim = dim
-        self.d = DolfinxFluidSpaces(lo, hi, cells, kernels=kernels)
+        self.d = base.get("dolfinx").fluid_spaces(lo, hi, cells, 2, _world(), kernels=kernels)
         self.s = BoxFluidSpaces(lo, hi, cells)
         self.pv = self.d.velocity_grid.locate(self.d.velocity_points.T)  # lattice index of each dolfinx DoF
         self.pp = self.d.pressure_grid.locate(self.d.pressure_points.T)
 
 
-@pytest.fixture(scope="module", params=[(dim, k) for k in KERNELS for dim in (2, 3)], ids=lambda p: f"{p[0]}d-{p[1]}")
+def _world():
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD
+
+
+_PAIRS: dict[tuple[int, str], Pair] = {}
+
+
+def _pair(dim, kernels):
+    if (dim, kernels) not in _PAIRS:
+        _PAIRS[(dim, kernels)] = Pair(dim, kernels)
+    return _PAIRS[(dim, kernels)]
+
+
+@pytest.fixture(params=[(dim, k) for k in KERNELS for dim in (2, 3)], ids=lambda p: f"{p[0]}d-{p[1]}")
 def pair(request):
-    return Pair(*request.param)
+    return _pair(*request.param)
+
+
+# each fluid's own solver strategies
+STRATEGIES = [("lattice", s) for s in lattice.SOLVERS] + [("assembled", s) for s in SOLVERS]
+
+
+def test_the_two_fluids():
+    assert isinstance(_pair(2, "lattice").d, lattice.SlabFluidSpaces) and _pair(2, "lattice").d.kernels == "lattice"
+    assert isinstance(_pair(2, "assembled").d, DolfinxFluidSpaces) and _pair(2, "assembled").d.kernels == "assembled"
 
 
 def test_layout(pair):
@@ -121,8 +148,10 @@ def _velocity_solve_data(pair, rng):
     return b, g, faces
 
 
-@pytest.mark.parametrize("strategy", SOLVERS)
-def test_helmholtz_equals_scikit_fem(pair, rng, strategy):
+@pytest.mark.parametrize("dim", (2, 3))
+@pytest.mark.parametrize("kernels, strategy", STRATEGIES)
+def test_helmholtz_equals_scikit_fem(dim, kernels, strategy, rng):
+    pair = _pair(dim, kernels)
     d, s, pv, pp = pair.d, pair.s, pair.pv, pair.pp
     b, g, faces = _velocity_solve_data(pair, rng)
     alpha, beta = 1.0 / 1e-3, 0.05
@@ -160,15 +189,15 @@ def test_helmholtz_equals_scikit_fem(pair, rng, strategy):
 
 def test_solver_and_kernel_names(pair):
     d = pair.d
-    with pytest.raises(ValueError, match="unknown solver 'lu'.*auto, fastdiag, cg, amg, direct"):
+    valid = "auto, fastdiag" if d.kernels == "lattice" else "auto, cg, amg, direct"
+    with pytest.raises(ValueError, match=f"unknown solver 'lu'.*{valid}"):
         d.helmholtz("velocity", 1.0, 1.0, list(d.faces), "lu", lift=False)
     assert DolfinxFluidSpaces.SOLVERS == SOLVERS and DolfinxFluidSpaces.AUTO_SOLVER in SOLVERS
-    # "auto": the exact lattice solver with the lattice kernels, PETSc's Krylov solvers without
-    auto = d.helmholtz("velocity", 1.0, 1e-3, list(d.faces), "auto", lift=False)
-    assert auto.strategy == ("fastdiag" if d.kernels == "lattice" else "cg")
-    assert (auto.ksp is None) == (d.kernels == "lattice")
+    assert lattice.SlabFluidSpaces.SOLVERS == lattice.SOLVERS and lattice.SlabFluidSpaces.AUTO_SOLVER == "fastdiag"
+    if d.kernels == "assembled":  # "auto": PETSc's Krylov solvers, per system
+        assert d.helmholtz("velocity", 1.0, 1e-3, list(d.faces), "auto", lift=False).strategy == "cg"
     with pytest.raises(ValueError, match="unknown kernels 'ufl'; valid: lattice, assembled"):
-        DolfinxFluidSpaces(*BOXES[2], kernels="ufl")
+        base.get("dolfinx").fluid_spaces(*BOXES[2], 2, _world(), kernels="ufl")
 
 
 def test_evaluate_at_points(pair, rng):

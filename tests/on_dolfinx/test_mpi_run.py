@@ -77,3 +77,48 @@ def test_the_beating_ventricle_on_two_ranks_equals_one_rank(tmp_path):
     pb = np.loadtxt(tmp_path / "n2" / "probes.csv", delimiter=",", skiprows=1)
     assert pa.shape == pb.shape and np.allclose(pa, pb, rtol=1e-9, atol=1e-12)
     assert (tmp_path / "n2" / "pv_loop.png").exists()
+
+
+def _compare(a, b, tol, what):
+    for key in ("X", "u", "p"):
+        scale = np.abs(a[key]).max()
+        assert scale > 0
+        rel = np.abs(a[key] - b[key]).max() / scale
+        print(f"{what} {key}: relative {rel:.2e}")
+        assert rel <= tol, (what, key)
+
+
+LONG = {
+    "valve2d": ["--set", "fluid.cells=[64,16]", "--set", "time.dt=1e-4", "--set", "output.frames=1"],
+    "ventricle3d": ["--set", "fluid.cells=[12,12,12]", "--set", "solid.mesh.h=0.6", "--set", "output.frames=1"],
+}
+DT = {"valve2d": 1e-4, "ventricle3d": 5e-5}
+
+
+@pytest.mark.parametrize("scene", sorted(LONG))
+def test_a_hundred_coupled_steps_on_two_ranks_equal_one_rank_and_resume_on_either(tmp_path, scene):
+    """100 coupled steps on 1 and on 2 ranks agree to 1e-12; a checkpoint written on 2 ranks at
+    step 50 resumes on 1 rank, and one written on 1 rank resumes on 2, each to the 1-rank run."""
+    end, half = 100 * DT[scene], 50 * DT[scene]
+    args = LONG[scene]
+    _mpirun(1, scene, *args, "--set", f"time.end={end!r}", out=tmp_path / "n1")
+    _mpirun(2, scene, *args, "--set", f"time.end={end!r}", out=tmp_path / "n2")
+    a, b = np.load(tmp_path / "n1" / "checkpoint.npz"), np.load(tmp_path / "n2" / "checkpoint.npz")
+    assert int(a["step"]) == int(b["step"]) == 100
+    _compare(a, b, 1e-12, f"{scene} 2 ranks vs 1")
+    for first, second in ((2, 1), (1, 2)):
+        out = tmp_path / f"from{first}to{second}"
+        _mpirun(first, scene, *args, "--set", f"time.end={half!r}", out=out)
+        assert int(np.load(out / "checkpoint.npz")["step"]) == 50
+        mpirun = shutil.which("mpirun")
+        proc = subprocess.run(
+            [mpirun, "-n", str(second), AFSI, "run", "--resume", str(out), "--set", f"time.end={end!r}"],
+            env=ENV,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        c = np.load(out / "checkpoint.npz")
+        assert int(c["step"]) == 100
+        _compare(a, c, 1e-12, f"{scene} written on {first}, resumed on {second}")

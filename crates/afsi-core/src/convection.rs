@@ -106,17 +106,27 @@ fn from_points_2d<const P: usize, const Q: usize>(a0: &[[f64; P]; Q], a1: &[[f64
 /// `out_c = ((w . grad) u_c, v)` for the lattice fields `w` (`dim` components) and `u` (`nc`
 /// components), each component a full lattice vector, component-major; `out` like `u`.
 pub fn convection(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]) -> Result<(), CoreError> {
-    convection_form(grid, w, u, nc, out, false)
+    convection_form(grid, None, w, u, nc, out, false)
 }
 
 /// `out_c = 1/2 [((w . grad) u_c, v) - ((w . grad) v, u_c)]`, the skew-symmetric convection load:
 /// `sum_c u_c . out_c = 0` to round-off for any `w` (the second term's quadrature is the first's,
 /// transposed). Arguments as [`convection`].
 pub fn skew_convection(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]) -> Result<(), CoreError> {
-    convection_form(grid, w, u, nc, out, true)
+    convection_form(grid, None, w, u, nc, out, true)
 }
 
-fn convection_form(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) -> Result<(), CoreError> {
+/// [`convection`] (or, with `skew`, [`skew_convection`]) with the cell lengths `cell` (one per
+/// axis) in place of the grid's `(upper - lower) / cells`: a part of a larger grid computes its
+/// cells' terms as the whole grid does, to the bit, whatever its own extent rounds to.
+pub fn convection_with_cells(grid: &Grid, cell: &[f64], w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) -> Result<(), CoreError> {
+    if cell.len() != grid.dim() || !cell.iter().all(|h| h.is_finite() && *h > 0.0) {
+        return Err(CoreError::Shape(format!("convection: need {} finite positive cell lengths, got {cell:?}", grid.dim())));
+    }
+    convection_form(grid, Some(cell), w, u, nc, out, skew)
+}
+
+fn convection_form(grid: &Grid, cell: Option<&[f64]>, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) -> Result<(), CoreError> {
     let (d, n) = (grid.dim(), grid.num_nodes());
     if w.len() != d * n || u.len() != nc * n || out.len() != nc * n {
         return Err(CoreError::Shape(format!(
@@ -127,8 +137,8 @@ fn convection_form(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64]
         )));
     }
     match grid.order() {
-        1 => run::<2, 3>(grid, w, u, nc, out, skew),
-        2 => run::<3, 4>(grid, w, u, nc, out, skew),
+        1 => run::<2, 3>(grid, cell, w, u, nc, out, skew),
+        2 => run::<3, 4>(grid, cell, w, u, nc, out, skew),
         k => return Err(CoreError::Shape(format!("convection: order {k} is not supported (1 or 2)"))),
     }
     Ok(())
@@ -179,12 +189,15 @@ fn row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e
     element_row_3d::<P, Q, 4>(tab, shape, e0, cells, w, u, nc, n, skew, win)
 }
 
-fn run<const P: usize, const Q: usize>(grid: &Grid, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) {
+fn run<const P: usize, const Q: usize>(grid: &Grid, cell: Option<&[f64]>, w: &[f64], u: &[f64], nc: usize, out: &mut [f64], skew: bool) {
     let d = grid.dim();
     let k = P - 1;
     let n = grid.num_nodes();
     let shape = grid.shape();
-    let h: Vec<f64> = (0..d).map(|a| (grid.upper()[a] - grid.lower()[a]) / grid.cells()[a] as f64).collect();
+    let h: Vec<f64> = match cell {
+        Some(c) => c.to_vec(),
+        None => (0..d).map(|a| (grid.upper()[a] - grid.lower()[a]) / grid.cells()[a] as f64).collect(),
+    };
     let tab = Tables::<P, Q>::new(k, &h);
     let plane: usize = shape[1..].iter().product();
     let cells = grid.cells();

@@ -84,25 +84,25 @@ pub fn mass_stiffness_1d(cells: usize, order: usize, h: f64) -> Result<(Mat<f64>
 
 /// One axis: its unknown lattice indices and the generalized eigenpairs of its 1D matrices.
 #[derive(Debug, Clone)]
-struct AxisBasis {
-    free: Vec<usize>,
-    v: Mat<f64>,
+pub(crate) struct AxisBasis {
+    pub(crate) free: Vec<usize>,
+    pub(crate) v: Mat<f64>,
     /// `v` again, column-major without padding (column stride `nf`): the contractions read it
     /// from here. faer pads a column to a multiple of 64 bytes (127 rows to 128: 1 KiB apart), and
     /// then where the block happens to lie relative to the work tensors decided between two
     /// speeds of the 3D solve, a factor of two apart from one process to the next.
     packed: Vec<f64>,
-    lambda: Vec<f64>,
+    pub(crate) lambda: Vec<f64>,
 }
 
 impl AxisBasis {
-    fn packed(&self) -> MatRef<'_, f64> {
+    pub(crate) fn packed(&self) -> MatRef<'_, f64> {
         MatRef::from_column_major_slice(&self.packed, self.v.nrows(), self.v.ncols())
     }
 }
 
 impl AxisBasis {
-    fn new(cells: usize, order: usize, h: f64, bc: [Boundary; 2]) -> Result<AxisBasis, CoreError> {
+    pub(crate) fn new(cells: usize, order: usize, h: f64, bc: [Boundary; 2]) -> Result<AxisBasis, CoreError> {
         let (m, k) = mass_stiffness_1d(cells, order, h)?;
         let n = m.nrows();
         let lo = usize::from(bc[0] == Boundary::Dirichlet);
@@ -189,14 +189,14 @@ pub struct FastDiag {
 /// LDL^T factors of one banded SPD matrix of half bandwidth `p`: `l[k - 1][i] = L[i, i - k]`,
 /// `dinv[i] = 1 / D[i]`.
 #[derive(Debug, Clone)]
-struct LineFactors {
-    l: Vec<Vec<f64>>,
-    dinv: Vec<f64>,
+pub(crate) struct LineFactors {
+    pub(crate) l: Vec<Vec<f64>>,
+    pub(crate) dinv: Vec<f64>,
 }
 
 /// The LDL^T factors of the symmetric banded matrix with lower entries `a(i, k) = A[i, i - k]`
 /// (`k = 0 ..= p`), `n` rows.
-fn ldl_banded(n: usize, p: usize, a: impl Fn(usize, usize) -> f64) -> LineFactors {
+pub(crate) fn ldl_banded(n: usize, p: usize, a: impl Fn(usize, usize) -> f64) -> LineFactors {
     let mut l = vec![vec![0.0; n]; p]; // l[k - 1][i] = L[i, i - k]
     let mut dg = vec![0.0; n];
     for i in 0..n {
@@ -223,7 +223,7 @@ fn ldl_banded(n: usize, p: usize, a: impl Fn(usize, usize) -> f64) -> LineFactor
 /// `i` are `lk(k, pi, q0, i, w)` (sub-diagonal `k`) and `dk(pi, q0, i, w)`, `w` values each. Blocks
 /// of up to 64 lines are solved in parallel, each in place in the output.
 #[allow(clippy::too_many_arguments)]
-fn banded_lines<'f>(
+pub(crate) fn banded_lines<'f>(
     input: &[f64],
     output: &mut [f64],
     (pre, n, post): (usize, usize, usize),
@@ -300,7 +300,7 @@ fn banded_lines<'f>(
 }
 
 /// Extents of a C-order tensor before, at and after `axis`.
-fn split_dims(dims: &[usize], axis: usize) -> (usize, usize, usize) {
+pub(crate) fn split_dims(dims: &[usize], axis: usize) -> (usize, usize, usize) {
     (dims[..axis].iter().product(), dims[axis], dims[axis + 1..].iter().product())
 }
 

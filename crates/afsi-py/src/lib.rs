@@ -571,6 +571,71 @@ impl PyFastDiag {
     }
 }
 
+/// One MPI rank's part of a fast-diagonalization solve on a lattice split into slabs along x.
+#[pyclass(name = "SlabFastDiag", module = "afsi._core", frozen)]
+struct PySlabFastDiag {
+    inner: afsi_core::SlabFastDiag,
+}
+
+#[pymethods]
+impl PySlabFastDiag {
+    /// `bcs` as FastDiag's; `planes = (x0, x1)` this rank's lattice planes, `modes = (y0, y1)` its
+    /// range of axis 1's unknowns.
+    #[new]
+    fn new(py: Python<'_>, grid: &PyGrid, bcs: Vec<(String, String)>, alpha: f64, beta: f64, planes: (usize, usize), modes: (usize, usize)) -> PyResult<Self> {
+        let b: Vec<[afsi_core::Boundary; 2]> = bcs.iter().map(|(lo, hi)| Ok([boundary(lo)?, boundary(hi)?])).collect::<PyResult<_>>()?;
+        let inner = py.detach(|| afsi_core::SlabFastDiag::new(&grid.inner, &b, alpha, beta, planes, modes)).map_err(err)?;
+        Ok(PySlabFastDiag { inner })
+    }
+    #[getter]
+    fn is_singular(&self) -> bool {
+        self.inner.is_singular()
+    }
+    #[getter]
+    fn free_planes(&self) -> (usize, usize) {
+        self.inner.free_planes()
+    }
+    #[getter]
+    fn unknowns_per_axis(&self) -> Vec<usize> {
+        self.inner.unknowns_per_axis()
+    }
+    #[getter]
+    fn slab_len(&self) -> usize {
+        self.inner.slab_len()
+    }
+    #[getter]
+    fn forward_len(&self) -> usize {
+        self.inner.forward_len()
+    }
+    #[getter]
+    fn lines_len(&self) -> usize {
+        self.inner.lines_len()
+    }
+
+    /// Stage 1: rows b (m, slab_len) to the tensor rows (m, forward_len), into `out` if given.
+    #[pyo3(signature = (b, out = None))]
+    fn forward<'py>(&self, py: Python<'py>, b: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let m = b.shape()[0];
+        let bb = data(&b);
+        into_out(py, out, [m, self.inner.forward_len()], None, |dst, _| self.inner.forward(&bb, dst, m))
+    }
+    /// Stage 3: the banded line solves, rows (m, lines_len) to rows (m, lines_len), into `out` if given.
+    #[pyo3(signature = (t, out = None))]
+    fn lines<'py>(&self, py: Python<'py>, t: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let m = t.shape()[0];
+        let tt = data(&t);
+        into_out(py, out, [m, self.inner.lines_len()], None, |dst, _| self.inner.lines(&tt, dst, m))
+    }
+    /// Stage 5: tensor rows (m, forward_len) to slab rows (m, slab_len), zero on Dirichlet faces;
+    /// t (C-contiguous) is overwritten.
+    #[pyo3(signature = (t, out = None))]
+    fn backward<'py>(&self, py: Python<'py>, mut t: numpy::PyReadwriteArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let m = t.shape()[0];
+        let tt = t.as_slice_mut().map_err(|_| err(CoreError::Shape("slab fast diagonalization: t must be C-contiguous".into())))?;
+        into_out(py, out, [m, self.inner.slab_len()], None, |dst, _| self.inner.backward(tt, dst, m))
+    }
+}
+
 /// A Kronecker product of banded 1D operators acting on C-order lattice tensors.
 #[pyclass(name = "Kron", module = "afsi._core", frozen)]
 struct PyKron {
@@ -622,13 +687,25 @@ impl PyKron {
 /// The convection load ((w . grad) u_c, v_i) of lattice fields w (dim, n) and u (nc, n): (nc, n);
 /// with `skew`, its skew-symmetric form 1/2 [((w . grad) u_c, v_i) - ((w . grad) v_i, u_c)].
 #[pyfunction]
-#[pyo3(signature = (grid, w, u, out = None, skew = false))]
-fn convection<'py>(py: Python<'py>, grid: &PyGrid, w: PyReadonlyArray2<'py, f64>, u: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>, skew: bool) -> PyResult<Bound<'py, PyArray2<f64>>> {
+#[pyo3(signature = (grid, w, u, out = None, skew = false, cell = None))]
+#[allow(clippy::too_many_arguments)]
+fn convection<'py>(
+    py: Python<'py>,
+    grid: &PyGrid,
+    w: PyReadonlyArray2<'py, f64>,
+    u: PyReadonlyArray2<'py, f64>,
+    out: Option<Bound<'py, PyArray2<f64>>>,
+    skew: bool,
+    cell: Option<Vec<f64>>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (wd, ud) = (data(&w), data(&u));
     let nc = u.shape()[0];
     let n = grid.inner.num_nodes();
     if w.shape() != [grid.inner.dim(), n] || u.shape()[1] != n {
         return Err(err(CoreError::Shape(format!("w must have shape ({}, {n}) and u (nc, {n}); got {:?} and {:?}", grid.inner.dim(), w.shape(), u.shape()))));
+    }
+    if let Some(h) = cell {
+        return into_out(py, out, [nc, n], None, |dst, _| afsi_core::convection_with_cells(&grid.inner, &h, &wd, &ud, nc, dst, skew));
     }
     let form = if skew { afsi_core::skew_convection } else { afsi_core::convection };
     into_out(py, out, [nc, n], None, |dst, _| form(&grid.inner, &wd, &ud, nc, dst))
@@ -903,6 +980,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyPlan>()?;
     m.add_class::<PyDofMap>()?;
     m.add_class::<PyFastDiag>()?;
+    m.add_class::<PySlabFastDiag>()?;
     m.add_class::<PyKron>()?;
     m.add_class::<PySolidAssembly>()?;
     m.add_class::<PySymmetricFactor>()?;

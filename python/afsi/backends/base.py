@@ -274,9 +274,17 @@ def _dolfinx_communicator() -> Any:
 
 
 def _dolfinx_fluid(lower, upper, cells, order: int, comm: Any | None = None, kernels: str | None = None) -> FluidSpaces:
+    """The box's lattice kernels on a lattice split in slabs over the ranks (``"lattice"``, the
+    default), or UFL forms in distributed PETSc matrices (``"assembled"``)."""
+    if kernels in (None, "lattice"):
+        from afsi.backends.lattice import SlabFluidSpaces
+
+        return SlabFluidSpaces(lower, upper, cells, order, comm=comm)
+    if kernels != "assembled":
+        raise ValueError(f"fluid box: unknown kernels {kernels!r}; valid: lattice, assembled")
     from afsi.backends.dolfinx import DolfinxFluidSpaces
 
-    return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm, kernels=kernels or "lattice")
+    return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm)
 
 
 def _dolfinx_solid(mesh, material, comm: Any | None = None, **options: Any) -> Any:

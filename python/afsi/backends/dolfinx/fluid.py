@@ -3,11 +3,15 @@
 :class:`DolfinxFluidSpaces` is the dolfinx (0.5) counterpart of
 :class:`afsi.backends.skfem.BoxFluidSpaces`: the same discrete operators (UFL forms with exact
 quadrature on the affine box cells, assembled once into PETSc matrices; convection assembled per
-call), PETSc Krylov or direct solvers or the exact fast diagonalization, and MPI.
+call), PETSc Krylov or direct solvers, and MPI: the work and memory split over the ranks by
+dolfinx's partition of the box mesh.
 
-The operators are applied by one of two :data:`KERNELS`: on the gathered lattice by the box's
-tensor-product kernels (``"lattice"``, the default: fast, the same work on every rank), or by the
-assembled PETSc matrices and UFL forms (``"assembled"``: the work split over the ranks).
+It is the dolfinx back end's fluid for ``fluid.kernels = "assembled"``, an implementation of the box
+spaces independent of the lattice kernels (UFL forms compiled by FFCx, PETSc's solvers): the tests
+check the lattice kernels and fast diagonalization against it, and it is the path to PETSc's
+solvers. Its step costs 10x (2D) to 30-40x (3D) one rank of the lattice kernels, so the back
+end's default fluid is :class:`afsi.backends.lattice.SlabFluidSpaces` (``"lattice"``: the box's
+tensor-product kernels on a lattice split in slabs over the ranks).
 
 Layout: a velocity component or a pressure is a numpy array over this rank's **local DoFs** of the
 scalar space ``V`` (Q_k) or ``Q`` (Q1), dolfinx's local order: the owned DoFs first
@@ -23,7 +27,6 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -37,9 +40,6 @@ from petsc4py import PETSc
 from afsi import core
 from afsi.coupling import DistributedIBInterpolation
 
-if TYPE_CHECKING:
-    from afsi.backends.skfem import BoxFluidSpaces
-
 __all__ = ["DolfinxFluidSpaces", "DolfinxHelmholtz", "FACES", "KERNELS", "SOLVERS"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -48,28 +48,17 @@ IntArray = npt.NDArray[np.int64]
 FACES: tuple[str, ...] = ("x-", "x+", "y-", "y+", "z-", "z+")
 """Face names: axis letter and the side (``-`` lower, ``+`` upper), as scikit-fem's."""
 
-SOLVERS: tuple[str, ...] = ("auto", "fastdiag", "cg", "amg", "direct")
-"""Linear-solver strategies of :meth:`DolfinxFluidSpaces.helmholtz`: ``"fastdiag"`` (the core's exact
-fast diagonalization on the whole lattice, gathered on every rank: see :data:`KERNELS`), ``"cg"``
-(CG, Jacobi preconditioner), ``"amg"`` (CG, hypre BoomerAMG, else GAMG), ``"direct"`` (LU, MUMPS
-when PETSc has it), ``"auto"`` (``"fastdiag"`` with the ``"lattice"`` kernels; with the
-``"assembled"`` ones per system: ``"cg"`` for mass-dominated ones, ``alpha M + beta K`` with
+SOLVERS: tuple[str, ...] = ("auto", "cg", "amg", "direct")
+"""Linear-solver strategies of :meth:`DolfinxFluidSpaces.helmholtz`: ``"cg"`` (CG, Jacobi
+preconditioner), ``"amg"`` (CG, hypre BoomerAMG, else GAMG), ``"direct"`` (LU, MUMPS when PETSc
+has it), ``"auto"`` (per system: ``"cg"`` for mass-dominated ones, ``alpha M + beta K`` with
 ``beta <= alpha h^2``; ``"amg"`` for the others when hypre is there, else ``"cg"``)."""
 
 KERNELS: tuple[str, ...] = ("lattice", "assembled")
-"""How :class:`DolfinxFluidSpaces` applies its operators (mass, stiffness, divergence, gradient,
-convection) and the ``"auto"`` linear solves:
-
-* ``"lattice"`` (the default): on the whole velocity (pressure) lattice, by the tensor-product
-  kernels of the structured box, those of :class:`afsi.backends.skfem.BoxFluidSpaces` (Kronecker
-  products of 1D matrices, the core's sum-factorized convection and exact fast diagonalization).
-  Each rank gathers the owned entries of every rank (one ``Allgatherv`` per vector), applies the
-  kernel on the whole lattice and keeps its local DoFs: no fluid matrix is assembled, and a step
-  costs 5-10x less than by assembly and Krylov solves, but the fluid's work and its lattice-sized
-  vectors are the same on every rank (they do not shrink with more ranks);
-* ``"assembled"``: UFL forms assembled into distributed PETSc matrices (the convection assembled per
-  call on each rank's cells), the solves by PETSc's Krylov methods (``"auto"`` as in
-  :data:`SOLVERS`): the work and memory are split over the ranks."""
+"""The dolfinx back end's two fluids (the scene's ``fluid.kernels``): ``"lattice"`` (the default,
+:class:`afsi.backends.lattice.SlabFluidSpaces`: the box's tensor-product kernels and fast
+diagonalization on a lattice split in slabs over the ranks) and ``"assembled"``
+(:class:`DolfinxFluidSpaces`: UFL forms in distributed PETSc matrices, Krylov solves)."""
 
 RTOL = 1e-13
 """Relative residual tolerance of the Krylov solves (the two back ends agree to it)."""
@@ -161,9 +150,7 @@ class DolfinxHelmholtz:
         pin: bool = False,
     ) -> None:
         if strategy not in SOLVERS:
-            raise ValueError(f"unknown solver {strategy!r}; valid for the dolfinx back end: {', '.join(SOLVERS)}")
-        if strategy == "auto" and spaces.kernels == "lattice":
-            strategy = "fastdiag"
+            raise ValueError(f"unknown solver {strategy!r}; valid for the assembled dolfinx fluid: {', '.join(SOLVERS)}")
         if strategy == "auto":
             # A mass-dominated system (alpha M + beta K with beta <= alpha h^2, h the smallest
             # lattice spacing: the momentum and mass solves of a time step) is well conditioned
@@ -178,13 +165,6 @@ class DolfinxHelmholtz:
         faces = list(dirichlet_faces)
         D = np.unique(np.concatenate([spaces.face_dofs(f, space) for f in faces])) if faces else np.zeros(0, np.int64)
         self.D = D
-        self._fd = None
-        if strategy == "fastdiag":
-            # exact on the whole lattice (KERNELS): the scikit-fem spaces' fast diagonalization,
-            # its lifting by the Dirichlet faces' columns and its zero-mean pinning
-            self._fd = spaces.lattice_spaces.helmholtz(space, alpha, beta, faces, "fastdiag", lift=lift, pin=pin)
-            self.A = self.ksp = None  # no assembled matrix, no Krylov solve
-            return
         pinned = np.zeros(0, np.int64)
         if pin and strategy == "direct":  # LU needs a regular matrix: fix the DoF of global index 0
             glob = sp.V.dofmap.index_map.local_to_global(np.arange(sp.n, dtype=np.int32))
@@ -247,9 +227,6 @@ class DolfinxHelmholtz:
         gg = None if g is None else _rows(g, sp.n, "g")[0]
         if gg is not None and gg.shape[0] != bb.shape[0]:
             raise ValueError(f"g must have the shape of b, got {np.shape(g)} and {np.shape(b)}")
-        if self._fd is not None:
-            x = sp.local(self._fd.solve(sp.gather(bb), None if gg is None else sp.gather(gg)))
-            return x[0] if one else x
         out = np.empty_like(bb)
         for k in range(bb.shape[0]):
             rhs = bb[k].copy()
@@ -295,6 +272,7 @@ class DolfinxFluidSpaces:
 
     SOLVERS = SOLVERS
     AUTO_SOLVER = "auto"  # chosen per system (see SOLVERS)
+    kernels = "assembled"
 
     def __init__(
         self,
@@ -303,11 +281,7 @@ class DolfinxFluidSpaces:
         cells: Sequence[int],
         order: int = 2,
         comm: MPI.Comm | None = None,
-        kernels: str = "lattice",
     ) -> None:
-        if kernels not in KERNELS:
-            raise ValueError(f"fluid box: unknown kernels {kernels!r}; valid: {', '.join(KERNELS)}")
-        self.kernels = kernels
         dim = len(cells)
         if dim not in (2, 3) or len(lower) != dim or len(upper) != dim:
             raise ValueError(f"fluid box: lower, upper and cells must all have length 2 or 3, got {lower}, {upper}, {cells}")
@@ -408,9 +382,6 @@ class DolfinxFluidSpaces:
 
     def _apply(self, name: str, x: FloatArray, src: _Space, dst: _Space, transpose: bool = False, scale: float = 1.0) -> FloatArray:
         xx, one = _rows(x, src.n, "x")
-        if self.kernels == "lattice":  # the Kronecker product on the whole lattice (KERNELS)
-            out = dst.local(getattr(self.lattice_spaces, name)(src.gather(xx)))
-            return out[0] if one else out
         A = self._matrix(name)
         out = np.empty((xx.shape[0], dst.n))
         for k in range(xx.shape[0]):
@@ -443,8 +414,6 @@ class DolfinxFluidSpaces:
         u = np.asarray(u, dtype=float)
         if u.shape != (self.dim, self.n_velocity):
             raise ValueError(f"u must have shape {(self.dim, self.n_velocity)}, got {u.shape}")
-        if self.kernels == "lattice":
-            return self._q.local(self.lattice_spaces.divergence(self._v.gather(u))[None])[0]
         return sum(self._apply(f"div{c}", u[c], self._v, self._q) for c in range(self.dim))
 
     def gradient(self, p: FloatArray) -> FloatArray:
@@ -452,8 +421,6 @@ class DolfinxFluidSpaces:
         p = np.asarray(p, dtype=float)
         if p.shape != (self.n_pressure,):
             raise ValueError(f"p must have shape ({self.n_pressure},), got {p.shape}")
-        if self.kernels == "lattice":
-            return self._v.local(self.lattice_spaces.gradient(self._q.gather(p[None])[0]))
         return np.stack([self._apply(f"div{c}", p, self._q, self._v, transpose=True, scale=-1.0) for c in range(self.dim)])
 
     @functools.cached_property
@@ -491,16 +458,10 @@ class DolfinxFluidSpaces:
 
     def _convect(self, w: FloatArray, u: FloatArray, skew: bool) -> FloatArray:
         shape = (self.dim, self.n_velocity)
-        same = u is w  # the fluid convects itself, N(u, u): one gather, one evaluation at the points
         w, u = np.asarray(w, dtype=float), np.asarray(u, dtype=float)
         if w.shape != shape or u.shape != shape:
             raise ValueError(f"w and u must have shape {shape}, got {w.shape} and {u.shape}")
-        if self.kernels == "assembled":
-            return self._assemble_convection(self._convection_form(skew), w, u)
-        lat = self.lattice_spaces  # KERNELS: on the whole lattice, the same on every rank
-        W = self._v.gather(w)
-        U = W if same else self._v.gather(u)
-        return self._v.local(lat.skew_convection(W, U) if skew else lat.convection(W, U))
+        return self._assemble_convection(self._convection_form(skew), w, u)
 
     def _assemble_convection(self, parts, w: FloatArray, u: FloatArray) -> FloatArray:
         wf, uf, form, b = parts
@@ -514,14 +475,6 @@ class DolfinxFluidSpaces:
         with b.localForm() as loc:
             return loc.getArray(readonly=True)[: self.dim * self.n_velocity].reshape(-1, self.dim).T.copy()
 
-    @functools.cached_property
-    def lattice_spaces(self) -> BoxFluidSpaces:
-        """The scikit-fem spaces of the same box (:class:`afsi.backends.skfem.BoxFluidSpaces`, lattice
-        order, the same on every rank): the tensor-product kernels of :data:`KERNELS` ``"lattice"``."""
-        from afsi.backends.skfem import BoxFluidSpaces
-
-        return BoxFluidSpaces(self.lower, self.upper, self.cells, self.order)
-
     # -- solvers --------------------------------------------------------------------------------
 
     def helmholtz(
@@ -530,7 +483,7 @@ class DolfinxFluidSpaces:
         """A solver of ``(alpha M + beta K) x = b`` on the velocity (or ``"pressure"``) DoFs off the
         ``dirichlet_faces``, ``x = g`` on them (:meth:`DolfinxHelmholtz.solve`).
 
-        ``strategy``: one of :data:`SOLVERS` (``"fastdiag"`` is scikit-fem's only: ValueError).
+        ``strategy``: one of :data:`SOLVERS`.
         ``lift``: inhomogeneous Dirichlet data are lifted (``b - A[:, D] g_D``). ``pin``: the
         operator is singular (pure Neumann); the part of ``b`` along ``(1, phi_i)`` is removed
         (as fast diagonalization does) and the solution has zero mean ``sum_i x_i (1, phi_i) = 0``.
