@@ -5,7 +5,7 @@ and on dolfinx, and the coupling and total cost per step of dolfinx on 1 and 2 M
         [--skfem-afsi PATH] [--dolfinx-afsi PATH]
 
 Every case is an ``afsi run`` in a subprocess (``mpirun -n N`` for the dolfinx cases) with no
-time-series output (``output.frames=0``); the cost per phase is rank 0's, read from the run's
+time-series output (``output.frames=0``, no pictures); the cost per phase is rank 0's, read from the run's
 summary.json (the phases that include an MPI reduction also hold the waiting for the slower
 rank). The set-up (meshes, assembly, JIT compilation) is excluded: the figures are the run's
 time-stepping loop only. Writes the table to stdout and, with ``--json FILE``, as JSON, and the
@@ -42,6 +42,8 @@ def run_case(label: str, command: list, scene: str, sets: list, steps: int, dt: 
         "--force",
         "--set",
         "output.frames=0",
+        "--set",
+        "output.pictures=false",  # no frames to draw them from
         "--set",
         f"output.checkpoint_every={10**9}",
         "--set",

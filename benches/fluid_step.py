@@ -19,9 +19,10 @@ strategies start from the same state; the velocity difference to fastdiag after 
 shows they solve the same problem. Usage: ``python benches/fluid_step.py [--cases valve box3d]``.
 
 ``--backends`` (in the dolfinx environment, ``.venv-dolfinx/bin/python``) compares the back ends
-instead, on one process: scikit-fem (fastdiag), dolfinx with its ``lattice`` kernels (the
-default: the core's convection and fast diagonalization on the gathered lattice) and dolfinx with
-its ``assembled`` kernels (UFL convection, PETSc Krylov solves). The fluids are stepped in turn,
+instead, on one process: scikit-fem (fastdiag), the dolfinx back end's ``lattice`` fluid (the
+default: the core's convection and fast diagonalization on the slab-split lattice,
+afsi.backends.lattice.SlabFluidSpaces) and its ``assembled`` one (UFL convection, PETSc Krylov
+solves). The fluids are stepped in turn,
 one step each, so that a noisy machine slows them alike; the table gives the median step and each
 phase's median (the spaces' operators and the three solves), and the step's ratio to scikit-fem's.
 """
@@ -109,6 +110,7 @@ def _timed(fluid, phase_times, clock):
 
 def backends(args) -> None:
     from afsi.backends.dolfinx import DolfinxFluidSpaces
+    from afsi.backends.lattice import SlabFluidSpaces
 
     clock = time.perf_counter if args.clock == "wall" else time.process_time
     print(
@@ -122,8 +124,8 @@ def backends(args) -> None:
         box = (ref_spaces.lower, ref_spaces.upper, ref_spaces.cells)
         makers = {
             "scikit-fem": lambda: ref_spaces,
-            "dolfinx lattice": lambda: DolfinxFluidSpaces(*box, 2, kernels="lattice"),
-            "dolfinx assembled": lambda: DolfinxFluidSpaces(*box, 2, kernels="assembled"),
+            "dolfinx lattice": lambda: SlabFluidSpaces(*box, 2),
+            "dolfinx assembled": lambda: DolfinxFluidSpaces(*box, 2),
         }
         runs = {}
         for label, make in makers.items():

@@ -8,7 +8,8 @@
    convection; no solid), from a random velocity field, on
    :class:`afsi.backends.lattice.SlabFluidSpaces` under ``mpirun -n 1`` and ``mpirun -n 2`` (one
    thread per rank), and for reference the scikit-fem spaces in one process on 1 and on 2 threads.
-   After two warm-up steps, ``--steps`` steps are timed (the slowest rank's mean). Each rank's
+   After two warm-up steps, ``--steps`` steps are timed (the slowest rank's mean); the cases run
+   in turn ``--repeat`` times and each case's median run is shown. Each rank's
    memory: the growth of its resident set from before the spaces are built to its peak after the
    steps (``ru_maxrss``), and the lattice vectors it holds (velocity and pressure, one copy each).
    The bytes each rank sent per step, counted in the spaces' transposes and halo exchanges, beside
@@ -16,7 +17,18 @@
 2. **The paper-scale ventricle step** (``afsi run ventricle3d --backend dolfinx`` with
    ``fluid.cells=[64,64,64]`` and ``solid.mesh.h=0.1``, the scene's other settings, through
    benches/backends.py's runner: no time-series output, rank 0's phase costs, the time-stepping
-   loop only) on 1 and on 2 ranks.
+   loop only) on 1 and on 2 ranks, in turn ``--repeat`` times, the median run of each.
+
+3. With ``--project``: a projected strong- and weak-scaling table to 64 ranks for 128^3 and 256^3
+   cells. The compute per rank is fitted to this run's one-rank fluid steps at ``--cells`` and
+   half of it (``t = a V + b V (n_y + n_z)`` for ``V`` velocity nodes on the rank's extended cells:
+   the kernels' work per node, and the fast diagonalization's dense contractions across the slab,
+   which grow with the lattice's width); the memory per rank from the measured growth per node;
+   the communication from :func:`afsi.backends.lattice.communication_bytes` (the busiest rank)
+   at ``--bandwidth`` bytes/s, and :func:`messages` at ``--latency`` s each. Assumed: one rank
+   per node, the network's injection bandwidth shared by nothing else, no overlap of
+   communication and computation, the all-to-all without contention; the solid and the coupling
+   are not in it.
 
 Prints markdown tables and the 2-rank / 1-rank ratios.
 """
@@ -112,6 +124,74 @@ def worker(cells: int, steps: int, out: str, serial: bool) -> None:
     del np
 
 
+def messages(ranks: int) -> int:
+    """Messages the busiest rank sends in one fluid step: two transposes per solve (three
+    solves) of ``P - 1`` messages each, one halo message per neighbour and operator application
+    (four a step), one ghost plane per solve."""
+    if ranks < 2:
+        return 0
+    neighbours = 1 if ranks == 2 else 2
+    return 3 * 2 * (ranks - 1) + 4 * neighbours + 3
+
+
+def project(fit: dict, bandwidth: float, latency: float) -> str:
+    """The projected table (module notes, item 3) as markdown."""
+    import numpy as np
+
+    from afsi.backends.lattice import communication_bytes, extended_cells, split_cells
+
+    def rank_nodes(cells: int, ranks: int) -> tuple[float, int]:
+        cuts = split_cells(cells, ranks) if ranks > 1 else [0, cells]
+        widest = max(e1 - e0 for e0, e1 in (extended_cells(cuts, r) for r in range(len(cuts) - 1)))
+        return float((2 * widest + 1) * (2 * cells + 1) ** 2), 2 * cells + 1
+
+    # t = a V + b V (ny + nz): fitted to the two measured one-rank steps
+    (n1, t1), (n2, t2) = sorted(fit["steps"].items())
+    v1, v2 = (2 * n1 + 1) ** 3, (2 * n2 + 1) ** 3
+    A = np.array([[v1, v1 * 2 * (2 * n1 + 1)], [v2, v2 * 2 * (2 * n2 + 1)]], dtype=float)
+    a, b = np.linalg.solve(A, np.array([t1, t2]) / 1e3)
+    per_node = fit["bytes_per_node"]
+    lines = [
+        f"compute fit: {a * 1e9:.1f} ns per velocity node + {b * 1e12:.2f} ps per node and lattice width (this machine's core); "
+        f"memory {per_node:.0f} bytes per velocity node; network {bandwidth / 1e9:g} GB/s, {latency * 1e6:g} us a message\n",
+        "| cells | ranks | cells per rank | memory per rank | compute (s) | communication (s) | step (s) | speed-up | efficiency |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def row(cells: int, ranks: int, base: float | None) -> tuple[str, float]:
+        nodes, width = rank_nodes(cells, ranks)
+        compute = a * nodes + b * nodes * 2 * width
+        comm = communication_bytes((cells,) * 3, 2, ranks)["total"] / bandwidth + messages(ranks) * latency
+        step = compute + comm
+        speed = (base / step) if base else 1.0
+        mem = per_node * nodes / 2**30
+        cells_rank = cells**3 / ranks
+        return (
+            f"| {cells}^3 | {ranks} | {cells_rank:,.0f} | {mem:.1f} GiB | {compute:.2f} | {comm:.3f} | {step:.2f} | {speed:.1f}x | {speed / ranks:.0%} |",
+            step,
+        )
+
+    for cells in (128, 256):
+        base = None
+        for ranks in (1, 2, 4, 8, 16, 32, 64):
+            text, step = row(cells, ranks, base)
+            base = base or step
+            lines.append(text)
+    lines += [
+        "",
+        "weak scaling (64^3 cells per rank; the efficiency is the one-rank step over this one):",
+        "",
+        "| cells | ranks | cells per rank | memory per rank | compute (s) | communication (s) | step (s) | weak efficiency |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    base = None
+    for cells, ranks in ((64, 1), (128, 8), (256, 64)):
+        text, step = row(cells, ranks, None)
+        base = base or step
+        lines.append(text.rsplit("|", 3)[0] + f"| {base / step:.0%} |")
+    return "\n".join(lines)
+
+
 def _case(command: list, args: list, threads: int, work: str, label: str) -> list:
     out = os.path.join(work, label.replace(" ", "_") + ".json")
     env = dict(os.environ, **ENV, RAYON_NUM_THREADS=str(threads))
@@ -128,7 +208,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--ventricle-steps", type=int, default=5)
     ap.add_argument("--skip-ventricle", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each case, in turn; the median one is shown (default 3)")
     ap.add_argument("--skip-serial", action="store_true", help="leave out the scikit-fem reference cases")
+    ap.add_argument("--project", action="store_true", help="the projected scaling table (one more one-rank case, at half the cells)")
+    ap.add_argument("--bandwidth", type=float, default=12.5e9, help="network bytes/s per rank for --project (default 12.5e9: 100 Gb/s)")
+    ap.add_argument("--latency", type=float, default=2e-6, help="seconds a message for --project (default 2e-6)")
     ap.add_argument("--worker", metavar="OUT", help=argparse.SUPPRESS)
     ap.add_argument("--serial", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -147,9 +231,14 @@ def main() -> None:
     if not args.skip_serial:
         cases += [("scikit-fem, 1 thread", [py], common + ["--serial"], 1), ("scikit-fem, 2 threads", [py], common + ["--serial"], 2)]
     rows = {}
-    for label, command, extra, threads in cases:
-        rows[label] = _case(command, extra, threads, work, label)
-        print(f"  {label}: {max(r['step_ms'] for r in rows[label]):.0f} ms a step", file=sys.stderr, flush=True)
+    # the cases in turn, --repeat times (this machine's speed drifts): each case's median repeat
+    tries: dict[str, list] = {label: [] for label, *_ in cases}
+    for _ in range(args.repeat):
+        for label, command, extra, threads in cases:
+            tries[label].append(_case(command, extra, threads, work, label))
+            print(f"  {label}: {max(r['step_ms'] for r in tries[label][-1]):.0f} ms a step", file=sys.stderr, flush=True)
+    for label, got in tries.items():
+        rows[label] = sorted(got, key=lambda rs: max(r["step_ms"] for r in rs))[len(got) // 2]
     mib = 2.0**20
     print(f"fluid step, {args.cells}^3 Q2/Q1 cells, ventricle3d's fluid, {args.steps} steps (slowest rank):\n")
     print(
@@ -170,6 +259,17 @@ def main() -> None:
         print(f"rank {rank} sent per step: " + ", ".join(f"{k} {v / mib:.2f} MiB" for k, v in r["sent"].items()))
     model = communication_bytes((args.cells,) * 3, 2, 2)
     print(f"model, the busiest rank per step: transposes {model['transposes'] / mib:.2f} MiB, halos {model['halos'] / mib:.2f} MiB")
+    if args.project:
+        half = ["--cells", str(args.cells // 2), "--steps", str(args.steps)]
+        small = _case([mpirun, "-n", "1", py], half, 1, work, "lattice, 1 rank, half")
+        fit = {
+            "steps": {args.cells: max(r["step_ms"] for r in one), args.cells // 2: small[0]["step_ms"]},
+            "bytes_per_node": one[0]["growth"] / one[0]["n_velocity"],
+        }
+        print(
+            f"\nprojected (one-rank steps measured: {args.cells}^3 {fit['steps'][args.cells]:.0f} ms, {args.cells // 2}^3 {fit['steps'][args.cells // 2]:.0f} ms):\n"
+        )
+        print(project(fit, args.bandwidth, args.latency))
     if args.skip_ventricle:
         shutil.rmtree(work, ignore_errors=True)
         return
@@ -177,10 +277,12 @@ def main() -> None:
     from backends import DOLFINX_AFSI, PHASES, run_case
 
     sets = ["fluid.cells=[64,64,64]", "solid.mesh.h=0.1", 'backend="dolfinx"']
-    vrows = []
-    for label, n in (("dolfinx lattice, 1 rank", 1), ("dolfinx lattice, 2 ranks", 2)):
-        vrows.append(run_case(label, [mpirun, "-n", str(n), DOLFINX_AFSI], "ventricle3d", sets, args.ventricle_steps, 5e-5, work, 1))
-        print(f"  {label}: {vrows[-1]['total_ms']:.0f} ms a step", file=sys.stderr, flush=True)
+    vtries: dict[str, list] = {"dolfinx lattice, 1 rank": [], "dolfinx lattice, 2 ranks": []}
+    for _ in range(args.repeat):
+        for label, n in (("dolfinx lattice, 1 rank", 1), ("dolfinx lattice, 2 ranks", 2)):
+            vtries[label].append(run_case(label, [mpirun, "-n", str(n), DOLFINX_AFSI], "ventricle3d", sets, args.ventricle_steps, 5e-5, work, 1))
+            print(f"  {label}: {vtries[label][-1]['total_ms']:.0f} ms a step", file=sys.stderr, flush=True)
+    vrows = [sorted(got, key=lambda r: r["total_ms"])[len(got) // 2] for got in vtries.values()]
     cols = ("total_ms",) + PHASES
     print(f"\nventricle3d at the paper's scale (64^3, h 0.1), {args.ventricle_steps} steps of dt 5e-5, ms per step (rank 0):\n")
     print("| case | " + " | ".join("total" if c == "total_ms" else c for c in cols) + " |")

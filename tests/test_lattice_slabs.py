@@ -103,6 +103,6 @@ def test_the_decomposition():
     assert communication_bytes((16, 16, 16), 2, 1)["total"] == 0.0
     two = communication_bytes((16, 16, 16), 2, 2)
     assert len(two["per_rank"]) == 2 and two["total"] == max(two["per_rank"])
-    # the transposes: 16 m N (P - 1) / P^2 bytes a rank per solve, m = 3, 3, 1
-    nv, np_ = 31**3, 17**3
-    assert two["transposes"] == pytest.approx(16 * (6 * nv + np_) / 4, rel=0.05)
+    # the transposes: 16 m N (P - 1) / P^2 bytes a rank per solve (momentum m = 3 on N = 31^3
+    # unknowns, Poisson m = 1 on 17^3) and the correction's 8 dim (n_px + n_vx) n_vy n_vz (P - 1) / P^2
+    assert two["transposes"] == pytest.approx(16 * (3 * 31**3 + 17**3) / 4 + 8 * 3 * (17 + 33) * 33 * 33 / 4, rel=0.05)

@@ -1,8 +1,9 @@
 """Incompressible Navier-Stokes on the background box mesh by projection (Chorin or IPCS).
 
 Written once against a back end's box spaces (Q2 velocity, Q1 pressure): scikit-fem's
-:class:`afsi.backends.skfem.BoxFluidSpaces` (the default) or dolfinx's
-:class:`afsi.backends.dolfinx.DolfinxFluidSpaces` (UFL assembly, PETSc solvers, MPI). The spaces
+:class:`afsi.backends.skfem.BoxFluidSpaces` (the default), the lattice split in slabs over MPI
+ranks :class:`afsi.backends.lattice.SlabFluidSpaces` (the dolfinx back end's default fluid) or
+dolfinx's :class:`afsi.backends.dolfinx.DolfinxFluidSpaces` (UFL assembly, PETSc solvers). The spaces
 give the operators (``mass``, ``divergence``, ``gradient``, ``convection``), the linear solvers
 (``helmholtz``), the DoF points and faces, point evaluation and global reductions; this module
 holds the scheme. One time step of density ``rho``, viscosity ``mu``, time step ``dt``:
@@ -42,12 +43,13 @@ force is only added when one is given.
 
 Every linear system is ``alpha M + beta K`` with each face wholly Dirichlet or wholly natural.
 Solver strategies (``solver=``) are the back end's: on scikit-fem ``"fastdiag"`` (exact fast
-diagonalization in the Rust core, the ``"auto"`` choice), ``"direct"``, ``"amg"``; on dolfinx
-``"fastdiag"`` on the lattice gathered on every rank (the ``"auto"`` choice with its default
-``"lattice"`` kernels) and PETSc's ``"cg"``, ``"amg"``, ``"direct"`` (see each back end's ``SOLVERS``).
+diagonalization in the Rust core, the ``"auto"`` choice), ``"direct"``, ``"amg"``; on the slab-split
+lattice ``"fastdiag"`` (split over the ranks with the lattice); on dolfinx's assembled fluid
+PETSc's ``"cg"``, ``"amg"``, ``"direct"`` (see each spaces' ``SOLVERS``).
 
-Vectors are in the back end's order (lattice order for :class:`BoxFluidSpaces`; dolfinx's local
-DoF order, owned then ghost, on each rank for :class:`DolfinxFluidSpaces`); a velocity field is
+Vectors are in the back end's order (lattice order for :class:`BoxFluidSpaces`; each rank's slab
+of lattice planes, owned then the shared one, for :class:`SlabFluidSpaces`; dolfinx's local DoF
+order, owned then ghost, for :class:`DolfinxFluidSpaces`); a velocity field is
 an array ``(dim, n)``.
 """
 
@@ -75,7 +77,7 @@ BC_KINDS = ("noslip", "velocity", "traction")
 
 class ProjectionFluid:
     """A projection-method fluid on a back end's box spaces (:class:`afsi.backends.skfem.BoxFluidSpaces`
-    or :class:`afsi.backends.dolfinx.DolfinxFluidSpaces`).
+    or :class:`afsi.backends.lattice.SlabFluidSpaces` or :class:`afsi.backends.dolfinx.DolfinxFluidSpaces`).
 
     State: ``u`` (velocity field ``(dim, n_velocity)``, rows the components, in the back end's
     order: ``spaces.velocity_points`` are the DoF coordinates), ``p`` (pressure ``(n_pressure,)``,

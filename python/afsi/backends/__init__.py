@@ -5,9 +5,11 @@ coupling core (:mod:`afsi.core`) DoF coordinates once and DoF values every step:
 
 * :mod:`afsi.backends.skfem` (the default, pure pip): :class:`~afsi.backends.skfem.BoxFluidSpaces`,
   matrix-free Kronecker operators and fast diagonalization; the solid is :class:`afsi.solid.Solid`.
-* :mod:`afsi.backends.dolfinx` (Debian's python3-dolfinx 0.5, in .venv-dolfinx): UFL forms, PETSc
-  solvers, MPI: :class:`~afsi.backends.dolfinx.DolfinxFluidSpaces` and
-  :class:`~afsi.backends.dolfinx.solid.DolfinxSolid`.
+* :mod:`afsi.backends.dolfinx` (Debian's python3-dolfinx 0.5, in .venv-dolfinx): MPI; the solid is
+  :class:`~afsi.backends.dolfinx.solid.DolfinxSolid` (UFL forms, PETSc solvers), the fluid by
+  default :class:`~afsi.backends.lattice.SlabFluidSpaces` (:mod:`afsi.backends.lattice`: the box's
+  kernels on a lattice split in slabs over the ranks), else the UFL-assembled
+  :class:`~afsi.backends.dolfinx.DolfinxFluidSpaces`.
 
 A scene picks one with its ``backend`` key (``afsi run --backend``), through the registry
 :data:`afsi.backends.base.BACKENDS`. What a back end supplies is written down as typed Protocols in
@@ -16,4 +18,4 @@ A scene picks one with its ``backend`` key (``afsi run --backend``), through the
 call) and :class:`~afsi.backends.base.SolidAssembler` (what :class:`afsi.solid.Solid` calls).
 """
 
-__all__ = ["base", "dolfinx", "skfem"]
+__all__ = ["base", "dolfinx", "lattice", "skfem"]

@@ -75,6 +75,12 @@ def extended_cells(cuts: Sequence[int], rank: int) -> tuple[int, int]:
     return lo, min(cuts[rank + 1] + 1, cuts[-1])
 
 
+def sparse_identity(n: int):
+    import scipy.sparse as sparse
+
+    return sparse.identity(n, format="csr")
+
+
 def _blocks(n: int, ranks: int) -> list[tuple[int, int]]:
     return [(n * r // ranks, n * (r + 1) // ranks) for r in range(ranks)]
 
@@ -89,13 +95,15 @@ def communication_bytes(cells: Sequence[int], order: int, ranks: int, scheme: st
     * transposes: each fast-diagonalization solve of ``m`` rows makes two, in which a rank sends
       the blocks of its free planes times the other ranks' modes (forward) and of the other ranks'
       free planes times its modes (back), ``8 m`` bytes a value: about ``16 m N (P - 1) / P^2`` per
-      solve for ``N`` unknowns. A step has the momentum solve and the correction's mass solve
-      (``m = dim``) and the pressure Poisson solve (``m = 1``);
+      solve for ``N`` unknowns: the momentum solve (``m = dim``) and the pressure Poisson solve
+      (``m = 1``). The correction ``M^-1 G p`` (:meth:`SlabHelmholtz.solve_gradient`) sends its
+      pressure planes times the other ranks' blocks of velocity nodes across, and back the other
+      ranks' velocity planes times its block (``dim`` rows);
     * halos: before each operator application, the planes of the input that the neighbours'
       extended cells (:func:`extended_cells`) reach into, per row: the mass of the old velocity,
-      the convection and the divergence (``dim`` velocity rows each), the gradient (one pressure
-      row; ``ipcs`` one more); after each solve, the plane each rank shares with its lower
-      neighbour, per row (``2 dim`` velocity rows, one pressure row).
+      the convection and the divergence (``dim`` velocity rows each; ``ipcs`` adds one pressure
+      row, the old pressure's gradient); after each solve, the plane each rank shares with its
+      lower neighbour, per row (``2 dim`` velocity rows, one pressure row).
 
     Not counted: the reductions of a few numbers, the coupling's Lagrangian arrays (``(m, dim)``
     per interpolation, reduced over the ranks), the body force's mass product (``dim`` velocity
@@ -109,6 +117,11 @@ def communication_bytes(cells: Sequence[int], order: int, ranks: int, scheme: st
     pplane = float(np.prod([n + 1 for n in cells[1:]]))
     vrest = float(np.prod([k * n - 1 for n in cells[2:]])) if dim > 2 else 1.0
     prest = float(np.prod([n + 1 for n in cells[2:]])) if dim > 2 else 1.0
+    vacross = float(np.prod([k * n + 1 for n in cells[2:]])) if dim > 2 else 1.0
+    nvy = k * int(cells[1]) + 1
+    vblocks = _blocks(nvy, size)
+    owned_p = [cuts[r + 1] - cuts[r] + (1 if r == size - 1 else 0) for r in range(size)]
+    owned_v = [k * (cuts[r + 1] - cuts[r]) + (1 if r == size - 1 else 0) for r in range(size)]
 
     def free_planes(r: int, kk: int, dirichlet: bool) -> int:
         first, end = kk * cuts[r], kk * cuts[r + 1] + (1 if r == size - 1 else 0)
@@ -118,18 +131,20 @@ def communication_bytes(cells: Sequence[int], order: int, ranks: int, scheme: st
 
     def transposes(r: int) -> float:
         out = 0.0
-        for kk, dirichlet, m, rest in ((k, True, 2 * dim, vrest), (1, False, 1, prest)):
+        for kk, dirichlet, m, rest in ((k, True, dim, vrest), (1, False, 1, prest)):
             n1 = kk * int(cells[1]) + (-1 if dirichlet else 1)
             modes = _blocks(n1, size)
             mine = modes[r][1] - modes[r][0]
             nx = sum(free_planes(s, kk, dirichlet) for s in range(size))
             fr = free_planes(r, kk, dirichlet)
             out += 8 * m * rest * (fr * (n1 - mine) + (nx - fr) * mine)
+        mine = vblocks[r][1] - vblocks[r][0]
+        out += 8 * dim * vacross * (owned_p[r] * (nvy - mine) + (sum(owned_v) - owned_v[r]) * mine)
         return out
 
     def halos(r: int) -> float:
         vrows = dim * (2 + (1 if convection else 0))
-        prows = 1 + (1 if scheme == "ipcs" else 0)
+        prows = 1 if scheme == "ipcs" else 0
         planes_v = planes_p = 0
         if r > 0:  # the lower neighbour's cells above its slab, and the shared plane after solves
             planes_v += k * (ext[r - 1][1] - cuts[r])
@@ -185,6 +200,65 @@ class _Slab:
         return np.stack([m.ravel() for m in mesh])
 
 
+class _Transpose:
+    """The all-to-all between two splits of rows ``(m, n0, n1, rest)`` over the ranks: ``A``,
+    each rank's block of ``x_counts[r]`` along axis 1 and all of axis 2, and ``B``, all of axis 1
+    and its block ``y_blocks[r]`` of axis 2 (``MPI_Alltoallw`` with subarray datatypes, one set
+    per ``m``, built on first use). Counts the bytes this rank sends."""
+
+    def __init__(self, spaces: SlabFluidSpaces, x_counts: Sequence[int], y_blocks: Sequence[tuple[int, int]], rest: int) -> None:
+        self.spaces, self.rest = spaces, int(rest)
+        self.x_counts = [int(c) for c in x_counts]
+        self.x_starts = [int(v) for v in np.concatenate([[0], np.cumsum(self.x_counts)[:-1]])]
+        self.y_blocks = [(int(a), int(b)) for a, b in y_blocks]
+        self.rank = 0 if spaces.comm is None else spaces.comm.rank
+        self.n0, self.n1 = sum(self.x_counts), self.y_blocks[-1][1]
+        self._types: dict[int, Any] = {}
+
+    def shapes(self, m: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        r = self.rank
+        y0, y1 = self.y_blocks[r]
+        return (m, self.x_counts[r], self.n1, self.rest), (m, self.n0, y1 - y0, self.rest)
+
+    def _spec(self, m: int):
+        if m not in self._types:
+            from mpi4py import MPI
+
+            r, rest = self.rank, self.rest
+            a_sizes, b_sizes = self.shapes(m)
+            nx, (y0, y1) = self.x_counts[r], self.y_blocks[r]
+            send, recv = [], []
+            for (ys0, ys1), xs0, nxs in zip(self.y_blocks, self.x_starts, self.x_counts):
+                a_sub, b_sub = [m, nx, ys1 - ys0, rest], [m, nxs, y1 - y0, rest]
+                send.append(MPI.DOUBLE.Create_subarray(list(a_sizes), a_sub, [0, 0, ys0, 0]).Commit() if min(a_sub) > 0 else None)
+                recv.append(MPI.DOUBLE.Create_subarray(list(b_sizes), b_sub, [0, xs0, 0, 0]).Commit() if min(b_sub) > 0 else None)
+
+            def spec(types):
+                return [1 if t is not None else 0 for t in types], [0] * len(types), [t if t is not None else MPI.DOUBLE for t in types]
+
+            # the bytes this rank sends to the others (A to B; B to A)
+            out = sum(8 * m * nx * (ys1 - ys0) * rest for s, (ys0, ys1) in enumerate(self.y_blocks) if s != r)
+            back = sum(8 * m * nxs * (y1 - y0) * rest for s, nxs in enumerate(self.x_counts) if s != r)
+            self._types[m] = (spec(send), spec(recv), out, back)
+        return self._types[m]
+
+    def forward(self, a: FloatArray, m: int) -> FloatArray:
+        """``A`` rows to ``B`` rows (a new array)."""
+        (sc, sd, st), (rc, rd, rt), out, _ = self._spec(m)
+        b = np.empty(self.shapes(m)[1])
+        self.spaces.bytes_sent["transposes"] += out
+        self.spaces.comm.Alltoallw([np.ascontiguousarray(a), sc, sd, st], [b, rc, rd, rt])
+        return b
+
+    def backward(self, b: FloatArray, m: int, out: FloatArray | None = None) -> FloatArray:
+        """``B`` rows to ``A`` rows (into ``out`` when given)."""
+        (sc, sd, st), (rc, rd, rt), _, back = self._spec(m)
+        a = np.empty(self.shapes(m)[0]) if out is None else out
+        self.spaces.bytes_sent["transposes"] += back
+        self.spaces.comm.Alltoallw([np.ascontiguousarray(b), rc, rd, rt], [a, sc, sd, st])
+        return a
+
+
 class SlabHelmholtz:
     """Solves ``(alpha M + beta K) x = b`` on the DoFs off the Dirichlet faces, ``x = g`` on them,
     on a slab-split lattice (built by :meth:`SlabFluidSpaces.helmholtz`)."""
@@ -196,54 +270,20 @@ class SlabHelmholtz:
         faces = list(dirichlet_faces)
         dim = spaces.dim
         kinds = [tuple("dirichlet" if f"{ax}{side}" in faces else "neumann" for side in "-+") for ax in "xyz"[:dim]]
+        self._kinds, self._faces = kinds, faces
+        self._lift: Any = None  # the Dirichlet faces' columns of the operator, built on first use
         self.D = np.unique(np.concatenate([spaces.face_dofs(f, space) for f in faces])) if faces else np.zeros(0, np.int64)
         self.pin = bool(pin)
         # the unknowns across x (axis 1's) split in blocks, for the lines of each rank
-        probe_n1 = sl.shape[1] - sum(k == "dirichlet" for k in kinds[1])
-        self._modes = _blocks(probe_n1, sl.size)
-        self.fd = core.SlabFastDiagSolver(sl.grid, kinds, alpha, beta, sl.owned_range, self._modes[sl.rank])
-        self._nf = self.fd.unknowns_per_axis
+        n1 = sl.shape[1] - sum(k == "dirichlet" for k in kinds[1])
+        modes = _blocks(n1, sl.size)
+        self.fd = core.SlabFastDiagSolver(sl.grid, kinds, alpha, beta, sl.owned_range, modes[sl.rank])
+        nf = self.fd.unknowns_per_axis
         comm = spaces.comm
         mine = self.fd.free_planes
-        self._xfree = comm.allgather(mine) if comm is not None and sl.size > 1 else [mine]
-        self._types: dict[int, Any] = {}
-
-    def _transpose_types(self, m: int):
-        """The Alltoallw arguments of both transposes for ``m`` rows (built once per ``m``)."""
-        if m not in self._types:
-            from mpi4py import MPI
-
-            nf, sl = self._nf, self._sl
-            rest = int(np.prod(nf[2:])) if len(nf) > 2 else 1
-            f0, f1 = self._xfree[sl.rank]
-            y0, y1 = self._modes[sl.rank]
-            a_sizes = [m, f1 - f0, nf[1], rest]  # stage 1's tensor on this rank
-            b_sizes = [m, nf[0], y1 - y0, rest]  # stage 3's
-            send, recv = [], []
-            for s in range(sl.size):
-                ys0, ys1 = self._modes[s]
-                xs0, xs1 = self._xfree[s]
-                a_sub, b_sub = [m, f1 - f0, ys1 - ys0, rest], [m, xs1 - xs0, y1 - y0, rest]
-                send.append(MPI.DOUBLE.Create_subarray(a_sizes, a_sub, [0, 0, ys0, 0]).Commit() if min(a_sub) > 0 else None)
-                recv.append(MPI.DOUBLE.Create_subarray(b_sizes, b_sub, [0, xs0, 0, 0]).Commit() if min(b_sub) > 0 else None)
-
-            def spec(types):
-                return [1 if t is not None else 0 for t in types], [0] * len(types), [t if t is not None else MPI.DOUBLE for t in types]
-
-            # the bytes this rank sends to the others in one transpose (either direction: the same
-            # blocks, the other way)
-            out = sum(8 * m * (f1 - f0) * (ys1 - ys0) * rest for s, (ys0, ys1) in enumerate(self._modes) if s != sl.rank)
-            back = sum(8 * m * (xs1 - xs0) * (y1 - y0) * rest for s, (xs0, xs1) in enumerate(self._xfree) if s != sl.rank)
-            self._types[m] = (spec(send), spec(recv), out, back)
-        return self._types[m]
-
-    def _exchange(self, src: FloatArray, dst: FloatArray, m: int, forward: bool) -> None:
-        (sc, sd, st), (rc, rd, rt), out, back = self._transpose_types(m)
-        self.spaces.bytes_sent["transposes"] += out if forward else back
-        if forward:
-            self.spaces.comm.Alltoallw([src, sc, sd, st], [dst, rc, rd, rt])
-        else:
-            self.spaces.comm.Alltoallw([src, rc, rd, rt], [dst, sc, sd, st])
+        xfree = comm.allgather(mine) if comm is not None and sl.size > 1 else [mine]
+        self._transpose = _Transpose(spaces, [f1 - f0 for f0, f1 in xfree], modes, int(np.prod(nf[2:])) if len(nf) > 2 else 1)
+        self._mass_gradient: Any = None
 
     def _solve_owned(self, rhs: FloatArray) -> FloatArray:
         """Rows ``(m, n_owned)`` of the right-hand side to the rows of the solution (owned)."""
@@ -251,11 +291,56 @@ class SlabHelmholtz:
         t = self.fd.forward(rhs)
         if self._sl.size == 1:
             return self.fd.backward(self.fd.lines(t))
-        lines = np.empty((m, self.fd.lines_len))
-        self._exchange(t, lines, m, forward=True)
-        lines = self.fd.lines(lines)
-        self._exchange(lines, t, m, forward=False)
+        lines = self.fd.lines(self._transpose.forward(t, m).reshape(m, -1))
+        self._transpose.backward(lines, m, out=t)
         return self.fd.backward(t)
+
+    def solve_gradient(self, p: FloatArray) -> FloatArray:
+        """``solve(spaces.gradient(p))`` for a velocity mass solver (``beta = 0``), as scikit-fem's
+        (its module notes): ``M^-1 G_c`` is the Kronecker product of dense 1D factors
+        ``M_a^-1 G_a``, applied to this rank's pressure planes across x, then, after a transpose
+        to whole lines along x, along x, and transposed back to the velocity slab."""
+        sp_ = self.spaces
+        if self.space != "velocity" or self.beta != 0.0:
+            return self.solve(sp_.gradient(p))
+        dim, sv, sq = sp_.dim, sp_._v, sp_._q
+        if self._mass_gradient is None:
+            factors = []
+            for a, (ax, kind) in enumerate(zip(sp_._axes, self._kinds)):
+                n = ax.Mv.shape[0]
+                free = np.arange(int(kind[0] == "dirichlet"), n - int(kind[1] == "dirichlet"))
+                mff = ax.Mv[free][:, free].toarray() * (self.alpha if a == 0 else 1.0)
+                pair = []
+                for g1 in ((-ax.D.T).toarray(), ax.N.T.toarray()):
+                    f = np.zeros(g1.shape)
+                    f[free] = np.linalg.solve(mff, g1[free])
+                    pair.append(f)
+                factors.append(pair)
+            nq = sq.owned_planes
+            across = [
+                core.KronOperator([sparse_identity(nq)] + [factors[a][0 if a == c else 1] for a in range(1, dim)]) if dim > 1 else None
+                for c in range(dim)
+            ]
+            rest = int(np.prod(sv.shape[2:])) if dim > 2 else 1
+            nvy = sv.shape[1]
+            y0, y1 = _blocks(nvy, sv.size)[sv.rank]
+            along_x = [core.KronOperator([factors[0][0 if c == 0 else 1], sparse_identity((y1 - y0) * rest)]) for c in range(dim)]
+            to_lines = _Transpose(sp_, [c // sq.plane for c in sq.owned_counts], _blocks(nvy, sv.size), rest)
+            to_slabs = _Transpose(sp_, [c // sv.plane for c in sv.owned_counts], _blocks(nvy, sv.size), rest)
+            self._mass_gradient = (across, along_x, to_lines, to_slabs)
+        across, along_x, to_lines, to_slabs = self._mass_gradient
+        p = np.asarray(p, dtype=float)
+        owned = np.ascontiguousarray(p[: sq.n_owned])
+        mid = np.stack([op.apply(owned) for op in across])  # (dim, pressure planes, velocity across)
+        lines = to_lines.forward(mid, dim) if sv.size > 1 else mid.reshape(to_lines.shapes(dim)[1])
+        done = np.stack([along_x[c].apply(lines[c].reshape(-1)) for c in range(dim)])
+        x = np.empty((dim, sv.n))
+        if sv.size > 1:
+            to_slabs_out = to_slabs.backward(done.reshape(to_slabs.shapes(dim)[1]), dim)
+            x[:, : sv.n_owned] = to_slabs_out.reshape(dim, -1)
+        else:
+            x[:, : sv.n_owned] = done.reshape(dim, -1)
+        return sp_._ghosts(x, sv)
 
     def solve(self, b: FloatArray, g: FloatArray | None = None) -> FloatArray:
         """``b``: local load vector ``(n,)`` or rows ``(m, n)`` (consistent; ignored on the
@@ -269,9 +354,12 @@ class SlabHelmholtz:
         gg = None if g is None else np.asarray(g, dtype=float).reshape(bb.shape)
         rhs = bb
         if gg is not None and self.lift and sp_._any(gg[:, self.D]):
+            if self._lift is None:
+                self._lift = sp_._lift_columns(self.space, self.alpha, self.beta, self._faces)
+            cols, d_ext = self._lift
             gD = np.zeros_like(gg)
             gD[:, self.D] = gg[:, self.D]
-            rhs = bb - sp_._helmholtz_apply(self.space, self.alpha, self.beta, gD)
+            rhs = bb - (cols @ sp_._extend(gD, sl)[:, d_ext].T).T
         x = np.empty_like(bb)
         x[:, : sl.n_owned] = self._solve_owned(np.ascontiguousarray(rhs[:, : sl.n_owned]))
         sp_._ghosts(x, sl)
@@ -444,17 +532,9 @@ class SlabFluidSpaces:
                 ops = [K(factors(lambda a, first: x(a.Mv, vx, vx) if first else a.Mv))]
             elif name == "pressure_mass":
                 ops = [K(factors(lambda a, first: x(a.Mp, px, px) if first else a.Mp))]
-            elif name in ("stiffness", "pressure_stiffness"):
-                v = name == "stiffness"
-                w = vx if v else px
+            elif name == "stiffness":
                 ops = [
-                    K(
-                        [
-                            (x(kk if b == c else mm, w, w) if b == 0 else (kk if b == c else mm))
-                            for b, (kk, mm) in enumerate((a.Kv, a.Mv) if v else (a.Kp, a.Mp) for a in ax)
-                        ]
-                    )
-                    for c in range(dim)
+                    K([(x(a.Kv if b == c else a.Mv, vx, vx) if b == 0 else (a.Kv if b == c else a.Mv)) for b, a in enumerate(ax)]) for c in range(dim)
                 ]
             elif name == "divergence":
                 ops = [K([(x(a.D if b == c else a.N, px, vx) if b == 0 else (a.D if b == c else a.N)) for b, a in enumerate(ax)]) for c in range(dim)]
@@ -532,13 +612,48 @@ class SlabFluidSpaces:
         """The skew-symmetric convection load (as :meth:`BoxFluidSpaces.skew_convection`)."""
         return self._convect(w, u, skew=True)
 
-    def _helmholtz_apply(self, space: str, alpha: float, beta: float, x: FloatArray) -> FloatArray:
-        """``(alpha M + beta K) x`` for rows ``(m, n)`` of the space (lifting Dirichlet data)."""
-        if space == "velocity":
-            out = alpha * self.mass(x)
-            return out + beta * self.stiffness(x) if beta else out
-        out = alpha * self.pressure_mass(x)
-        return out + beta * self._apply("pressure_stiffness", x, self._q, self._q) if beta else out
+    def _lift_columns(self, space: str, alpha: float, beta: float, faces: Sequence[str]):
+        """The slab's rows of the columns of ``alpha M + beta K`` at the Dirichlet faces' nodes of
+        the extended planes (sparse, built face by face from the 1D matrices, never the whole
+        operator) and those nodes' indices in the extended planes: ``b - A[:, D] g_D`` lifts
+        Dirichlet data, each row as on one process."""
+        import scipy.sparse as sparse
+
+        from afsi.backends.skfem.fluid import _kron_all
+
+        v = space == "velocity"
+        sl = self._slab(space)
+        k, (e0, e1) = (self.order if v else 1), self._ext
+        w = slice(k * e0, k * e1 + 1)
+        M = [(a.Mv if v else a.Mp).tocsr() for a in self._axes]
+        K = [(a.Kv if v else a.Kp).tocsr() for a in self._axes]
+        M[0], K[0] = M[0][w][:, w], K[0][w][:, w]
+        shape = (sl.ext_planes,) + sl.shape[1:]
+        n_ext = int(np.prod(shape))
+        idx = np.arange(n_ext).reshape(shape)
+        blocks, ids = [], []
+        for face in faces:
+            a = "xyz".index(face[0])
+            if a == 0:
+                if face == "x-" and e0 != 0 or face == "x+" and e1 != self.cells[0]:
+                    continue  # the face is not in this rank's extended planes
+                j = 0 if face == "x-" else shape[0] - 1
+            else:
+                j = 0 if face[1] == "-" else shape[a] - 1
+            cols = [m[:, [j]] if b == a else m for b, m in enumerate(M)]
+            kcols = [kk[:, [j]] if b == a else kk for b, kk in enumerate(K)]
+            blk = alpha * _kron_all(cols) if alpha else sparse.csr_matrix((n_ext, int(np.prod([c.shape[1] for c in cols]))))
+            if beta:
+                for c in range(self.dim):
+                    blk = blk + beta * _kron_all([kcols[b] if b == c else cols[b] for b in range(self.dim)])
+            blocks.append(blk.tocsc())
+            ids.append(np.take(idx, j, axis=a).ravel())
+        below = sl.halo[sl.rank][0]
+        rows = slice(below * sl.plane, (below + sl.planes) * sl.plane)
+        if not blocks:
+            return sparse.csr_matrix((rows.stop - rows.start, 0)), np.zeros(0, np.int64)
+        d_ext, first = np.unique(np.concatenate(ids), return_index=True)
+        return sparse.hstack(blocks, format="csc")[:, first].tocsr()[rows], d_ext
 
     # -- solvers --------------------------------------------------------------------------------
 
@@ -618,19 +733,28 @@ class SlabFluidSpaces:
 
     # -- lattice order (output, checkpoints) ----------------------------------------------------
 
-    def to_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
+    def to_lattice(self, x: FloatArray, space: str = "velocity", root: int | None = None) -> FloatArray:
         """Local rows ``(m, n)`` (or one ``(n,)``) as the global lattice-order rows, the same on
-        every rank (collective): the ranks' owned planes one after the other."""
+        every rank (collective): the ranks' owned planes one after the other. With ``root``, on
+        that rank only (the others get rows of no entries and never hold the whole lattice)."""
         sl = self._slab(space)
         xx = np.asarray(x, dtype=float)
         one = xx.ndim == 1
         xx = xx.reshape(1, -1) if one else xx
         if sl.size == 1:
             out = np.array(xx)
+        elif root is not None and self.comm.rank != root:
+            for r in range(xx.shape[0]):
+                self.comm.Gatherv(np.ascontiguousarray(xx[r, : sl.n_owned]), None, root=root)
+            out = np.empty((xx.shape[0], 0))
         else:
             out = np.empty((xx.shape[0], sl.grid.num_nodes))
             for r in range(xx.shape[0]):
-                self.comm.Allgatherv(np.ascontiguousarray(xx[r, : sl.n_owned]), [out[r], sl.owned_counts])
+                mine = np.ascontiguousarray(xx[r, : sl.n_owned])
+                if root is None:
+                    self.comm.Allgatherv(mine, [out[r], sl.owned_counts])
+                else:
+                    self.comm.Gatherv(mine, [out[r], sl.owned_counts], root=root)
         return out[0] if one else out
 
     def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:

@@ -75,7 +75,7 @@ class Outputs:
         """The fields now (and the probes, unless ``probes`` is false)."""
         if sim.fluid is not None and self.every:
             sp = sim.fluid.spaces
-            u, p = sp.to_lattice(sim.fluid.u), sp.to_lattice(sim.fluid.p, "pressure")  # every rank: gathered
+            u, p = sp.to_lattice(sim.fluid.u, root=0), sp.to_lattice(sim.fluid.p, "pressure", root=0)  # gathered to rank 0
             if self.fluid is not None:
                 self.fluid.write(sim.time, u, p)
         if self.solids:

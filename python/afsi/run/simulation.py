@@ -208,14 +208,14 @@ class Simulation:
 
     def save(self, path: str, st: Mapping[str, Any] | None = None) -> None:
         """Writes a checkpoint (``.npz``) of ``st`` (default: the current state), fluid fields in
-        lattice order. Every rank calls it (the fields are gathered); rank 0 writes."""
+        lattice order. Every rank calls it (the fields are gathered to rank 0, which writes)."""
         st = dict(self.state() if st is None else st)
         if self.forces:
             st["forces_times"], st["forces_rows"] = self.forces.series(st.pop("forces_count", None))
         if self.fluid is not None:
             sp = self.fluid.spaces
-            st.update(u=sp.to_lattice(st["u"]), p=sp.to_lattice(st["p"], "pressure"), lattice=True)
-            st.update({k: sp.to_lattice(v) for k, v in st.items() if k.startswith("u_previous")})
+            st.update(u=sp.to_lattice(st["u"], root=0), p=sp.to_lattice(st["p"], "pressure", root=0), lattice=True)
+            st.update({k: sp.to_lattice(v, root=0) for k, v in st.items() if k.startswith("u_previous")})
         if self.rank == 0:
             tmp = path + ".tmp.npz"
             np.savez(tmp, **st)

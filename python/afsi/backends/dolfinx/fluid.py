@@ -113,13 +113,20 @@ class _Space:
         self._order = np.argsort(everyone)
         self._recv = np.empty(grid.num_nodes) if self.comm.size > 1 else None
 
-    def gather(self, x: FloatArray) -> FloatArray:
+    def gather(self, x: FloatArray, root: int | None = None) -> FloatArray:
         """Rows ``(m, n)`` of local consistent arrays as the rows ``(m, num_nodes)`` of the whole
-        lattice, the same on every rank (collective)."""
+        lattice, the same on every rank (collective), or on ``root`` alone (elsewhere ``(m, 0)``)."""
+        if root is not None and self._recv is not None and self.comm.rank != root:
+            for k in range(x.shape[0]):
+                self.comm.Gatherv(np.ascontiguousarray(x[k, : self.n_owned]), None, root=root)
+            return np.empty((x.shape[0], 0))
         out = np.empty((x.shape[0], self.grid.num_nodes))
         for k in range(x.shape[0]):
             if self._recv is None:
                 np.take(x[k], self._order, out=out[k])
+            elif root is not None:
+                self.comm.Gatherv(np.ascontiguousarray(x[k, : self.n_owned]), [self._recv, self._counts], root=root)
+                np.take(self._recv, self._order, out=out[k])
             else:
                 self.comm.Allgatherv(np.ascontiguousarray(x[k, : self.n_owned]), [self._recv, self._counts])
                 np.take(self._recv, self._order, out=out[k])
@@ -568,12 +575,13 @@ class DolfinxFluidSpaces:
 
     # -- lattice order (output, checkpoints) ----------------------------------------------------
 
-    def to_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
+    def to_lattice(self, x: FloatArray, space: str = "velocity", root: int | None = None) -> FloatArray:
         """A local array ``(n,)`` or rows ``(m, n)`` as the global array in lattice order
-        (``(num_nodes,)`` or ``(m, num_nodes)``), the same on every rank (collective)."""
+        (``(num_nodes,)`` or ``(m, num_nodes)``), the same on every rank (collective); with
+        ``root``, on that rank only (the others get rows of no entries)."""
         sp = self._space(space)
         xx, one = _rows(x, sp.n, "x")
-        out = sp.gather(xx)
+        out = sp.gather(xx, root)
         return out[0] if one else out
 
     def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:

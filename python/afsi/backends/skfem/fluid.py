@@ -386,8 +386,9 @@ class BoxFluidSpaces:
         its owned entries over its ranks), e.g. ``inner(u, mass(u))``."""
         return float(np.sum(np.asarray(x) * np.asarray(y)))
 
-    def to_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
-        """Vectors in lattice order (for output and checkpoints): here they already are."""
+    def to_lattice(self, x: FloatArray, space: str = "velocity", root: int | None = None) -> FloatArray:
+        """Vectors in lattice order (for output and checkpoints): here they already are (one
+        process: ``root`` is this one)."""
         return np.asarray(x, dtype=float)
 
     def from_lattice(self, x: FloatArray, space: str = "velocity") -> FloatArray:
