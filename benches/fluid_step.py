@@ -105,7 +105,8 @@ def _timed(fluid, phase_times, clock):
             if attr == "_mass" and hasattr(h, "solve_gradient"):
                 # the gradient and the mass solve in one operator (fast diagonalization; otherwise
                 # it calls the two timed ones)
-                h.solve_gradient = wrap(h.solve_gradient, "gradient + mass solve") if h._fd is not None else h.solve_gradient
+                one_operator = getattr(h, "_fd", None) is not None or hasattr(h, "fd")  # else it calls the timed two
+                h.solve_gradient = wrap(h.solve_gradient, "gradient + mass solve") if one_operator else h.solve_gradient
 
 
 def backends(args) -> None:

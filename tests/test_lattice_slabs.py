@@ -75,6 +75,9 @@ def test_solves_equal_the_box_spaces(pair, rng):
         assert rel(got, want) < 1e-13, (space, alpha, beta, fs)
     with pytest.raises(ValueError, match="unknown solver 'direct'"):
         s.helmholtz("velocity", 1.0, 1.0, faces, "direct", lift=False)
+    bcs = {f: ("noslip",) for f in s.faces}
+    with pytest.raises(ValueError, match="unknown solver 'cg'; valid: auto, fastdiag .PETSc's cg, amg and direct are the assembled fluid's"):
+        ProjectionFluid(s, 1.0, 0.01, 0.01, bcs, solver="cg")
 
 
 def test_a_channel_flow_steps_as_on_the_box_spaces():

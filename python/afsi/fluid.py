@@ -110,7 +110,8 @@ class ProjectionFluid:
         if convection_form not in CONVECTION_FORMS:
             raise ValueError(f"fluid: unknown convection form {convection_form!r}; valid: {', '.join(CONVECTION_FORMS)}")
         if solver not in spaces.SOLVERS:
-            raise ValueError(f"fluid: unknown solver {solver!r}; valid: {', '.join(spaces.SOLVERS)}")
+            hint = getattr(spaces, "OTHER_SOLVERS", "")  # where the other strategies are
+            raise ValueError(f"fluid: unknown solver {solver!r}; valid: {', '.join(spaces.SOLVERS)}{' (' + hint + ')' if hint else ''}")
         self.spaces = s = spaces
         self.rho, self.mu, self.dt = float(rho), float(mu) if viscosity else 0.0, float(dt)
         self.scheme, self.convection, self.convection_scheme = scheme, bool(convection), convection_scheme

@@ -375,6 +375,7 @@ class SlabFluidSpaces:
 
     SOLVERS = SOLVERS
     AUTO_SOLVER = "fastdiag"
+    OTHER_SOLVERS = "PETSc's cg, amg and direct are the assembled fluid's: fluid.kernels = \"assembled\""
     kernels = "lattice"
 
     def __init__(self, lower: Sequence[float], upper: Sequence[float], cells: Sequence[int], order: int = 2, comm: Any | None = None) -> None:
