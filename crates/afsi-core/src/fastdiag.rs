@@ -299,6 +299,68 @@ pub(crate) fn banded_lines<'f>(
     });
 }
 
+/// The pure mass operator's factors (`beta = 0`): the LDL^T factors of each axis' free 1D mass
+/// matrix, the first axis' scaled by `alpha`.
+pub(crate) fn mass_factors(grid: &Grid, axes: &[AxisBasis], alpha: f64, h: &[f64]) -> Result<Vec<LineFactors>, CoreError> {
+    let p = grid.order();
+    (0..grid.dim())
+        .map(|a| {
+            let (m1, _) = mass_stiffness_1d(grid.cells()[a], p, h[a])?;
+            let fr = &axes[a].free;
+            let s = if a == 0 { alpha } else { 1.0 };
+            Ok(ldl_banded(fr.len(), p, |i, k| if i >= k { s * m1[(fr[i], fr[i - k])] } else { 0.0 }))
+        })
+        .collect()
+}
+
+/// The banded solve along axis `b`, mode by mode: its free 1D mass and stiffness matrices as bands
+/// (`band[k][i] = A[i, i - k]`), and the singularity threshold of the operator's eigenvalues.
+pub(crate) struct Lines<'a> {
+    mband: Vec<Vec<f64>>,
+    kband: Vec<Vec<f64>>,
+    lambda: &'a [f64],
+    alpha: f64,
+    beta: f64,
+    tiny: f64,
+    p: usize,
+}
+
+/// One mode's line: the LDL^T factors (sub-diagonals, inverse diagonal), or, for a singular
+/// operator's mode, the inverse eigenvalues along the line (0 for the null one).
+pub(crate) type ModeFactors = (Vec<Vec<f64>>, Vec<f64>, Option<Vec<f64>>);
+
+impl<'a> Lines<'a> {
+    pub(crate) fn new(grid: &Grid, axes: &'a [AxisBasis], b: usize, alpha: f64, beta: f64, h: &[f64]) -> Result<Lines<'a>, CoreError> {
+        let p = grid.order();
+        let (m1, k1) = mass_stiffness_1d(grid.cells()[b], p, h[b])?;
+        let free = &axes[b].free;
+        let n = free.len();
+        let band = |a: &Mat<f64>| -> Vec<Vec<f64>> { (0..=p).map(|k| (0..n).map(|i| if i >= k { a[(free[i], free[i - k])] } else { 0.0 }).collect()).collect() };
+        // Scale of the operator's eigenvalues, for the singularity test.
+        let lmax: f64 = axes.iter().map(|ax| ax.lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()))).sum();
+        Ok(Lines { mband: band(&m1), kband: band(&k1), lambda: &axes[b].lambda, alpha, beta, tiny: 1e-10 * (alpha + beta * lmax), p })
+    }
+
+    /// The line of the mode whose transverse eigenvalues sum to `lt`.
+    pub(crate) fn mode(&self, lt: f64) -> ModeFactors {
+        let (alpha, beta, tiny, n, p) = (self.alpha, self.beta, self.tiny, self.lambda.len(), self.p);
+        if self.lambda.iter().any(|&lb| (alpha + beta * (lt + lb)).abs() <= tiny) {
+            let inv = self.lambda.iter().map(|&lb| {
+                let s = alpha + beta * (lt + lb);
+                if s.abs() <= tiny {
+                    0.0
+                } else {
+                    1.0 / s
+                }
+            });
+            return (vec![vec![0.0; n]; p], vec![0.0; n], Some(inv.collect()));
+        }
+        let c = alpha + beta * lt;
+        let f = ldl_banded(n, p, |i, k| c * self.mband[k][i] + beta * self.kband[k][i]);
+        (f.l, f.dinv, None)
+    }
+}
+
 /// Extents of a C-order tensor before, at and after `axis`.
 pub(crate) fn split_dims(dims: &[usize], axis: usize) -> (usize, usize, usize) {
     (dims[..axis].iter().product(), dims[axis], dims[axis + 1..].iter().product())
@@ -326,10 +388,6 @@ impl FastDiag {
         let b = (0..d).fold(0, |best, a| if nf[a] > nf[best] { a } else { best });
         let (pre, n, post) = split_dims(&nf, b);
         let p = grid.order();
-        let (m1, k1) = mass_stiffness_1d(grid.cells()[b], p, h[b])?;
-        let free = &axes[b].free;
-        let mband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { m1[(free[i], free[i - k])] } else { 0.0 }).collect()).collect();
-        let kband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { k1[(free[i], free[i - k])] } else { 0.0 }).collect()).collect();
         // Transverse eigenvalue sum of mode (pre, q).
         let lam_t = |pi: usize, q: usize| -> f64 {
             let mut acc = 0.0;
@@ -345,9 +403,6 @@ impl FastDiag {
             }
             acc
         };
-        // Scale of the operator's eigenvalues, for the singularity test.
-        let lmax: f64 = axes.iter().map(|ax| ax.lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()))).sum();
-        let tiny = 1e-10 * (alpha + beta * lmax);
         let shape = grid.shape();
         let total = pre * n * post;
         let unknowns: Vec<usize> = (0..total)
@@ -368,37 +423,14 @@ impl FastDiag {
         }
         let scratch = Default::default();
         if beta == 0.0 {
-            let kron = (0..d)
-                .map(|a| {
-                    let (m1, _) = mass_stiffness_1d(grid.cells()[a], p, h[a])?;
-                    let fr = &axes[a].free;
-                    let s = if a == 0 { alpha } else { 1.0 };
-                    Ok(ldl_banded(fr.len(), p, |i, k| if i >= k { s * m1[(fr[i], fr[i - k])] } else { 0.0 }))
-                })
-                .collect::<Result<Vec<_>, CoreError>>()?;
+            let kron = mass_factors(grid, &axes, alpha, &h)?;
             let banded = BandedAxis { axis: b, p, l: vec![], dinv: vec![], eig_lines: vec![] };
             return Ok(FastDiag { grid: grid.clone(), alpha, beta, axes, banded, kron: Some(kron), unknowns, unknown_of, singular: false, scratch });
         }
         let modes: Vec<(usize, usize)> = (0..pre).flat_map(|pi| (0..post).map(move |q| (pi, q))).collect();
         // Per mode: the factors, or the eigen-line for a singular mode.
-        type Factors = (Vec<Vec<f64>>, Vec<f64>, Option<Vec<f64>>);
-        let factors: Vec<Factors> = modes
-            .par_iter()
-            .map(|&(pi, q)| {
-                let lt = lam_t(pi, q);
-                let lam_b = &axes[b].lambda;
-                if lam_b.iter().any(|&lb| (alpha + beta * (lt + lb)).abs() <= tiny) {
-                    let inv = lam_b.iter().map(|&lb| {
-                        let s = alpha + beta * (lt + lb);
-                        if s.abs() <= tiny { 0.0 } else { 1.0 / s }
-                    });
-                    return (vec![vec![0.0; n]; p], vec![0.0; n], Some(inv.collect()));
-                }
-                let c = alpha + beta * lt;
-                let f = ldl_banded(n, p, |i, k| c * mband[k][i] + beta * kband[k][i]);
-                (f.l, f.dinv, None)
-            })
-            .collect();
+        let lines = Lines::new(grid, &axes, b, alpha, beta, &h)?;
+        let factors: Vec<ModeFactors> = modes.par_iter().map(|&(pi, q)| lines.mode(lam_t(pi, q))).collect();
         let mut l = vec![vec![0.0; total]; p];
         let mut dinv = vec![0.0; total];
         let mut eig_lines = Vec::new();

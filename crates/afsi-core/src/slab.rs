@@ -22,7 +22,7 @@
 //! (set-up is O(n^3) per axis on the 1D matrices, the same on every rank).
 
 use crate::error::CoreError;
-use crate::fastdiag::{banded_lines, contract, ldl_banded, mass_stiffness_1d, split_dims, AxisBasis, Boundary, LineFactors};
+use crate::fastdiag::{banded_lines, contract, mass_factors, split_dims, AxisBasis, Boundary, LineFactors, Lines, ModeFactors};
 use crate::grid::Grid;
 use rayon::prelude::*;
 
@@ -112,19 +112,9 @@ impl SlabFastDiag {
             unknown_of[l] = j;
         }
         if beta == 0.0 {
-            let kron = (0..d)
-                .map(|a| {
-                    let (m1, _) = mass_stiffness_1d(grid.cells()[a], p, h[a])?;
-                    let fr = &axes[a].free;
-                    let s = if a == 0 { alpha } else { 1.0 };
-                    Ok(ldl_banded(fr.len(), p, |i, k| if i >= k { s * m1[(fr[i], fr[i - k])] } else { 0.0 }))
-                })
-                .collect::<Result<Vec<_>, CoreError>>()?;
+            let kron = mass_factors(grid, &axes, alpha, &h)?;
             return Ok(SlabFastDiag::assemble(grid, alpha, beta, axes, planes, (f0, f1), modes, (Some(kron), vec![], vec![], vec![], false), unknowns, unknown_of));
         }
-        let (m1, k1) = mass_stiffness_1d(grid.cells()[0], p, h[0])?;
-        let mband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { m1[(free0[i], free0[i - k])] } else { 0.0 }).collect()).collect();
-        let kband: Vec<Vec<f64>> = (0..=p).map(|k| (0..n).map(|i| if i >= k { k1[(free0[i], free0[i - k])] } else { 0.0 }).collect()).collect();
         // Transverse eigenvalue sum of local mode q: axis 1's mode modes.0 + q / rest, then the rest.
         let lam_t = |q: usize| -> f64 {
             let mut acc = axes[1].lambda[modes.0 + q / rest];
@@ -135,30 +125,10 @@ impl SlabFastDiag {
             }
             acc
         };
-        let lmax: f64 = axes.iter().map(|ax| ax.lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()))).sum();
-        let tiny = 1e-10 * (alpha + beta * lmax);
-        type Factors = (Vec<Vec<f64>>, Vec<f64>, Option<Vec<f64>>);
-        let factors: Vec<Factors> = (0..post)
-            .into_par_iter()
-            .map(|q| {
-                let lt = lam_t(q);
-                let lam_b = &axes[0].lambda;
-                if lam_b.iter().any(|&lb| (alpha + beta * (lt + lb)).abs() <= tiny) {
-                    let inv = lam_b.iter().map(|&lb| {
-                        let s = alpha + beta * (lt + lb);
-                        if s.abs() <= tiny {
-                            0.0
-                        } else {
-                            1.0 / s
-                        }
-                    });
-                    return (vec![vec![0.0; n]; p], vec![0.0; n], Some(inv.collect()));
-                }
-                let c = alpha + beta * lt;
-                let f = ldl_banded(n, p, |i, k| c * mband[k][i] + beta * kband[k][i]);
-                (f.l, f.dinv, None)
-            })
-            .collect();
+        let factors: Vec<ModeFactors> = {
+            let lines = Lines::new(grid, &axes, 0, alpha, beta, &h)?;
+            (0..post).into_par_iter().map(|q| lines.mode(lam_t(q))).collect()
+        };
         let mut l = vec![vec![0.0; n * post]; p];
         let mut dinv = vec![0.0; n * post];
         let mut eig_lines = Vec::new();

@@ -75,7 +75,8 @@ def extended_cells(cuts: Sequence[int], rank: int) -> tuple[int, int]:
     return lo, min(cuts[rank + 1] + 1, cuts[-1])
 
 
-def sparse_identity(n: int):
+def _identity(n: int):
+    """The identity as a sparse factor of a Kronecker product (applied as a copy)."""
     import scipy.sparse as sparse
 
     return sparse.identity(n, format="csr")
@@ -184,7 +185,6 @@ class _Slab:
         # the extended planes (extended_cells) and their halo planes below and above the slab
         ext = [extended_cells(cuts, r) for r in range(size)]
         self.halo = [(k * (cuts[r] - ext[r][0]), k * (ext[r][1] - cuts[r + 1])) for r in range(size)]
-        self.ext_first = k * ext[rank][0]
         self.ext_planes = k * (ext[rank][1] - ext[rank][0]) + 1
 
     def points(self) -> FloatArray:
@@ -305,26 +305,15 @@ class SlabHelmholtz:
             return self.solve(sp_.gradient(p))
         dim, sv, sq = sp_.dim, sp_._v, sp_._q
         if self._mass_gradient is None:
-            factors = []
-            for a, (ax, kind) in enumerate(zip(sp_._axes, self._kinds)):
-                n = ax.Mv.shape[0]
-                free = np.arange(int(kind[0] == "dirichlet"), n - int(kind[1] == "dirichlet"))
-                mff = ax.Mv[free][:, free].toarray() * (self.alpha if a == 0 else 1.0)
-                pair = []
-                for g1 in ((-ax.D.T).toarray(), ax.N.T.toarray()):
-                    f = np.zeros(g1.shape)
-                    f[free] = np.linalg.solve(mff, g1[free])
-                    pair.append(f)
-                factors.append(pair)
+            from afsi.backends.skfem.fluid import mass_gradient_factors
+
+            factors = mass_gradient_factors(sp_._axes, self._kinds, self.alpha)
             nq = sq.owned_planes
-            across = [
-                core.KronOperator([sparse_identity(nq)] + [factors[a][0 if a == c else 1] for a in range(1, dim)]) if dim > 1 else None
-                for c in range(dim)
-            ]
+            across = [core.KronOperator([_identity(nq)] + [factors[a][0 if a == c else 1] for a in range(1, dim)]) for c in range(dim)]
             rest = int(np.prod(sv.shape[2:])) if dim > 2 else 1
             nvy = sv.shape[1]
             y0, y1 = _blocks(nvy, sv.size)[sv.rank]
-            along_x = [core.KronOperator([factors[0][0 if c == 0 else 1], sparse_identity((y1 - y0) * rest)]) for c in range(dim)]
+            along_x = [core.KronOperator([factors[0][0 if c == 0 else 1], _identity((y1 - y0) * rest)]) for c in range(dim)]
             to_lines = _Transpose(sp_, [c // sq.plane for c in sq.owned_counts], _blocks(nvy, sv.size), rest)
             to_slabs = _Transpose(sp_, [c // sv.plane for c in sv.owned_counts], _blocks(nvy, sv.size), rest)
             self._mass_gradient = (across, along_x, to_lines, to_slabs)

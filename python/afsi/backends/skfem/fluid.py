@@ -101,6 +101,26 @@ class _Axis:
         self.D = _derivative_form.assemble(vb, pb).tocsr()[ip][:, iv]
 
 
+def mass_gradient_factors(axes: Sequence[_Axis], kinds: Sequence[tuple[str, str]], alpha: float) -> list[list[FloatArray]]:
+    """The dense 1D factors of the velocity mass solve of the pressure gradient, ``alpha M`` on the
+    DoFs off the Dirichlet faces: per axis, ``M_a^-1 G_a`` with ``G_a = -D_a^T`` (along the
+    component) and ``N_a^T`` (across it), ``M_a`` the axis' free 1D mass (scaled by ``alpha`` on
+    the first axis), zero rows on Dirichlet ends. ``M^-1 G_c`` is the Kronecker product of the
+    axes' factors, "along" on axis ``c``."""
+    factors = []
+    for a, (ax, kind) in enumerate(zip(axes, kinds)):
+        n = ax.Mv.shape[0]
+        free = np.arange(int(kind[0] == "dirichlet"), n - int(kind[1] == "dirichlet"))
+        mff = ax.Mv[free][:, free].toarray() * (alpha if a == 0 else 1.0)
+        pair = []
+        for g1 in ((-ax.D.T).toarray(), ax.N.T.toarray()):
+            f = np.zeros(g1.shape)
+            f[free] = np.linalg.solve(mff, g1[free])
+            pair.append(f)
+        factors.append(pair)
+    return factors
+
+
 def _kron_all(factors: Sequence[sp.spmatrix]) -> sp.csr_matrix:
     return functools.reduce(lambda a, b: sp.kron(a, b, format="csr"), factors).tocsr()
 
@@ -165,19 +185,7 @@ class _Helmholtz:
         if self._fd is None or self.space != "velocity" or self._beta != 0.0:
             return self.solve(self.spaces.gradient(p))
         if self._mass_gradient is None:
-            axes = self.spaces.axes
-            factors = []
-            for a, (ax, kind) in enumerate(zip(axes, self._kinds)):
-                n = ax.Mv.shape[0]
-                free = np.arange(int(kind[0] == "dirichlet"), n - int(kind[1] == "dirichlet"))
-                mff = ax.Mv[free][:, free].toarray() * (self._alpha if a == 0 else 1.0)
-                along, across = (-ax.D.T).toarray(), ax.N.T.toarray()
-                pair = []
-                for g1 in (along, across):
-                    f = np.zeros(g1.shape)
-                    f[free] = np.linalg.solve(mff, g1[free])
-                    pair.append(f)
-                factors.append(pair)
+            factors = mass_gradient_factors(self.spaces.axes, self._kinds, self._alpha)
             dim = self.spaces.dim
             self._mass_gradient = [core.KronOperator([factors[a][0 if a == c else 1] for a in range(dim)]) for c in range(dim)]
         x = np.empty((len(self._mass_gradient), self._mass_gradient[0].shape[0]))
