@@ -9,8 +9,8 @@ dolfinx's partition of the box mesh.
 It is the dolfinx back end's fluid for ``fluid.kernels = "assembled"``, an implementation of the box
 spaces independent of the lattice kernels (UFL forms compiled by FFCx, PETSc's solvers): the tests
 check the lattice kernels and fast diagonalization against it, and it is the path to PETSc's
-solvers. Its step costs 10x (2D) to 30-40x (3D) one rank of the lattice kernels, so the back
-end's default fluid is :class:`afsi.backends.lattice.SlabFluidSpaces` (``"lattice"``: the box's
+solvers. On one process its step costs 11x (the 2D valve channel) to 42x (a 32^3 box)
+scikit-fem's (benches/fluid_step.py --backends), so the back end's default fluid is :class:`afsi.backends.lattice.SlabFluidSpaces` (``"lattice"``: the box's
 tensor-product kernels on a lattice split in slabs over the ranks).
 
 Layout: a velocity component or a pressure is a numpy array over this rank's **local DoFs** of the
@@ -131,10 +131,6 @@ class _Space:
                 self.comm.Allgatherv(np.ascontiguousarray(x[k, : self.n_owned]), [self._recv, self._counts])
                 np.take(self._recv, self._order, out=out[k])
         return out
-
-    def local(self, x: FloatArray) -> FloatArray:
-        """Rows ``(m, num_nodes)`` of the whole lattice as local arrays ``(m, n)``."""
-        return np.take(x, self.lattice, axis=1)
 
     def result(self, vec: PETSc.Vec, f: fem.Function) -> FloatArray:
         vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
