@@ -10,8 +10,9 @@ It is the dolfinx back end's fluid for ``fluid.kernels = "assembled"``, an imple
 spaces independent of the lattice kernels (UFL forms compiled by FFCx, PETSc's solvers): the tests
 check the lattice kernels and fast diagonalization against it, and it is the path to PETSc's
 solvers. On one process its step costs 11x (the 2D valve channel) to 42x (a 32^3 box)
-scikit-fem's (benches/fluid_step.py --backends), so the back end's default fluid is :class:`afsi.backends.lattice.SlabFluidSpaces` (``"lattice"``: the box's
-tensor-product kernels on a lattice split in slabs over the ranks).
+scikit-fem's (benches/fluid_step.py --backends), so the back end's default fluid is
+:class:`afsi.backends.lattice.SlabFluidSpaces` (``"lattice"``: the box's tensor-product kernels
+on a lattice split in slabs over the ranks).
 
 Layout: a velocity component or a pressure is a numpy array over this rank's **local DoFs** of the
 scalar space ``V`` (Q_k) or ``Q`` (Q1), dolfinx's local order: the owned DoFs first
