@@ -65,6 +65,7 @@ LINT_PATHS := python tests benches examples
 lint: $(DEPS)
 	$(VENV)/bin/ruff check $(LINT_PATHS)
 	$(VENV)/bin/ruff format --check $(LINT_PATHS)
+	cargo fmt --all -- --check
 	cargo clippy -p afsi-core -p afsi-py --all-targets -- -D warnings
 
 test-rust:

@@ -30,12 +30,8 @@ fn bench_case(c: &mut Criterion, group: &str, g: &Grid, m: usize, label: String)
     let mut at_points = vec![0.0; m * 2];
     let mut grp = c.benchmark_group(group);
     grp.sample_size(10).throughput(Throughput::Elements(m as u64));
-    grp.bench_function(BenchmarkId::new("spread", &label), |b| {
-        b.iter(|| plan.spread_add(black_box(&f), 2, &mut lattice).unwrap())
-    });
-    grp.bench_function(BenchmarkId::new("interpolate", &label), |b| {
-        b.iter(|| plan.interpolate_into(black_box(&u), 2, &mut at_points).unwrap())
-    });
+    grp.bench_function(BenchmarkId::new("spread", &label), |b| b.iter(|| plan.spread_add(black_box(&f), 2, &mut lattice).unwrap()));
+    grp.bench_function(BenchmarkId::new("interpolate", &label), |b| b.iter(|| plan.interpolate_into(black_box(&u), 2, &mut at_points).unwrap()));
     let mut resort = plan.clone();
     grp.bench_function(BenchmarkId::new("set_points", &label), |b| b.iter(|| resort.set_points(black_box(&x)).unwrap()));
     grp.finish();

@@ -21,10 +21,7 @@ use rayon::prelude::*;
 fn lagrange(order: usize, x: f64) -> ([f64; 3], [f64; 3]) {
     match order {
         1 => ([1.0 - x, x, 0.0], [-1.0, 1.0, 0.0]),
-        2 => (
-            [2.0 * (x - 0.5) * (x - 1.0), -4.0 * x * (x - 1.0), 2.0 * x * (x - 0.5)],
-            [4.0 * x - 3.0, 4.0 - 8.0 * x, 4.0 * x - 1.0],
-        ),
+        2 => ([2.0 * (x - 0.5) * (x - 1.0), -4.0 * x * (x - 1.0), 2.0 * x * (x - 0.5)], [4.0 * x - 3.0, 4.0 - 8.0 * x, 4.0 * x - 1.0]),
         _ => unreachable!("order 1 or 2"),
     }
 }
@@ -150,12 +147,34 @@ fn convection_form(grid: &Grid, cell: Option<&[f64]>, w: &[f64], u: &[f64], nc: 
 // the same either way.
 
 #[allow(clippy::too_many_arguments)]
-fn row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+fn row_2d<const P: usize, const Q: usize>(
+    tab: &Tables<P, Q>,
+    shape: &[usize],
+    e0: usize,
+    cells1: usize,
+    w: &[f64],
+    u: &[f64],
+    nc: usize,
+    n: usize,
+    skew: bool,
+    win: &mut [&mut [f64]],
+) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         #[target_feature(enable = "avx2")]
         #[allow(clippy::too_many_arguments)]
-        unsafe fn wide<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+        unsafe fn wide<const P: usize, const Q: usize>(
+            tab: &Tables<P, Q>,
+            shape: &[usize],
+            e0: usize,
+            cells1: usize,
+            w: &[f64],
+            u: &[f64],
+            nc: usize,
+            n: usize,
+            skew: bool,
+            win: &mut [&mut [f64]],
+        ) {
             element_row_2d::<P, Q>(tab, shape, e0, cells1, w, u, nc, n, skew, win)
         }
         // SAFETY: the processor has AVX2 (checked just above).
@@ -165,12 +184,34 @@ fn row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e
 }
 
 #[allow(clippy::too_many_arguments)]
-fn row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+fn row_3d<const P: usize, const Q: usize>(
+    tab: &Tables<P, Q>,
+    shape: &[usize],
+    e0: usize,
+    cells: [usize; 2],
+    w: &[f64],
+    u: &[f64],
+    nc: usize,
+    n: usize,
+    skew: bool,
+    win: &mut [&mut [f64]],
+) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         #[target_feature(enable = "avx512f")]
         #[allow(clippy::too_many_arguments)]
-        unsafe fn wider<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+        unsafe fn wider<const P: usize, const Q: usize>(
+            tab: &Tables<P, Q>,
+            shape: &[usize],
+            e0: usize,
+            cells: [usize; 2],
+            w: &[f64],
+            u: &[f64],
+            nc: usize,
+            n: usize,
+            skew: bool,
+            win: &mut [&mut [f64]],
+        ) {
             element_row_3d::<P, Q, 8>(tab, shape, e0, cells, w, u, nc, n, skew, win)
         }
         // SAFETY: the processor has AVX-512F (checked just above).
@@ -180,7 +221,18 @@ fn row_3d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e
     if std::arch::is_x86_feature_detected!("avx2") {
         #[target_feature(enable = "avx2")]
         #[allow(clippy::too_many_arguments)]
-        unsafe fn wide<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+        unsafe fn wide<const P: usize, const Q: usize>(
+            tab: &Tables<P, Q>,
+            shape: &[usize],
+            e0: usize,
+            cells: [usize; 2],
+            w: &[f64],
+            u: &[f64],
+            nc: usize,
+            n: usize,
+            skew: bool,
+            win: &mut [&mut [f64]],
+        ) {
             element_row_3d::<P, Q, 4>(tab, shape, e0, cells, w, u, nc, n, skew, win)
         }
         // SAFETY: the processor has AVX2 (checked just above).
@@ -236,7 +288,18 @@ fn run<const P: usize, const Q: usize>(grid: &Grid, cell: Option<&[f64]>, w: &[f
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn element_row_2d<const P: usize, const Q: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells1: usize, w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+fn element_row_2d<const P: usize, const Q: usize>(
+    tab: &Tables<P, Q>,
+    shape: &[usize],
+    e0: usize,
+    cells1: usize,
+    w: &[f64],
+    u: &[f64],
+    nc: usize,
+    n: usize,
+    skew: bool,
+    win: &mut [&mut [f64]],
+) {
     let k = P - 1;
     let n1 = shape[1];
     let (b0, b1, g0, g1) = (&tab.b[0], &tab.b[1], &tab.g[0], &tab.g[1]);
@@ -330,7 +393,12 @@ fn fma<const L: usize>(acc: &mut [f64; L], c: f64, x: &[f64; L]) {
 /// sharing the partial contractions: 1,416 multiply-adds for P = 3, Q = 4, instead of the 4 x 444
 /// of four separate tensor contractions.
 #[inline(always)]
-fn values_and_gradient_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, x: &[[f64; L]; 27], val: &mut [[f64; L]; NP], grad: &mut [[[f64; L]; NP]; 3]) {
+fn values_and_gradient_3d<const P: usize, const Q: usize, const L: usize>(
+    tab: &Tables<P, Q>,
+    x: &[[f64; L]; 27],
+    val: &mut [[f64; L]; NP],
+    grad: &mut [[[f64; L]; NP]; 3],
+) {
     let (b, g) = (&tab.b, &tab.g);
     let mut xb = [[[[0.0; L]; Q]; P]; P]; // [j0][j1][q2], along axis 2 with values
     let mut xg = [[[[0.0; L]; Q]; P]; P]; // ... with derivatives
@@ -522,7 +590,13 @@ fn gradient_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q
 /// partial contractions. The products `h w_d` are formed as they are used rather than stored,
 /// so that an element's work stays within the first-level cache.
 #[inline(always)]
-fn against_skew_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, y: &[[f64; L]; NP], h: &[[f64; L]; NP], w: &[[[f64; L]; NP]; 3], out: &mut [[f64; L]; 27]) {
+fn against_skew_3d<const P: usize, const Q: usize, const L: usize>(
+    tab: &Tables<P, Q>,
+    y: &[[f64; L]; NP],
+    h: &[[f64; L]; NP],
+    w: &[[[f64; L]; NP]; 3],
+    out: &mut [[f64; L]; 27],
+) {
     let (b, g) = (&tab.b, &tab.g);
     let mut s = [[[[0.0; L]; Q]; Q]; P];
     let mut t = [[[[0.0; L]; Q]; Q]; P];
@@ -577,7 +651,18 @@ fn against_skew_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn element_row_3d<const P: usize, const Q: usize, const L: usize>(tab: &Tables<P, Q>, shape: &[usize], e0: usize, cells: [usize; 2], w: &[f64], u: &[f64], nc: usize, n: usize, skew: bool, win: &mut [&mut [f64]]) {
+fn element_row_3d<const P: usize, const Q: usize, const L: usize>(
+    tab: &Tables<P, Q>,
+    shape: &[usize],
+    e0: usize,
+    cells: [usize; 2],
+    w: &[f64],
+    u: &[f64],
+    nc: usize,
+    n: usize,
+    skew: bool,
+    win: &mut [&mut [f64]],
+) {
     let k = P - 1;
     let (n1, n2) = (shape[1], shape[2]);
     let nq = Q * Q * Q;
@@ -764,7 +849,10 @@ mod tests {
     #[test]
     fn a_field_convecting_itself_matches_brute_force_quadrature() {
         // w and u the same slice: the values at the points are computed once (3D).
-        for grid in [Grid::new(&[0.0, 0.0, 0.0], &[1.0, 2.0, 0.5], &[3, 2, 2], 2).unwrap(), Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0], &[2, 3, 2], 1).unwrap()] {
+        for grid in [
+            Grid::new(&[0.0, 0.0, 0.0], &[1.0, 2.0, 0.5], &[3, 2, 2], 2).unwrap(),
+            Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 1.0], &[2, 3, 2], 1).unwrap(),
+        ] {
             let n = grid.num_nodes();
             let u = field(3 * n, 7);
             for skew in [false, true] {
@@ -780,7 +868,8 @@ mod tests {
 
     #[test]
     fn the_skew_form_does_no_work_on_u() {
-        for grid in [Grid::new(&[0.0, 0.0], &[1.0, 1.0], &[5, 4], 2).unwrap(), Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 2.0], &[3, 2, 4], 2).unwrap()] {
+        for grid in [Grid::new(&[0.0, 0.0], &[1.0, 1.0], &[5, 4], 2).unwrap(), Grid::new(&[0.0, 0.0, 0.0], &[1.0, 1.0, 2.0], &[3, 2, 4], 2).unwrap()]
+        {
             let (d, n) = (grid.dim(), grid.num_nodes());
             let (w, u) = (field(d * n, 5), field(d * n, 8));
             let (mut skew, mut conv) = (vec![0.0; d * n], vec![0.0; d * n]);

@@ -101,16 +101,8 @@ pub struct Plan {
 impl Plan {
     /// Validates and sorts the points (`m * dim` coordinates, row-major).
     pub fn new(grid: &Grid, kernel: Kernel, points: &[f64]) -> Result<Plan, CoreError> {
-        let mut plan = Plan {
-            grid: grid.clone(),
-            kernel,
-            m: 0,
-            s: Vec::new(),
-            perm: Vec::new(),
-            slab_start: Vec::new(),
-            bins: Vec::new(),
-            counts: Vec::new(),
-        };
+        let mut plan =
+            Plan { grid: grid.clone(), kernel, m: 0, s: Vec::new(), perm: Vec::new(), slab_start: Vec::new(), bins: Vec::new(), counts: Vec::new() };
         plan.set_points(points)?;
         Ok(plan)
     }
@@ -281,11 +273,7 @@ impl Plan {
             let nc = 3.min(k - c0);
             let sub_u = extract_columns(u, k, c0, nc);
             let mut sub_out = vec![0.0; self.m * nc];
-            dispatch!(self.grid.dim(), self.kernel, nc, |D, W, K, NC| interp_impl::<D, W, K, NC>(
-                self,
-                &sub_u,
-                &mut sub_out
-            ));
+            dispatch!(self.grid.dim(), self.kernel, nc, |D, W, K, NC| interp_impl::<D, W, K, NC>(self, &sub_u, &mut sub_out));
             add_columns(&sub_out, nc, out, k, c0);
         }
         Ok(())
@@ -302,11 +290,7 @@ impl Plan {
             let nc = 3.min(k - c0);
             let sub_f = extract_columns(f, k, c0, nc);
             let mut sub_out = vec![0.0; self.grid.num_nodes() * nc];
-            dispatch!(self.grid.dim(), self.kernel, nc, |D, W, K, NC| spread_impl::<D, W, K, NC>(
-                self,
-                &sub_f,
-                &mut sub_out
-            ));
+            dispatch!(self.grid.dim(), self.kernel, nc, |D, W, K, NC| spread_impl::<D, W, K, NC>(self, &sub_f, &mut sub_out));
             add_columns(&sub_out, nc, out, k, c0);
         }
         Ok(())
@@ -410,12 +394,7 @@ fn for_rows<const D: usize, const W: usize>(shape: &[usize], i0: &[isize; D], w:
 /// For a stencil that crosses the lattice's edge: calls `row(first_node, outer_weight,
 /// last_axis_weights)` for each run of its nodes on the lattice along the last lattice axis.
 #[inline(always)]
-fn visit_rows<const D: usize, const W: usize>(
-    shape: &[usize],
-    i0: &[isize; D],
-    w: &[[f64; W]; D],
-    mut row: impl FnMut(usize, f64, &[f64]),
-) {
+fn visit_rows<const D: usize, const W: usize>(shape: &[usize], i0: &[isize; D], w: &[[f64; W]; D], mut row: impl FnMut(usize, f64, &[f64])) {
     let last = D - 1;
     // Truncated stencil: keep the nodes on the lattice.
     let mut lo = [0usize; D];
@@ -652,9 +631,7 @@ pub(crate) mod tests {
     pub(crate) fn weights_brute(g: &Grid, k: Kernel, p: &[f64]) -> Vec<f64> {
         let x = g.node_coordinates();
         let d = g.dim();
-        x.chunks(d)
-            .map(|node| (0..d).map(|a| k.phi(g.lattice_coordinate(a, p[a]) - g.lattice_coordinate(a, node[a]))).product())
-            .collect()
+        x.chunks(d).map(|node| (0..d).map(|a| k.phi(g.lattice_coordinate(a, p[a]) - g.lattice_coordinate(a, node[a]))).product()).collect()
     }
 
     fn grids() -> Vec<Grid> {

@@ -22,13 +22,7 @@ pub struct DofMap {
 
 impl DofMap {
     /// From one coordinate (`dim` values, row-major) and one component per DoF.
-    pub fn from_dofs(
-        grid: &Grid,
-        coords: &[f64],
-        components: &[usize],
-        ncomp: usize,
-        tol: f64,
-    ) -> Result<DofMap, CoreError> {
+    pub fn from_dofs(grid: &Grid, coords: &[f64], components: &[usize], ncomp: usize, tol: f64) -> Result<DofMap, CoreError> {
         let d = grid.dim();
         if ncomp == 0 {
             return Err(CoreError::InvalidDofMap("DoF map: ncomp must be at least 1".into()));
@@ -47,9 +41,7 @@ impl DofMap {
         let mut slot = Vec::with_capacity(nodes.len());
         for (dof, (&node, &c)) in nodes.iter().zip(components).enumerate() {
             if c >= ncomp {
-                return Err(CoreError::InvalidDofMap(format!(
-                    "DoF map: DoF {dof} has component {c}, but the space has {ncomp} components"
-                )));
+                return Err(CoreError::InvalidDofMap(format!("DoF map: DoF {dof} has component {c}, but the space has {ncomp} components")));
             }
             let sl = node * ncomp + c;
             if owner[sl] != usize::MAX {
@@ -88,9 +80,10 @@ impl DofMap {
         Self::check_node_coords(d, node_coords)?;
         let n = node_coords.len() / d;
         slot_count(grid, ncomp)?;
-        let ndofs = n.checked_mul(ncomp).filter(|m| m.checked_mul(d).is_some()).ok_or_else(|| {
-            CoreError::InvalidDofMap(format!("DoF map: {n} nodes x {ncomp} components are too many DoFs"))
-        })?;
+        let ndofs = n
+            .checked_mul(ncomp)
+            .filter(|m| m.checked_mul(d).is_some())
+            .ok_or_else(|| CoreError::InvalidDofMap(format!("DoF map: {n} nodes x {ncomp} components are too many DoFs")))?;
         let mut coords = filled(ndofs * d, 0.0)?;
         let mut comps = filled(ndofs, 0usize)?;
         for (node, x) in node_coords.chunks_exact(d).enumerate() {
@@ -105,10 +98,7 @@ impl DofMap {
 
     fn check_node_coords(d: usize, node_coords: &[f64]) -> Result<(), CoreError> {
         if node_coords.len() % d != 0 {
-            return Err(CoreError::Shape(format!(
-                "DoF map: node coordinates must have {d} values per node, got {} values",
-                node_coords.len()
-            )));
+            return Err(CoreError::Shape(format!("DoF map: node coordinates must have {d} values per node, got {} values", node_coords.len())));
         }
         Ok(())
     }
@@ -136,10 +126,7 @@ impl DofMap {
 
     fn check(&self, dofs: usize, lattice: usize) -> Result<(), CoreError> {
         if dofs != self.slot.len() {
-            return Err(CoreError::Shape(format!(
-                "DoF map: expected {} DoF values, got {dofs}",
-                self.slot.len()
-            )));
+            return Err(CoreError::Shape(format!("DoF map: expected {} DoF values, got {dofs}", self.slot.len())));
         }
         if lattice != self.num_nodes * self.ncomp {
             return Err(CoreError::Shape(format!(
@@ -171,9 +158,9 @@ impl DofMap {
 
 /// The number of lattice slots, `num_nodes * ncomp`, or an error where it overflows.
 fn slot_count(grid: &Grid, ncomp: usize) -> Result<usize, CoreError> {
-    grid.num_nodes().checked_mul(ncomp).ok_or_else(|| {
-        CoreError::InvalidDofMap(format!("DoF map: {ncomp} components per node are too many for {} lattice nodes", grid.num_nodes()))
-    })
+    grid.num_nodes()
+        .checked_mul(ncomp)
+        .ok_or_else(|| CoreError::InvalidDofMap(format!("DoF map: {ncomp} components per node are too many for {} lattice nodes", grid.num_nodes())))
 }
 
 /// `vec![value; len]`, or an error (instead of an abort) where the memory cannot be had.

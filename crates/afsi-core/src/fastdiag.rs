@@ -335,7 +335,9 @@ impl<'a> Lines<'a> {
         let (m1, k1) = mass_stiffness_1d(grid.cells()[b], p, h[b])?;
         let free = &axes[b].free;
         let n = free.len();
-        let band = |a: &Mat<f64>| -> Vec<Vec<f64>> { (0..=p).map(|k| (0..n).map(|i| if i >= k { a[(free[i], free[i - k])] } else { 0.0 }).collect()).collect() };
+        let band = |a: &Mat<f64>| -> Vec<Vec<f64>> {
+            (0..=p).map(|k| (0..n).map(|i| if i >= k { a[(free[i], free[i - k])] } else { 0.0 }).collect()).collect()
+        };
         // Scale of the operator's eigenvalues, for the singularity test.
         let lmax: f64 = axes.iter().map(|ax| ax.lambda.iter().fold(0.0f64, |m, v| m.max(v.abs()))).sum();
         Ok(Lines { mband: band(&m1), kband: band(&k1), lambda: &axes[b].lambda, alpha, beta, tiny: 1e-10 * (alpha + beta * lmax), p })
@@ -380,9 +382,7 @@ impl FastDiag {
             )));
         }
         let h: Vec<f64> = (0..d).map(|a| (grid.upper()[a] - grid.lower()[a]) / grid.cells()[a] as f64).collect();
-        let axes = (0..d)
-            .map(|a| AxisBasis::new(grid.cells()[a], grid.order(), h[a], bcs[a]))
-            .collect::<Result<Vec<_>, _>>()?;
+        let axes = (0..d).map(|a| AxisBasis::new(grid.cells()[a], grid.order(), h[a], bcs[a])).collect::<Result<Vec<_>, _>>()?;
         let nf: Vec<usize> = axes.iter().map(|ax| ax.free.len()).collect();
         // The banded axis: most unknowns, the first such (an outer axis vectorizes best).
         let b = (0..d).fold(0, |best, a| if nf[a] > nf[best] { a } else { best });
@@ -837,7 +837,14 @@ mod tests {
 
     #[test]
     fn bad_1d_matrices_are_errors_not_panics() {
-        for (cells, order, h, what) in [(4, 0, 0.25, "order must be 1 or 2, got 0"), (4, 3, 0.25, "order must be 1 or 2, got 3"), (0, 1, 0.25, "at least one cell"), (4, 2, 0.0, "finite and positive"), (4, 2, f64::NAN, "finite and positive"), (usize::MAX, 2, 1.0, "too many cells")] {
+        for (cells, order, h, what) in [
+            (4, 0, 0.25, "order must be 1 or 2, got 0"),
+            (4, 3, 0.25, "order must be 1 or 2, got 3"),
+            (0, 1, 0.25, "at least one cell"),
+            (4, 2, 0.0, "finite and positive"),
+            (4, 2, f64::NAN, "finite and positive"),
+            (usize::MAX, 2, 1.0, "too many cells"),
+        ] {
             let e = mass_stiffness_1d(cells, order, h).unwrap_err();
             assert!(matches!(e, CoreError::InvalidGrid(_)), "{e:?}");
             assert!(e.to_string().contains(what), "{e}");

@@ -41,22 +41,11 @@ impl Grid {
         if !(order == 1 || order == 2) {
             return Err(CoreError::InvalidGrid(format!("grid: velocity order must be 1 or 2, got {order}")));
         }
-        let mut g = Grid {
-            dim,
-            lower: [0.0; 3],
-            upper: [0.0; 3],
-            cells: [1; 3],
-            order,
-            shape: [1; 3],
-            spacing: [1.0; 3],
-            inv_spacing: [1.0; 3],
-        };
+        let mut g = Grid { dim, lower: [0.0; 3], upper: [0.0; 3], cells: [1; 3], order, shape: [1; 3], spacing: [1.0; 3], inv_spacing: [1.0; 3] };
         for a in 0..dim {
             let (lo, hi, n) = (lower[a], upper[a], cells[a]);
             if !(lo.is_finite() && hi.is_finite() && hi > lo) {
-                return Err(CoreError::InvalidGrid(format!(
-                    "grid: axis {a} needs finite bounds with lower < upper, got [{lo}, {hi}]"
-                )));
+                return Err(CoreError::InvalidGrid(format!("grid: axis {a} needs finite bounds with lower < upper, got [{lo}, {hi}]")));
             }
             if n == 0 {
                 return Err(CoreError::InvalidGrid(format!("grid: axis {a} needs at least one cell, got 0")));
@@ -166,10 +155,7 @@ impl Grid {
     pub fn locate(&self, coords: &[f64], tol: f64) -> Result<Vec<usize>, CoreError> {
         let d = self.dim;
         if coords.len() % d != 0 {
-            return Err(CoreError::Shape(format!(
-                "locate: coordinates must have {d} values per DoF, got {} values",
-                coords.len()
-            )));
+            return Err(CoreError::Shape(format!("locate: coordinates must have {d} values per DoF, got {} values", coords.len())));
         }
         if !(tol.is_finite() && (0.0..0.5).contains(&tol)) {
             return Err(CoreError::Shape(format!("locate: tolerance must be in [0, 0.5) lattice spacings, got {tol}")));
@@ -181,11 +167,7 @@ impl Grid {
                 let s = self.lattice_coordinate(a, p[a]);
                 let last = (self.shape[a] - 1) as f64;
                 if !(s >= -tol && s <= last + tol) {
-                    return Err(CoreError::NotOnLattice(format!(
-                        "DoF {dof} at {} is outside the box {}",
-                        fmt_point(p),
-                        self.describe_box()
-                    )));
+                    return Err(CoreError::NotOnLattice(format!("DoF {dof} at {} is outside the box {}", fmt_point(p), self.describe_box())));
                 }
                 let j = s.round();
                 if (s - j).abs() > tol {
@@ -209,10 +191,7 @@ impl Grid {
     pub fn check_points(&self, points: &[f64]) -> Result<usize, CoreError> {
         let d = self.dim;
         if points.len() % d != 0 {
-            return Err(CoreError::Shape(format!(
-                "points must have {d} coordinates each (the grid is {d}D), got {} values",
-                points.len()
-            )));
+            return Err(CoreError::Shape(format!("points must have {d} coordinates each (the grid is {d}D), got {} values", points.len())));
         }
         // Chunks of points checked sequentially (a per-point parallel search costs more than
         // the check); the first bad point of the first bad chunk is the first bad point.

@@ -38,8 +38,7 @@ pub enum Kernel {
 }
 
 /// Every kernel, in the order of [`Kernel::NAMES`].
-pub const ALL_KERNELS: [Kernel; 6] =
-    [Kernel::Linear, Kernel::Ib3, Kernel::Ib4, Kernel::Ib6, Kernel::BSpline3, Kernel::BSpline4];
+pub const ALL_KERNELS: [Kernel; 6] = [Kernel::Linear, Kernel::Ib3, Kernel::Ib4, Kernel::Ib6, Kernel::BSpline3, Kernel::BSpline4];
 
 impl Kernel {
     /// The kernel names accepted by [`Kernel::from_name`].
@@ -49,10 +48,7 @@ impl Kernel {
     pub fn from_name(name: &str) -> Result<Kernel, CoreError> {
         match Self::NAMES.iter().position(|&n| n == name) {
             Some(i) => Ok(ALL_KERNELS[i]),
-            None => Err(CoreError::UnknownKernel(format!(
-                "unknown kernel {name:?}; valid kernels: {}",
-                Self::NAMES.join(", ")
-            ))),
+            None => Err(CoreError::UnknownKernel(format!("unknown kernel {name:?}; valid kernels: {}", Self::NAMES.join(", ")))),
         }
     }
 
@@ -184,10 +180,8 @@ impl KernelFn<6> for Ib6 {
         let r3 = r2 * r;
         let alpha = 28.0;
         let beta = 9.0 / 4.0 - 1.5 * (k + r2) + (22.0 / 3.0 - 7.0 * k) * r - 7.0 / 3.0 * r3;
-        let gamma = 0.25
-            * ((161.0 / 36.0 - 59.0 / 6.0 * k + 5.0 * k * k) * 0.5 * r2
-                + (-109.0 / 24.0 + 5.0 * k) / 3.0 * r2 * r2
-                + 5.0 / 18.0 * r3 * r3);
+        let gamma =
+            0.25 * ((161.0 / 36.0 - 59.0 / 6.0 * k + 5.0 * k * k) * 0.5 * r2 + (-109.0 / 24.0 + 5.0 * k) / 3.0 * r2 * r2 + 5.0 / 18.0 * r3 * r3);
         let disc = (beta * beta - 4.0 * alpha * gamma).max(0.0);
         let pm3 = (-beta + disc.sqrt()) / (2.0 * alpha);
         let kr = k + r2;

@@ -61,10 +61,20 @@ impl SlabFastDiag {
     /// [`crate::FastDiag::new`]) for the slab of lattice planes `planes = (x0, x1)` along axis 0
     /// and the modes `modes = (y0, y1)` of axis 1's unknowns (`0 <= y0 <= y1 <=` its number of
     /// unknowns). The grid needs 2 or 3 axes.
-    pub fn new(grid: &Grid, bcs: &[[Boundary; 2]], alpha: f64, beta: f64, planes: (usize, usize), modes: (usize, usize)) -> Result<SlabFastDiag, CoreError> {
+    pub fn new(
+        grid: &Grid,
+        bcs: &[[Boundary; 2]],
+        alpha: f64,
+        beta: f64,
+        planes: (usize, usize),
+        modes: (usize, usize),
+    ) -> Result<SlabFastDiag, CoreError> {
         let d = grid.dim();
         if d < 2 || bcs.len() != d {
-            return Err(CoreError::Solver(format!("slab fast diagonalization: need a 2D or 3D grid and (lower, upper) for each axis, got {d} axes and {} pairs", bcs.len())));
+            return Err(CoreError::Solver(format!(
+                "slab fast diagonalization: need a 2D or 3D grid and (lower, upper) for each axis, got {d} axes and {} pairs",
+                bcs.len()
+            )));
         }
         if !(alpha.is_finite() && beta.is_finite() && alpha >= 0.0 && beta >= 0.0 && alpha + beta > 0.0) {
             return Err(CoreError::Solver(format!(
@@ -73,7 +83,10 @@ impl SlabFastDiag {
         }
         let shape = grid.shape().to_vec();
         if !(planes.0 < planes.1 && planes.1 <= shape[0]) {
-            return Err(CoreError::Solver(format!("slab fast diagonalization: planes {planes:?} are not a non-empty range of the {} planes", shape[0])));
+            return Err(CoreError::Solver(format!(
+                "slab fast diagonalization: planes {planes:?} are not a non-empty range of the {} planes",
+                shape[0]
+            )));
         }
         let h: Vec<f64> = (0..d).map(|a| (grid.upper()[a] - grid.lower()[a]) / grid.cells()[a] as f64).collect();
         let axes = (0..d).map(|a| AxisBasis::new(grid.cells()[a], grid.order(), h[a], bcs[a])).collect::<Result<Vec<_>, _>>()?;
@@ -113,7 +126,18 @@ impl SlabFastDiag {
         }
         if beta == 0.0 {
             let kron = mass_factors(grid, &axes, alpha, &h)?;
-            return Ok(SlabFastDiag::assemble(grid, alpha, beta, axes, planes, (f0, f1), modes, (Some(kron), vec![], vec![], vec![], false), unknowns, unknown_of));
+            return Ok(SlabFastDiag::assemble(
+                grid,
+                alpha,
+                beta,
+                axes,
+                planes,
+                (f0, f1),
+                modes,
+                (Some(kron), vec![], vec![], vec![], false),
+                unknowns,
+                unknown_of,
+            ));
         }
         // Transverse eigenvalue sum of local mode q: axis 1's mode modes.0 + q / rest, then the rest.
         let lam_t = |q: usize| -> f64 {
@@ -289,7 +313,14 @@ impl SlabFastDiag {
             return Ok(());
         }
         let (l, dinv) = (&self.l, &self.dinv);
-        banded_lines(input, output, (m, n, post), self.p, |k, _, q0, i, w| &l[k - 1][i * post + q0..i * post + q0 + w], |_, q0, i, w| &dinv[i * post + q0..i * post + q0 + w]);
+        banded_lines(
+            input,
+            output,
+            (m, n, post),
+            self.p,
+            |k, _, q0, i, w| &l[k - 1][i * post + q0..i * post + q0 + w],
+            |_, q0, i, w| &dinv[i * post + q0..i * post + q0 + w],
+        );
         let v = &self.axes[0].v;
         for r in 0..m {
             for (q, inv) in &self.eig_lines {
@@ -353,7 +384,8 @@ mod tests {
         let nf = probe.unknowns_per_axis();
         let rest: usize = nf[2..].iter().product();
         let modes: Vec<(usize, usize)> = (0..ranks).map(|r| (nf[1] * r / ranks, nf[1] * (r + 1) / ranks)).collect();
-        let parts: Vec<SlabFastDiag> = (0..ranks).map(|r| SlabFastDiag::new(grid, bcs, alpha, beta, (cuts[r], cuts[r + 1]), modes[r]).unwrap()).collect();
+        let parts: Vec<SlabFastDiag> =
+            (0..ranks).map(|r| SlabFastDiag::new(grid, bcs, alpha, beta, (cuts[r], cuts[r + 1]), modes[r]).unwrap()).collect();
         // stage 1 on each rank, then the transpose to the global (m, nx, n1, rest) tensor
         let mut global = vec![0.0; m * nf[0] * nf[1] * rest];
         for part in &parts {

@@ -198,11 +198,7 @@ impl SolidAssembly {
         }
         check_len("solid: grads (nel * nq * nloc * dim)", grads.len(), nel * nq * nloc * dim)?;
         if let Some(t) = elements.iter().position(|&n| n >= num_nodes) {
-            return Err(CoreError::Shape(format!(
-                "solid: element {} has node {}, but the mesh has {num_nodes} nodes",
-                t / nloc,
-                elements[t]
-            )));
+            return Err(CoreError::Shape(format!("solid: element {} has node {}, but the mesh has {num_nodes} nodes", t / nloc, elements[t])));
         }
         let volumes: Vec<f64> = dx.chunks_exact(nq).map(|w| w.iter().sum()).collect();
         // Incidences by node: a stable counting sort keeps them in increasing element order.
@@ -317,7 +313,15 @@ impl SolidAssembly {
     /// `nq * nloc * dim` (the reference basis gradients at the points), and `maps`, `nel * dim *
     /// dim` (each element's `T_e`, row-major, the inverse of its Jacobian): `g_(e,q,a,j) = sum_k
     /// reference_(q,a,k) T_(e,k,j)`, formed where used instead of stored.
-    pub fn new_affine(dim: usize, num_nodes: usize, nloc: usize, elements: &[usize], reference: &[f64], maps: &[f64], dx: &[f64]) -> Result<Self, CoreError> {
+    pub fn new_affine(
+        dim: usize,
+        num_nodes: usize,
+        nloc: usize,
+        elements: &[usize],
+        reference: &[f64],
+        maps: &[f64],
+        dx: &[f64],
+    ) -> Result<Self, CoreError> {
         if nloc * dim > GRAD_ROOM {
             return Err(CoreError::Shape(format!("solid: {nloc} nodes of dimension {dim} is more than the affine gradients have room for")));
         }
@@ -414,42 +418,38 @@ impl SolidAssembly {
 
     fn kinematics_impl<const D: usize>(&self, u: &[f64], f: &mut [f64], jbar: &mut [f64], first: &mut [(u32, f64)]) {
         let (nloc, nq) = (self.nloc, self.nq);
-        f.par_chunks_mut(nq * D * D)
-            .zip(jbar.par_iter_mut())
-            .zip(first.par_iter_mut())
-            .enumerate()
-            .for_each_init(
-                || vec![0.0; nloc * D],
-                |un, (e, ((fe, jb), fst))| {
-                    for (a, &n) in self.elements[e * nloc..(e + 1) * nloc].iter().enumerate() {
-                        un[a * D..(a + 1) * D].copy_from_slice(&u[n * D..(n + 1) * D]);
-                    }
-                    let mut vol = 0.0;
-                    let mut room = [0.0; GRAD_ROOM];
-                    for q in 0..nq {
-                        let g = self.grad::<D>(e * nq + q, &mut room);
-                        let mut fq = [0.0; 9];
-                        for a in 0..nloc {
-                            for i in 0..D {
-                                let ua = un[a * D + i];
-                                for j in 0..D {
-                                    fq[i * D + j] += ua * g[a * D + j];
-                                }
+        f.par_chunks_mut(nq * D * D).zip(jbar.par_iter_mut()).zip(first.par_iter_mut()).enumerate().for_each_init(
+            || vec![0.0; nloc * D],
+            |un, (e, ((fe, jb), fst))| {
+                for (a, &n) in self.elements[e * nloc..(e + 1) * nloc].iter().enumerate() {
+                    un[a * D..(a + 1) * D].copy_from_slice(&u[n * D..(n + 1) * D]);
+                }
+                let mut vol = 0.0;
+                let mut room = [0.0; GRAD_ROOM];
+                for q in 0..nq {
+                    let g = self.grad::<D>(e * nq + q, &mut room);
+                    let mut fq = [0.0; 9];
+                    for a in 0..nloc {
+                        for i in 0..D {
+                            let ua = un[a * D + i];
+                            for j in 0..D {
+                                fq[i * D + j] += ua * g[a * D + j];
                             }
                         }
-                        for i in 0..D {
-                            fq[i * D + i] += 1.0;
-                        }
-                        let j = det::<D>(&fq);
-                        if fst.0 == u32::MAX && !(j > 0.0 && j.is_finite()) {
-                            *fst = (q as u32, j);
-                        }
-                        vol += j * self.dx[e * nq + q];
-                        fe[q * D * D..(q + 1) * D * D].copy_from_slice(&fq[..D * D]);
                     }
-                    *jb = vol / self.volumes[e];
-                },
-            );
+                    for i in 0..D {
+                        fq[i * D + i] += 1.0;
+                    }
+                    let j = det::<D>(&fq);
+                    if fst.0 == u32::MAX && !(j > 0.0 && j.is_finite()) {
+                        *fst = (q as u32, j);
+                    }
+                    vol += j * self.dx[e * nq + q];
+                    fe[q * D * D..(q + 1) * D * D].copy_from_slice(&fq[..D * D]);
+                }
+                *jb = vol / self.volumes[e];
+            },
+        );
     }
 
     /// The nodal force `b` (`num_nodes * dim`, node-major) from the stress `P` at the points
@@ -991,7 +991,8 @@ mod tests {
                 for q in 0..nq {
                     for a in 0..nloc {
                         for j in 0..d {
-                            grads[((e * nq + q) * nloc + a) * d + j] = (0..d).map(|k| reference[(q * nloc + a) * d + k] * maps[(e * d + k) * d + j]).sum();
+                            grads[((e * nq + q) * nloc + a) * d + j] =
+                                (0..d).map(|k| reference[(q * nloc + a) * d + k] * maps[(e * d + k) * d + j]).sum();
                         }
                     }
                 }

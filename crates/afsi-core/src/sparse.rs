@@ -93,10 +93,7 @@ impl SymmetricFactor {
             return Err(pattern_error(format!("sparse pattern: no diagonal entry in row {j}")));
         }
         let sym = SymbolicSparseColMatRef::new_checked(n, n, &col_ptr, None, &row_idx);
-        let params = CholeskySymbolicParams {
-            supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
-            ..Default::default()
-        };
+        let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL, ..Default::default() };
         let symbolic = factorize_symbolic_cholesky(sym, Side::Upper, SymmetricOrdering::Amd, params)
             .map_err(|e| CoreError::Solver(format!("sparse symbolic factorization failed: {e:?}")))?;
         let len_val = symbolic.len_val();
@@ -141,10 +138,7 @@ impl SymmetricFactor {
         if let Some(k) = self.values.iter().position(|v| !v.is_finite()) {
             return Err(CoreError::Solver(format!("sparse factorization: entry {} of the matrix is not finite", self.take[k])));
         }
-        let a = SparseColMatRef::new(
-            SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.col_ptr, None, &self.row_idx),
-            &self.values,
-        );
+        let a = SparseColMatRef::new(SymbolicSparseColMatRef::new_checked(self.n, self.n, &self.col_ptr, None, &self.row_idx), &self.values);
         let params: Spec<LbltParams, f64> = Default::default();
         let req = self.symbolic.factorize_numeric_intranode_lblt_scratch::<f64>(Par::Seq, params);
         let mut buf = MemBuffer::new(req);
@@ -200,7 +194,13 @@ impl SymmetricFactor {
                 if det == 0.0 {
                     return Err(CoreError::Solver(format!("sparse factorization: the matrix is singular (a zero 2x2 pivot at {k})")));
                 }
-                negative += if det < 0.0 { 1 } else if d[k] < 0.0 { 2 } else { 0 };
+                negative += if det < 0.0 {
+                    1
+                } else if d[k] < 0.0 {
+                    2
+                } else {
+                    0
+                };
                 k += 2;
             } else {
                 if d[k] == 0.0 {

@@ -37,7 +37,11 @@ impl Banded {
     /// From compressed sparse rows (`indptr` of `rows + 1` offsets, column `indices`, `data`).
     /// The band of a row is the range of its columns; explicit zeros are allowed.
     pub fn from_csr(rows: usize, cols: usize, indptr: &[usize], indices: &[usize], data: &[f64]) -> Result<Banded, CoreError> {
-        if indptr.len() != rows + 1 || indices.len() != data.len() || indptr.last().copied() != Some(indices.len()) || indptr.windows(2).any(|w| w[0] > w[1]) {
+        if indptr.len() != rows + 1
+            || indices.len() != data.len()
+            || indptr.last().copied() != Some(indices.len())
+            || indptr.windows(2).any(|w| w[0] > w[1])
+        {
             return Err(CoreError::Shape(format!(
                 "banded operator: inconsistent CSR arrays for {rows} rows ({} offsets, {} indices, {} values)",
                 indptr.len(),
@@ -294,7 +298,19 @@ mod tests {
 
     fn pseudo(r: usize, c: usize, seed: usize, band: usize) -> Vec<Vec<f64>> {
         (0..r)
-            .map(|i| (0..c).map(|j| if (j as isize - (i * c / r) as isize).unsigned_abs() <= band { ((i * 31 + j * 17 + seed) % 13) as f64 - 6.0 } else { 0.0 }).collect())
+            .map(|i| {
+                (0..c)
+                    .map(
+                        |j| {
+                            if (j as isize - (i * c / r) as isize).unsigned_abs() <= band {
+                                ((i * 31 + j * 17 + seed) % 13) as f64 - 6.0
+                            } else {
+                                0.0
+                            }
+                        },
+                    )
+                    .collect()
+            })
             .collect()
     }
 

@@ -11,7 +11,10 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use afsi_core::{CoreError, Kernel};
 use numpy::ndarray::Dim;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArrayDyn,
+    PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
@@ -22,12 +25,7 @@ mod exc {
 
     create_exception!(afsi._core, CoreError, PyValueError, "An error of the coupling core (bad arguments to a core routine).");
     create_exception!(afsi._core, GridError, CoreError, "A background grid that cannot be built (bounds, cell counts, order).");
-    create_exception!(
-        afsi._core,
-        DofMapError,
-        CoreError,
-        "A DoF coordinate that is not a lattice point, or a DoF map that does not fit the grid."
-    );
+    create_exception!(afsi._core, DofMapError, CoreError, "A DoF coordinate that is not a lattice point, or a DoF map that does not fit the grid.");
     create_exception!(
         afsi._core,
         OutsideBoxError,
@@ -91,10 +89,7 @@ fn on_pool<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> PyR
             Some(p) => p.clone(),
             None => {
                 let p = Arc::new(
-                    rayon::ThreadPoolBuilder::new()
-                        .num_threads(n)
-                        .build()
-                        .map_err(|e| bad_argument(format!("cannot start {n} threads: {e}")))?,
+                    rayon::ThreadPoolBuilder::new().num_threads(n).build().map_err(|e| bad_argument(format!("cannot start {n} threads: {e}")))?,
                 );
                 pools.insert(n, p.clone());
                 p
@@ -107,10 +102,7 @@ fn on_pool<T: Send>(threads: Option<usize>, f: impl FnOnce() -> T + Send) -> PyR
 fn check_points(grid: &afsi_core::Grid, points: &PyReadonlyArray2<'_, f64>) -> PyResult<()> {
     let cols = points.shape()[1];
     if cols != grid.dim() {
-        return Err(err(CoreError::Shape(format!(
-            "points must have shape (m, {d}) for a {d}D grid, got (m, {cols})",
-            d = grid.dim()
-        ))));
+        return Err(err(CoreError::Shape(format!("points must have shape (m, {d}) for a {d}D grid, got (m, {cols})", d = grid.dim()))));
     }
     Ok(())
 }
@@ -181,13 +173,7 @@ impl PyGrid {
     }
     fn __repr__(&self) -> String {
         let g = &self.inner;
-        format!(
-            "Grid(lower={:?}, upper={:?}, cells={:?}, order={})",
-            g.lower(),
-            g.upper(),
-            g.cells(),
-            g.order()
-        )
+        format!("Grid(lower={:?}, upper={:?}, cells={:?}, order={})", g.lower(), g.upper(), g.cells(), g.order())
     }
 }
 
@@ -205,7 +191,14 @@ fn delta<'py>(py: Python<'py>, kernel_name: &str, r: PyReadonlyArrayDyn<'py, f64
 /// `out = a out - b sum_i c_i x_i + plus` in place (afsi_core::combine).
 #[pyfunction]
 #[pyo3(signature = (out, a, b, terms, plus = None))]
-fn combine(py: Python<'_>, out: Bound<'_, PyArray1<f64>>, a: f64, b: f64, terms: Vec<(f64, PyReadonlyArray1<'_, f64>)>, plus: Option<PyReadonlyArray1<'_, f64>>) -> PyResult<()> {
+fn combine(
+    py: Python<'_>,
+    out: Bound<'_, PyArray1<f64>>,
+    a: f64,
+    b: f64,
+    terms: Vec<(f64, PyReadonlyArray1<'_, f64>)>,
+    plus: Option<PyReadonlyArray1<'_, f64>>,
+) -> PyResult<()> {
     let mut o = out.try_readwrite().map_err(|e| bad_argument(format!("combine: out is not writable: {e}")))?;
     let o = o.as_slice_mut().map_err(|_| bad_argument("combine: out must be contiguous".into()))?;
     let xs: Vec<(f64, &[f64])> = terms
@@ -224,7 +217,13 @@ fn combine(py: Python<'_>, out: Bound<'_, PyArray1<f64>>, a: f64, b: f64, terms:
 /// values (a symengine LLVM kernel's ctypes trampoline), `user_data` its data pointer. Returns
 /// one `(n, sizes[k])` array per output.
 #[pyfunction]
-fn pointwise<'py>(py: Python<'py>, function: usize, user_data: usize, inputs: PyReadonlyArray2<'py, f64>, sizes: Vec<usize>) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
+fn pointwise<'py>(
+    py: Python<'py>,
+    function: usize,
+    user_data: usize,
+    inputs: PyReadonlyArray2<'py, f64>,
+    sizes: Vec<usize>,
+) -> PyResult<Vec<Bound<'py, PyArray2<f64>>>> {
     if function == 0 {
         return Err(bad_argument("pointwise: a null function".into()));
     }
@@ -246,7 +245,12 @@ fn pointwise<'py>(py: Python<'py>, function: usize, user_data: usize, inputs: Py
 /// `out = scale x^T` of a 2D array (afsi_core::transpose).
 #[pyfunction]
 #[pyo3(signature = (x, scale = 1.0, out = None))]
-fn transpose<'py>(py: Python<'py>, x: PyReadonlyArray2<'py, f64>, scale: f64, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+fn transpose<'py>(
+    py: Python<'py>,
+    x: PyReadonlyArray2<'py, f64>,
+    scale: f64,
+    out: Option<Bound<'py, PyArray2<f64>>>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let (r, c) = (x.shape()[0], x.shape()[1]);
     let v = data(&x);
     into_out(py, out, [c, r], None, |dst, _| afsi_core::transpose(&v, r, c, scale, dst))
@@ -271,7 +275,13 @@ struct PyPlan {
 }
 
 impl PyPlan {
-    fn build(py: Python<'_>, grid: &afsi_core::Grid, kernel_name: &str, points: &PyReadonlyArray2<'_, f64>, threads: Option<usize>) -> PyResult<afsi_core::Plan> {
+    fn build(
+        py: Python<'_>,
+        grid: &afsi_core::Grid,
+        kernel_name: &str,
+        points: &PyReadonlyArray2<'_, f64>,
+        threads: Option<usize>,
+    ) -> PyResult<afsi_core::Plan> {
         let k = kernel(kernel_name)?;
         check_points(grid, points)?;
         let x = data(points);
@@ -447,7 +457,14 @@ impl PyDofMap {
     /// One coordinate (n, d) and one component (n,) per DoF.
     #[staticmethod]
     #[pyo3(signature = (grid, coords, components, ncomp, tol = afsi_core::DEFAULT_LOCATE_TOL))]
-    fn from_dofs(py: Python<'_>, grid: &PyGrid, coords: PyReadonlyArray2<'_, f64>, components: PyReadonlyArray1<'_, i64>, ncomp: usize, tol: f64) -> PyResult<Self> {
+    fn from_dofs(
+        py: Python<'_>,
+        grid: &PyGrid,
+        coords: PyReadonlyArray2<'_, f64>,
+        components: PyReadonlyArray1<'_, i64>,
+        ncomp: usize,
+        tol: f64,
+    ) -> PyResult<Self> {
         check_points(&grid.inner, &coords)?;
         let c = data(&coords);
         let comps: Vec<usize> = components
@@ -560,7 +577,12 @@ impl PyFastDiag {
     }
     /// Solves for each row of b (m, num_nodes); Dirichlet entries of x are 0.
     #[pyo3(signature = (b, out = None))]
-    fn solve<'py>(&self, py: Python<'py>, b: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn solve<'py>(
+        &self,
+        py: Python<'py>,
+        b: PyReadonlyArray2<'py, f64>,
+        out: Option<Bound<'py, PyArray2<f64>>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let m = b.shape()[0];
         let bb = data(&b);
         let n = self.n;
@@ -582,7 +604,15 @@ impl PySlabFastDiag {
     /// `bcs` as FastDiag's; `planes = (x0, x1)` this rank's lattice planes, `modes = (y0, y1)` its
     /// range of axis 1's unknowns.
     #[new]
-    fn new(py: Python<'_>, grid: &PyGrid, bcs: Vec<(String, String)>, alpha: f64, beta: f64, planes: (usize, usize), modes: (usize, usize)) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        grid: &PyGrid,
+        bcs: Vec<(String, String)>,
+        alpha: f64,
+        beta: f64,
+        planes: (usize, usize),
+        modes: (usize, usize),
+    ) -> PyResult<Self> {
         let b: Vec<[afsi_core::Boundary; 2]> = bcs.iter().map(|(lo, hi)| Ok([boundary(lo)?, boundary(hi)?])).collect::<PyResult<_>>()?;
         let inner = py.detach(|| afsi_core::SlabFastDiag::new(&grid.inner, &b, alpha, beta, planes, modes)).map_err(err)?;
         Ok(PySlabFastDiag { inner })
@@ -614,14 +644,24 @@ impl PySlabFastDiag {
 
     /// Stage 1: rows b (m, slab_len) to the tensor rows (m, forward_len), into `out` if given.
     #[pyo3(signature = (b, out = None))]
-    fn forward<'py>(&self, py: Python<'py>, b: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn forward<'py>(
+        &self,
+        py: Python<'py>,
+        b: PyReadonlyArray2<'py, f64>,
+        out: Option<Bound<'py, PyArray2<f64>>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let m = b.shape()[0];
         let bb = data(&b);
         into_out(py, out, [m, self.inner.forward_len()], None, |dst, _| self.inner.forward(&bb, dst, m))
     }
     /// Stage 3: the banded line solves, rows (m, lines_len) to rows (m, lines_len), into `out` if given.
     #[pyo3(signature = (t, out = None))]
-    fn lines<'py>(&self, py: Python<'py>, t: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn lines<'py>(
+        &self,
+        py: Python<'py>,
+        t: PyReadonlyArray2<'py, f64>,
+        out: Option<Bound<'py, PyArray2<f64>>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let m = t.shape()[0];
         let tt = data(&t);
         into_out(py, out, [m, self.inner.lines_len()], None, |dst, _| self.inner.lines(&tt, dst, m))
@@ -629,7 +669,12 @@ impl PySlabFastDiag {
     /// Stage 5: tensor rows (m, forward_len) to slab rows (m, slab_len), zero on Dirichlet faces;
     /// t (C-contiguous) is overwritten.
     #[pyo3(signature = (t, out = None))]
-    fn backward<'py>(&self, py: Python<'py>, mut t: numpy::PyReadwriteArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn backward<'py>(
+        &self,
+        py: Python<'py>,
+        mut t: numpy::PyReadwriteArray2<'py, f64>,
+        out: Option<Bound<'py, PyArray2<f64>>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let m = t.shape()[0];
         let tt = t.as_slice_mut().map_err(|_| err(CoreError::Shape("slab fast diagonalization: t must be C-contiguous".into())))?;
         into_out(py, out, [m, self.inner.slab_len()], None, |dst, _| self.inner.backward(tt, dst, m))
@@ -668,7 +713,12 @@ impl PyKron {
     }
     /// Applies the product to each row of x (m, input_len).
     #[pyo3(signature = (x, out = None))]
-    fn apply<'py>(&self, py: Python<'py>, x: PyReadonlyArray2<'py, f64>, out: Option<Bound<'py, PyArray2<f64>>>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    fn apply<'py>(
+        &self,
+        py: Python<'py>,
+        x: PyReadonlyArray2<'py, f64>,
+        out: Option<Bound<'py, PyArray2<f64>>>,
+    ) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let (m, nin, nout) = (x.shape()[0], self.inner.input_len(), self.inner.output_len());
         if x.shape()[1] != nin {
             return Err(err(CoreError::Shape(format!("x must have shape ({nin},) or (m, {nin}), got {:?}", x.shape()))));
@@ -702,7 +752,12 @@ fn convection<'py>(
     let nc = u.shape()[0];
     let n = grid.inner.num_nodes();
     if w.shape() != [grid.inner.dim(), n] || u.shape()[1] != n {
-        return Err(err(CoreError::Shape(format!("w must have shape ({}, {n}) and u (nc, {n}); got {:?} and {:?}", grid.inner.dim(), w.shape(), u.shape()))));
+        return Err(err(CoreError::Shape(format!(
+            "w must have shape ({}, {n}) and u (nc, {n}); got {:?} and {:?}",
+            grid.inner.dim(),
+            w.shape(),
+            u.shape()
+        ))));
     }
     if let Some(h) = cell {
         return into_out(py, out, [nc, n], None, |dst, _| afsi_core::convection_with_cells(&grid.inner, &h, &wd, &ud, nc, dst, skew));
@@ -741,7 +796,12 @@ type InvertedTuple = (usize, usize, f64, usize);
 type Kinematics<'py> = (Bound<'py, PyArrayDyn<f64>>, Bound<'py, PyArray1<f64>>, Option<InvertedTuple>);
 
 impl PySolidAssembly {
-    fn dilatation<'a>(&self, f: &'a Option<Cow<'a, [f64]>>, du: &'a Option<Cow<'a, [f64]>>, d2u: &'a [f64]) -> PyResult<Option<afsi_core::Dilatation<'a>>> {
+    fn dilatation<'a>(
+        &self,
+        f: &'a Option<Cow<'a, [f64]>>,
+        du: &'a Option<Cow<'a, [f64]>>,
+        d2u: &'a [f64],
+    ) -> PyResult<Option<afsi_core::Dilatation<'a>>> {
         match (f, du) {
             (Some(f), Some(du)) => Ok(Some(afsi_core::Dilatation { f, du, d2u })),
             (None, None) => Ok(None),
@@ -758,7 +818,14 @@ fn node_numbers(elements: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<usize>> {
 #[pymethods]
 impl PySolidAssembly {
     #[new]
-    fn new(py: Python<'_>, dim: usize, num_nodes: usize, elements: PyReadonlyArray2<'_, i64>, grads: PyReadonlyArrayDyn<'_, f64>, dx: PyReadonlyArray2<'_, f64>) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        dim: usize,
+        num_nodes: usize,
+        elements: PyReadonlyArray2<'_, i64>,
+        grads: PyReadonlyArrayDyn<'_, f64>,
+        dx: PyReadonlyArray2<'_, f64>,
+    ) -> PyResult<Self> {
         let (nel, nloc) = (elements.shape()[0], elements.shape()[1]);
         if dx.shape()[0] != nel || grads.ndim() != 4 || grads.shape()[..3] != [nel, dx.shape()[1], nloc] {
             return Err(err(CoreError::Shape(format!(
@@ -925,10 +992,7 @@ struct PySymmetricFactor {
 }
 
 fn index_vec(a: &PyReadonlyArray1<'_, i64>, what: &str) -> PyResult<Vec<usize>> {
-    a.as_array()
-        .iter()
-        .map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("sparse pattern: negative {what} {v}")))))
-        .collect()
+    a.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("sparse pattern: negative {what} {v}"))))).collect()
 }
 
 #[pymethods]
