@@ -77,6 +77,14 @@ def test_back_ends_are_named_only_in_the_registry():
                     assert not (isinstance(c, ast.Constant) and c.value in ("skfem", "dolfinx")), f"{name}:{node.lineno}"
 
 
+def test_the_physics_imports_no_back_end():
+    """The equations are written against the Protocols: the physics modules import the registry
+    of back ends (afsi.backends.base) at most, never a back end."""
+    for name in ("afsi.fluid", "afsi.solid", "afsi.materials", "afsi.coupling", "afsi.integrators", "afsi.fsi"):
+        bad = {m for m in _imports(name) if m.startswith("afsi.backends") and m not in ("afsi.backends", "afsi.backends.base")}
+        assert not bad, f"{name} imports {sorted(bad)}"
+
+
 def test_the_scikit_fem_spaces_are_the_fluid_spaces_protocol():
     from afsi.backends.base import BACKENDS, FluidSpaces
 

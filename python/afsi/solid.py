@@ -250,12 +250,6 @@ def ramp_loads(
     return u
 
 
-def _skfem_assembler():
-    from afsi.backends.skfem.solid import SkfemSolidAssembler
-
-    return SkfemSolidAssembler
-
-
 class Solid:
     """A hyperelastic solid on ``mesh`` with ``material`` (an :class:`afsi.materials.Material`).
 
@@ -323,7 +317,11 @@ class Solid:
         self.clamped: tuple[str, ...] = tuple(clamped)
         self.volumetric = self._check_volumetric(volumetric)
         self.active: dict[str, Any] | None = self._check_active(active, raw_fibres)
-        make = _skfem_assembler() if assembler is None else assembler
+        if assembler is None:  # the default back end's, from the registry
+            from afsi.backends import base
+
+            assembler = base.get(base.DEFAULT).assembler()
+        make = assembler
         self.assembler = make(
             mesh,
             material,

@@ -204,15 +204,25 @@ def mpi_size_from_environment() -> int:
 @dataclass(frozen=True)
 class Backend:
     """A back end by name: ``communicator()`` (the MPI communicator it runs on, or None),
-    ``fluid_spaces(lower, upper, cells, order, comm, kernels=None)``, ``solid(mesh, material, comm, **options)``
-    (a :class:`afsi.solid.Solid` on this back end's assembler) and ``label(comm)`` for the plan.
-    The factories import the back end when called."""
+    ``fluid_spaces(lower, upper, cells, order, comm, kernels=None)``, ``label(comm)`` for the plan
+    and ``solid_assembler``, where its :class:`SolidAssembler` class is (``"module:Class"``;
+    :meth:`assembler` imports it): an :class:`afsi.solid.Solid` is built with it
+    (``Solid(mesh, material, assembler=backend.assembler(), comm=comm, ...)``), and a Solid
+    without one takes :data:`DEFAULT`'s. The factories import the back end when called (so
+    neither the registry nor the physics imports a back end, nor the registry the physics)."""
 
     name: str
     communicator: Callable[[], Any]
     fluid_spaces: Callable[..., FluidSpaces]
-    solid: Callable[..., Any]
     label: Callable[[Any], str]
+    solid_assembler: str
+
+    def assembler(self) -> Any:
+        """The back end's :class:`SolidAssembler` class (its module imported now)."""
+        import importlib
+
+        module, _, cls = self.solid_assembler.partition(":")
+        return getattr(importlib.import_module(module), cls)
 
 
 BACKENDS: dict[str, Backend] = {}
@@ -253,13 +263,7 @@ def _skfem_fluid(lower, upper, cells, order: int, comm: Any | None = None, kerne
     return BoxFluidSpaces(lower, upper, cells, order)
 
 
-def _skfem_solid(mesh, material, comm: Any | None = None, **options: Any) -> Any:
-    from afsi.solid import Solid
-
-    return Solid(mesh, material, **options)
-
-
-register(Backend("skfem", _skfem_communicator, _skfem_fluid, _skfem_solid, lambda comm: "scikit-fem"))
+register(Backend("skfem", _skfem_communicator, _skfem_fluid, lambda comm: "scikit-fem", "afsi.backends.skfem.solid:SkfemSolidAssembler"))
 
 
 # -- dolfinx (Debian's python3-dolfinx, MPI) -------------------------------------------------------
@@ -291,15 +295,9 @@ def _dolfinx_fluid(lower, upper, cells, order: int, comm: Any | None = None, ker
     return DolfinxFluidSpaces(lower, upper, cells, order, comm=comm)
 
 
-def _dolfinx_solid(mesh, material, comm: Any | None = None, **options: Any) -> Any:
-    from afsi.backends.dolfinx.solid import DolfinxSolid
-
-    return DolfinxSolid(mesh, material, comm=comm, **options)
-
-
 def _dolfinx_label(comm: Any) -> str:
     n = 1 if comm is None else comm.size
     return f"dolfinx on {n} MPI process{'es' if n > 1 else ''}"
 
 
-register(Backend("dolfinx", _dolfinx_communicator, _dolfinx_fluid, _dolfinx_solid, _dolfinx_label))
+register(Backend("dolfinx", _dolfinx_communicator, _dolfinx_fluid, _dolfinx_label, "afsi.backends.dolfinx.solid:DolfinxSolidAssembler"))

@@ -21,6 +21,7 @@ from afsi import core
 from afsi import scene as scenes
 from afsi.backends import base as backends
 from afsi.errors import OutsideBoxError, SceneError
+from afsi.solid import Solid
 
 __all__ = [
     "EFFECT_KEYS",
@@ -398,10 +399,11 @@ def _body(ctx: Context, sd: Mapping[str, Any], key: str) -> tuple[Any, bool, str
     in_time = in_time or active_in_time
     tethers = sd.get("tethers") if "tethers" in ctx.effects and sd.get("tethers") else None
     try:
-        s = ctx.backend.solid(
+        s = Solid(
             mesh,
             material,
-            ctx.comm,
+            assembler=ctx.backend.assembler(),
+            comm=ctx.comm,
             fibres=fibres(mesh, sd.get("fibres", {}), key, sd["mesh"]) if needs or active else None,
             tethers=tethers,
             pressures=pressures,
