@@ -165,7 +165,7 @@ impl PyGrid {
         check_points(&self.inner, &coords)?;
         let c = data(&coords);
         let idx = py.detach(|| self.inner.locate(&c, tol)).map_err(err)?;
-        Ok(idx.into_iter().map(|i| i as i64).collect::<Vec<_>>().into_pyarray(py))
+        Ok(usize_array(py, &idx))
     }
     fn node_coordinates<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let v = py.detach(|| self.inner.node_coordinates());
@@ -318,6 +318,17 @@ impl PyPlan {
     }
 }
 
+/// An integer array (any shape) as indices, C order; a negative entry is the error `kind` of
+/// "{what} {entry}".
+fn as_indices<D: numpy::ndarray::Dimension>(
+    a: &numpy::PyReadonlyArray<'_, i64, D>,
+    what: &str,
+    kind: fn(String) -> CoreError,
+) -> PyResult<Vec<usize>> {
+    a.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| err(kind(format!("{what} {v}"))))).collect()
+}
+
+/// Indices as a NumPy int64 array.
 /// Runs `fill(dst, zeroed)` with the GIL released on the caller's `out` array, or on a new
 /// zeroed array of `shape` (then `zeroed` is true), and returns that array.
 fn into_out<'py>(
@@ -467,11 +478,7 @@ impl PyDofMap {
     ) -> PyResult<Self> {
         check_points(&grid.inner, &coords)?;
         let c = data(&coords);
-        let comps: Vec<usize> = components
-            .as_array()
-            .iter()
-            .map(|&v| usize::try_from(v).map_err(|_| err(CoreError::InvalidDofMap(format!("DoF map: negative component {v}")))))
-            .collect::<PyResult<_>>()?;
+        let comps = as_indices(&components, "DoF map: negative component", CoreError::InvalidDofMap)?;
         let inner = py.detach(|| afsi_core::DofMap::from_dofs(&grid.inner, &c, &comps, ncomp, tol)).map_err(err)?;
         Ok(PyDofMap { inner })
     }
@@ -507,7 +514,7 @@ impl PyDofMap {
     }
     /// Lattice slot node * ncomp + c of each DoF.
     fn slots<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<i64>> {
-        self.inner.slots().iter().map(|&i| i as i64).collect::<Vec<_>>().into_pyarray(py)
+        usize_array(py, self.inner.slots())
     }
     /// DoF values (n,) to a lattice array (num_nodes, ncomp); slots without a DoF are 0.
     fn to_lattice<'py>(&self, py: Python<'py>, values: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyArray2<f64>>> {
@@ -687,10 +694,6 @@ struct PyKron {
     inner: afsi_core::Kron,
 }
 
-fn indices(a: &PyReadonlyArray1<'_, i64>, what: &str) -> PyResult<Vec<usize>> {
-    a.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("{what}: negative entry {v}"))))).collect()
-}
-
 #[pymethods]
 impl PyKron {
     /// `factors[a] = (rows, cols, indptr, indices, data)`: the CSR arrays of axis a's 1D operator.
@@ -699,7 +702,16 @@ impl PyKron {
     fn new(factors: Vec<(usize, usize, PyReadonlyArray1<'_, i64>, PyReadonlyArray1<'_, i64>, PyReadonlyArray1<'_, f64>)>) -> PyResult<Self> {
         let bands = factors
             .iter()
-            .map(|(r, c, p, i, v)| afsi_core::Banded::from_csr(*r, *c, &indices(p, "indptr")?, &indices(i, "indices")?, &data(v)).map_err(err))
+            .map(|(r, c, p, i, v)| {
+                afsi_core::Banded::from_csr(
+                    *r,
+                    *c,
+                    &as_indices(p, "indptr: negative entry", CoreError::Shape)?,
+                    &as_indices(i, "indices: negative entry", CoreError::Shape)?,
+                    &data(v),
+                )
+                .map_err(err)
+            })
             .collect::<PyResult<Vec<_>>>()?;
         Ok(PyKron { inner: afsi_core::Kron::new(bands).map_err(err)? })
     }
@@ -812,7 +824,7 @@ impl PySolidAssembly {
 
 /// A solid's element node numbers as indices.
 fn node_numbers(elements: &PyReadonlyArray2<'_, i64>) -> PyResult<Vec<usize>> {
-    elements.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("solid: negative node number {v}"))))).collect()
+    as_indices(elements, "solid: negative node number", CoreError::Shape)
 }
 
 #[pymethods]
@@ -991,15 +1003,14 @@ struct PySymmetricFactor {
     inner: afsi_core::SymmetricFactor,
 }
 
-fn index_vec(a: &PyReadonlyArray1<'_, i64>, what: &str) -> PyResult<Vec<usize>> {
-    a.as_array().iter().map(|&v| usize::try_from(v).map_err(|_| err(CoreError::Shape(format!("sparse pattern: negative {what} {v}"))))).collect()
-}
-
 #[pymethods]
 impl PySymmetricFactor {
     #[new]
     fn new(py: Python<'_>, n: usize, indptr: PyReadonlyArray1<'_, i64>, indices: PyReadonlyArray1<'_, i64>) -> PyResult<Self> {
-        let (ip, ix) = (index_vec(&indptr, "indptr")?, index_vec(&indices, "index")?);
+        let (ip, ix) = (
+            as_indices(&indptr, "sparse pattern: negative indptr", CoreError::Shape)?,
+            as_indices(&indices, "sparse pattern: negative index", CoreError::Shape)?,
+        );
         let inner = py.detach(|| afsi_core::SymmetricFactor::new(n, &ip, &ix)).map_err(err)?;
         Ok(PySymmetricFactor { inner })
     }
