@@ -423,7 +423,8 @@ class SlabFastDiagSolver:
     @property
     def free_planes(self) -> tuple[int, int]:
         """Positions ``(f0, f1)`` of this slab's planes among the first axis' unknowns."""
-        return tuple(self._native.free_planes)
+        f0, f1 = self._native.free_planes
+        return int(f0), int(f1)
 
     @property
     def unknowns_per_axis(self) -> list[int]:
@@ -449,8 +450,11 @@ class SlabFastDiagSolver:
     def backward(self, t: ArrayLike) -> FloatArray:
         """Rows ``(m, forward_len)`` to slab rows ``(m, slab_len)`` (zero on Dirichlet faces). A
         C-contiguous writable float64 ``t`` is overwritten (the work space); others are copied."""
-        own = isinstance(t, np.ndarray) and t.dtype == np.float64 and t.flags.c_contiguous and t.flags.writeable
-        tt = t if own else np.array(t, dtype=np.float64, order="C")
+        tt = (
+            t
+            if isinstance(t, np.ndarray) and t.dtype == np.float64 and t.flags.c_contiguous and t.flags.writeable
+            else np.array(t, dtype=np.float64, order="C")
+        )
         return self._native.backward(tt, np.empty((tt.shape[0], self._native.slab_len)))
 
 
@@ -633,8 +637,8 @@ class SolidAssembly:
     ) -> FloatArray:
         """The data of ``K = -db/du`` on the pattern (:attr:`indptr`, :attr:`indices`); ``A``
         ``(nel, nq, dim, dim, dim, dim)``; the penalty's part with ``F``, ``dU`` and ``d2U``."""
-        opt = [None if v is None else _floats(v) for v in (F, dU, d2U)]
-        return self._native.tangent(_floats(A), *opt, _threads(threads))
+        f, du, d2u = (None if v is None else _floats(v) for v in (F, dU, d2U))
+        return self._native.tangent(_floats(A), f, du, d2u, _threads(threads))
 
     def pressure_force(self, u: ArrayLike, phi: ArrayLike, normals: ArrayLike, p: float, threads: int | None = None) -> FloatArray:
         """A follower pressure ``p`` on this surface: ``b_(a,i) = -p sum_q (cof F N)_i phi_a dx``

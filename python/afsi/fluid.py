@@ -128,7 +128,7 @@ class ProjectionFluid:
         self._mass = s.helmholtz("velocity", 1.0, 0.0, vel_faces, self.solver, lift=False)
         self._mass_gradient = hasattr(self._mass, "solve_gradient")  # M^-1 G in one operator
         self._poisson = s.helmholtz("pressure", 0.0, 1.0, trac_faces, self.solver, lift=False, pin=self.pressure_pinned)
-        X = s.velocity_points if inflow else None
+        X = s.velocity_points  # (the driven faces' points: there are some only with inflow)
         self._velocity_dofs = {f: (s.face_dofs(f), X[:, s.face_dofs(f)]) for f, bc in self.bcs.items() if bc[0] == "velocity"}
         self._noslip_dofs = [s.face_dofs(f) for f, bc in self.bcs.items() if bc[0] == "noslip"]
 

@@ -409,7 +409,7 @@ class ProbeCSV:
         if self._file is None:
             raise ValueError(f"{os.fspath(self.path)!r} is closed")
         self._file.close()
-        self._file = None
+        self._file = None  # type: ignore[assignment]  # (closed: no file)
         try:
             tol = 1e-9 * max(1.0, abs(t))
             kept = []
@@ -429,7 +429,7 @@ class ProbeCSV:
         """Flush and close (idempotent)."""
         if self._file is not None:
             self._file.close()
-            self._file = None
+            self._file = None  # type: ignore[assignment]  # (closed: no file)
 
     @property
     def closed(self) -> bool:
@@ -525,7 +525,7 @@ def cardiac_cycle(t: npt.ArrayLike, volume: npt.ArrayLike, period: float | None 
     ``cycles`` 0, when it is shorter or no period is given)."""
     t, v = np.asarray(t, dtype=float), np.asarray(volume, dtype=float)
     cycles = 0 if period is None or len(t) == 0 else int(np.floor((t[-1] - t[0]) / period + 1e-9))
-    if cycles >= 1:
+    if cycles >= 1 and period is not None:
         end = t[0] + cycles * period
         keep = (t >= end - period - 1e-12) & (t <= end + 1e-12)
         t, v = t[keep], v[keep]

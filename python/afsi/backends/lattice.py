@@ -269,7 +269,9 @@ class SlabHelmholtz:
         self._sl = sl
         faces = list(dirichlet_faces)
         dim = spaces.dim
-        kinds = [tuple("dirichlet" if f"{ax}{side}" in faces else "neumann" for side in "-+") for ax in "xyz"[:dim]]
+        from afsi.backends.skfem.fluid import face_kinds
+
+        kinds = [face_kinds(faces, ax) for ax in "xyz"[:dim]]
         self._kinds, self._faces = kinds, faces
         self._lift: Any = None  # the Dirichlet faces' columns of the operator, built on first use
         self.D = np.unique(np.concatenate([spaces.face_dofs(f, space) for f in faces])) if faces else np.zeros(0, np.int64)

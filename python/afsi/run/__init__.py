@@ -99,6 +99,7 @@ class Run:
 
     def _prepare_folder(self) -> None:
         sim, out = self.sim, self.out
+        assert out is not None  # (called when the run has a folder)
         if self.resumed_from is None:
             if sim.comm is not None:
                 sim.comm.barrier()  # every rank has looked before rank 0 writes
@@ -147,7 +148,7 @@ class Run:
         if outputs is not None:
             t0 = time.perf_counter()
             outputs.close()
-            if self.pictures is not None and sim.rank == 0:  # drawn from the files just closed
+            if self.pictures is not None and sim.rank == 0 and out:  # drawn from the files just closed
                 self.picture_files = pictures.pictures(out, **self.pictures)
                 self._say(f"afsi: pictures: {', '.join(os.path.basename(p) for p in self.picture_files)}")
             sim.timers["output"] += time.perf_counter() - t0

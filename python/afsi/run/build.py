@@ -131,7 +131,7 @@ def effects(scene: Mapping[str, Any]) -> tuple[str, ...]:
 
 
 def _boundary_conditions(fl: Mapping[str, Any], dim: int) -> dict[str, tuple]:
-    bcs = {}
+    bcs: dict[str, tuple] = {}
     for face, spec in fl.get("boundary", {}).items():
         key = f"fluid.boundary.{face}"
         if spec in ("noslip", "traction"):

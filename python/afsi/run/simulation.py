@@ -53,14 +53,17 @@ class Simulation:
             scene["time"]["dt"] = float(scene["time"]["end"]) or 1.0
         ctx = build.Context(scene, self.effects, backend, self.comm)
         self.built = ctx.built  # what was built, for the plan
-        self.fluid = build.fluid(ctx) if "fluid" in self.effects else None
+        # (Any: present exactly when the scene's effects call for them, which the methods check)
+        self.fluid: Any = build.fluid(ctx) if "fluid" in self.effects else None
         self._body_force = build.body_force(ctx, self.fluid) if self.fluid is not None and "body_force" in self.effects else None
+        self.solid: Any
         self.solid, load_in_time = build.solid(ctx) if "solid" in self.effects else (None, False)
         self.fsi = build.fsi(ctx, self.fluid, self.solid, load_in_time) if self.fluid is not None and self.solid is not None else None
         #: why the step is what it is, for ``time.dt = "auto"`` (None: the scene's own step)
         self.auto_step: str | None = None
         if auto:
             dt, self.auto_step = guards.auto_step(self)
+            assert self.fluid is not None  # (time.dt = "auto" needs one: checked above)
             self.fluid.set_time_step(dt)
             scene["time"]["dt"] = dt
         self.probes, self._unbuilt_probes = build.probes(ctx, self.fluid, self.solid)
@@ -312,6 +315,8 @@ class Simulation:
         t0 = time.perf_counter()
         outside = 0.0  # the progress callback's time, as in a run in time
 
+        good = self.state()
+
         def report(step: int, iterations: int, residual: float) -> None:
             nonlocal good, outside
             self.step_count = step
@@ -322,7 +327,6 @@ class Simulation:
                 progress(self)
                 outside += time.perf_counter() - tp
 
-        good = self.state()
         try:
             self.solid.solve_static(load_steps=steps, progress=report)
         except SolidError as e:

@@ -230,7 +230,7 @@ class DolfinxHelmholtz:
         bb, one = _rows(b, sp.n, "b")
         gg = None if g is None else _rows(g, sp.n, "g")[0]
         if gg is not None and gg.shape[0] != bb.shape[0]:
-            raise ValueError(f"g must have the shape of b, got {np.shape(g)} and {np.shape(b)}")
+            raise ValueError(f"g must have the shape of b, got {np.shape(np.asarray(g))} and {np.shape(b)}")
         out = np.empty_like(bb)
         for k in range(bb.shape[0]):
             rhs = bb[k].copy()
@@ -418,7 +418,10 @@ class DolfinxFluidSpaces:
         u = np.asarray(u, dtype=float)
         if u.shape != (self.dim, self.n_velocity):
             raise ValueError(f"u must have shape {(self.dim, self.n_velocity)}, got {u.shape}")
-        return sum(self._apply(f"div{c}", u[c], self._v, self._q) for c in range(self.dim))
+        out = self._apply("div0", u[0], self._v, self._q)
+        for c in range(1, self.dim):
+            out = out + self._apply(f"div{c}", u[c], self._v, self._q)
+        return out
 
     def gradient(self, p: FloatArray) -> FloatArray:
         """``-(p, d v_i / d x_c)`` per component (``-B_c^T p``): ``(dim, n_velocity)``."""

@@ -101,6 +101,12 @@ class _Axis:
         self.D = _derivative_form.assemble(vb, pb).tocsr()[ip][:, iv]
 
 
+def face_kinds(dirichlet_faces: Sequence[str], axis: str) -> tuple[str, str]:
+    """``("dirichlet" | "neumann", same)`` of the lower and upper faces of ``axis`` (x, y or z)."""
+    lower, upper = ("dirichlet" if f"{axis}{side}" in dirichlet_faces else "neumann" for side in "-+")
+    return lower, upper
+
+
 def mass_gradient_factors(axes: Sequence[_Axis], kinds: Sequence[tuple[str, str]], alpha: float) -> list[list[FloatArray]]:
     """The dense 1D factors of the velocity mass solve of the pressure gradient, ``alpha M`` on the
     DoFs off the Dirichlet faces: per axis, ``M_a^-1 G_a`` with ``G_a = -D_a^T`` (along the
@@ -146,18 +152,17 @@ class _Helmholtz:
         grid = spaces.velocity_grid if space == "velocity" else spaces.pressure_grid
         n = grid.num_nodes
         self.spaces, self.space, self.pin = spaces, space, pin
-        self.D, self.A_D = (
-            spaces.assembled_columns(alpha, beta, dirichlet_faces, space)
-            if lift
-            else (
-                np.unique(np.concatenate([spaces.face_dofs(f, space) for f in dirichlet_faces])) if dirichlet_faces else np.zeros(0, np.int64),
-                None,
-            )
-        )
+        self.D: npt.NDArray[np.int64]
+        self.A_D: sp.csr_matrix | None
+        if lift:
+            self.D, self.A_D = spaces.assembled_columns(alpha, beta, dirichlet_faces, space)
+        else:
+            faces = [spaces.face_dofs(f, space) for f in dirichlet_faces]
+            self.D, self.A_D = (np.unique(np.concatenate(faces)) if faces else np.zeros(0, np.int64)), None
         self._alpha, self._beta = alpha, beta
         self._mass_gradient: list[core.KronOperator] | None = None
         if strategy == "fastdiag":
-            kinds = [tuple("dirichlet" if f"{ax}{side}" in dirichlet_faces else "neumann" for side in "-+") for ax in "xyz"[: spaces.dim]]
+            kinds = [face_kinds(dirichlet_faces, ax) for ax in "xyz"[: spaces.dim]]
             self._fd: core.FastDiagSolver | None = core.FastDiagSolver(grid, kinds, alpha, beta)
             self._sparse = None
             self._kinds = kinds
@@ -195,9 +200,14 @@ class _Helmholtz:
 
     def solve(self, b: FloatArray, g: FloatArray | None = None) -> FloatArray:
         """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
-        lifted = g is not None and self.A_D is not None and bool(np.any(g[..., self.D]))
-        rhs = b - (self.A_D @ g[..., self.D].T).T if lifted else b
-        x = self._fd.solve(rhs) if self._fd is not None else self._sparse.solve(rhs)
+        rhs = b
+        if g is not None and self.A_D is not None and bool(np.any(g[..., self.D])):
+            rhs = b - (self.A_D @ g[..., self.D].T).T
+        if self._fd is not None:
+            x = self._fd.solve(rhs)
+        else:
+            assert self._sparse is not None  # (one of the two is made)
+            x = self._sparse.solve(rhs)
         if self.pin and self._fd is None:
             w = self._mean_weights
             x = x - (x @ w / w.sum())[..., None] if x.ndim == 2 else x - (x @ w) / w.sum()
@@ -290,11 +300,18 @@ class BoxFluidSpaces:
 
     def stiffness(self, u: FloatArray) -> FloatArray:
         """Velocity stiffness ``(grad u, grad v)`` of ``(n,)`` or each row of ``(m, n)`` (built on first use)."""
-        return sum(op.apply(u) for op in self._stiffness_v)
+        ops = self._stiffness_v
+        out = ops[0].apply(u)
+        for op in ops[1:]:
+            out += op.apply(u)
+        return out
 
     def divergence(self, u: FloatArray) -> FloatArray:
         """``(div u, q_i)`` for a velocity field ``(dim, n_velocity)``: ``(n_pressure,)``."""
-        return sum(op.apply(u[c]) for c, op in enumerate(self._div))
+        out = self._div[0].apply(u[0])
+        for c, op in enumerate(self._div[1:], start=1):
+            out += op.apply(u[c])
+        return out
 
     def gradient(self, p: FloatArray) -> FloatArray:
         """``-(p, d v / d x_c)`` per component: ``(dim, n_velocity)``; equals ``(grad p, v)`` when the
@@ -320,11 +337,10 @@ class BoxFluidSpaces:
         v = space == "velocity"
         M = [a.Mv if v else a.Mp for a in self.axes]
         K = [a.Kv if v else a.Kp for a in self.axes]
-        out = alpha * _kron_all(M) if alpha else None
+        out = alpha * _kron_all(M) if alpha else sp.csr_matrix(_kron_all(M).shape)
         if beta:
             for c in range(self.dim):
-                term = beta * _kron_all([K[b] if b == c else M[b] for b in range(self.dim)])
-                out = term if out is None else out + term
+                out = out + beta * _kron_all([K[b] if b == c else M[b] for b in range(self.dim)])
         return out.tocsr()
 
     def assembled_columns(
