@@ -15,7 +15,7 @@ all: develop
 $(DEPS): pyproject.toml Makefile
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "imageio-ffmpeg>=0.4" "ruff>=0.17,<0.18"
+	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "imageio-ffmpeg>=0.4" "ruff>=0.17,<0.18" "mypy>=1.10,<3"
 	touch $@
 
 # Builds the extension (release, abi3) and installs afsi into .venv in editable form.
@@ -65,6 +65,7 @@ LINT_PATHS := python tests benches examples
 lint: $(DEPS)
 	$(VENV)/bin/ruff check $(LINT_PATHS)
 	$(VENV)/bin/ruff format --check $(LINT_PATHS)
+	$(VENV)/bin/mypy python/afsi
 	cargo fmt --all -- --check
 	cargo clippy -p afsi-core -p afsi-py --all-targets -- -D warnings
 

@@ -51,7 +51,9 @@ REFERENCE_KINDS = ("exact", "published", "finest")
 
 def _split_top_level(text: str) -> list[str]:
     """``text`` split on the commas outside brackets, braces and quotes."""
-    parts, depth, quote, cur = [], 0, None, []
+    parts: list[str] = []
+    cur: list[str] = []
+    depth, quote = 0, None
     for ch in text:
         if quote:
             cur.append(ch)
@@ -302,14 +304,14 @@ def _one_run(scene: str, overrides: dict[str, Any], spec: dict[str, Any], keep_p
         row["setup_time_s"] = time.perf_counter() - t0
         history: dict[str, Any] = {"columns": sim.probe_columns, "probes": []}
         every = int(spec.get("probe_every", 0) or 0)
+        progress: Any = None
         if every and sim.probes:
             history["probes"].append([sim.time] + sim.probe_values())
 
             def progress(s) -> None:
                 if s.step_count % every == 0:
                     history["probes"].append([s.time] + s.probe_values())
-        else:
-            progress = None
+
         try:
             sim.run(progress=progress)
         finally:
@@ -361,12 +363,13 @@ def run_sweep(
         raise SceneError("accuracy: give at least one --sweep key=v1,v2,...")
     # A list of sweeps: the union of their grids (one table), e.g. a costly setting at fewer values.
     grids = list(sweeps) if isinstance(sweeps, (list, tuple)) else [sweeps]
-    sweeps = {}
+    union: dict[str, list] = {}
     for g in grids:
         for k, vs in g.items():
             if k != TOGETHER:
-                sweeps.setdefault(k, [])
-                sweeps[k] += [v for v in vs if v not in sweeps[k]]
+                union.setdefault(k, [])
+                union[k] += [v for v in vs if v not in union[k]]
+    sweeps = union
     if any(set(g) - {TOGETHER} != set(sweeps) for g in grids):
         raise SceneError("accuracy: every grid of a study sweeps the same keys")
     base = scenes.resolve(scene, overrides)  # fails early on a bad scene or override
@@ -393,7 +396,7 @@ def run_sweep(
     bar.update(0, f"runs 0/{len(points)}", f"{scene}: {len(points)} runs")
     runs = []
     for i, settings in enumerate(points):
-        row = {"settings": settings} | _one_run(scene, overrides | settings, spec, keep_probes=compare_to_finest)
+        row: dict[str, Any] = {"settings": settings} | _one_run(scene, overrides | settings, spec, keep_probes=compare_to_finest)
         row["total_time_s"] = (row["wall_time_s"] or 0.0) + (row["setup_time_s"] or 0.0)
         runs.append(row)
         err = f"error {row['error']:.3g}" if row["error"] is not None else row["status"][:60]

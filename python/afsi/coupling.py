@@ -199,7 +199,30 @@ class IBMesh:
         return self.dofmap
 
 
-class IBInterpolation:
+class _LoadMasses:
+    """The lattice's node masses, for the loads that need them (both couplings share it)."""
+
+    load: str | None  # None: an IBMesh coupling's force density, no load vector
+    grid: core.Grid
+    _node_masses: FloatArray | None
+
+    def _masses(self) -> FloatArray | None:
+        """The lattice's node masses (:func:`node_masses`), once, for the adjoint load's response
+        and the mass-adjoint pair."""
+        if self.load not in ("adjoint", "mass_adjoint"):
+            return None
+        if self._node_masses is None:
+            self._node_masses = node_masses(self.grid)
+        return self._node_masses
+
+    def _pair(self) -> FloatArray:
+        """The mass-adjoint pair's weights ``w / |cell|`` on the lattice."""
+        masses = self._masses()
+        assert masses is not None  # (the pair's load has them)
+        return _pair_weights(self.grid, masses)
+
+
+class IBInterpolation(_LoadMasses):
     """Coupling of a fluid with Lagrangian points (solid nodes) ``(m, dim)``, by ``kernel``: on
     :class:`afsi.backends.skfem.BoxFluidSpaces` (lattice-ordered velocity fields ``(dim, n)``) or on
     an :class:`IBMesh` with a DoF map (back-end DoF vectors ``(n_dofs,)``). ``load``: the kind of
@@ -268,15 +291,6 @@ class IBInterpolation:
         or the current points), for this coupling's :attr:`load`."""
         return Response(self._points(X), self.load or "mass", self._masses())
 
-    def _masses(self) -> FloatArray | None:
-        """The lattice's node masses (:func:`node_masses`), once, for the adjoint load's response
-        and the mass-adjoint pair."""
-        if self.load not in ("adjoint", "mass_adjoint"):
-            return None
-        if self._node_masses is None:
-            self._node_masses = node_masses(self.grid)
-        return self._node_masses
-
     def fluid_to_solid(self, u: FloatArray, X: FloatArray | None = None) -> FloatArray:
         """The velocity field ``u`` (``(dim, n)``, or a back-end DoF vector) at the solid's nodes: ``(m, dim)``."""
         plan = self._points(X)
@@ -291,7 +305,7 @@ class IBInterpolation:
         """``c_A = (W w)_A / |cell|`` of the mass-adjoint pair at the current points (once a move)."""
         if self._c is None:
             if self._weights is None:
-                self._weights = _pair_weights(self.grid, self._masses())
+                self._weights = self._pair()
             self._c = plan.interpolate(self._weights)[:, 0]
         return self._c
 
@@ -319,7 +333,7 @@ class IBInterpolation:
         return self.spaces.mass(self.force_density(F, X))
 
 
-class DistributedIBInterpolation:
+class DistributedIBInterpolation(_LoadMasses):
     """:class:`IBInterpolation` for a velocity space distributed over MPI ranks (or serial).
 
     ``grid``: the global velocity lattice; ``coords`` ``(n_local, dim)``: this rank's scalar
@@ -383,7 +397,7 @@ class DistributedIBInterpolation:
         lo, hi, sp = np.asarray(grid.lower), np.asarray(grid.upper), np.asarray(grid.spacing)
         sub_lower = np.where(i0 == 0, lo, lo + i0 * sp)
         sub_upper = np.where(i1 == shape - 1, hi, lo + i1 * sp)
-        self.subgrid = core.Grid(sub_lower, sub_upper, ((i1 - i0) // k).tolist(), k)
+        self.subgrid = core.Grid(sub_lower.tolist(), sub_upper.tolist(), ((i1 - i0) // k).tolist(), k)
         comps = np.repeat(np.arange(dim), self.n_local)
         self.dofmap = core.DofMap.from_dofs(self.subgrid, np.tile(coords, (dim, 1)), comps, dim)
 
@@ -428,14 +442,12 @@ class DistributedIBInterpolation:
     def response(self, X: FloatArray | None = None) -> sp.csr_matrix:
         """The lattice's response :func:`response` between the nodes ``(m, m)``, for this coupling's
         :attr:`load`; like :meth:`overlap`, the same on every rank, without communication."""
-        return response(self._whole_plan(X), self.load, self._masses())
+        return response(self._whole_plan(X), self.load or "mass", self._masses())
 
     def response_operator(self, X: FloatArray | None = None) -> Response:
         """The lattice's response between the nodes as a matrix-free :class:`Response`; like
         :meth:`response`, the same on every rank, without communication."""
-        return Response(self._whole_plan(X), self.load, self._masses())
-
-    _masses = IBInterpolation._masses
+        return Response(self._whole_plan(X), self.load or "mass", self._masses())
 
     def _whole_plan(self, X: FloatArray | None) -> core.Plan:
         """The points on the global lattice (for :meth:`overlap` and :meth:`response`)."""
@@ -462,6 +474,7 @@ class DistributedIBInterpolation:
         out = np.zeros((m, self.dim))
         if self._plan is not None and self._mine.size:
             local = np.where(self.owned, u, 0.0)  # each lattice node counted once over the ranks
+            assert self.dofmap is not None  # (made with the plan's sub-lattice)
             out[self._mine] = self._plan.interpolate(self.dofmap.to_lattice(local.ravel()))
         if self.comm is not None and self.comm.size > 1:
             from mpi4py import MPI
@@ -476,7 +489,7 @@ class DistributedIBInterpolation:
         global lattice (the same on every rank, without communication; once a move)."""
         if self._c is None:
             if self._weights is None:
-                self._weights = _pair_weights(self.grid, self._masses())
+                self._weights = self._pair()
             self._c = self._whole_plan(None).interpolate(self._weights)[:, 0]
         return self._c
 
@@ -494,6 +507,7 @@ class DistributedIBInterpolation:
         if self._plan is None:
             return np.zeros((self.dim, self.n_local))
         f = self._plan.spread(np.ascontiguousarray(F[self._mine]))
+        assert self.dofmap is not None  # (made with the plan's sub-lattice)
         return self.dofmap.from_lattice(f).reshape(self.dim, self.n_local)
 
     def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:

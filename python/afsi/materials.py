@@ -652,7 +652,7 @@ class Material:
     options: ClassVar[Mapping[str, tuple[str, ...]]] = {}
     fibre_names: ClassVar[tuple[str, ...]] = ()
     dims: ClassVar[tuple[int, ...]] = (2, 3)
-    psi: ClassVar[PsiFunction]
+    psi: ClassVar[Callable[..., Any]]  # a PsiFunction, held as a staticmethod
 
     def __init__(self, dim: int, **params: Any) -> None:
         label = self.name or type(self).__name__
@@ -909,10 +909,11 @@ class BySubdomain:
         if not m.fibre_names:
             return None
         out = {}
+        given: Mapping[str, Any] = fibres or {}
         for k in m.fibre_names:
-            if k not in (fibres or {}):
+            if k not in given:
                 raise ValueError(f"{m.name}: missing fibre {k!r} (needs: {', '.join(m.fibre_names)})")
-            v = np.asarray(fibres[k], dtype=float)
+            v = np.asarray(given[k], dtype=np.float64)
             out[k] = v if v.ndim == 1 else v[el]  # a constant direction, or one per element row
         return out
 

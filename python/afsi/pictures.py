@@ -115,6 +115,15 @@ def _series_files(out: str, stem: str) -> list[str]:
     return files + [p for _, p in sorted(resumed)]
 
 
+def _time_of(grid: Any) -> float:
+    """The time of one step (an XDMF ``Grid`` element)."""
+    t = grid.find("Time")
+    value = None if t is None else t.get("Value")
+    if value is None:
+        raise ValueError("a step without a time")
+    return float(value)
+
+
 def _read_series(files: Sequence[str]) -> _Series | None:
     """The frames of ``files`` (a later file's frames replace an earlier one's from its first
     time on, as a resumed run goes on from its checkpoint)."""
@@ -133,7 +142,7 @@ def _read_series(files: Sequence[str]) -> _Series | None:
                 points, cells = np.asarray(p, dtype=float), (c[0].type, np.asarray(c[0].data))
             collection = next(g for g in ET.parse(path).getroot().iter("Grid") if g.get("CollectionType") == "Temporal")
             steps = [g for g in collection if g.tag == "Grid"]
-            ts = [float(g.find("Time").get("Value")) for g in steps]
+            ts = [_time_of(g) for g in steps]
         except Exception as e:  # noqa: BLE001 - a file being written, or not an XDMF series
             raise PictureError(f"cannot read {path}: {e}") from None
         if ts:
@@ -141,7 +150,7 @@ def _read_series(files: Sequence[str]) -> _Series | None:
             times, where = [times[i] for i in keep], [where[i] for i in keep]
             times += ts
             where += [(path, g) for g in steps]
-    if points is None or not times:
+    if points is None or cells is None or not times:
         return None
     return _Series(points, cells, np.asarray(times), where)
 
@@ -178,9 +187,16 @@ class RunFiles:
         if self.fluid is not None:
             self._lattice()
 
+    @property
+    def _fluid(self) -> _Series:
+        """The fluid series (a field picture's: the callers have checked there is one)."""
+        if self.fluid is None:
+            raise PictureError(f"{self.out}: no fluid series (a solid-only run)")
+        return self.fluid
+
     def _lattice(self) -> None:
         """The velocity lattice's axes (C order, x slowest) from the fluid series' points."""
-        p = self.fluid.points
+        p = self._fluid.points
         self.axes = [np.unique(p[:, a]) for a in range(self.dim)]
         self.shape = tuple(len(a) for a in self.axes)
         lattice = int(np.prod(self.shape)) == p.shape[0]
@@ -226,7 +242,9 @@ class RunFiles:
     def field(self, name: str, k: int, plane: tuple[int, float] | None = None) -> FloatArray:
         """Field ``name`` at fluid frame ``k`` on the lattice (2D) or on the plane ``(axis, value)``
         (3D), as an array over the in-plane lattice axes."""
-        data = self.fluid.read(k)
+        if self.dim == 3 and plane is None:
+            raise PictureError(f"{self.out}: a 3D field is drawn on a plane: give one (axis, value)")
+        data = self._fluid.read(k)
         vel = np.asarray(data["velocity"], dtype=float).reshape(*self.shape, 3)
         d = self.dim
         if name == "speed":
@@ -236,9 +254,9 @@ class RunFiles:
         elif name == "pressure":
             f = np.asarray(data["pressure"], dtype=float).reshape(self.shape)
         else:  # vorticity: its out-of-plane component (2D), the one normal to the slice (3D)
-            a, b = (0, 1) if d == 2 else [i for i in range(3) if i != plane[0]]
+            a, b = (0, 1) if d == 2 or plane is None else [i for i in range(3) if i != plane[0]]
             f = np.gradient(vel[..., b], self.axes[a], axis=a) - np.gradient(vel[..., a], self.axes[b], axis=b)
-        if d == 2:
+        if d == 2 or plane is None:
             return f
         axis, value = plane
         return _on_plane(f, self.axes[axis], axis, value)
@@ -481,8 +499,8 @@ def _surface_picture(run: RunFiles, k: int, path: str) -> str | None:
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: PLC0415
 
     t = float(run.times[k])
-    bodies = [(n, run.solid_at(n, t)) for n in run.solids]
-    bodies = [(n, g) for n, g in bodies if g is not None]
+    found = [(n, run.solid_at(n, t)) for n in run.solids]
+    bodies = [(n, g) for n, g in found if g is not None]
     if not bodies:
         return None
     fig = _figure(8.0, 7.0)
@@ -572,12 +590,12 @@ def pictures(
         if animate:
             raise PictureError(f"{out}: no fluid series (a solid-only run): nothing to animate")
         ks = run.frame_indices(times, frames)
-        paths = []
+        drawn = []
         for k in ks:
             t = float(run.times[k])
             p = os.path.join(dest, f"solid_{_stamp(t)}.png")
-            paths.append(_surface_picture(run, k, p) if run.dim == 3 else _solid_only_picture(run, k, p, mesh))
-        return [p for p in paths if p]
+            drawn.append(_surface_picture(run, k, p) if run.dim == 3 else _solid_only_picture(run, k, p, mesh))
+        return [p for p in drawn if p is not None]
     field = _field_name(field, run.dim)
     plane = parse_slice(slice, run)
     where = "" if plane is None else f"_{'xyz'[plane[0]]}{plane[1]:g}"
@@ -651,7 +669,7 @@ def _animation(run: RunFiles, field: str, plane, mesh: bool, path: str, fmt: str
         import matplotlib  # noqa: PLC0415
 
         matplotlib.rcParams["animation.ffmpeg_path"] = imageio_ffmpeg.get_ffmpeg_exe()
-        writer = FFMpegWriter(fps=fps)
+        writer: Any = FFMpegWriter(fps=fps)
     else:
         writer = PillowWriter(fps=fps)
     n = len(run.times)
@@ -731,13 +749,15 @@ def scene_pictures(scene: Mapping[str, Any], warnings: list[str] | None = None) 
         if flag in opts and not isinstance(opts[flag], bool):
             raise PictureError(f"{key}.{flag} must be true or false, got {opts[flag]!r}")
     if "slice" in opts:
-        if dim != 3:
+        if dim != 3 or not fluid:
             raise PictureError(f"{key}.slice: a slice is for 3D scenes")
         m = re.fullmatch(r"\s*([xyz])\s*=\s*(\S+)\s*", str(opts["slice"]))
         lo, hi = fluid["lower"], fluid["upper"]
         try:
+            if m is None:
+                raise ValueError("no axis = value")
             a, v = "xyz".index(m.group(1)), float(m.group(2))
-        except (AttributeError, ValueError):
+        except ValueError:
             raise PictureError(f'{key}.slice: give an axis and a value, e.g. "z=0.2", got {opts["slice"]!r}') from None
         if not lo[a] <= v <= hi[a]:
             raise PictureError(f"{key}.slice {opts['slice']}: outside the box ({m.group(1)} from {lo[a]:g} to {hi[a]:g})")

@@ -629,7 +629,8 @@ def _keys(d: Mapping[str, Any], prefix: str = "") -> list:
 
 def _set(scene: dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
-    node, schema = scene, SCHEMA
+    node: dict[str, Any] = scene
+    schema: Any = SCHEMA
     for i, p in enumerate(parts):
         if schema is not FREE and (not isinstance(schema, dict) or p not in schema):
             near = difflib.get_close_matches(key, _keys(SCHEMA) + _keys(scene), n=1)
@@ -642,7 +643,7 @@ def _set(scene: dict[str, Any], key: str, value: Any) -> None:
             if not isinstance(nxt, dict):
                 raise SceneError(f"scene key {'.'.join(parts[: i + 1])!r} is a value, not a table; cannot set {key!r}")
             node = nxt
-            schema = schema[p] if schema is not FREE else FREE
+            schema = schema[p] if isinstance(schema, dict) else FREE
 
 
 def _check_keys(scene: Mapping[str, Any], schema: Any = SCHEMA, prefix: str = "") -> None:
@@ -781,7 +782,7 @@ def _check_values(scene: Mapping[str, Any]) -> None:
                 _check_finite(sub, f"{key}.{table}", numbers_only=table == "tethers")
         material = solid.get("material") if isinstance(solid, dict) else None
         tables = [(f"{key}.material", material)]
-        if by_subdomain(material):  # one material per subdomain: {subdomain = {name = ..., ...}, ...}
+        if isinstance(material, dict) and by_subdomain(material):  # one material per subdomain: {subdomain = {name = ..., ...}, ...}
             tables = [(f"{key}.material.{part}", m) for part, m in material.items()]
         for mkey, mat in tables:
             for k, v in mat.items() if isinstance(mat, dict) else ():
@@ -892,11 +893,12 @@ def _check_fluid(scene: dict[str, Any]) -> None:
         raise SceneError("scene needs a [fluid] table")
     lower, upper, cells = fluid.get("lower"), fluid.get("upper"), fluid.get("cells")
     dim = len(cells) if isinstance(cells, list) else 0
-    if dim not in (2, 3) or not all(isinstance(c, int) and not isinstance(c, bool) and c > 0 for c in cells):
+    if not isinstance(cells, list) or dim not in (2, 3) or not all(isinstance(c, int) and not isinstance(c, bool) and c > 0 for c in cells):
         raise SceneError(f"fluid.cells must be 2 or 3 positive integers, got {cells!r}")
     for k, v in (("fluid.lower", lower), ("fluid.upper", upper)):
         if not isinstance(v, list) or len(v) != dim or not all(isinstance(a, (int, float)) and np.isfinite(a) for a in v):
             raise SceneError(f"{k} must be {dim} finite numbers (as many as fluid.cells), got {v!r}")
+    assert isinstance(lower, list) and isinstance(upper, list)  # (checked just above)
     if any(hi <= lo for lo, hi in zip(lower, upper)):
         raise SceneError(f"fluid.upper must exceed fluid.lower on every axis, got {lower} and {upper}")
     _number(scene, "fluid.density")

@@ -86,7 +86,7 @@ def _blocks(n: int, ranks: int) -> list[tuple[int, int]]:
     return [(n * r // ranks, n * (r + 1) // ranks) for r in range(ranks)]
 
 
-def communication_bytes(cells: Sequence[int], order: int, ranks: int, scheme: str = "chorin", convection: bool = True) -> dict[str, float]:
+def communication_bytes(cells: Sequence[int], order: int, ranks: int, scheme: str = "chorin", convection: bool = True) -> dict[str, Any]:
     """The bytes each rank sends in one projection step of the fluid on ``cells`` cells (velocity
     order ``order``) split over ``ranks`` slabs (:func:`split_cells`), with ventricle3d's walls
     (no slip on every face, so the velocity's unknowns are ``k n_a - 1`` per axis; the pressure
@@ -379,7 +379,7 @@ class SlabFluidSpaces:
         self.lower = tuple(float(v) for v in lower)
         self.upper = tuple(float(v) for v in upper)
         self.cells = tuple(int(n) for n in cells)
-        self.comm = comm
+        self.comm: Any = comm  # an mpi4py communicator (used only when there are several ranks)
         size = 1 if comm is None else comm.size
         rank = 0 if comm is None else comm.rank
         self.cuts = split_cells(self.cells[0], size)
@@ -564,10 +564,10 @@ class SlabFluidSpaces:
         if u.shape != (self.dim, self.n_velocity):
             raise ValueError(f"u must have shape {(self.dim, self.n_velocity)}, got {u.shape}")
         ext = self._extend(u, self._v)
-        out = None
-        for c, op in enumerate(self._operators("divergence")):
-            term = op.apply(ext[c])
-            out = term if out is None else out + term
+        ops = self._operators("divergence")
+        out = ops[0].apply(ext[0])
+        for c, op in enumerate(ops[1:], start=1):
+            out += op.apply(ext[c])
         return self._restrict(out[None], self._q, True)
 
     def gradient(self, p: FloatArray) -> FloatArray:
@@ -782,10 +782,10 @@ def _interpolate(
     box's arithmetic, whatever the slab."""
     dim = len(cells)
     local = [planes] + [k * int(n) + 1 for n in cells[1:]]
-    cells = np.asarray(cells)
+    counts = np.asarray(cells)
     lo, hi = np.asarray(lower), np.asarray(upper)
-    t = (pts - lo) / (hi - lo) * cells
-    cell = np.clip(np.floor(t).astype(np.int64), 0, cells - 1)
+    t = (pts - lo) / (hi - lo) * counts
+    cell = np.clip(np.floor(t).astype(np.int64), 0, counts - 1)
     cell[:, 0] = np.clip(cell[:, 0], slab[0], slab[1] - 1)
     s = t - cell
     basis = [_lagrange_1d(s[:, a], k) for a in range(dim)]

@@ -160,7 +160,7 @@ def _tagged_parts(
     field = getattr(m, "field_data", {}) or {}
     gmsh_tags = key == "gmsh:physical"
 
-    def label(tag: int, dim: int) -> str | None:
+    def label(tag: int, dim: int) -> str:
         if tag in rename:
             return rename[tag]
         if gmsh_tags:

@@ -191,38 +191,38 @@ def _layered(gmsh, h: float, layers: int, order: int, rs_endo: float, rl_endo: f
         xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
         index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
         index[np.asarray(tags, dtype=np.int64)] = np.arange(tags.size)
-        tris = []
+        pieces = []
         for _dim, tag in gmsh.model.getBoundary(cap, oriented=False, combined=True):
             _, nodes = gmsh.model.mesh.getElementsByType(2, tag)
             t = index[np.asarray(nodes, dtype=np.int64)].reshape(-1, 3)
             if not np.allclose(xyz[np.unique(t), 2], z_base, atol=1e-6 * rl_mid):  # not the base disc
-                tris.append(t)
-    used, tris = np.unique(np.vstack(tris), return_inverse=True)
-    tris = tris.reshape(-1, 3)
+                pieces.append(t)
+    used, inverse = np.unique(np.vstack(pieces), return_inverse=True)
+    tris = inverse.reshape(-1, 3)
     q = xyz[used]
     rho = np.hypot(q[:, 0], q[:, 1])
     w = np.arctan2(rho / rs_mid, -q[:, 2] / rl_mid)  # angle from the apex, u + pi
     direction = np.divide(q[:, :2], rho[:, None], out=np.zeros((q.shape[0], 2)), where=rho[:, None] > 1e-12 * rl_mid)
     w_base_mid = math.pi - math.acos(z_base / rl_mid)
     m = q.shape[0]
-    points = []
+    shells = []
     for k in range(layers + 1):
         rs, rl = radii(k / layers)
         wk = w * (math.pi - math.acos(z_base / rl)) / w_base_mid
         pk = np.column_stack([rs * np.sin(wk)[:, None] * direction, -rl * np.cos(wk)])
         pk[np.isclose(w, w_base_mid, rtol=0, atol=1e-9), 2] = z_base  # the base ring exactly on the plane
-        points.append(pk)
-    points = np.vstack(points)
+        shells.append(pk)
+    points = np.vstack(shells)
     # Each prism (a, b, c) -> (a', b', c') with a < b < c is cut into (a, b, c, c'), (a, b, b', c'),
     # (a, a', b', c'): every quadrilateral side is cut along the diagonal from its lower-numbered
     # bottom corner, the same in both prisms that share it, so the tetrahedra are conforming.
     s = np.sort(tris, axis=1)
     a, b, c = s[:, 0], s[:, 1], s[:, 2]
-    tets = []
+    prisms = []
     for k in range(layers):
         lo, hi = k * m, (k + 1) * m
-        tets += [np.column_stack(v) for v in ((a + lo, b + lo, c + lo, c + hi), (a + lo, b + lo, b + hi, c + hi), (a + lo, a + hi, b + hi, c + hi))]
-    tets = np.vstack(tets)
+        prisms += [np.column_stack(v) for v in ((a + lo, b + lo, c + lo, c + hi), (a + lo, b + lo, b + hi, c + hi), (a + lo, a + hi, b + hi, c + hi))]
+    tets = np.vstack(prisms)
     e = points[tets[:, 1:]] - points[tets[:, :1]]
     flip = np.linalg.det(e) < 0
     tets[flip, 0], tets[flip, 1] = tets[flip, 1], tets[flip, 0].copy()

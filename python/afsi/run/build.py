@@ -784,12 +784,12 @@ def _cavity(solid, spec: Mapping[str, Any], key: str) -> Cavity:
     mesh = solid.mesh
     if mesh.dim != 3:
         raise SceneError(f"{key}: a cavity's volume is a 3D solid's")
-    parts = []
+    parts: list[str] = []
     for k in ("cavity", "closed_by"):
         part = spec.get(k)
         if part not in mesh.boundaries:
             raise SceneError(f"{key}.{k}: give a boundary part of the solid ({', '.join(sorted(mesh.boundaries))}), got {part!r}")
-        parts.append(part)
+        parts.append(str(part))
     period = spec.get("period")
     if period is not None and (isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0):
         raise SceneError(f"{key}.period: a cycle's length (> 0), got {period!r}")

@@ -398,6 +398,7 @@ class DolfinxSolidAssembler:
             firsts = [f for _, f in info if f is not None]
             first = min(firsts) if firsts else None
         if count:
+            assert first is not None  # (some rank found the element)
             e, j, qi = first
             raise InvertedElementError(
                 f"solid: inverted element {e} (J = {j:.3g} at quadrature point {qi}; {count} element(s) in all){' ' + where if where else ''}"
@@ -416,8 +417,9 @@ class DolfinxSolidAssembler:
             n = len(self._cell_volume)
             self._Jbar.x.array[:n] = vec.array / self._cell_volume
             self._Jbar.x.scatter_forward()
-        for part, pc in self._pressures.items() if pressures is not None else ():
-            pc.value = pressures[part]
+        for part, pc in self._pressures.items():
+            if pressures is not None:
+                pc.value = pressures[part]
         tension = getattr(pressures, "active", None)
         if self._active is not None and tension is not None:
             T, nodes = self._active

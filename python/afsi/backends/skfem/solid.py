@@ -68,6 +68,10 @@ def _element_loop(scalar: skfem.CellBasis, dphi: FloatArray, dx: FloatArray) -> 
     return core.SolidAssembly(elements, grads, dx, scalar.N)
 
 
+def _no_penalty(J: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    raise ValueError("solid assembly: no volumetric penalty was given")
+
+
 class SkfemSolidAssembler:
     """The force, tangent, energy and volume of a solid on scikit-fem's bases (the arguments are
     those :class:`afsi.solid.Solid` has checked; ``fibres`` raw, ``fibres_q`` at the quadrature
@@ -121,7 +125,8 @@ class SkfemSolidAssembler:
         self._pressure_parts = {part: self._surface(mesh.facet_basis(part, intorder, vector=False)) for part in pressures}
         # The tether's and the pressures' matrices are summed into the volume tangent's data: the
         # positions of their entries in its pattern (the faces' nodes are their elements' nodes).
-        self._tether_slots = self._tether_data = None
+        self._tether_slots: npt.NDArray[np.int64] = np.zeros(0, np.int64)
+        self._tether_data: FloatArray = np.zeros(0)
         if self._tether is not None:
             T = sp.csr_matrix(self._tether)
             T.sum_duplicates()
@@ -129,7 +134,10 @@ class SkfemSolidAssembler:
         self._clamped = np.unique(np.concatenate([mesh.boundary_dofs(self.basis, p) for p in clamped])) if clamped else np.zeros(0, np.int64)
         self._free = np.setdiff1d(np.arange(self.basis.N), self._clamped)
         self.volumetric = volumetric
-        self._penalty = penalty  # J -> (U, U', U'') of the volumetric penalty
+        if volumetric is not None and penalty is None:
+            raise ValueError("solid assembly: a volumetric penalty needs its J -> (U, U', U'') (penalty=)")
+        # J -> (U, U', U'') of the volumetric penalty (used only with volumetric)
+        self._penalty: Callable[[FloatArray], tuple[FloatArray, FloatArray, FloatArray]] = penalty or _no_penalty
         self.linear_stats = {"solves": 0, "factor_failed": 0, "superlu": 0, "general": 0}  # Newton's linear solves (_linear_solve)
         self._block: dict[str, Any] | None = None  # the free DoFs' block of the tangent (_free_block)
         # the active stress's unit fibre at the quadrature points (element, point, i)
