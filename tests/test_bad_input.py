@@ -282,3 +282,21 @@ def test_the_command_prints_one_line_and_no_traceback(tmp_path, case):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("afsi: error: ") and "Traceback" not in proc.stderr, proc.stderr
     assert ("garbage.msh" if case == "corrupt mesh" else "broken.toml") in lines[0]
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (DISC + sets("solid.material.mu=-1"), "solid.material: neo_hookean: parameter 'mu' must be > 0, got -1.0"),
+        (DISC + sets("solid.material.mu=0"), "parameter 'mu' must be > 0, got 0.0"),
+        (BEAM + sets("solid.material.bf=-2"), "solid.material: guccione: parameter 'bf' must be >= 0, got -2.0"),
+    ],
+)
+def test_material_parameters_out_of_their_range(capsys, args, expected):
+    assert expected in error_line(capsys, ["run", *args])
+
+
+def test_a_misspelt_body_name_is_named_with_the_nearest_body(capsys):
+    bodies = os.path.join(os.path.dirname(__file__), os.pardir, "examples", "bodies_in_cavity.toml")
+    line = error_line(capsys, ["run", bodies, "--plan", *sets("solids.padle.held.kappa=1")])
+    assert "solids.padle.held.kappa: unknown body 'padle' (did you mean 'paddle'?); the scene's bodies: post, paddle" in line

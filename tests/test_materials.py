@@ -466,3 +466,23 @@ def test_ufl_namespace_agrees(name, d, rng):
         dF = ufl.as_matrix(dFn.tolist())
         d2W = value(ufl.inner(ufl.diff(ufl.inner(P, dF), F), dF))
         assert d2W == pytest.approx(np.einsum("ij,ijkl,kl->", dFn, An, dFn), rel=1e-12)
+
+
+def test_parameter_ranges_are_checked_for_built_in_and_defined_materials():
+    with pytest.raises(ValueError, match="neo_hookean: parameter 'mu' must be > 0, got -1.0"):
+        materials.make("neo_hookean", 2, mu=-1.0, lmbda=1.0)
+    assert materials.make("neo_hookean", 2, mu=1.0, lmbda=-0.3).params["lmbda"] == -0.3  # any finite lmbda
+    with pytest.raises(ValueError, match="holzapfel_ogden: parameter 'b_f' must be >= 0"):
+        materials.make("holzapfel_ogden", 3, a=1.0, b=1.0, a_f=1.0, b_f=-1.0, a_s=1.0, b_s=1.0, a_fs=1.0, b_fs=1.0, kappa=1.0)
+
+    def psi(F, p, fib, m):
+        return p["c"] * (m.tr(F.T * F) - 3)
+
+    try:
+        cls = materials.define("ranged_test_material", psi, ("c",), ranges={"c": ">0"}, replace=True)
+        with pytest.raises(ValueError, match="ranged_test_material: parameter 'c' must be > 0, got 0.0"):
+            cls(3, c=0.0)
+        with pytest.raises(ValueError, match="ranges must map parameters to '>0' or '>=0'"):
+            materials.define("ranged_test_material", psi, ("c",), ranges={"c": "<1"}, replace=True)
+    finally:
+        materials.MATERIALS.pop("ranged_test_material", None)

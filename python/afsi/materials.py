@@ -652,6 +652,9 @@ class Material:
     options: ClassVar[Mapping[str, tuple[str, ...]]] = {}
     fibre_names: ClassVar[tuple[str, ...]] = ()
     dims: ClassVar[tuple[int, ...]] = (2, 3)
+    #: each parameter's valid range: ``">0"`` (a modulus, a stiffness) or ``">=0"`` (an exponent, a
+    #: penalty that may be off); parameters not named here may take any finite value
+    ranges: ClassVar[Mapping[str, str]] = {}
     psi: ClassVar[Callable[..., Any]]  # a PsiFunction, held as a staticmethod
 
     def __init__(self, dim: int, **params: Any) -> None:
@@ -687,6 +690,9 @@ class Material:
                 raise ValueError(f"{label}: parameter {key!r} must be a finite number, got {raw!r}") from None
             if not math.isfinite(value):
                 raise ValueError(f"{label}: parameter {key!r} must be finite, got {value!r}")
+            bound = self.ranges.get(key)
+            if (bound == ">0" and not value > 0) or (bound == ">=0" and not value >= 0):
+                raise ValueError(f"{label}: parameter {key!r} must be {bound[:-1]} 0, got {value!r}")
             values[key] = value
         for key, allowed in self.options.items():
             choice = params.get(key, self.defaults.get(key, allowed[0]))
@@ -851,11 +857,16 @@ def define(
     *,
     defaults: Mapping[str, Any] | None = None,
     options: Mapping[str, Sequence[str]] | None = None,
+    ranges: Mapping[str, str] | None = None,
     replace: bool = False,
 ) -> type[Material]:
-    """Define and register a material from its energy ``psi(F, p, fib, m)``; returns the class."""
+    """Define and register a material from its energy ``psi(F, p, fib, m)``; returns the class.
+    ``ranges``: parameter -> ``">0"`` or ``">=0"`` (:attr:`Material.ranges`)."""
     if not name.isidentifier():
         raise ValueError(f"material name must be an identifier, got {name!r}")
+    bad = {k: v for k, v in (ranges or {}).items() if v not in (">0", ">=0") or k not in parameters}
+    if bad:
+        raise ValueError(f"{name}: ranges must map parameters to '>0' or '>=0', got {bad!r}")
     cls_name = "".join(part.capitalize() for part in name.split("_")) or "Custom"
     attrs = {
         "name": name,
@@ -863,6 +874,7 @@ def define(
         "fibre_names": tuple(fibre_names),
         "defaults": dict(defaults or {}),
         "options": {k: tuple(v) for k, v in (options or {}).items()},
+        "ranges": dict(ranges or {}),
         "psi": staticmethod(psi),
         "__doc__": psi.__doc__ or f"Material {name!r} defined by {psi.__name__}.",
     }
@@ -964,6 +976,7 @@ class NeoHookean(Material):
     __doc__ = "Compressible neo-Hookean (AFSI paper): " + (psi_neo_hookean.__doc__ or "")
     name = "neo_hookean"
     parameters = ("mu", "lmbda")
+    ranges = {"mu": ">0"}
     psi = staticmethod(psi_neo_hookean)
 
 
@@ -972,6 +985,7 @@ class NeoHookeanPenalty(Material):
     __doc__ = "Isochoric neo-Hookean with a selectable penalty: " + (psi_neo_hookean_penalty.__doc__ or "")
     name = "neo_hookean_penalty"
     parameters = ("mu", "kappa")
+    ranges = {"mu": ">0", "kappa": ">=0"}
     options = _PENALTY_OPTION
     defaults = {"penalty": "log"}
     psi = staticmethod(psi_neo_hookean_penalty)
@@ -982,6 +996,7 @@ class SaintVenantKirchhoff(Material):
     __doc__ = "Saint Venant-Kirchhoff: " + (psi_saint_venant_kirchhoff.__doc__ or "")
     name = "saint_venant_kirchhoff"
     parameters = ("mu", "lmbda")
+    ranges = {"mu": ">0"}
     psi = staticmethod(psi_saint_venant_kirchhoff)
 
 
@@ -990,6 +1005,7 @@ class Guccione(Material):
     __doc__ = "Guccione transversely isotropic law: " + (psi_guccione.__doc__ or "")
     name = "guccione"
     parameters = ("C", "bf", "bt", "bfs", "kappa")
+    ranges = {"C": ">0", "bf": ">=0", "bt": ">=0", "bfs": ">=0", "kappa": ">=0"}
     options = _PENALTY_OPTION
     defaults = {"kappa": 1.0e3, "penalty": "log"}
     fibre_names = ("f",)
@@ -1001,6 +1017,7 @@ class HolzapfelOgden(Material):
     __doc__ = "Holzapfel-Ogden orthotropic myocardium: " + (psi_holzapfel_ogden.__doc__ or "")
     name = "holzapfel_ogden"
     parameters = ("a", "b", "a_f", "b_f", "a_s", "b_s", "a_fs", "b_fs", "kappa")
+    ranges = {"a": ">0", **{k: ">=0" for k in ("b", "a_f", "b_f", "a_s", "b_s", "a_fs", "b_fs", "kappa")}}
     options = _PENALTY_OPTION
     defaults = {"penalty": "log"}
     fibre_names = ("f", "s")
@@ -1012,5 +1029,6 @@ class ValveFibre(Material):
     __doc__ = "Fibre-reinforced valve leaflet (AFSI paper): " + (psi_valve_fibre.__doc__ or "")
     name = "valve_fibre"
     parameters = ("C0", "C1", "kappa_s")
+    ranges = {"C0": ">0", "C1": ">=0", "kappa_s": ">=0"}
     fibre_names = ("f",)
     psi = staticmethod(psi_valve_fibre)

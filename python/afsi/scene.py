@@ -629,6 +629,15 @@ def _keys(d: Mapping[str, Any], prefix: str = "") -> list:
 
 def _set(scene: dict[str, Any], key: str, value: Any) -> None:
     parts = key.split(".")
+    bodies = scene.get("solids")
+    if parts[0] == "solids" and len(parts) > 2 and isinstance(bodies, dict) and parts[1] not in bodies:
+        # a key inside a body the scene does not have: a misspelt name (a new body is set whole)
+        near = difflib.get_close_matches(parts[1], list(bodies), n=1)
+        hint = f" (did you mean {near[0]!r}?)" if near else ""
+        raise SceneError(
+            f"{key}: unknown body {parts[1]!r}{hint}; the scene's bodies: {', '.join(bodies)} "
+            f"(to add a body, set its whole table: --set 'solids.{parts[1]}={{...}}')"
+        )
     node: dict[str, Any] = scene
     schema: Any = SCHEMA
     for i, p in enumerate(parts):
