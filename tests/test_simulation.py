@@ -145,7 +145,7 @@ def test_resume_continues_exactly_where_the_run_stopped(tmp_path, scheme, form):
 
 
 def test_a_run_that_cannot_go_on_stops_with_its_last_good_state(tmp_path, capsys):
-    # dt 1e-4 on 256 x 64 cells is past the explicit coupling's stability limit (README, FSI):
+    # dt 1e-4 on 256 x 64 cells is past the explicit coupling's stability limit (docs/numerics.md, "Fluid-structure interaction"):
     # the leaflets invert within a few steps.
     # The guard refuses this dt (test_guards.py); "warn" runs it anyway, to show the in-run guard.
     out = tmp_path / "v"

@@ -143,7 +143,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
             "tip_dy": ["valve2d/tip_y_kamensky2015_ale", "valve2d/tip_y_black2025_m3", "valve2d/tip_y_black2025_m2"],
         },
         # dt: the paper's 1e-4 is beyond the explicit coupling's stability limit on 256 x 64
-        # cells (about 4.4e-5 with P2 leaflets; see README, FSI).
+        # cells (about 4.4e-5 with P2 leaflets; see docs/numerics.md, "Fluid-structure interaction").
         "time": {"dt": 4.0e-5, "end": 3.0},
         # the picture of the valve open (the top tip highest at t = 2.34 in the last cycle)
         "output": {"frames": 30, "probe_every": 10, "pictures": {"times": [2.3]}},
@@ -418,7 +418,7 @@ BUILTIN: dict[str, dict[str, Any]] = {
                 "published": {"max_drag_coefficient": [3.22, 3.24], "max_lift_coefficient": [0.99, 1.01], "strouhal": [0.295, 0.305]},
             },
         },
-        # dt: the AB3 convection is stable while dt (|u| + |v|) / h < 0.34 (README, the fluid), and
+        # dt: the AB3 convection is stable while dt (|u| + |v|) / h < 0.34 (docs/numerics.md, "The fluid"), and
         # |u| + |v| reaches about 3 beside the cylinder: 5.7e-4 at the lattice spacing 0.005 of
         # 220 x 41 cells (2e-3 fails at t = 0.17 on 110 x 20, where 1e-3 runs)
         "time": {"dt": 5.0e-4, "end": 8.0},

@@ -213,7 +213,7 @@ def test_stiff_solid_near_the_explicit_limit(stability_run):
 
 @pytest.mark.long
 def test_stiff_valve_at_the_scene_time_step(stability_run):
-    """valve2d as shipped, 256 x 64 cells at dt 4e-5: the README's limit (a perturbation grows
+    """valve2d as shipped, 256 x 64 cells at dt 4e-5: the limit in docs/numerics.md (a perturbation grows
     2.8x per step at 5e-5; bounded at 4e-5). To t = 0.1 (2500 steps). Bounds as the coarse
     valve: total <= 2 ``VALVE_BOX_KE``, leaflet area drift <= 1%."""
     h = stability_run("valve2d", {"time.end": 0.1}, every=10)

@@ -35,7 +35,7 @@ the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time
   the largest prescribed boundary velocity over the run (sampled) or the initial velocity,
   ``CFL_MAX = 1``; with the AB3 convection (``fluid.convection_scheme = "ab3"``)
   ``dt_c = CFL_AB3 h / (d U)``, ``CFL_AB3 = 0.34`` (its interval on the imaginary axis, 0.72, over
-  the 1D Q2 convection operator's largest eigenvalue, 2.12 U / h; README, the fluid), ``d U``
+  the 1D Q2 convection operator's largest eigenvalue, 2.12 U / h; docs/numerics.md, "The fluid"), ``d U``
   bounding ``|u| + |v| (+ |w|)``: on cylinder_2d2's 110 x 20 cells the estimate is 1.13e-3, and
   2e-3 diverges at t = 0.17 where 1e-3 runs. The only limits of ``semi_implicit``.
 
