@@ -15,8 +15,9 @@
     draws the run in DIR from its outputs (finished or still running): the field on the box with
     the deformed solid on top, one PNG per frame (default: the last), or all frames as an
     animation with the probe curves beside it (see afsi.pictures).
-``afsi scenes [--show NAME]``
-    lists the built-in scenes, or prints one as a complete TOML file to copy and edit.
+``afsi scenes [--show NAME | --keys]``
+    lists the built-in scenes, prints one as a complete TOML file to copy and edit, or prints the
+    reference of every scene key.
 
 Outputs in ``--out DIR``: ``scene.toml`` (the resolved scene), ``fluid.xdmf``/``.h5`` and
 ``solid.xdmf``/``.h5`` (ParaView time series), ``probes.csv`` and ``probes.png`` (with the
@@ -147,9 +148,15 @@ def main(argv: list[str] | None = None) -> int:
     pl.add_argument("--out", metavar="DEST", help="the folder for the pictures (default: DIR)")
     sc = sub.add_parser("scenes", help="list the built-in scenes")
     sc.add_argument("--show", metavar="NAME", help="print a built-in scene as a TOML file")
+    sc.add_argument("--keys", action="store_true", help="print the reference of every scene key (Markdown)")
     args = ap.parse_args(argv)
     try:
         if args.command == "scenes":
+            if args.keys:
+                from afsi.scene import key_reference
+
+                print(key_reference(), end="")
+                return 0
             if args.show:
                 if args.show not in BUILTIN:
                     raise SceneError(f"unknown built-in scene {args.show!r}; built-in scenes: {', '.join(sorted(BUILTIN))}")

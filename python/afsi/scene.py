@@ -37,6 +37,7 @@ __all__ = [
     "parse_value",
     "resolve",
     "scalar_expression",
+    "key_reference",
     "scene_toml",
     "toml_value",
     "velocity_expression",
@@ -773,6 +774,142 @@ VALUE_KINDS: dict[str, tuple] = {
         for k in ("length", "time", "mass", "pressure")
     },
 }
+
+
+# What every scene key means, its default and its unit (SCHEMA's keys, the body's under "solid";
+# each of "solids"' bodies has the same keys): the scene-key reference (key_reference,
+# docs/scene-keys.md, `afsi scenes --keys`) is generated from these, VALUE_KINDS' kinds and
+# ranges and SCHEMA, and a test keeps every key documented. Units are the scene's own
+# (`units`): numbers are plain numbers in them.
+NONE = "(none)"
+KEY_DOCS: dict[str, tuple[str, str, str]] = {
+    "description": ("one line: what the scene is (afsi scenes lists it)", NONE, ""),
+    "effects": (
+        "what the scene simulates: fluid, viscosity, convection, body_force, solid, elasticity, fibres, active, tethers, pressure, "
+        "held, driven; what is not listed is neither built nor computed",
+        '["fluid", "viscosity", "convection"]',
+        "",
+    ),
+    "backend": ('the finite-element back end: "skfem" (one process) or "dolfinx" (MPI)', '"skfem"', ""),
+    "fluid.lower": ("the box's lower corner", NONE, "length"),
+    "fluid.upper": ("the box's upper corner", NONE, "length"),
+    "fluid.cells": ("the box's cells per axis (the velocity lattice has order x cells + 1 nodes per axis)", NONE, ""),
+    "fluid.order": ("the velocity's element order: 2 (Q2/Q1, the paper's) or 1 (tests of the machinery only)", "2", ""),
+    "fluid.density": ("the fluid's density", NONE, "mass / length^d"),
+    "fluid.viscosity": ("the fluid's dynamic viscosity (0: inviscid)", NONE, "mass / (length time)"),
+    "fluid.scheme": ('the projection: "chorin" (the AFSI paper\'s) or "ipcs"', '"chorin"', ""),
+    "fluid.convection_scheme": ('the explicit convection: "euler" or "ab3" (Adams-Bashforth 3: a CFL limit without the viscosity)', '"euler"', ""),
+    "fluid.convection_form": ('"convective" ((u . grad) u, v) or "skew" (neither makes nor takes energy)', '"convective"', ""),
+    "fluid.solver": ('the linear solver: "auto" (fast diagonalization), the back end\'s others (docs/numerics.md)', '"auto"', ""),
+    "fluid.kernels": ('the dolfinx back end\'s fluid: "lattice" (split in slabs over the ranks) or "assembled" (UFL, PETSc)', '"lattice"', ""),
+    "fluid.boundary": (
+        'each face\'s condition (x-, x+, y-, y+, z-, z+): "noslip", "traction" (traction free, pressure 0) or '
+        "{velocity = [one expression in x, y, z, t per component]}",
+        "every face needs one",
+        "length / time",
+    ),
+    "fluid.body_force": (
+        "a body force per component, an expression in x, y, z, t or a number (with the effect body_force)",
+        NONE,
+        "force / length^d",
+    ),
+    "fluid.initial": ("the initial velocity per component, an expression in x, y, z or a number", "at rest", "length / time"),
+    "solid.mesh": (
+        "the body's mesh: {kind = rectangle | box | disc | valve_leaflets | land_beam | ventricle | file, and the builder's "
+        'arguments}; subdomains = {NAME = "condition in x, y, z"} names element sets',
+        NONE,
+        "length",
+    ),
+    "solid.material": (
+        "the strain energy: {name = neo_hookean | neo_hookean_penalty | saint_venant_kirchhoff | guccione | holzapfel_ogden | "
+        "valve_fibre, and its parameters (each within its range)}, or one such table per subdomain; none: a rigid body",
+        NONE,
+        "pressure (the moduli)",
+    ),
+    "solid.fibres": (
+        "fibre fields by name: a vector, {SUBDOMAIN = vector}, (2D) {angle = degrees, mirrored = [subdomains]}, or on the ventricle "
+        '{rule = "helix", endo = 90, epi = -90, part = "fibre" | "sheet" | "normal"}',
+        NONE,
+        "",
+    ),
+    "solid.active": ("an active stress along a fibre: {tension = a number or an expression in t, x, y, z, fibre = NAME}", NONE, "pressure"),
+    "solid.tethers": ("springs to the reference position: {BOUNDARY_PART = stiffness per area}", NONE, "pressure / length"),
+    "solid.pressure": ("follower pressures: {BOUNDARY_PART = a number or an expression in t}", NONE, "pressure"),
+    "solid.volumetric": (
+        'near incompressibility by the mean dilatation: {kappa = bulk modulus > 0, penalty = "log" | "quadratic" | "simo_taylor"}',
+        NONE,
+        "pressure",
+    ),
+    "solid.initial": ("an affine start: {center = [...], stretch = [one factor > 0 per axis]}", "the reference shape", "length"),
+    "solid.clamped": ("boundary parts held fixed (quasi-static scenes)", "[]", ""),
+    "solid.intorder": ("the quadrature order of the solid's integrals", "2 x the element order", ""),
+    "solid.held": ("held in place by a penalty: {kappa = stiffness per area, subdomains = [...]}", NONE, "pressure / length^2"),
+    "solid.driven": ("driven along a path by a penalty: {kappa = ..., position = [expressions in x, y, z, t], subdomains = [...]}", NONE, "length"),
+    "solid.forces": (
+        "the force on the body, reported: {about = [point], coefficients = {density, speed, length}, published = {...}}",
+        NONE,
+        "force",
+    ),
+    "solids": ("several bodies: NAME = a table of the solid's keys, one per body", NONE, ""),
+    "coupling.kernel": ("the delta kernel: linear, ib3, ib4 (Peskin's), ib6, bspline3, bspline4", '"ib4"', ""),
+    "coupling.integrator": ('the coupled time step: "euler" (the AFSI code\'s), "midpoint" (IBAMR\'s), "semi_implicit"', '"euler"', ""),
+    "coupling.load": ('the fluid\'s load vector: "mass" (the AFSI code\'s), "adjoint" or "mass_adjoint" (docs/coupling.md)', '"mass"', ""),
+    "probes": (
+        "recorded every output.probe_every steps: NAME = {point = [...]} (a solid point, body = NAME with several), {velocity = [...]}, "
+        '{pressure = [...] or "CAVITY"}, {cavity = PART, closed_by = PART, period = T}',
+        NONE,
+        "length",
+    ),
+    "reference": ("published curves drawn over the probes: {PROBE_COLUMN = [names of packaged data sets]}", NONE, ""),
+    "time.dt": ('the time step, or "auto" (from the estimated stability limits); quasi-static: the load increment', NONE, "time"),
+    "time.end": ("the time to run to (quasi-static: the load factor 1 at end)", NONE, "time"),
+    "time.stability_check": ('a time step past the estimated limits: "refuse" (an error) or "warn"', '"refuse"', ""),
+    "output.frames": ("how many time-series frames (0: none)", "20", ""),
+    "output.every": ("a frame every so many steps (in place of frames)", "from frames", ""),
+    "output.probe_every": ("probes every so many steps", "1", ""),
+    "output.checkpoint_every": ("a checkpoint every so many steps", "a tenth of the run", ""),
+    "output.pictures": ("pictures drawn at the end: true, false or a table of afsi plot's options (field, times, slice, ...)", NONE, ""),
+    "units.length": ("the name of the length unit, for pictures and plots", NONE, ""),
+    "units.time": ("the name of the time unit", NONE, ""),
+    "units.mass": ("the name of the mass unit", NONE, ""),
+    "units.pressure": ("the name of the pressure unit", NONE, ""),
+    "accuracy": ("afsi accuracy: the error measure and its reference (exact, published, finest)", NONE, ""),
+}
+
+
+def _schema_keys(schema: Any = SCHEMA, prefix: str = "") -> list[str]:
+    """Every key of SCHEMA (the values' and the tables' of the scene's own keys), in order."""
+    out = []
+    for k, v in schema.items():
+        if isinstance(v, dict):
+            out += _schema_keys(v, f"{prefix}{k}.")
+        else:
+            out.append(f"{prefix}{k}")
+    return out
+
+
+def key_reference() -> str:
+    """The reference of every scene key (Markdown): meaning, kind and range, default, unit,
+    generated from :data:`SCHEMA`, :data:`VALUE_KINDS` and :data:`KEY_DOCS` (a key without a
+    meaning is a KeyError)."""
+    lines = [
+        "# Scene keys",
+        "",
+        "Every key a scene file may have, generated from the scene schema (`afsi scenes --keys`; the loader",
+        "checks each value's kind and range). Numbers are in the scene's units (`units`); `d` is the box's",
+        "dimension. Each body of `solids` has the keys of `solid`.",
+        "",
+    ]
+    sections: dict[str, list[str]] = {"": []}  # the top-level values first, then each table
+    for key in _schema_keys():
+        sections.setdefault(key.split(".")[0] if "." in key else "", []).append(key)
+    for top, keys in sections.items():
+        lines += ["", f"## {'[' + top + ']' if top else 'top level'}", "", "| key | meaning | kind | default | unit |", "|---|---|---|---|---|"]
+        for key in keys:
+            meaning, default, unit = KEY_DOCS[key]
+            kind = VALUE_KINDS[key][1] if key in VALUE_KINDS else "a table"
+            lines.append(f"| `{key}` | {meaning} | {kind} | {default} | {unit} |")
+    return "\n".join(lines).replace("\n\n\n", "\n\n") + "\n"
 
 
 def _check_values(scene: Mapping[str, Any]) -> None:
