@@ -8,14 +8,14 @@ VPY    := $(VENV)/bin/python
 DEPS   := $(VENV)/.deps-installed
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all demo test lint test-rust test-python test-dolfinx test-wheel develop develop-dolfinx bench bench-rust bench-python stability accuracy clean
+.PHONY: all demo test lint docs test-docs test-rust test-python test-dolfinx test-wheel develop develop-dolfinx bench bench-rust bench-python stability accuracy clean
 
 all: develop
 
 $(DEPS): pyproject.toml Makefile
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "imageio-ffmpeg>=0.4" "ruff>=0.17,<0.18" "mypy>=1.10,<3"
+	$(VPY) -m pip install --quiet "maturin>=1.5,<2" "numpy>=1.21" "pytest>=7" "hypothesis>=6" "scikit-fem>=9" "threadpoolctl>=3" "pyamg>=5" "cholespy>=2" "symengine>=0.11" "meshio>=5" "gmsh>=4.11" "h5py>=3" "matplotlib>=3.6" "imageio-ffmpeg>=0.4" "ruff>=0.17,<0.18" "mypy>=1.10,<3" "sphinx>=7" "myst-parser>=2"
 	touch $@
 
 # Builds the extension (release, abi3) and installs afsi into .venv in editable form.
@@ -56,10 +56,19 @@ develop-dolfinx: develop $(DDEPS)
 demo: develop
 	$(VENV)/bin/afsi run valve2d --set fluid.cells=[64,16] --set time.dt=1e-4 --out demo-output --force
 
-test: lint test-rust test-python test-dolfinx test-wheel
+test: lint test-rust test-python test-docs test-dolfinx test-wheel
 
-# Lint and format checks (ruff's settings are in pyproject.toml) and clippy with warnings as errors.
-# The Rust sources are not rustfmt-formatted, so `cargo fmt --check` is not part of it.
+# The documentation site (Sphinx: myst-parser over docs/*.md, autodoc of the package), offline,
+# into docs/_build/html; make test builds it with warnings as errors.
+docs: develop
+	$(VPY) -m sphinx -b html -q docs docs/_build/html
+	@echo "docs: docs/_build/html/index.html"
+
+test-docs: develop
+	$(VPY) -m sphinx -b html -W --keep-going -q docs docs/_build/html
+
+# Lint, format and type checks (ruff's and mypy's settings are in pyproject.toml, rustfmt's in
+# rustfmt.toml) and clippy with warnings as errors.
 LINT_PATHS := python tests benches examples
 
 lint: $(DEPS)
@@ -112,4 +121,4 @@ accuracy: develop
 
 clean:
 	cargo clean
-	rm -rf $(VENV) $(DVENV) .pytest_cache .hypothesis .ruff_cache .mypy_cache
+	rm -rf $(VENV) $(DVENV) .pytest_cache .hypothesis .ruff_cache .mypy_cache docs/_build

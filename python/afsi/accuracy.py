@@ -13,7 +13,7 @@ A scene declares how it is judged in its ``accuracy`` table::
   et al. valve-tip curve).
 - ``finest``: the finest run of the sweep (its last grid point: list each key's values coarse to
   fine) is the reference; each run's error is the largest difference of the measure's values
-  from that run's, over the largest |value| of that run; the finest run is reported with no error.
+  from that run's, over the largest absolute value of that run; the finest run is reported with no error.
 
 ``run_sweep(scene, sweeps, out)`` runs the grid; ``afsi accuracy`` (:mod:`afsi.cli`) is its
 command; ``STUDIES`` are the built-in studies (``afsi accuracy --study NAME``) and
@@ -356,7 +356,7 @@ def run_sweep(
     ``accuracy.csv``, ``accuracy.json`` and ``accuracy.png`` to ``out`` (if given) and returns the
     JSON's content. ``compare_to_finest`` (with a ``published`` or ``exact`` reference): each run's
     probe curves are also compared with the finest run's (the last grid point), the value
-    ``vs_finest``: the RMS difference over the finest run's samples, over its largest |value|,
+    ``vs_finest``: the RMS difference over the finest run's samples, over its largest absolute value,
     the largest over the probe columns."""
     overrides = dict(overrides or {})
     if not sweeps:

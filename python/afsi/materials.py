@@ -89,48 +89,48 @@ choices and their allowed values (the default is ``defaults[name]``). See
 The library
 -----------
 Below I1 = tr C, C = F^T F, J = det F, E = (C - I)/2, I1bar = J^(-2/d) I1, I4a = a.C a and
-I8fs = f.C s (f, s the unit fibre and sheet directions).
+I8fs = f.C s (f, s the unit fibre and sheet directions)::
 
-``neo_hookean`` (AFSI paper, Ma, Cai, Wang & Gao; compressible neo-Hookean)
-    Psi = mu/2 (I1 - d) - mu ln J + lmbda/2 (ln J)^2;  P = mu (F - F^-T) + lmbda ln J F^-T.
-    Parameters mu, lmbda, or E and nu (converted by :func:`lame`).
-``neo_hookean_penalty``
-    Psi = mu/2 (I1bar - d) + U(J), ``penalty`` (see :func:`volumetric`) one of
-    "log": kappa/2 (ln J)^2 (default), "quadratic": kappa/2 (J - 1)^2,
-    "simo_taylor": kappa/4 (J^2 - 1 - 2 ln J). Parameters mu, kappa.
-``saint_venant_kirchhoff``
-    Psi = lmbda/2 tr(E)^2 + mu tr(E^2). Parameters mu, lmbda (or E, nu).
-``guccione`` (Guccione, McCulloch & Waldman 1991; as in Land et al. 2015, Proc. R. Soc. A
-471:20150641)
-    Psi = C/2 (exp(Q) - 1) + U(J),
-    Q = bf E11^2 + bt (E22^2 + E33^2 + E23^2 + E32^2) + bfs (E12^2 + E21^2 + E13^2 + E31^2),
-    E_ab the Green strain in the orthonormal fibre frame (f, s, n). Because the frame is
-    orthonormal, Q depends on f alone: with E11 = f.E f, |Ef|^2 = Ef.Ef and E:E,
-    Q = bf E11^2 + bt (E:E - 2 |Ef|^2 + E11^2) + 2 bfs (|Ef|^2 - E11^2)
-    (in 2D the same identity gives bf E11^2 + bt E22^2 + 2 bfs E12^2). Fibre "f" only; s and n
-    may be passed and are ignored. U(J) as for neo_hookean_penalty with kappa (default 1000,
-    i.e. kPa in Land et al.'s units; kappa = 0 switches it off) and ``penalty`` (default "log":
-    kappa/2 (ln J)^2). Land et al.'s participants used incompressible or penalty formulations;
-    this is the penalty one.
-``holzapfel_ogden`` (Holzapfel & Ogden 2009, Phil. Trans. R. Soc. A 367:3445)
-    Psi = a/(2b) (exp(b (I1bar - d)) - 1)
-          + sum_{i=f,s} a_i/(2 b_i) (exp(b_i (I4i - 1)^2) - 1) [only where I4i > 1]
-          + a_fs/(2 b_fs) (exp(b_fs I8fs^2) - 1) + U(J).
-    Choice: the isotropic term uses the isochoric I1bar (so that F = I is stress-free with the
-    volumetric penalty); the fibre and sheet terms use the full invariants I4f, I4s, I8fs, as
-    is usual for nearly incompressible myocardium (an isochoric split of the anisotropic terms
-    is known to give non-physical responses: Sansour 2008, Helfenstein et al. 2010). The switch
-    "only where I4i > 1" is a sharp ``conditional``: the energy and P are continuous across
-    I4i = 1 (the term and its slope vanish there from both sides); the tangent jumps there by
-    4 a_i (F a x a) x (F a x a) (a = f or s), as in the original model.
-    Fibres "f" and "s" (orthonormal, for F = I to be stress-free: I8fs = f.s there).
-    Parameters a, b, a_f, b_f, a_s, b_s, a_fs, b_fs, kappa; ``penalty`` as above (default
-    "log").
-``valve_fibre`` (the AFSI paper's fibre-reinforced valve leaflet model)
-    Psi = C0/2 (I1bar - d) + C1 (exp(I4fbar - 1) - I4fbar) + kappa_s/2 (1/2 (J^2 - 1) - ln J),
-    I4fbar = J^(-2/d) f.C f. In 2D, d = 2 replaces the 3 of I1bar - 3 (and of J^(-2/3)). The
-    fibre term acts in tension and compression (no switch) and has zero slope at I4fbar = 1,
-    so F = I is stress-free. Fibre "f". Parameters C0, C1, kappa_s.
+    ``neo_hookean`` (AFSI paper, Ma, Cai, Wang & Gao; compressible neo-Hookean)
+        Psi = mu/2 (I1 - d) - mu ln J + lmbda/2 (ln J)^2;  P = mu (F - F^-T) + lmbda ln J F^-T.
+        Parameters mu, lmbda, or E and nu (converted by :func:`lame`).
+    ``neo_hookean_penalty``
+        Psi = mu/2 (I1bar - d) + U(J), ``penalty`` (see :func:`volumetric`) one of
+        "log": kappa/2 (ln J)^2 (default), "quadratic": kappa/2 (J - 1)^2,
+        "simo_taylor": kappa/4 (J^2 - 1 - 2 ln J). Parameters mu, kappa.
+    ``saint_venant_kirchhoff``
+        Psi = lmbda/2 tr(E)^2 + mu tr(E^2). Parameters mu, lmbda (or E, nu).
+    ``guccione`` (Guccione, McCulloch & Waldman 1991; as in Land et al. 2015, Proc. R. Soc. A
+    471:20150641)
+        Psi = C/2 (exp(Q) - 1) + U(J),
+        Q = bf E11^2 + bt (E22^2 + E33^2 + E23^2 + E32^2) + bfs (E12^2 + E21^2 + E13^2 + E31^2),
+        E_ab the Green strain in the orthonormal fibre frame (f, s, n). Because the frame is
+        orthonormal, Q depends on f alone: with E11 = f.E f, |Ef|^2 = Ef.Ef and E:E,
+        Q = bf E11^2 + bt (E:E - 2 |Ef|^2 + E11^2) + 2 bfs (|Ef|^2 - E11^2)
+        (in 2D the same identity gives bf E11^2 + bt E22^2 + 2 bfs E12^2). Fibre "f" only; s and n
+        may be passed and are ignored. U(J) as for neo_hookean_penalty with kappa (default 1000,
+        i.e. kPa in Land et al.'s units; kappa = 0 switches it off) and ``penalty`` (default "log":
+        kappa/2 (ln J)^2). Land et al.'s participants used incompressible or penalty formulations;
+        this is the penalty one.
+    ``holzapfel_ogden`` (Holzapfel & Ogden 2009, Phil. Trans. R. Soc. A 367:3445)
+        Psi = a/(2b) (exp(b (I1bar - d)) - 1)
+              + sum_{i=f,s} a_i/(2 b_i) (exp(b_i (I4i - 1)^2) - 1) [only where I4i > 1]
+              + a_fs/(2 b_fs) (exp(b_fs I8fs^2) - 1) + U(J).
+        Choice: the isotropic term uses the isochoric I1bar (so that F = I is stress-free with the
+        volumetric penalty); the fibre and sheet terms use the full invariants I4f, I4s, I8fs, as
+        is usual for nearly incompressible myocardium (an isochoric split of the anisotropic terms
+        is known to give non-physical responses: Sansour 2008, Helfenstein et al. 2010). The switch
+        "only where I4i > 1" is a sharp ``conditional``: the energy and P are continuous across
+        I4i = 1 (the term and its slope vanish there from both sides); the tangent jumps there by
+        4 a_i (F a x a) x (F a x a) (a = f or s), as in the original model.
+        Fibres "f" and "s" (orthonormal, for F = I to be stress-free: I8fs = f.s there).
+        Parameters a, b, a_f, b_f, a_s, b_s, a_fs, b_fs, kappa; ``penalty`` as above (default
+        "log").
+    ``valve_fibre`` (the AFSI paper's fibre-reinforced valve leaflet model)
+        Psi = C0/2 (I1bar - d) + C1 (exp(I4fbar - 1) - I4fbar) + kappa_s/2 (1/2 (J^2 - 1) - ln J),
+        I4fbar = J^(-2/d) f.C f. In 2D, d = 2 replaces the 3 of I1bar - 3 (and of J^(-2/3)). The
+        fibre term acts in tension and compression (no switch) and has zero slope at I4fbar = 1,
+        so F = I is stress-free. Fibre "f". Parameters C0, C1, kappa_s.
 
 Cost (measured; choice of the automatic-differentiation dependency)
 --------------------------------------------------------------------

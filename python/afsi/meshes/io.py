@@ -293,6 +293,7 @@ def read(
       if given, else ``"tag_<n>"``; gmsh's tag 0 (no physical group) is skipped. meshio cell sets
       (e.g. gmsh 4 physical groups) are added under their names.
     - Facet cells must be facets of the mesh (interior facets are allowed: an interface).
+
     ``element`` names the element (it must fit the cells: P1/P2 for simplices, Q1/Q2 for
     quads/hexes) or gives its order (1 or 2) on whatever cells the file has.
     """
