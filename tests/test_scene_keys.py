@@ -31,3 +31,19 @@ def test_afsi_scenes_keys_prints_the_reference(capsys):
     out = capsys.readouterr().out
     assert out == scene.key_reference()
     assert "| `fluid.density` | the fluid's density | a finite number > 0 (a mass density) |" in out
+
+
+def test_the_built_in_scenes_are_the_packaged_files_afsi_scenes_show_prints(capsys):
+    import tomllib
+    from importlib import resources
+
+    folder = resources.files("afsi") / scene.SCENES_DIR
+    files = sorted(e.name for e in folder.iterdir() if e.name.endswith(".toml"))
+    assert [f[: -len(".toml")] for f in files] == sorted(scene.BUILTIN) and len(files) >= 13
+    for name in scene.BUILTIN:
+        text = scene.builtin_text(name)
+        assert tomllib.loads(text) == scene.BUILTIN[name]
+        assert main(["scenes", "--show", name]) == 0
+        assert capsys.readouterr().out == text  # the file itself, its comments included
+        scene.resolve(name)  # the loader checks each file as a user's
+    assert "# dt: the paper's 1e-4 is beyond the explicit coupling's stability limit" in scene.builtin_text("valve2d")

@@ -34,7 +34,7 @@ import sys
 
 from afsi.backends.base import BACKENDS
 from afsi.errors import SceneError, SimulationError
-from afsi.scene import BUILTIN, parse_overrides, scene_toml
+from afsi.scene import BUILTIN, parse_overrides
 
 __all__ = ["main"]
 
@@ -160,7 +160,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.show:
                 if args.show not in BUILTIN:
                     raise SceneError(f"unknown built-in scene {args.show!r}; built-in scenes: {', '.join(sorted(BUILTIN))}")
-                print(scene_toml(BUILTIN[args.show], args.show), end="")
+                from afsi.scene import builtin_text
+
+                print(builtin_text(args.show), end="")
                 return 0
             for name, sc_ in sorted(BUILTIN.items()):
                 print(f"{name}: {sc_.get('description', '')}")

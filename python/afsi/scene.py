@@ -1,9 +1,11 @@
 """Scenes: what to simulate, as nested dicts (the structure of a TOML scene file).
 
-A scene is a built-in name or a TOML file. :func:`resolve` returns the complete scene: the
-built-in's defaults (or the file), with ``overrides`` applied by dotted key
-(``{"fluid.viscosity": 0.01}``). Unknown keys are errors that name the key and suggest the nearest
-valid one; values are checked for type and range.
+A scene is a built-in name or a TOML file; the built-in scenes are TOML files too, packaged in
+``afsi/scenes`` (:data:`BUILTIN`, :func:`builtin_text`), read by the same loader. :func:`resolve`
+returns the complete scene: the built-in's (or the file's) values, with ``overrides`` applied by
+dotted key (``{"fluid.viscosity": 0.01}``). Unknown keys are errors that name the key and suggest
+the nearest valid one; values are checked for kind and range. Every key's meaning, default and
+unit are in :data:`KEY_DOCS`, from which :func:`key_reference` writes the scene-key reference.
 
 Velocity boundary values are expressions in ``x``, ``y``, ``z`` and ``t`` (numpy functions
 ``sin``, ``cos``, ``exp``, ``sqrt``, ``pi``, ...), one per component, e.g. the valve inlet
@@ -38,425 +40,35 @@ __all__ = [
     "resolve",
     "scalar_expression",
     "key_reference",
+    "builtin_text",
     "scene_toml",
     "toml_value",
     "velocity_expression",
 ]
 
 
-def _cylinder_channel(peak: float) -> dict[str, Any]:
-    """The fluid of Schafer and Turek's channel (2.2 x 0.41, viscosity 1e-3, density 1) with the
-    parabolic inflow of peak speed ``peak`` (mean speed 2/3 of it), traction-free outflow."""
-    return {
-        "lower": [0.0, 0.0],
-        "upper": [2.2, 0.41],
-        "cells": [220, 41],
-        "order": 2,
-        "density": 1.0,
-        "viscosity": 0.001,
-        "scheme": "chorin",
-        "solver": "auto",
-        "boundary": {
-            "x-": {"velocity": [f"4 * {peak} * y * (0.41 - y) / 0.41**2", "0"]},
-            "x+": "traction",
-            "y-": "noslip",
-            "y+": "noslip",
-        },
-    }
+SCENES_DIR = "scenes"
+"""The built-in scenes: one TOML file each in the package's ``scenes`` folder, read by the same
+loader as a user's file (``afsi scenes --show NAME`` prints the file)."""
 
 
-BUILTIN: dict[str, dict[str, Any]] = {
-    "lid_driven_cavity": {
-        "description": "unit square, lid velocity (1, 0) on y = 1, no slip elsewhere, density 1 (Re = 1 / viscosity)",
-        "effects": ["fluid", "viscosity", "convection"],
-        "fluid": {
-            "lower": [0.0, 0.0],
-            "upper": [1.0, 1.0],
-            "cells": [32, 32],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.01,
-            "scheme": "chorin",
-            "solver": "auto",
-            "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": {"velocity": ["1", "0"]}},
-        },
-        "time": {"dt": 0.01, "end": 20.0},
-    },
-    "ellipse_relaxation": {
-        "description": (
-            "unit box of fluid, no slip; a neo-Hookean disc (radius 0.2) started stretched to the ellipse 0.25 x 0.16 relaxes back to the circle"
-        ),
-        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity"],
-        "fluid": {
-            "lower": [0.0, 0.0],
-            "upper": [1.0, 1.0],
-            "cells": [32, 32],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.1,
-            "scheme": "chorin",
-            "solver": "auto",
-            "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": "noslip"},
-        },
-        "solid": {
-            "mesh": {"kind": "disc", "center": [0.5, 0.5], "radius": 0.2, "refinements": 4, "element": "P2"},
-            "material": {"name": "neo_hookean", "mu": 1.0, "lmbda": 1.0},
-            "initial": {"center": [0.5, 0.5], "stretch": [1.25, 0.8]},
-        },
-        "coupling": {"kernel": "ib4", "integrator": "euler"},
-        "time": {"dt": 0.001, "end": 1.0},  # afsi accuracy: the circle of equal area (radius sqrt(0.25 * 0.16) = 0.2) is the answer.
-        "accuracy": {"measure": "circle_deviation", "reference": "exact", "radius": 0.2},
-    },
-    "valve2d": {
-        "description": (
-            "idealized 2D heart valve (Kamensky et al. 2015, AFSI paper): two neo-Hookean leaflets tethered to the walls "
-            "of a channel with pulsatile inflow; top-leaflet tip probe"
-        ),
-        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "tethers"],
-        # Units cm, g, s with rho, mu and E divided by 100 (the same dynamics as rho = 100,
-        # mu = 10, E = 5.6e7 of Kamensky et al. 2015, CMAME 284; the public AFSI demo runs it so).
-        "fluid": {
-            "lower": [0.0, 0.0],
-            "upper": [8.0, 1.61],
-            "cells": [256, 64],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.1,
-            "scheme": "chorin",
-            "solver": "auto",
-            "boundary": {
-                "x-": {"velocity": ["5 * (sin(2 * pi * t) + 1.1) * y * (1.61 - y)", "0"]},
-                "x+": "traction",
-                "y-": "noslip",
-                "y+": "noslip",
-            },
-        },
-        "solid": {
-            "mesh": {"kind": "valve_leaflets", "cells_through": 2, "cells_along": 40, "element": "P2"},
-            "material": {"name": "neo_hookean", "E": 5.6e5, "nu": 0.4},
-            "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8},
-        },
-        "coupling": {"kernel": "ib4", "integrator": "euler"},
-        # The top-leaflet tip (reference point); columns tip_dx, tip_dy of probes.csv.
-        "probes": {"tip": {"point": [1.9894, 0.91]}},
-        "reference": {
-            "tip_dx": ["valve2d/tip_x_kamensky2015_ale", "valve2d/tip_x_black2025_m3", "valve2d/tip_x_black2025_m2"],
-            "tip_dy": ["valve2d/tip_y_kamensky2015_ale", "valve2d/tip_y_black2025_m3", "valve2d/tip_y_black2025_m2"],
-        },
-        # dt: the paper's 1e-4 is beyond the explicit coupling's stability limit on 256 x 64
-        # cells (about 4.4e-5 with P2 leaflets; see docs/numerics.md, "Fluid-structure interaction").
-        "time": {"dt": 4.0e-5, "end": 3.0},
-        # the picture of the valve open (the top tip highest at t = 2.34 in the last cycle)
-        "output": {"frames": 30, "probe_every": 10, "pictures": {"times": [2.3]}},
-        "units": {"length": "cm", "time": "s", "mass": "g"},
-        # afsi accuracy: the tip curves against Kamensky et al. 2015 over the run (probes every 10 steps).
-        "accuracy": {
-            "measure": "probe_curves",
-            "reference": "published",
-            "probe_every": 10,
-            "curves": {"tip_dx": "valve2d/tip_x_kamensky2015_ale", "tip_dy": "valve2d/tip_y_kamensky2015_ale"},
-        },
-    },
-    "disc_in_cavity": {
-        "description": "an elastic neo-Hookean disc (radius 0.2, centre (0.6, 0.5)) carried round the lid-driven cavity (lid velocity 1, Re 100)",
-        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity"],
-        "__base__": "lid_driven_cavity",  # its fluid (Re 100)
-        "solid": {
-            "mesh": {"kind": "disc", "center": [0.6, 0.5], "radius": 0.2, "refinements": 3, "element": "P2"},
-            # mu (F - F^-T): the AFSI demo's disc
-            "material": {"name": "neo_hookean", "mu": 0.1, "lmbda": 0.0},
-        },
-        "coupling": {"kernel": "ib4", "integrator": "euler"},
-        "probes": {"centre": {"point": [0.6, 0.5]}},
-        "time": {"dt": 0.005, "end": 10.0},
-        "output": {"frames": 50, "probe_every": 2},
-    },
-    "valve2d_fibres": {
-        "description": (
-            "the 2D valve with fibre-reinforced leaflets (AFSI paper): fibres at solid.fibres.f.angle degrees (45, 60, "
-            "75), mirrored in the upper leaflet"
-        ),
-        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "tethers"],
-        "__base__": "valve2d",
-        "solid": {
-            "mesh": {"kind": "valve_leaflets", "cells_through": 2, "cells_along": 40, "element": "P2"},
-            # C0 = 2e7, C1 = 5 C0, kappa_s = 1e7 divided by 100 like rho, mu and E of valve2d.
-            "material": {"name": "valve_fibre", "C0": 2.0e5, "C1": 1.0e6, "kappa_s": 1.0e5},
-            "fibres": {"f": {"angle": 45.0, "mirrored": ["upper"]}},
-            "tethers": {"lower_tether": 1.0e8, "upper_tether": 1.0e8},
-        },
-    },
-    "ventricle3d": {
-        "description": (
-            "the Land et al. 2015 left ventricle (in cm) immersed in a box of fluid of the AFSI paper's density 1 and "
-            "viscosity 0.04 g/(cm s): Guccione C = 10 kPa, base tethered, endocardial pressure ramped to 10 kPa over 0.1 s; "
-            "the adjoint load vector, skew-symmetric Adams-Bashforth convection and dt 5e-5 (each of the AFSI code's "
-            "choices fails here: docs/coupling.md); volumetric penalty kappa 100 kPa, not Land et al.'s 1000 kPa"
-        ),
-        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "pressure", "tethers"],
-        # Units cm, g, s (1 kPa = 1e4 dyn/cm^2). Coarse default; the paper's resolution:
-        # --set fluid.cells=[64,64,64] --set solid.mesh.h=0.1 (17,958 tetrahedra; the paper has 17,879).
-        "fluid": {
-            "lower": [-2.0, -2.0, -3.6],
-            "upper": [2.0, 2.0, 0.8],
-            "cells": [16, 16, 16],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.04,
-            "scheme": "chorin",
-            # forward Euler's convective form makes energy here (the projected velocity is
-            # divergence-free only approximately) and is unstable at dt U^2 / (2 nu) > 1
-            "convection_scheme": "ab3",
-            "convection_form": "skew",
-            "solver": "auto",
-            # A closed box: the cavity fills from the fluid around the ventricle through the base
-            # opening. (A traction-free face takes in fluid as the ventricle inflates, and with
-            # explicit convection that backflow diverges within 0.02 s.)
-            "boundary": {"x-": "noslip", "x+": "noslip", "y-": "noslip", "y+": "noslip", "z-": "noslip", "z+": "noslip"},
-        },
-        "solid": {
-            # h 0.2: 2,260 tetrahedra, two or more through the wall. At h 0.3 one spans the wall at the
-            # equator, and the quasi-static solve of this solid inverts it at 85% of the load.
-            "mesh": {"kind": "ventricle", "h": 0.2, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
-            "material": {"name": "guccione", "C": 1.0e5, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
-            "volumetric": {"kappa": 1.0e6, "penalty": "log"},
-            "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
-            "tethers": {"base": 1.0e7},
-            "pressure": {"endocardium": "1e5 * minimum(t / 0.1, 1)"},
-        },
-        # the adjoint load: the mass load makes energy in this loaded, nearly resting solid
-        "coupling": {"kernel": "ib4", "integrator": "euler", "load": "adjoint"},
-        "probes": {"endocardial_apex": {"point": [0.0, 0.0, -1.7]}, "epicardial_apex": {"point": [0.0, 0.0, -2.0]}},
-        # dt 5e-5, half the measured limit: 1e-4 runs to the end, 1.5e-4 inverts an element at
-        # t = 0.087 once the wall has stiffened under load (2e-4 at 0.057, 3e-4 within 12 steps)
-        "time": {"dt": 5.0e-5, "end": 0.3},
-        "output": {"frames": 30, "probe_every": 10},
-        "units": {"length": "cm", "time": "s", "mass": "g"},
-    },
-    "ventricle3d_beating": {
-        "description": (
-            "the ventricle3d left ventricle beating in its box of fluid (density 1, viscosity 0.04 g/(cm s)): an "
-            "active tension along fibres that turn from +90 (endocardium) to -90 degrees (epicardium) through the "
-            "wall, a twitch of 20 kPa every 0.8 s lasting 0.3 s (tapered to 0 on the long axis), no endocardial "
-            "load, semi_implicit at dt 2e-4; the cavity's volume and its fluid pressure every step, the "
-            "pressure-volume loop, stroke volume and ejection fraction"
-        ),
-        "effects": ["fluid", "viscosity", "convection", "solid", "elasticity", "fibres", "active", "tethers"],
-        "__base__": "ventricle3d",  # its box and fluid
-        "solid": {
-            "mesh": {"kind": "ventricle", "h": 0.2, "element": "P2", "rs_endo": 0.7, "rl_endo": 1.7, "rs_epi": 1.0, "rl_epi": 2.0, "z_base": 0.5},
-            "material": {"name": "guccione", "C": 1.0e5, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 0.0},
-            "volumetric": {"kappa": 1.0e6, "penalty": "log"},
-            "fibres": {
-                "f": {"rule": "helix", "endo": 90.0, "epi": -90.0},
-                "s": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "sheet"},
-                "n": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "normal"},
-            },
-            "tethers": {"base": 1.0e7},
-            # T_a = 2e5 sin^2(pi s / 0.3) for s = t mod 0.8 below 0.3, else 0 (dyn/cm^2), tapered
-            # to 0 on the long axis over 0.15 cm: there the fibre field has no limit (it turns
-            # round the axis), and with the full tension an apical element inverts in the third
-            # contraction (element 1663 at t = 1.714, under forward Euler at 5e-5 and
-            # semi_implicit at 2e-4 alike).
-            "active": {
-                "tension": "2e5 * sin(pi * mod(t, 0.8) / 0.3)**2 * (mod(t, 0.8) < 0.3) * (1 - exp(-(x**2 + y**2) / 0.15**2))",
-                "fibre": "f",
-            },
-        },
-        "probes": {
-            "endocardial_apex": {"point": [0.0, 0.0, -1.7]},
-            "epicardial_apex": {"point": [0.0, 0.0, -2.0]},
-            "cavity": {"cavity": "endocardium", "closed_by": "base", "period": 0.8},
-            "cavity_pressure": {"pressure": "cavity"},  # at the cavity's centroid
-        },
-        # The contracted wall's wave speed is 8.7x its value at rest (the guard's estimate at
-        # t = 1.714: an explicit limit of 3e-5, below ventricle3d's 5e-5); the implicit elastic
-        # force has no such limit, and at 2e-4 costs about what forward Euler at 5e-5 does per
-        # simulated time (62 against 15 ms a step, measured).
-        "coupling": {"kernel": "ib4", "integrator": "semi_implicit", "load": "adjoint"},
-        "time": {"dt": 2.0e-4, "end": 2.4},
-        "output": {"frames": 48, "probe_every": 1},
-    },
-    "land_beam": {
-        "description": (
-            "Land et al. 2015 problem 1: Guccione beam [0,10]x[0,1]x[0,1] mm clamped at x = 0, 0.004 kPa follower pressure on z = 0 (quasi-static)"
-        ),
-        "effects": ["solid", "elasticity", "fibres", "pressure"],
-        "solid": {
-            "mesh": {"kind": "land_beam", "cells": [20, 2, 2], "element": "P2"},
-            "material": {"name": "guccione", "C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0, "kappa": 0.0},
-            # Near incompressibility: kappa/2 (ln Jbar)^2 of the element-mean Jacobian (no locking).
-            "volumetric": {"kappa": 1000.0, "penalty": "log"},
-            "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
-            "clamped": ["x-"],
-            "pressure": {"z-": 0.004},
-        },
-        # Quasi-static: the loads ramp with t / end; dt is the load increment.
-        "time": {"dt": 0.1, "end": 1.0},
-        "units": {"length": "mm", "pressure": "kPa"},
-    },
-    "land_ventricle": {
-        "description": (
-            "Land et al. 2015 problem 2: truncated-ellipsoid left ventricle, Guccione C = 10 kPa, base fixed, 10 kPa "
-            "endocardial pressure (quasi-static)"
-        ),
-        "effects": ["solid", "elasticity", "fibres", "pressure"],
-        "solid": {
-            # gmsh's tetrahedra (6,001 at h 1.5; --set solid.mesh.layers=N meshes the wall in N
-            # layers whatever h). Near incompressibility is Nagtegaal's mean dilatation (kappa 1000:
-            # each element's mean J held at 1). Guccione's energy is a function of the Green strain,
-            # finite as det F -> 0, so without a pointwise term a coarse P2 element bends until
-            # det F = 0 at one quadrature point while its mean J stays 1 (h 2.5 to 4, next to the
-            # clamped base). The material's own log penalty with kappa 1 kPa (a thousandth of the
-            # mean dilatation's) is that barrier: every P2 mesh from h 4 to 1.25 then converges.
-            "mesh": {"kind": "ventricle", "h": 1.5, "element": "P2"},
-            "material": {"name": "guccione", "C": 10.0, "bf": 1.0, "bt": 1.0, "bfs": 1.0, "kappa": 1.0, "penalty": "log"},
-            "volumetric": {"kappa": 1000.0, "penalty": "log"},
-            "fibres": {"f": [1.0, 0.0, 0.0], "s": [0.0, 1.0, 0.0], "n": [0.0, 0.0, 1.0]},
-            "clamped": ["base"],
-            "pressure": {"endocardium": 10.0},
-        },
-        "units": {"length": "mm", "pressure": "kPa"},
-        "time": {"dt": 0.1, "end": 1.0},  # afsi accuracy: deformed z of the apices against Land et al. 2015 (value: their reported
-        # result; band: the spread of the published codes).
-        "accuracy": {
-            "measure": "apex_published",
-            "reference": "published",
-            "points": {
-                "endocardial_apex": {"point": [0.0, 0.0, -17.0], "axis": 2, "value": -26.6, "band": [-26.9, -26.4]},
-                "epicardial_apex": {"point": [0.0, 0.0, -20.0], "axis": 2, "value": -28.3, "band": [-28.5, -28.1]},
-            },
-        },
-    },
-    "land_ventricle_active": {
-        "description": (
-            "Land et al. 2015 problem 3: the problem-2 ventricle contracting, Guccione C = 2 kPa, bf 8, bt 2, bfs 4, "
-            "fibres from +90 (endocardium) to -90 degrees (epicardium) through the wall, base fixed, 15 kPa "
-            "endocardial pressure and 60 kPa active tension along the fibres, both ramped (quasi-static)"
-        ),
-        "effects": ["solid", "elasticity", "fibres", "active", "pressure"],
-        "__base__": "land_ventricle",  # its units
-        "solid": {
-            # Four layers of tetrahedra through the wall (the fibre turns by 180 degrees through it:
-            # gmsh's tetrahedra, about two through it, are off by 0.8 mm at h = 1.5); near
-            # incompressibility and the material's barrier as in land_ventricle.
-            "mesh": {"kind": "ventricle", "h": 2.0, "layers": 4, "element": "P2"},
-            "volumetric": {"kappa": 1000.0, "penalty": "log"},
-            "clamped": ["base"],
-            "material": {"name": "guccione", "C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0, "kappa": 1.0, "penalty": "log"},
-            "fibres": {
-                "f": {"rule": "helix", "endo": 90.0, "epi": -90.0},
-                "s": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "sheet"},
-                "n": {"rule": "helix", "endo": 90.0, "epi": -90.0, "part": "normal"},
-            },
-            "active": {"tension": 60.0, "fibre": "f"},
-            "pressure": {"endocardium": 15.0},
-        },
-        "time": {"dt": 0.05, "end": 1.0},
-        # afsi accuracy: deformed z of the apices against the one refined participant's result that
-        # Land et al. 2015 report for problem 3 (no band across the codes is published).
-        "accuracy": {
-            "measure": "apex_published",
-            "reference": "published",
-            "points": {
-                "endocardial_apex": {"point": [0.0, 0.0, -17.0], "axis": 2, "value": -12.35},
-                "epicardial_apex": {"point": [0.0, 0.0, -20.0], "axis": 2, "value": -15.45},
-            },
-        },
-    },
-    "cylinder_2d1": {
-        "description": (
-            "Schafer and Turek (1996) test case 2D-1: flow past a cylinder (diameter 0.1, centre (0.2, 0.2)) in a "
-            "2.2 x 0.41 channel, parabolic inflow of mean speed 0.2 (Re 20), steady; the cylinder held by a penalty over "
-            "its area; drag and lift coefficients against the published intervals"
-        ),
-        "effects": ["fluid", "viscosity", "convection", "solid", "held"],
-        "fluid": _cylinder_channel(0.3),
-        "solid": {
-            # refinements 4: the P2 nodes about half the velocity lattice's spacing apart (one
-            # more per doubling of fluid.cells). kappa: the penalty per unit area; the largest
-            # deviation of a node from its place is reported (solid_deviation).
-            "mesh": {"kind": "disc", "center": [0.2, 0.2], "radius": 0.05, "refinements": 4, "element": "P2"},
-            "held": {"kappa": 1.0e5},
-            "forces": {
-                "about": [0.2, 0.2],
-                "coefficients": {"density": 1.0, "speed": 0.2, "length": 0.1},
-                "published": {"drag_coefficient": [5.57, 5.59], "lift_coefficient": [0.0104, 0.011]},
-            },
-        },
-        # Forward Euler: its penalty limit 1.8 sqrt(rho / kappa) = 5.7e-3 is above the step the
-        # flow needs, and a semi-implicit step (the penalty's tangent implicit) costs several
-        # explicit ones here (the kernel couples each node with the hundreds in its reach).
-        # ib3: the narrowest kernel's support (1.5 lattice spacings either side of the surface)
-        # inflates the held body least: its drag error is below ib4's on every lattice of the
-        # accuracy study (docs/accuracy.md), and its penalty limit the same (measured).
-        "coupling": {"kernel": "ib3", "integrator": "euler", "load": "adjoint"},
-        "time": {"dt": 0.004, "end": 12.0},
-        "output": {"frames": 12, "probe_every": 10},
-        "units": {"length": "m", "time": "s", "mass": "kg", "pressure": "Pa"},  # Schafer and Turek's
-        # afsi accuracy: the drag coefficient at the end against the published interval's midpoint
-        # (the lift is in the table too)
-        "accuracy": {"measure": "forces_published", "reference": "published", "values": ["drag_coefficient"]},
-    },
-    "cylinder_2d2": {
-        "description": (
-            "Schafer and Turek (1996) test case 2D-2: cylinder_2d1's channel with mean inflow speed 1 (Re 100): periodic "
-            "vortex shedding; maximal drag and lift coefficients and the Strouhal number against the published intervals"
-        ),
-        "effects": ["fluid", "viscosity", "convection", "solid", "held"],
-        "__base__": "cylinder_2d1",
-        # AB3: forward Euler's explicit convection is unstable without viscous damping
-        "fluid": _cylinder_channel(1.5) | {"convection_scheme": "ab3"},
-        "solid": {
-            "mesh": {"kind": "disc", "center": [0.2, 0.2], "radius": 0.05, "refinements": 4, "element": "P2"},
-            # stiffer than cylinder_2d1's (the forces are ten times larger; kappa 1e5 lets the
-            # surface nodes drift by 0.4 D on 110 x 20 cells), as stiff as the step allows: the
-            # penalty limit 1.8 sqrt(rho / kappa) is 5.7e-4
-            "held": {"kappa": 1.0e7},
-            "forces": {
-                "about": [0.2, 0.2],
-                "coefficients": {"density": 1.0, "speed": 1.0, "length": 0.1},
-                "published": {"max_drag_coefficient": [3.22, 3.24], "max_lift_coefficient": [0.99, 1.01], "strouhal": [0.295, 0.305]},
-            },
-        },
-        # dt: the AB3 convection is stable while dt (|u| + |v|) / h < 0.34 (docs/numerics.md, "The fluid"), and
-        # |u| + |v| reaches about 3 beside the cylinder: 5.7e-4 at the lattice spacing 0.005 of
-        # 220 x 41 cells (2e-3 fails at t = 0.17 on 110 x 20, where 1e-3 runs)
-        "time": {"dt": 5.0e-4, "end": 8.0},
-        "output": {"frames": 40, "probe_every": 5},
-        "accuracy": {"measure": "forces_published", "reference": "published", "values": ["max_drag_coefficient", "strouhal"]},
-    },
-    "taylor_green": {
-        "description": (
-            "decaying Taylor-Green vortex on the unit square (an exact Navier-Stokes solution): the exact velocity on "
-            "every face and at t = 0; accuracy against it"
-        ),
-        "effects": ["fluid", "viscosity", "convection"],
-        "fluid": {
-            "lower": [0.0, 0.0],
-            "upper": [1.0, 1.0],
-            "cells": [16, 16],
-            "order": 2,
-            "density": 1.0,
-            "viscosity": 0.05,
-            "scheme": "chorin",
-            "solver": "auto",
-            "boundary": {
-                face: {
-                    "velocity": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)", "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"]
-                }
-                for face in ("x-", "x+", "y-", "y+")
-            },
-            "initial": ["-cos(pi * x) * sin(pi * y)", "sin(pi * x) * cos(pi * y)"],
-        },
-        "time": {"dt": 0.01, "end": 0.5},
-        "accuracy": {
-            "measure": "velocity_exact",
-            "reference": "exact",
-            "exact": ["-cos(pi * x) * sin(pi * y) * exp(-2 * pi**2 * 0.05 * t)", "sin(pi * x) * cos(pi * y) * exp(-2 * pi**2 * 0.05 * t)"],
-        },
-    },
-}
+def builtin_text(name: str) -> str:
+    """The TOML file of the built-in scene ``name``."""
+    from importlib import resources
+
+    return (resources.files("afsi") / SCENES_DIR / f"{name}.toml").read_text(encoding="utf-8")
+
+
+def _builtin_scenes() -> dict[str, dict[str, Any]]:
+    from importlib import resources
+
+    folder = resources.files("afsi") / SCENES_DIR
+    names = sorted(e.name[: -len(".toml")] for e in folder.iterdir() if e.name.endswith(".toml"))
+    return {name: tomllib.loads(builtin_text(name)) for name in names}
+
+
+BUILTIN: dict[str, dict[str, Any]] = _builtin_scenes()
+"""The built-in scenes by name (read from their files when afsi is imported)."""
 
 FREE = "free"  # a table whose keys the scene chooses (boundary faces, material parameters, ...)
 
@@ -500,16 +112,6 @@ SCHEMA: dict[str, Any] = {
 """Every key a scene may have (``None``: a value; ``FREE``: a table of the scene's own keys).
 Overrides may set any of them, also ones the built-in scene leaves out."""
 
-
-def _inherit() -> None:
-    """A built-in with ``"__base__"`` is its base with the listed top-level tables replaced."""
-    for name, sc in BUILTIN.items():
-        base = sc.pop("__base__", None)
-        if base is not None:
-            BUILTIN[name] = copy.deepcopy(BUILTIN[base]) | sc
-
-
-_inherit()
 
 _EXPR_NAMES = {
     name: getattr(np, name)
@@ -1141,6 +743,12 @@ def toml_value(v: Any) -> str:
     if isinstance(v, (int, float)):
         if isinstance(v, float) and not math.isfinite(v):
             return ("-" if v < 0 else "") + ("nan" if math.isnan(v) else "inf")
+        if isinstance(v, float) and v != 0 and not 1e-4 <= abs(v) < 1e5:
+            mantissa, exponent = repr(v).split("e") if "e" in repr(v) else (f"{v:.15e}".split("e"))
+            m = float(mantissa)
+            text = f"{repr(m)}e{int(exponent)}"  # 1.0e8, 2.5e-5: as a scene file writes them
+            if float(text) == v:
+                return text
         return repr(v)
     if isinstance(v, str):
         return json.dumps(v)  # a TOML basic string
