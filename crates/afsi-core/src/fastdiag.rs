@@ -299,6 +299,34 @@ pub(crate) fn banded_lines<'f>(
     });
 }
 
+/// The unknowns of a box of lattice nodes (the whole lattice, or a slab of its planes along axis
+/// 0 from plane `first`, `box_shape` its extents) whose axis-0 unknowns are `axes[0].free[f0..f1]`:
+/// for each unknown in C order (axis-0 unknown, then the other axes' unknowns), its node's index
+/// in the box, and for each node of the box its unknown's index (`usize::MAX` on a Dirichlet face).
+pub(crate) fn unknown_indices(axes: &[AxisBasis], (f0, f1): (usize, usize), first: usize, box_shape: &[usize]) -> (Vec<usize>, Vec<usize>) {
+    let d = axes.len();
+    let counts: Vec<usize> = std::iter::once(f1 - f0).chain(axes[1..].iter().map(|a| a.free.len())).collect();
+    let total: usize = counts.iter().product();
+    let unknowns: Vec<usize> = (0..total)
+        .into_par_iter()
+        .map(|j| {
+            let mut rem = j;
+            let mut idx = [0usize; 3];
+            for a in (0..d).rev() {
+                let i = rem % counts[a];
+                rem /= counts[a];
+                idx[a] = if a == 0 { axes[0].free[f0 + i] - first } else { axes[a].free[i] };
+            }
+            idx[..d].iter().zip(box_shape).fold(0, |acc, (&i, &s)| acc * s + i)
+        })
+        .collect();
+    let mut unknown_of = vec![usize::MAX; box_shape.iter().product()];
+    for (j, &l) in unknowns.iter().enumerate() {
+        unknown_of[l] = j;
+    }
+    (unknowns, unknown_of)
+}
+
 /// The pure mass operator's factors (`beta = 0`): the LDL^T factors of each axis' free 1D mass
 /// matrix, the first axis' scaled by `alpha`.
 pub(crate) fn mass_factors(grid: &Grid, axes: &[AxisBasis], alpha: f64, h: &[f64]) -> Result<Vec<LineFactors>, CoreError> {
@@ -403,24 +431,8 @@ impl FastDiag {
             }
             acc
         };
-        let shape = grid.shape();
         let total = pre * n * post;
-        let unknowns: Vec<usize> = (0..total)
-            .into_par_iter()
-            .map(|j| {
-                let mut rem = j;
-                let mut idx = [0usize; 3];
-                for a in (0..d).rev() {
-                    idx[a] = axes[a].free[rem % nf[a]];
-                    rem /= nf[a];
-                }
-                idx[..d].iter().zip(shape).fold(0, |acc, (&i, &s)| acc * s + i)
-            })
-            .collect();
-        let mut unknown_of = vec![usize::MAX; grid.num_nodes()];
-        for (j, &l) in unknowns.iter().enumerate() {
-            unknown_of[l] = j;
-        }
+        let (unknowns, unknown_of) = unknown_indices(&axes, (0, nf[0]), 0, grid.shape());
         let scratch = Default::default();
         if beta == 0.0 {
             let kron = mass_factors(grid, &axes, alpha, &h)?;

@@ -22,7 +22,7 @@
 //! (set-up is O(n^3) per axis on the 1D matrices, the same on every rank).
 
 use crate::error::CoreError;
-use crate::fastdiag::{banded_lines, contract, mass_factors, split_dims, AxisBasis, Boundary, LineFactors, Lines, ModeFactors};
+use crate::fastdiag::{banded_lines, contract, mass_factors, split_dims, unknown_indices, AxisBasis, Boundary, LineFactors, Lines, ModeFactors};
 use crate::grid::Grid;
 use rayon::prelude::*;
 
@@ -104,26 +104,7 @@ impl SlabFastDiag {
 
         // The slab's unknowns (C order over (free plane, free nodes of the other axes)).
         let slab_shape: Vec<usize> = std::iter::once(planes.1 - planes.0).chain(shape[1..].iter().copied()).collect();
-        let slab_len: usize = slab_shape.iter().product();
-        let local_nf: Vec<usize> = std::iter::once(f1 - f0).chain(nf[1..].iter().copied()).collect();
-        let total: usize = local_nf.iter().product();
-        let unknowns: Vec<usize> = (0..total)
-            .into_par_iter()
-            .map(|j| {
-                let mut rem = j;
-                let mut idx = [0usize; 3];
-                for a in (0..d).rev() {
-                    let i = rem % local_nf[a];
-                    rem /= local_nf[a];
-                    idx[a] = if a == 0 { free0[f0 + i] - planes.0 } else { axes[a].free[i] };
-                }
-                idx[..d].iter().zip(&slab_shape).fold(0, |acc, (&i, &s)| acc * s + i)
-            })
-            .collect();
-        let mut unknown_of = vec![usize::MAX; slab_len];
-        for (j, &l) in unknowns.iter().enumerate() {
-            unknown_of[l] = j;
-        }
+        let (unknowns, unknown_of) = unknown_indices(&axes, (f0, f1), planes.0, &slab_shape);
         if beta == 0.0 {
             let kron = mass_factors(grid, &axes, alpha, &h)?;
             return Ok(SlabFastDiag::assemble(

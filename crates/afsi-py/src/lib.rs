@@ -557,12 +557,17 @@ fn boundary(name: &str) -> PyResult<afsi_core::Boundary> {
     }
 }
 
+/// `(lower face, upper face)` of each axis as the core's boundary conditions.
+fn boundaries(bcs: &[(String, String)]) -> PyResult<Vec<[afsi_core::Boundary; 2]>> {
+    bcs.iter().map(|(lo, hi)| Ok([boundary(lo)?, boundary(hi)?])).collect()
+}
+
 #[pymethods]
 impl PyFastDiag {
     /// `bcs[a] = (lower face, upper face)` of axis a, each "dirichlet" or "neumann".
     #[new]
     fn new(py: Python<'_>, grid: &PyGrid, bcs: Vec<(String, String)>, alpha: f64, beta: f64) -> PyResult<Self> {
-        let b: Vec<[afsi_core::Boundary; 2]> = bcs.iter().map(|(lo, hi)| Ok([boundary(lo)?, boundary(hi)?])).collect::<PyResult<_>>()?;
+        let b = boundaries(&bcs)?;
         let inner = py.detach(|| afsi_core::FastDiag::new(&grid.inner, &b, alpha, beta)).map_err(err)?;
         Ok(PyFastDiag { inner, n: grid.inner.num_nodes() })
     }
@@ -620,7 +625,7 @@ impl PySlabFastDiag {
         planes: (usize, usize),
         modes: (usize, usize),
     ) -> PyResult<Self> {
-        let b: Vec<[afsi_core::Boundary; 2]> = bcs.iter().map(|(lo, hi)| Ok([boundary(lo)?, boundary(hi)?])).collect::<PyResult<_>>()?;
+        let b = boundaries(&bcs)?;
         let inner = py.detach(|| afsi_core::SlabFastDiag::new(&grid.inner, &b, alpha, beta, planes, modes)).map_err(err)?;
         Ok(PySlabFastDiag { inner })
     }
