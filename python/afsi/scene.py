@@ -744,9 +744,8 @@ def toml_value(v: Any) -> str:
         if isinstance(v, float) and not math.isfinite(v):
             return ("-" if v < 0 else "") + ("nan" if math.isnan(v) else "inf")
         if isinstance(v, float) and v != 0 and not 1e-4 <= abs(v) < 1e5:
-            mantissa, exponent = repr(v).split("e") if "e" in repr(v) else (f"{v:.15e}".split("e"))
-            m = float(mantissa)
-            text = f"{repr(m)}e{int(exponent)}"  # 1.0e8, 2.5e-5: as a scene file writes them
+            mantissa, exponent = f"{v:.16e}".split("e")
+            text = f"{float(mantissa)!r}e{int(exponent)}"  # 1.0e8, 2.5e-5: as a scene file writes them
             if float(text) == v:
                 return text
         return repr(v)

@@ -43,6 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from afsi import core
+from afsi.backends.skfem.fluid import FACES, _Axis, _kron_all, face_kinds, mass_gradient_factors
 
 __all__ = ["SlabFluidSpaces", "SlabHelmholtz", "SOLVERS", "communication_bytes", "extended_cells", "split_cells"]
 
@@ -269,8 +270,6 @@ class SlabHelmholtz:
         self._sl = sl
         faces = list(dirichlet_faces)
         dim = spaces.dim
-        from afsi.backends.skfem.fluid import face_kinds
-
         kinds = [face_kinds(faces, ax) for ax in "xyz"[:dim]]
         self._kinds, self._faces = kinds, faces
         self._lift: Any = None  # the Dirichlet faces' columns of the operator, built on first use
@@ -307,8 +306,6 @@ class SlabHelmholtz:
             return self.solve(sp_.gradient(p))
         dim, sv, sq = sp_.dim, sp_._v, sp_._q
         if self._mass_gradient is None:
-            from afsi.backends.skfem.fluid import mass_gradient_factors
-
             factors = mass_gradient_factors(sp_._axes, self._kinds, self.alpha)
             nq = sq.owned_planes
             across = [core.KronOperator([_identity(nq)] + [factors[a][0 if a == c else 1] for a in range(1, dim)]) for c in range(dim)]
@@ -404,7 +401,7 @@ class SlabFluidSpaces:
 
     @property
     def faces(self) -> tuple[str, ...]:
-        return ("x-", "x+", "y-", "y+", "z-", "z+")[: 2 * self.dim]
+        return FACES[: 2 * self.dim]
 
     def _slab(self, space: str) -> _Slab:
         if space == "velocity":
@@ -499,8 +496,6 @@ class SlabFluidSpaces:
     @functools.cached_property
     def _axes(self) -> list:
         """The whole box's 1D matrices (scikit-fem, lattice order) of each axis."""
-        from afsi.backends.skfem.fluid import _Axis
-
         return [_Axis(lo, hi, n, self.order) for lo, hi, n in zip(self.lower, self.upper, self.cells)]
 
     def _operators(self, name: str) -> list[core.KronOperator]:
@@ -587,14 +582,18 @@ class SlabFluidSpaces:
         hi = self.upper[0] if e1 == self.cells[0] else self.lower[0] + e1 * h
         return core.Grid((lo,) + self.lower[1:], (hi,) + self.upper[1:], (e1 - e0,) + self.cells[1:], self.order)
 
+    @functools.cached_property
+    def _cell_lengths(self) -> list[float]:
+        """The whole box's cell lengths as the convection kernel computes them."""
+        return [(hi - lo) / n for lo, hi, n in zip(self.lower, self.upper, self.cells)]
+
     def _convect(self, w: FloatArray, u: FloatArray, skew: bool) -> FloatArray:
         shape = (self.dim, self.n_velocity)
         if np.shape(w) != shape or np.shape(u) != shape:
             raise ValueError(f"w and u must have shape {shape}, got {np.shape(w)} and {np.shape(u)}")
         W = self._extend(w, self._v)
         U = W if u is w else self._extend(u, self._v)
-        cell = [(hi - lo) / n for lo, hi, n in zip(self.lower, self.upper, self.cells)]  # the kernel's, of the whole box
-        return self._restrict(core.convection(self._convection_grid, W, U, skew=skew, cell=cell), self._v, False)
+        return self._restrict(core.convection(self._convection_grid, W, U, skew=skew, cell=self._cell_lengths), self._v, False)
 
     def convection(self, w: FloatArray, u: FloatArray) -> FloatArray:
         """Load vectors ``((w . grad) u_c, v_i)`` for each component c: ``(dim, n_velocity)``."""
@@ -610,8 +609,6 @@ class SlabFluidSpaces:
         operator) and those nodes' indices in the extended planes: ``b - A[:, D] g_D`` lifts
         Dirichlet data, each row as on one process."""
         import scipy.sparse as sparse
-
-        from afsi.backends.skfem.fluid import _kron_all
 
         v = space == "velocity"
         sl = self._slab(space)
