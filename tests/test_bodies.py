@@ -350,7 +350,7 @@ def _cylinder(dt, kappa=1e5):
         {
             "fluid.cells": [110, 20],
             "solid.mesh.refinements": 3,
-            "solid.held.kappa": kappa,
+            "solid.held": {"kappa": kappa},
             "time.dt": dt,
             "time.end": 0.24,
             "time.stability_check": "off",
@@ -477,7 +477,7 @@ def test_a_held_table_without_its_effect_is_not_built_and_the_plan_says_so(tmp_p
     assert any(line.startswith("not built (effect not listed): solid.held") for line in sim.plan())
     text = TWO_BODIES.replace("[solids.soft]", '[solids.soft]\ndriven = {kappa = 1e4, position = ["x", "y"]}')
     sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
-    assert sim.solid.by_name["soft"].penalty is None
+    assert sim.solid.by_name["soft"].hold is None
     assert any("solids.soft.driven" in line for line in sim.plan() if line.startswith("not built"))
 
 

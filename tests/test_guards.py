@@ -135,7 +135,7 @@ def test_the_ab3_convective_estimate_separates_the_measured_cylinder_steps():
     # cylinder_2d2 on 110 x 20 cells (AB3 convection, kappa 1e5): 1e-3 runs, 2e-3 diverges at
     # t = 0.17; the estimate 0.34 h / (2 U) with h = 0.01 and the inflow's peak U = 1.5
     def sim(dt):
-        over = {"fluid.cells": [110, 20], "solid.mesh.refinements": 3, "solid.held.kappa": 1e5, "time.dt": dt, "time.end": 0.2}
+        over = {"fluid.cells": [110, 20], "solid.mesh.refinements": 3, "solid.held": {"kappa": 1e5}, "time.dt": dt, "time.end": 0.2}
         return afsi.Simulation.from_scene("cylinder_2d2", {**over, "time.stability_check": "warn"})
 
     limits = {k: v for k, v, _ in guards.estimated_limits(sim(1e-3))}
@@ -218,11 +218,12 @@ def test_time_step_auto_follows_the_cylinder_lattice():
     estimate) lets a node leave the box before t = 0.3; with ``"auto"`` (2.2e-4, 0.8 x the
     convective estimate) it runs there. On 110 x 20 the convective estimate is four times larger
     and the held body's penalty (kappa 1e7, forward Euler) sets the step."""
-    fine = {"fluid.cells": [440, 82], "time.end": 0.3}
+    penalty = {"solid.held": {"kappa": 1e7}}
+    fine = {"fluid.cells": [440, 82], "time.end": 0.3, **penalty}
     with pytest.raises(SimulationError, match="outside the box"):
         afsi.Simulation.from_scene("cylinder_2d2", {**fine, "time.stability_check": "warn"}).run()
     sim = _auto("cylinder_2d2", fine)
-    coarse = _auto("cylinder_2d2", {"fluid.cells": [110, 20], "time.end": 0.3})
+    coarse = _auto("cylinder_2d2", {"fluid.cells": [110, 20], "time.end": 0.3, **penalty})
     assert sim.fluid.dt == pytest.approx(2.2e-4) and "convective" in sim.auto_step
     limits = {k: v for k, v, _ in guards.estimated_limits(coarse)}
     assert limits["penalty"] < limits["convective"] and "penalty" in coarse.auto_step

@@ -633,7 +633,9 @@ STUDIES: dict[str, dict[str, Any]] = {
         "scene": "cylinder_2d1",
         "about": "Schafer and Turek's steady flow past a cylinder (2D-1, Re 20): the drag and lift coefficients at t = 12 "
         "against the published intervals, over the lattice (the disc's mesh refined with it) for the kernels ib3 (the "
-        "scene's) and ib4, and on 220 x 41 cells the kernel ib6, the disc's mesh, the penalty and the step",
+        "scene's) and ib4, and on 220 x 41 cells the kernel ib6, the disc's mesh, the penalty and the step; the cylinder "
+        "held by the penalty (the scene's exact hold and its retracted surface: docs/accuracy.md, the section on held bodies)",
+        "overrides": {"solid.held": {"method": "penalty", "kappa": 1.0e5}},
         "note": "The cylinder's diameter spans 5 to 80 lattice spacings (55 x 10 to 880 x 164 cells). The diffuse interface "
         "(the kernel's support, 1.5 lattice spacings either side of the surface for ib3, 2 for ib4, 3 for ib6) makes the "
         "body act larger than it is, so the drag comes out high and falls toward the published value as the lattice is "
@@ -668,12 +670,33 @@ STUDIES: dict[str, dict[str, Any]] = {
             {"fluid.cells": [[220, 41]], "solid.mesh.refinements": [4], "coupling.kernel": ["ib3"], "solid.held.kappa": [1.0e5], "time.dt": [1.0e-3]},
         ],
     },
+    "cylinder_2d1_hold": {
+        "scene": "cylinder_2d1",
+        "about": "the cylinder of Schafer and Turek's 2D-1 held exactly (the scene's constraint), its surface retracted 0, "
+        "0.25 and 0.5 lattice spacings inward, on 220 x 41 and 440 x 82 cells: the drag coefficient at t = 12 against the "
+        "published interval",
+        "note": "Unretracted, the exactly held cylinder's drag is high by an error that halves with the spacing (first order: "
+        "the diffuse interface makes the body act larger than its surface). The two lattices' difference gives that "
+        "term, and a retraction of r spacings cancels a part of it proportional to r; from the unretracted and 0.25 runs "
+        "alone the term vanishes at r = 0.44, and at 0.5 the two lattices differ by 0.4% (second order). The scene "
+        "retracts 0.5. The published interval entered none of this. On 880 x 164 cells with 0.5 (dt 0.002): see the "
+        "scene's description for the measured value and its command.",
+        "sweeps": [
+            {
+                "fluid.cells": [[220, 41], [440, 82]],
+                "solid.mesh.refinements": [4, 5],
+                "solid.held.retract": [0.0, 0.25, 0.5],
+                "together": ["fluid.cells", "solid.mesh.refinements"],
+            },
+        ],
+    },
     "cylinder_2d2": {
         "scene": "cylinder_2d2",
         "about": "Schafer and Turek's periodic flow past a cylinder (2D-2, Re 100): the largest drag and lift coefficients "
         "over the second half of t in [0, 8] and the Strouhal number of the lift, against the published intervals, over the "
         "lattice (the disc's mesh, dt and the penalty with it: dt at the explicit AB3 convection's limit) with the kernel "
-        "ib3 (the scene's), and ib4 on 220 x 41 cells",
+        "ib3 (the scene's), and ib4 on 220 x 41 cells; the cylinder held by the penalty",
+        "overrides": {"solid.held": {"method": "penalty", "kappa": 1.0e7}},
         "note": "The shedding starts from the round-off asymmetry of the lattice and the mesh; the maxima and the "
         "frequency are taken over the run's second half, t in [4, 8]. The penalty is as stiff as the step allows (kappa "
         "dt^2 = 2.5, 0.88 of the estimated limit): at kappa 1e5 the surface nodes drifted by 0.4 diameters on 110 x 20 "

@@ -36,7 +36,7 @@ import skfem
 
 from afsi.solid import positions_at
 
-__all__ = ["Bodies", "Member", "Penalty", "RigidBody", "hydrodynamic_force", "part_shares"]
+__all__ = ["Bodies", "Constraint", "HeldRows", "Hold", "Member", "Penalty", "RigidBody", "hydrodynamic_force", "part_shares"]
 
 FloatArray = npt.NDArray[np.float64]
 Motion = Callable[[FloatArray, float], FloatArray]
@@ -47,16 +47,17 @@ def _mass(u, v, w):
     return u * v
 
 
-class Penalty:
-    """``b_A = -kappa w_A (chi_A - Y(X_A, t))`` on the elements ``elements`` of ``mesh``
-    (a :class:`afsi.meshes.SolidMesh`; None: all of them). ``motion(X, t)``: the target positions
-    ``(d, m)`` of the reference points ``X`` ``(d, m)`` at time ``t`` (None: held at ``X``)."""
+class Hold:
+    """What holds a body (or some of its subdomains) at its reference configuration or drives it
+    along a prescribed motion: the held part of ``mesh`` (a :class:`afsi.meshes.SolidMesh`; the
+    elements ``elements``, None: all of them), its nodes, their weights and their targets.
+    ``motion(X, t)``: the target positions ``(d, m)`` of the reference points ``X`` ``(d, m)`` at
+    time ``t`` (None: held at ``X``). :class:`Penalty` and :class:`Constraint` are the two ways."""
 
-    def __init__(self, mesh, kappa: float, motion: Motion | None = None, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> None:
-        kappa = float(kappa)
-        if not (np.isfinite(kappa) and kappa > 0):
-            raise ValueError(f"penalty: kappa must be a positive number, got {kappa!r}")
-        self.kappa, self.motion, self.dim = kappa, motion, mesh.dim
+    kind = ""
+
+    def __init__(self, mesh, motion: Motion | None = None, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> None:
+        self.motion, self.dim = motion, mesh.dim
         kw = {} if elements is None else {"elements": np.asarray(elements)}
         basis = skfem.Basis(mesh.mesh, mesh.element, intorder=mesh.default_intorder(intorder), **kw)
         self.X: FloatArray = np.ascontiguousarray(basis.doflocs.T)
@@ -69,8 +70,40 @@ class Penalty:
         diag = M.diagonal()
         self.weights: FloatArray = diag * (self.measure / diag.sum())
         self.nodes = np.flatnonzero(self.weights > 0)  # the held part's nodes
-        self._K = sp.diags(np.repeat(kappa * self.weights, self.dim), format="csr")
         self._target: tuple[float | None, FloatArray] = (None, self.X)  # (t, Y(t)): the last target
+        self._mesh, self._elements = mesh, None if elements is None else np.asarray(elements)
+
+    def surface(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        """The nodes on the held part's boundary (its elements' facets that no other of its
+        elements shares) and their outward unit normals ``(k, d)`` (the mean of their facets')."""
+        m = self._mesh.mesh
+        elements = np.arange(m.t.shape[1]) if self._elements is None else self._elements
+        faces, count = np.unique(m.t2f[:, elements].ravel(), return_counts=True)
+        faces = faces[count == 1]
+        basis = skfem.Basis(m, self._mesh.element)
+        nodes = np.unique(basis.get_dofs(faces).flatten())
+        if self.dim == 2:  # along the boundary's loops, so that a thinning walks along them
+            nodes = _along_loops(nodes, [basis.get_dofs(np.array([f])).flatten() for f in faces], m.facets[:, faces])
+        where = {int(n): i for i, n in enumerate(nodes)}
+        normals = np.zeros((nodes.size, self.dim))
+        centroid = m.p[:, m.t].mean(axis=1)  # (d, elements)
+        owner = {}
+        for e in elements:
+            for f in m.t2f[:, e]:
+                owner[int(f)] = int(e)
+        for f in faces:
+            p = m.p[:, m.facets[:, f]]  # (d, vertices)
+            if self.dim == 2:
+                t = p[:, 1] - p[:, 0]
+                n = np.array([t[1], -t[0]])
+            else:
+                n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+            if n @ (p.mean(axis=1) - centroid[:, owner[int(f)]]) < 0:
+                n = -n
+            for a in basis.get_dofs(np.array([f])).flatten():
+                normals[where[int(a)]] += n / np.linalg.norm(n)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        return nodes, normals
 
     def target(self, t: float) -> FloatArray:
         """The target positions ``(n, d)`` of all the mesh's nodes at time ``t`` (evaluated once a
@@ -82,12 +115,12 @@ class Penalty:
         return self._target[1]
 
     def force(self, chi: FloatArray, t: float) -> FloatArray:
-        """``b`` ``(n, d)`` at the nodal positions ``chi`` ``(n, d)``."""
-        return -self.kappa * self.weights[:, None] * (chi - self.target(t))
+        """The hold's nodal force ``b`` ``(n, d)`` at the nodal positions ``chi`` ``(n, d)``."""
+        raise NotImplementedError
 
     def tangent(self) -> sp.csr_matrix:
-        """``-d b / d chi = kappa diag(w)`` on each component (flat node-major)."""
-        return self._K
+        """``-d b / d chi`` (flat node-major)."""
+        raise NotImplementedError
 
     def deviation(self, chi: FloatArray, t: float) -> float:
         """The largest distance of a held node from its target (on a body's surface, where the
@@ -101,9 +134,102 @@ class Penalty:
         d = chi - self.target(t)
         return float(np.sqrt(np.einsum("a,ai,ai->", self.weights, d, d) / self.measure))
 
+
+def _along_loops(nodes: npt.NDArray[np.int64], facet_nodes: list, vertices: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """The boundary ``nodes`` of a 2D part in the order of a walk along each of its loops
+    (``facet_nodes``: each boundary facet's nodes, its two vertices first; ``vertices`` ``(2, f)``)."""
+    by_vertex: dict[int, list[int]] = {}
+    for f, (a, b) in enumerate(vertices.T):
+        by_vertex.setdefault(int(a), []).append(f)
+        by_vertex.setdefault(int(b), []).append(f)
+    used = np.zeros(len(facet_nodes), bool)
+    order: list[int] = []
+    for start in range(len(facet_nodes)):
+        if used[start]:
+            continue
+        v = int(vertices[0, start])
+        facet: int | None = start
+        while facet is not None:
+            used[facet] = True
+            a, b = (int(x) for x in vertices[:, facet])
+            inner = [int(x) for x in facet_nodes[facet] if int(x) not in (a, b)]
+            order += [v, *inner]
+            v = b if v == a else a
+            facet = next((g for g in by_vertex.get(v, []) if not used[g]), None)
+    walk = list(dict.fromkeys(order))  # each node once, in the walk's order
+    rest = np.setdiff1d(nodes, walk)
+    return np.concatenate([np.asarray(walk, dtype=np.int64), rest]).astype(np.int64)
+
+
+class Penalty(Hold):
+    """``b_A = -kappa w_A (chi_A - Y(X_A, t))`` over the held part (see :class:`Hold`): a spring
+    of stiffness ``kappa`` per unit area (volume) to the target, a soft hold whose deviation
+    grows with the force on the body, and whose stiffness limits an explicit step."""
+
+    kind = "penalty"
+
+    def __init__(self, mesh, kappa: float, motion: Motion | None = None, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> None:
+        kappa = float(kappa)
+        if not (np.isfinite(kappa) and kappa > 0):
+            raise ValueError(f"penalty: kappa must be a positive number, got {kappa!r}")
+        super().__init__(mesh, motion, elements, intorder)
+        self.kappa = kappa
+        self._K = sp.diags(np.repeat(kappa * self.weights, self.dim), format="csr")
+
+    def force(self, chi: FloatArray, t: float) -> FloatArray:
+        """``b`` ``(n, d)`` at the nodal positions ``chi`` ``(n, d)``."""
+        return -self.kappa * self.weights[:, None] * (chi - self.target(t))
+
+    def tangent(self) -> sp.csr_matrix:
+        """``-d b / d chi = kappa diag(w)`` on each component (flat node-major)."""
+        return self._K
+
     def energy(self, chi: FloatArray, t: float) -> float:
         d = chi - self.target(t)
         return 0.5 * self.kappa * float(np.einsum("a,ai,ai->", self.weights, d, d))
+
+
+class Constraint(Hold):
+    """The exact hold: the held nodes' force is the Lagrange multiplier ``lambda`` that makes the
+    fluid's velocity interpolated at them carry them to their targets in each step (the
+    integrators solve for it, :class:`afsi.integrators.HeldNodes`), to ``tolerance`` (the largest
+    distance from the target a step may leave, in lattice spacings). No stiffness, no step limit
+    of its own. :meth:`force` is the last step's multiplier (the next step's first guess), zero
+    off the held nodes; its tangent is zero (the multiplier is not a function of the positions)."""
+
+    kind = "constraint"
+
+    def __init__(
+        self,
+        mesh,
+        motion: Motion | None = None,
+        elements: npt.ArrayLike | None = None,
+        intorder: int | None = None,
+        tolerance: float = 1e-3,
+        retract: float = 0.0,
+    ) -> None:
+        tolerance, retract = float(tolerance), float(retract)
+        if not (np.isfinite(tolerance) and tolerance > 0):
+            raise ValueError(f"constraint: tolerance must be a positive number (lattice spacings), got {tolerance!r}")
+        if not (np.isfinite(retract) and retract >= 0):
+            raise ValueError(f"constraint: retract must be a number >= 0 (lattice spacings), got {retract!r}")
+        super().__init__(mesh, motion, elements, intorder)
+        self.tolerance, self.retract = tolerance, retract
+        n = self.X.shape[0]
+        self.multiplier: FloatArray = np.zeros((n, self.dim))  # the last step's force on the nodes
+        self._K = sp.csr_matrix((n * self.dim, n * self.dim))
+
+    def force(self, chi: FloatArray, t: float) -> FloatArray:
+        return self.multiplier.copy()
+
+    def retracted(self, nodes: npt.NDArray[np.int64], shift: FloatArray) -> None:
+        """Moves the reference (and so the target) of ``nodes`` by ``-shift`` ``(k, d)``."""
+        self.X = self.X.copy()
+        self.X[nodes] -= shift
+        self._target = (None, self.X)
+
+    def tangent(self) -> sp.csr_matrix:
+        return self._K
 
 
 class RigidBody:
@@ -147,12 +273,12 @@ class RigidBody:
 @dataclass
 class Member:
     """One body of :class:`Bodies`: its ``name``, the ``body`` (a solid or a :class:`RigidBody`),
-    its ``penalty`` (or None), and whether its loads are functions of time (``load_in_time``: its
+    its ``hold`` (a :class:`Penalty` or a :class:`Constraint`, or None), and whether its loads are functions of time (``load_in_time``: its
     load factor is then the time, else 1)."""
 
     name: str
     body: Any
-    penalty: Penalty | None = None
+    hold: Hold | None = None
     load_in_time: bool = False
 
 
@@ -201,8 +327,8 @@ class Bodies:
         for m, a, b in zip(self.members, self.offsets[:-1], self.offsets[1:]):
             X = positions[a:b]
             F = m.body.force(X, load=self._load(m, load), where=f"{where} (body {m.name})" if where else "")
-            if m.penalty is not None:
-                F = F + m.penalty.force(X, load)
+            if m.hold is not None:
+                F = F + m.hold.force(X, load)
             out[a:b] = F
         return out
 
@@ -212,8 +338,8 @@ class Bodies:
         blocks = []
         for m, a, b in zip(self.members, self.offsets[:-1], self.offsets[1:]):
             K = m.body.tangent(v[a:b].ravel(), load=self._load(m, load), where=where)
-            if m.penalty is not None:
-                K = K + m.penalty.tangent()
+            if m.hold is not None:
+                K = K + m.hold.tangent()
             blocks.append(sp.csr_matrix(K))
         return sp.block_diag(blocks, format="csr")
 
@@ -245,9 +371,15 @@ class Bodies:
             raise ValueError(f"position_at: unknown body {body!r}; the bodies are {', '.join(self.by_name)}")
         return self.by_name[body].body.position_at(reference_points)
 
+    def held_rows(self, spacing: float = 0.0, lattice: float = 0.0) -> HeldRows:
+        """The nodes held or driven exactly (by a :class:`Constraint`), their markers at least
+        ``spacing`` apart, retracted by the holds' ``retract`` lattice spacings of ``lattice``: a
+        :class:`HeldRows`, false when there are none."""
+        return HeldRows(self, spacing, lattice)
+
     def deviations(self, positions: FloatArray, t: float) -> dict[str, float]:
-        """Each penalized body's largest distance from its target."""
-        return {m.name: m.penalty.deviation(positions[self.slice(m.name)], t) for m in self.members if m.penalty is not None}
+        """Each held or driven body's largest distance from its target."""
+        return {m.name: m.hold.deviation(positions[self.slice(m.name)], t) for m in self.members if m.hold is not None}
 
 
 def part_shares(mesh, elements: npt.ArrayLike, intorder: int | None = None) -> FloatArray:
@@ -275,3 +407,70 @@ def hydrodynamic_force(F: FloatArray, positions: FloatArray, about: FloatArray |
     else:
         moment = -np.cross(r, F).sum(axis=0)
     return force, moment
+
+
+class HeldRows:
+    """The nodes of :class:`Bodies` held or driven by a :class:`Constraint`, in the concatenated
+    node arrays. Of each held part, the *markers* (``rows``) carry the multiplier: its boundary
+    nodes, thinned to at least ``spacing`` apart (a velocity constraint between points closer
+    than the lattice resolves is ill-posed: the forces that meet it differ by combinations the
+    lattice barely feels, and the force on the body with them); the other nodes of the part
+    (``pinned``) are set on their targets each step (:meth:`pin`) and spread whatever force the
+    body has there. Their targets at a time (:meth:`target`, :meth:`pinned_target`), the
+    smallest ``tolerance`` asked, and the multipliers (:meth:`multiplier`,
+    :meth:`add_multiplier`: kept on each body's :class:`Constraint`, zero off its markers)."""
+
+    def __init__(self, bodies: Bodies, spacing: float = 0.0, lattice: float = 0.0) -> None:
+        from scipy.spatial import cKDTree
+
+        self._parts = []
+        for m, a in zip(bodies.members, bodies.offsets[:-1]):
+            h = m.hold
+            if not isinstance(h, Constraint):
+                continue
+            surface, normals = h.surface()
+            if h.retract:  # a rigid body's boundary nodes moved inward (its reference shape with them)
+                shift = h.retract * lattice * normals
+                h.retracted(surface, shift)
+                m.body.X[surface] -= shift
+                bodies.X[int(a) + surface] -= shift
+            chosen: list[int] = []
+            if spacing > 0:
+                tree = cKDTree(h.X[surface])
+                taken = np.zeros(surface.size, bool)
+                near = tree.query_ball_point(h.X[surface], spacing)
+                for i in range(surface.size):  # greedy: each node unless a chosen one is nearer than spacing
+                    if not any(taken[j] for j in near[i]):
+                        taken[i] = True
+                        chosen.append(i)
+                markers = surface[np.asarray(chosen, int)]
+            else:
+                markers = surface
+            pinned = np.setdiff1d(h.nodes, markers)
+            self._parts.append((h, markers, pinned, int(a)))
+        self.rows = np.concatenate([a + k for _, k, _, a in self._parts]) if self._parts else np.zeros(0, int)
+        self.pinned = np.concatenate([a + p for _, _, p, a in self._parts]) if self._parts else np.zeros(0, int)
+        self.tolerance = min((h.tolerance for h, *_ in self._parts), default=1.0)
+
+    def __bool__(self) -> bool:
+        return bool(self._parts)
+
+    def target(self, t: float) -> FloatArray:
+        """The markers' target positions ``(k, d)`` at time ``t``."""
+        return np.concatenate([h.target(t)[k] for h, k, _, _ in self._parts])
+
+    def pin(self, X: FloatArray, t: float) -> None:
+        """Sets the pinned nodes of ``X`` ``(n, d)`` on their targets at ``t``."""
+        for h, _, p, a in self._parts:
+            X[a + p] = h.target(t)[p]
+
+    def multiplier(self) -> FloatArray:
+        """The markers' multipliers ``(k, d)``."""
+        return np.concatenate([h.multiplier[k] for h, k, _, _ in self._parts])
+
+    def add_multiplier(self, d: FloatArray) -> None:
+        """Adds ``d`` ``(k, d)`` to the markers' multipliers."""
+        start = 0
+        for h, k, _, _ in self._parts:
+            h.multiplier[k] += d[start : start + k.size]
+            start += k.size

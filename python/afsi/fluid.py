@@ -223,6 +223,26 @@ class ProjectionFluid:
         self.p = self.p + phi if self.scheme == "ipcs" else phi
         self.t = t1
 
+    def response(self, body_force: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """What a further body-force load vector ``body_force`` ``(dim, n_velocity)`` in the step
+        just made would have changed: the velocity ``du`` and the pressure ``dp``. The step is
+        affine in its body force (the convection and the boundary data are explicit), so this is
+        its linear part: the momentum solve of the load with zero Dirichlet data, its projection
+        (both schemes: Chorin's pressure and the incremental one change by the same ``phi``).
+        Adding ``du`` and ``dp`` to :attr:`u` and :attr:`p` (:meth:`add_response`) makes the step
+        the one with the further force. One momentum, one Poisson and one mass solve."""
+        s, rho, dt = self.spaces, self.rho, self.dt
+        ustar = self._momentum.solve(body_force, np.zeros_like(body_force))
+        phi = self._poisson.solve(-(rho / dt) * s.divergence(ustar))
+        grad = self._mass.solve_gradient(phi) if self._mass_gradient else self._mass.solve(s.gradient(phi))
+        ustar -= (dt / rho) * grad
+        return ustar, phi
+
+    def add_response(self, du: FloatArray, dp: FloatArray) -> None:
+        """Adds a :meth:`response` to the step just made."""
+        self.u = self.u + du
+        self.p = self.p + dp
+
     def _explicit_convection(self) -> list[tuple[float, FloatArray]]:
         """The convection part of this step's right-hand side (its load vector) by
         :attr:`convection_scheme`, as weighted terms ``sum_i w_i N_i``; for ``ab3`` keeps this

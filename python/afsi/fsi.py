@@ -5,7 +5,9 @@ coupling between the fluid's velocity lattice and the nodes, and an integrator f
 :mod:`afsi.integrators` (``"euler"``, as the AFSI code; ``"midpoint"``, as IBAMR;
 ``"semi_implicit"``, the elastic force implicit) that makes each step. The solid carries no
 mass of its own (its density is the fluid's): its elastic forces act on the fluid, and it moves
-with the fluid's velocity.
+with the fluid's velocity. Nodes held or driven by an :class:`afsi.bodies.Constraint` are held
+exactly: after each fluid step, the integrator corrects the step's force on them until the fluid
+carries them to their targets (:class:`afsi.integrators.HeldNodes`).
 
 The coupling is the fluid back end's (``spaces.coupling(kernel)``): on scikit-fem the whole
 lattice (:class:`afsi.coupling.IBInterpolation`); on dolfinx each MPI rank's own part of it
@@ -61,6 +63,14 @@ class ImmersedSolid:
         #: the nodal forces ``(n, d)`` the last step spread into the fluid and the positions it
         #: spread them from (None before the first step)
         self.spread: tuple[FloatArray, FloatArray] | None = None
+        #: the exact hold of the nodes a :class:`afsi.bodies.Constraint` holds or drives (None:
+        #: there are none)
+        h = float(min(self.ib.grid.spacing))
+        rows = solid.held_rows(integrators.HeldNodes.marker_spacing * h, h) if hasattr(solid, "held_rows") else None
+        self.held = integrators.HeldNodes(rows) if rows else None
+        if self.held is not None:
+            self.X = solid.positions()  # (a retraction moves the reference)
+            self.held.rows.pin(self.X, fluid.t)
 
     def set_positions(self, X: FloatArray) -> None:
         """Moves the solid's nodes to ``X`` ``(n, dim)`` (e.g. a pre-stretched start)."""
@@ -78,6 +88,8 @@ class ImmersedSolid:
             self.stepper.step(self, external, where)
         except OutsideBoxError as e:  # a node left the fluid box
             raise PointOutsideError(f"solid: {str(e).replace('Lagrangian point', 'node', 1)} {where}") from None
+        if self.held is not None:
+            self.held.rows.pin(self.X, self.fluid.t)
         self.solid.u = (self.X - self.solid.X).ravel()
 
     def position_at(self, reference_points: FloatArray) -> FloatArray:

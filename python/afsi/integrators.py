@@ -22,6 +22,7 @@ integrator is one class with a ``name``, a ``description`` and a :meth:`Integrat
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -29,10 +30,12 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
+from afsi import core
+from afsi.coupling import Response
 from afsi.errors import SimulationError
 from afsi.solvers import rtol_keyword
 
-__all__ = ["INTEGRATORS", "ExplicitMidpoint", "ForwardEuler", "Integrator", "SemiImplicit", "make", "register"]
+__all__ = ["INTEGRATORS", "ExplicitMidpoint", "ForwardEuler", "HeldNodes", "Integrator", "SemiImplicit", "make", "register"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -55,6 +58,20 @@ class Integrator:
     def _fluid_step(fsi, load: FloatArray, external: FloatArray | None) -> None:
         fsi.fluid.step(body_force=load if external is None else load + external)
 
+    @staticmethod
+    def _hold(fsi, positions: FloatArray, weight: float = 1.0, offset: FloatArray | None = None, where: str = "") -> float:
+        """The exact hold of the constrained nodes (:class:`HeldNodes`), after the fluid step:
+        the nodes move by ``dt (weight S*(u^{n+1}) + offset)`` with ``S*`` the interpolation at
+        ``positions`` (where the step spread its forces). Books its time as ``"hold"`` and
+        returns it (the caller's phase leaves it out)."""
+        if fsi.held is None:
+            return 0.0
+        t0 = time.perf_counter()
+        fsi.held.enforce(fsi, positions, weight, offset, where)
+        spent = time.perf_counter() - t0
+        fsi.timers["hold"] = fsi.timers.get("hold", 0.0) + spent
+        return spent
+
 
 class ForwardEuler(Integrator):
     name = "euler"
@@ -69,12 +86,13 @@ class ForwardEuler(Integrator):
         fsi.spread = (F, fsi.X)
         t2 = clock()
         self._fluid_step(fsi, load, external)
+        held = self._hold(fsi, fsi.X, where=where)
         t3 = clock()
         fsi.X = fsi.X + f.dt * ib.fluid_to_solid(f.u)  # the sort of X^n is reused
         t4 = clock()
         tm["force"] += t1 - t0
         tm["spreading"] += t2 - t1
-        tm["fluid solve"] += t3 - t2
+        tm["fluid solve"] += t3 - t2 - held
         tm["interpolation"] += t4 - t3
 
 
@@ -94,12 +112,13 @@ class ExplicitMidpoint(Integrator):
         fsi.spread = (F, Xh)
         t3 = clock()
         self._fluid_step(fsi, load, external)
+        held = self._hold(fsi, Xh, 0.5, 0.5 * ib.fluid_to_solid(u0), where) if fsi.held is not None else 0.0
         t4 = clock()
         fsi.X = fsi.X + dt * ib.fluid_to_solid(0.5 * (u0 + f.u))
         t5 = clock()
         tm["force"] += t2 - t1
         tm["spreading"] += t3 - t2
-        tm["fluid solve"] += t4 - t3
+        tm["fluid solve"] += t4 - t3 - held
         tm["interpolation"] += (t1 - t0) + (t5 - t4)
 
 
@@ -156,7 +175,9 @@ class SemiImplicit(Integrator):
         self.direct: bool | None = None
         self._order: tuple | None = None  # (tangent's pattern, node order, DoF order) of the direct solve
 
-    def _solve(self, R, K: sp.csr_matrix, c: float, b: FloatArray, d: int, where: str = "", formed=None) -> FloatArray:
+    def _solve(
+        self, R, K: sp.csr_matrix, c: float, b: FloatArray, d: int, where: str = "", formed=None, free: FloatArray | None = None
+    ) -> FloatArray:
         """``x`` with ``(I + c (R (x) I_d) K) x = b``, ``R`` applied matrix-free
         (:class:`afsi.coupling.Response`: two sparse products) and ``K`` as a sparse product: the
         product ``R K`` is never formed (in 3D each node's stencil overlaps those of hundreds of
@@ -178,17 +199,21 @@ class SemiImplicit(Integrator):
         if ten passes over the factor cost less than ``formed_after`` matrix-free iterations (in
         nonzeros touched): the thin leaflets do, a bulky disc's product
         fills in and goes on by GMRES. The choice depends on the matrices only, so every rank and
-        every rerun makes the same one."""
+        every rerun makes the same one.
+
+        ``free``: 1 on the unknowns that move with the fluid, 0 on those of exactly held nodes
+        (flat node-major; None: all free), whose rows are ``x = b`` (their displacement is
+        prescribed)."""
         n = b.size
         self.solves += 1
         if float(np.linalg.norm(b)) == 0.0:
             return np.zeros(n)
         if self.direct and formed is not None:
-            return self._direct(formed(), K, c, b, d)[0]
+            return self._direct(formed(), K, c, b, d, free)[0]
         trial = formed is not None and self.direct is None
-        x, count, residual = self._gmres(R, K, c, b, d, self._last, self.formed_after if trial else self.max_iterations)
+        x, count, residual = self._gmres(R, K, c, b, d, self._last, self.formed_after if trial else self.max_iterations, free)
         if trial and not residual <= 10.0 * self.rtol:
-            x, factor_nnz = self._direct(formed(), K, c, b, d)  # this step's solution either way
+            x, factor_nnz = self._direct(formed(), K, c, b, d, free)  # this step's solution either way
             # the formed way's cost, a few passes over its factor, against GMRES's lower bound
             self.direct = 10 * factor_nnz < self.formed_after * (K.nnz + 2 * d * R.nnz)
             return x
@@ -200,13 +225,18 @@ class SemiImplicit(Integrator):
         self._last = x
         return x
 
-    def _gmres(self, R, K: sp.csr_matrix, c: float, b: FloatArray, d: int, x0: FloatArray | None, cap: int) -> tuple[FloatArray, int, float]:
+    def _gmres(
+        self, R, K: sp.csr_matrix, c: float, b: FloatArray, d: int, x0: FloatArray | None, cap: int, free: FloatArray | None = None
+    ) -> tuple[FloatArray, int, float]:
         """Restarted GMRES on the operator from ``x0``, at most ``cap`` iterations: the solution,
         the iterations and the relative residual."""
         n = b.size
 
         def apply(x: FloatArray) -> FloatArray:
-            return x + c * R.apply((K @ x).reshape(-1, d)).ravel()
+            y = c * R.apply((K @ x).reshape(-1, d)).ravel()
+            if free is not None:
+                y *= free
+            return x + y
 
         count = [0]
 
@@ -228,7 +258,7 @@ class SemiImplicit(Integrator):
         self.iterations += count[0]
         return x, count[0], float(np.linalg.norm(b - apply(x))) / float(np.linalg.norm(b))
 
-    def _direct(self, R: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int) -> tuple[FloatArray, int]:
+    def _direct(self, R: sp.csr_matrix, K: sp.csr_matrix, c: float, b: FloatArray, d: int, free: FloatArray | None = None) -> tuple[FloatArray, int]:
         """``x`` with ``(I + c (R (x) I_d) K) x = b`` by the sparse LU of the formed product, with
         the nodes in the reverse Cuthill-McKee order of the solid's mesh (once), and the factor's
         nonzeros."""
@@ -239,6 +269,8 @@ class SemiImplicit(Integrator):
         nodes, p = self._order[1], self._order[2]
         A = (_vector_operator(R[nodes][:, nodes], d) @ K[p][:, p]).tocsr()  # in that order
         A *= c
+        if free is not None:
+            A = (sp.diags(free[p]) @ A).tocsr()
         A.setdiag(A.diagonal() + 1.0)
         lu = spla.splu(A.tocsc(), permc_spec="NATURAL")
         x = np.empty(b.size)
@@ -260,7 +292,21 @@ class SemiImplicit(Integrator):
         R = ib.response_operator()
         c = self.mobility_scale * dt / f.rho  # M0 = c R
         formed = R.matrix if d == 2 else None  # in 3D the formed product is nearly dense
-        dX = self._solve(R, K, dt * c, dt * U0.ravel() + dt * c * R.apply(F0).ravel(), d, where, formed)
+        b = dt * U0.ravel() + dt * c * R.apply(F0).ravel()
+        free = None
+        if fsi.held is not None:  # the exactly held nodes' displacement is their target's
+            rows = fsi.held.rows
+            H, pinned = rows.rows, rows.pinned
+            free = np.ones((m, d))
+            free[H] = free[pinned] = 0.0
+            free = free.ravel()
+            target = X0.copy()
+            target[H] = rows.target(f.t + dt)
+            rows.pin(target, f.t + dt)
+            b = b.reshape(m, d)
+            b[H], b[pinned] = target[H] - X0[H], target[pinned] - X0[pinned]
+            b = b.ravel()
+        dX = self._solve(R, K, dt * c, b, d, where, formed, free)
         if not np.all(np.isfinite(dX)):
             raise SimulationError(f"fsi: the semi-implicit system over the solid's nodes is singular {where}")
         F = F0 - (K @ dX).reshape(m, d)
@@ -269,14 +315,127 @@ class SemiImplicit(Integrator):
         fsi.spread = (F, X0)
         t4 = clock()
         self._fluid_step(fsi, load_vector, external)
+        held = self._hold(fsi, X0, where=where)
         t5 = clock()
         fsi.X = X0 + dt * ib.fluid_to_solid(f.u)
         t6 = clock()
         tm["force"] += t1 - t0
         tm["implicit solve"] = tm.get("implicit solve", 0.0) + t3 - t2
         tm["spreading"] += t4 - t3
-        tm["fluid solve"] += t5 - t4
+        tm["fluid solve"] += t5 - t4 - held
         tm["interpolation"] += (t2 - t1) + (t6 - t5)
+
+
+class HeldNodes:
+    """The exact hold of the nodes that :class:`afsi.bodies.Constraint` holds or drives.
+
+    After an integrator's fluid step, the held nodes ``H`` would move by
+    ``dt U_H`` with ``U_H = weight S*_H u^{n+1} + offset_H``; they should land on their targets,
+    ``U_H = V_H = (Y_H(t^{n+1}) - X_H^n) / dt``. The step is affine in a further force
+    ``lambda`` on those nodes: spread, it changes the velocity by the fluid's response
+    (:meth:`afsi.fluid.ProjectionFluid.response`: the momentum solve and the projection of its
+    load), so the interpolated velocity by ``A lambda = weight S*_H L S_H lambda``. ``A lambda =
+    V_H - U_H`` is solved by restarted GMRES over the held nodes, each iteration one fluid
+    response, right-preconditioned by the lattice's local mobility ``weight dt / rho R_HH``
+    (:class:`afsi.coupling.Response` between the held nodes, at their targets; its sparse LU,
+    with ``R_HH``'s diagonal times ``regularization`` added: where the nodes are closer than
+    the lattice spacing, some combinations of their forces spread to almost nothing), until the
+    residual's 2-norm is at most ``tolerance h / dt`` (``h`` the smallest lattice spacing; the
+    nodes' deviation after the step is then at most ``tolerance`` spacings). The fluid's responses
+    of the Krylov vectors are kept, so the converged correction costs no further solve; the step's
+    velocity, pressure, spread forces and the multipliers (the next step's first guess, spread
+    with the solid's forces: warm, a step that changes little needs one or two iterations) take
+    it. A step that does not converge in ``max_iterations`` is a
+    :class:`afsi.errors.SimulationError`.
+
+    On held bodies the holds do not move, and the preconditioner is made once; on driven ones
+    once a step. On MPI ranks every number here is replicated (the interpolation is reduced over
+    the ranks), so each rank makes the same iterations."""
+
+    restart = 20
+    max_iterations = 200
+    regularization = 1e-2
+    #: the markers' least distance apart, in lattice spacings (:class:`afsi.bodies.HeldRows`)
+    marker_spacing = 0.9
+
+    def __init__(self, rows) -> None:
+        self.rows = rows  # :class:`afsi.bodies.HeldRows`
+        self.iterations = 0  # fluid responses, over the run
+        self.steps = 0
+        self.largest = 0  # the most iterations one step took
+        self._lu: tuple[FloatArray, Any] | None = None  # (the targets it was made at, the LU)
+
+    def _preconditioner(self, ib, Y: FloatArray, scale: float):
+        if self._lu is None or not np.array_equal(self._lu[0], Y):
+            R = Response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(Y)), ib.load or "mass", ib._masses()).matrix().tocsc()
+            R = R + self.regularization * sp.diags(R.diagonal())
+            self._lu = (Y.copy(), spla.splu(R.tocsc()))
+        lu = self._lu[1]
+        return lambda z: lu.solve(z) / scale
+
+    def enforce(self, fsi, positions: FloatArray, weight: float, offset: FloatArray | None, where: str) -> None:
+        f, ib, H = fsi.fluid, fsi.ib, self.rows.rows
+        dt, d = f.dt, positions.shape[1]
+        Y = self.rows.target(f.t)  # (the fluid step is made: f.t is t^{n+1})
+        U = weight * ib.fluid_to_solid(f.u, positions)[H]
+        if offset is not None:
+            U += offset[H]
+        r: FloatArray = ((Y - fsi.X[H]) / dt - U).ravel()
+        atol = self.rows.tolerance * float(min(ib.grid.spacing)) / dt
+        solve = self._preconditioner(ib, Y, weight * dt / f.rho)
+        n_points = positions.shape[0]
+        F = np.zeros((n_points, d))
+        total = np.zeros((H.size, d))
+        du_total, dp_total = np.zeros_like(f.u), np.zeros_like(f.p)
+        count = 0
+        beta = float(np.linalg.norm(r))
+        while beta > atol:
+            if count >= self.max_iterations:
+                raise SimulationError(
+                    f"fsi: the held nodes' constraint did not converge {where}: velocity residual {beta:.3e} after {count} "
+                    f"fluid responses (tolerance {atol:.3e}: {self.rows.tolerance:g} lattice spacings a step); a smaller time.dt"
+                )
+            basis, lams, dus, dps, ws = [r / beta], [], [], [], []
+            Hm = np.zeros((self.restart + 1, self.restart))
+            y: FloatArray = np.zeros(0)
+            for j in range(self.restart):
+                lam = np.stack([solve(basis[j].reshape(-1, d)[:, c]) for c in range(d)], axis=1)
+                F[H] = lam
+                du, dp = f.response(ib.solid_to_fluid(F))
+                w = (weight * ib.fluid_to_solid(du)[H]).ravel()
+                count += 1
+                lams.append(lam)
+                dus.append(du)
+                dps.append(dp)
+                ws.append(w)
+                v = w.copy()
+                for i in range(j + 1):  # modified Gram-Schmidt
+                    Hm[i, j] = float(basis[i] @ v)
+                    v -= Hm[i, j] * basis[i]
+                Hm[j + 1, j] = float(np.linalg.norm(v))
+                e1 = np.zeros(j + 2)
+                e1[0] = beta
+                y = np.asarray(np.linalg.lstsq(Hm[: j + 2, : j + 1], e1, rcond=None)[0], dtype=float)
+                small = float(np.linalg.norm(e1 - Hm[: j + 2, : j + 1] @ y))
+                if small <= atol or Hm[j + 1, j] <= 1e-14 * beta or count >= self.max_iterations:
+                    break
+                basis.append(v / Hm[j + 1, j])
+            for k, yk in enumerate(y):
+                total += yk * lams[k]
+                du_total += yk * dus[k]
+                dp_total += yk * dps[k]
+                r = r - yk * ws[k]
+            beta = float(np.linalg.norm(r))
+        self.iterations += count
+        self.steps += 1
+        self.largest = max(self.largest, count)
+        if count:
+            f.add_response(du_total, dp_total)
+            self.rows.add_multiplier(total)
+            if fsi.spread is not None:
+                spread = fsi.spread[0].copy()
+                spread[H] += total
+                fsi.spread = (spread, fsi.spread[1])
 
 
 def _vector_operator(G: sp.csr_matrix, d: int) -> sp.csr_matrix:

@@ -83,8 +83,8 @@ BODY: dict[str, Any] = {
     "initial": FREE,
     "clamped": None,
     "intorder": None,
-    "held": FREE,  # {kappa = ..., subdomains = [...]}: held in place by a penalty
-    "driven": FREE,  # {kappa = ..., position = [expressions in x, y, z, t], subdomains = [...]}
+    "held": FREE,  # {method = "constraint" | "penalty", tolerance, retract or kappa, subdomains = [...]}
+    "driven": FREE,  # the same and position = [expressions in x, y, z, t]
     "forces": FREE,  # {about = [...], coefficients = {density, speed, length}, published = {...}}
 }
 """The keys of one body (the ``solid`` table, or each table of ``solids``)."""
@@ -445,8 +445,18 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
     "solid.initial": ("an affine start: {center = [...], stretch = [one factor > 0 per axis]}", "the reference shape", "length"),
     "solid.clamped": ("boundary parts held fixed (quasi-static scenes)", "[]", ""),
     "solid.intorder": ("the quadrature order of the solid's integrals", "2 x the element order", ""),
-    "solid.held": ("held in place by a penalty: {kappa = stiffness per area, subdomains = [...]}", NONE, "pressure / length^2"),
-    "solid.driven": ("driven along a path by a penalty: {kappa = ..., position = [expressions in x, y, z, t], subdomains = [...]}", NONE, "length"),
+    "solid.held": (
+        'held in place: {method = "constraint" (exact: the force on the surface nodes solved each step; tolerance = lattice spacings a step '
+        'may leave a node off, 1e-3; retract = lattice spacings a rigid body\'s surface moves inward, 0) or "penalty" (a spring: kappa = '
+        "stiffness per area; the default where kappa is given), subdomains = [...]}",
+        NONE,
+        "",
+    ),
+    "solid.driven": (
+        "driven along a path, held as solid.held is: {method, tolerance, retract or kappa, position = [expressions in x, y, z, t], subdomains}",
+        NONE,
+        "length",
+    ),
     "solid.forces": (
         "the force on the body, reported: {about = [point], coefficients = {density, speed, length}, published = {...}}",
         NONE,

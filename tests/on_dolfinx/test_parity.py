@@ -64,3 +64,20 @@ def test_a_run_resumes_on_the_other_back_end(tmp_path):
     assert int(a["step"]) == int(b["step"]) == 20
     assert np.abs(a["u"] - b["u"]).max() <= 1e-10 * np.abs(b["u"]).max()
     assert np.abs(a["X"] - b["X"]).max() <= 1e-12
+
+
+def test_backends_agree_on_the_exact_hold_of_a_cylinder():
+    # the constraint's iterations run on each back end's fluid responses: the same forces, the
+    # same markers' positions and the same flow after 200 steps
+    over = {"fluid.cells": [55, 10], "solid.mesh.refinements": 3, "time.end": STEPS * 0.004}
+    runs = {}
+    for backend in ("skfem", "dolfinx"):
+        sim = Simulation.from_scene("cylinder_2d1", {**over, "backend": backend})
+        summary = sim.run()
+        assert sim.step_count == STEPS
+        runs[backend] = (summary["forces"]["solid"], sim.fsi.X.copy(), sim.fluid.spaces.to_lattice(sim.fluid.u))
+    (fs, Xs, us), (fd, Xd, ud) = runs["skfem"], runs["dolfinx"]
+    assert fd["drag_coefficient"]["last"] == pytest.approx(fs["drag_coefficient"]["last"], rel=1e-8)
+    assert fd["lift_coefficient"]["last"] == pytest.approx(fs["lift_coefficient"]["last"], rel=1e-6, abs=1e-10)
+    assert np.abs(Xd - Xs).max() <= 1e-9
+    assert np.abs(ud - us).max() <= 1e-8 * np.abs(us).max()

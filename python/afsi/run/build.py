@@ -250,6 +250,8 @@ def _mesh(spec: Mapping[str, Any], key: str = "solid"):
 
 
 HELIX_PARTS = ("fibre", "sheet", "normal")
+#: how a held or driven body is held (:mod:`afsi.bodies`)
+HOLD_METHODS = ("constraint", "penalty")
 
 
 def fibres(mesh, spec: Mapping[str, Any], prefix: str = "solid", geometry: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -458,9 +460,11 @@ def _materials_by_subdomain(spec: Mapping[str, Any], mesh, key: str):
     return material, f"by subdomain: {label}", {}
 
 
-def _penalty(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
-    """The body's :class:`afsi.bodies.Penalty` (``held`` or ``driven``, if listed), or None."""
-    from afsi.bodies import Penalty
+def _hold(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
+    """The body's hold (``held`` or ``driven``, if listed): an :class:`afsi.bodies.Constraint`
+    (``method = "constraint"``, the default) or an :class:`afsi.bodies.Penalty` (``method =
+    "penalty"``, the default where a ``kappa`` is given); or None."""
+    from afsi.bodies import Constraint, Penalty
 
     given = [k for k in ("held", "driven") if k in sd and k in ctx.effects]
     if not given:
@@ -469,13 +473,16 @@ def _penalty(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
         raise SceneError(f"{key}: a body is held or driven, not both")
     which = given[0]
     spec, pkey = sd[which], f"{key}.{which}"
-    extra = set(spec) - ({"kappa", "subdomains"} | ({"position"} if which == "driven" else set()))
+    method = spec.get("method", "penalty" if "kappa" in spec else "constraint")
+    if method not in HOLD_METHODS:
+        raise SceneError(f"{pkey}.method: unknown method {method!r}; valid: {', '.join(HOLD_METHODS)}")
+    own = {"constraint": {"tolerance", "retract"}, "penalty": {"kappa"}}[method]
+    allowed = {"method", "subdomains"} | own | ({"position"} if which == "driven" else set())
+    extra = set(spec) - allowed
     if extra:
-        valid = "kappa, subdomains" + (", position" if which == "driven" else "")
-        raise SceneError(f"{pkey}: unknown key(s) {', '.join(sorted(extra))} ({valid})")
-    kappa = spec.get("kappa")
-    if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (np.isfinite(kappa) and kappa > 0):
-        raise SceneError(f"{pkey}.kappa must be a positive number (the penalty's stiffness per unit area or volume), got {kappa!r}")
+        other = [k for k in extra if k in {"kappa", "tolerance", "retract"}]
+        hint = f"; {', '.join(other)} is the other method's" if other else ""
+        raise SceneError(f"{pkey}: unknown key(s) {', '.join(sorted(extra))} for method {method!r} ({', '.join(sorted(allowed))}){hint}")
     motion = None
     if which == "driven":
         if "position" not in spec:
@@ -495,11 +502,29 @@ def _penalty(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
                 f"{pkey}.subdomains: unknown subdomain(s) {', '.join(unknown)}; the mesh has {', '.join(sorted(mesh.subdomains)) or 'none'}"
             )
         elements = np.unique(np.concatenate([mesh.subdomains[p] for p in parts]))
-    penalty = Penalty(body.mesh, kappa, motion, elements, sd.get("intorder"))
     where = f"subdomains {', '.join(parts)}" if parts else "the whole body"
     what = "held in place" if which == "held" else f"driven to {spec['position']}"
-    ctx.built[f"{label} {which}"] = f"{what} over {where} by a penalty (kappa {kappa:g}, area {penalty.measure:.4g})"
-    return penalty
+    if method == "penalty":
+        kappa = spec.get("kappa")
+        if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not (np.isfinite(kappa) and kappa > 0):
+            raise SceneError(f"{pkey}.kappa must be a positive number (the penalty's stiffness per unit area or volume), got {kappa!r}")
+        hold: Any = Penalty(body.mesh, kappa, motion, elements, sd.get("intorder"))
+        ctx.built[f"{label} {which}"] = f"{what} over {where} by a penalty (kappa {kappa:g}, area {hold.measure:.4g})"
+        return hold
+    tol = spec.get("tolerance", 1e-3)
+    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (np.isfinite(tol) and tol > 0):
+        raise SceneError(f"{pkey}.tolerance must be a positive number (lattice spacings a step may leave a node off its target), got {tol!r}")
+    retract = spec.get("retract", 0.0)
+    if isinstance(retract, bool) or not isinstance(retract, (int, float)) or not (np.isfinite(retract) and retract >= 0):
+        raise SceneError(f"{pkey}.retract must be a number >= 0 (lattice spacings the surface nodes move inward), got {retract!r}")
+    if retract and "material" in sd:
+        raise SceneError(f"{pkey}.retract: only a body without a material (rigid) can have its surface retracted")
+    hold = Constraint(body.mesh, motion, elements, sd.get("intorder"), tolerance=tol, retract=retract)
+    ctx.built[f"{label} {which}"] = (
+        f"{what} over {where} exactly (its surface nodes' force solved each step so that the fluid carries them to their targets, "
+        f"to {tol:g} lattice spacings" + (f"; the surface retracted {retract:g} lattice spacings inward)" if retract else ")")
+    )
+    return hold
 
 
 def solid(ctx: Context) -> tuple[Any, bool]:
@@ -513,9 +538,9 @@ def solid(ctx: Context) -> tuple[Any, bool]:
     members = []
     for key, sd in tables:
         body, in_time, label = _body(ctx, sd, key)
-        penalty = _penalty(ctx, body, sd, key, label)
-        members.append(Member(key.split(".", 1)[1] if "." in key else "solid", body, penalty, in_time))
-    if len(members) == 1 and members[0].penalty is None and "solids" not in ctx.scene:
+        hold = _hold(ctx, body, sd, key, label)
+        members.append(Member(key.split(".", 1)[1] if "." in key else "solid", body, hold, in_time))
+    if len(members) == 1 and members[0].hold is None and "solids" not in ctx.scene:
         return members[0].body, members[0].load_in_time
     dims = {m.body.dim for m in members}
     if len(dims) != 1:

@@ -54,8 +54,8 @@ def _positive(v: Any, key: str) -> float:
 
 
 class _Report:
-    def __init__(self, name: str, key: str, rows: slice, spec: dict[str, Any], dim: int, penalty, mesh) -> None:
-        self.name, self.rows, self.dim, self.penalty = name, rows, dim, penalty
+    def __init__(self, name: str, key: str, rows: slice, spec: dict[str, Any], dim: int, hold, mesh) -> None:
+        self.name, self.rows, self.dim, self.hold = name, rows, dim, hold
         extra = set(spec) - {"about", "coefficients", "published", "parts"}
         if extra:
             raise SceneError(f"{key}.forces: unknown key(s) {', '.join(sorted(extra))} (about, coefficients, published, parts)")
@@ -102,7 +102,7 @@ class _Report:
         if self.scale is not None:
             own += ["drag_coefficient", "lift_coefficient"]
         self.keys: list[tuple[str | None, str]] = [(None, c) for c in own]
-        if penalty is not None:
+        if hold is not None:
             self.keys += [(None, "deviation"), (None, "rms_deviation")]
         self.keys += [(p, c) for p, _ in self.parts for c in own]
         self.columns = [f"{name}_{c}" if p is None else f"{name}_{p}_{c}" for p, c in self.keys]
@@ -120,8 +120,8 @@ class _Report:
         """The force ``F`` spread from ``X``; the deviation of the positions ``now`` at ``t``."""
         F, X = F[self.rows], X[self.rows]
         vals = self._force(F, X)
-        if self.penalty is not None:
-            vals += [self.penalty.deviation(now[self.rows], t), self.penalty.rms_deviation(now[self.rows], t)]
+        if self.hold is not None:
+            vals += [self.hold.deviation(now[self.rows], t), self.hold.rms_deviation(now[self.rows], t)]
         for _, share in self.parts:
             vals += self._force(share[:, None] * F, X)
         return [float(v) for v in vals]
@@ -139,13 +139,13 @@ class BodyForces:
             name = key.split(".", 1)[1] if "." in key else "solid"
             if isinstance(solid, Bodies):
                 member = solid.by_name[name]
-                rows, penalty = solid.slice(name), member.penalty
+                rows, hold = solid.slice(name), member.hold
             else:
-                rows, penalty = slice(None), None
-            if penalty is None and "forces" not in sd:
+                rows, hold = slice(None), None
+            if hold is None and "forces" not in sd:
                 continue
             mesh = member.body.mesh if isinstance(solid, Bodies) else solid.mesh
-            self.reports.append(_Report(name, key, rows, dict(sd.get("forces") or {}), solid.dim, penalty, mesh))
+            self.reports.append(_Report(name, key, rows, dict(sd.get("forces") or {}), solid.dim, hold, mesh))
         self.columns = [c for r in self.reports for c in r.columns]
         twice = sorted({c for c in self.columns if self.columns.count(c) > 1})
         if twice:

@@ -214,9 +214,9 @@ def _elastic_bodies(solid) -> list:
 
 
 def _penalties(solid) -> list:
-    from afsi.bodies import Bodies
+    from afsi.bodies import Bodies, Penalty
 
-    return [(m.name, m.penalty.kappa) for m in solid.members if m.penalty is not None] if isinstance(solid, Bodies) else []
+    return [(m.name, m.hold.kappa) for m in solid.members if isinstance(m.hold, Penalty)] if isinstance(solid, Bodies) else []
 
 
 def _max_boundary_speed(fluid, end: float) -> float:

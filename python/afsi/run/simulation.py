@@ -173,6 +173,8 @@ class Simulation:
                 st[f"u_previous{k}"] = u
         if self.fsi is not None:
             st["X"] = self.fsi.X
+            if self.fsi.held is not None:  # the exact holds' multipliers: the next step's first guess
+                st["held_multiplier"] = self.fsi.held.rows.multiplier().copy()
         elif self.solid is not None:
             st["solid_u"] = self.solid.u
         if self.forces:
@@ -201,6 +203,9 @@ class Simulation:
             self.fluid.set_history(previous)
         if self.fsi is not None:
             self.fsi.set_positions(np.array(st["X"], dtype=float))
+            if self.fsi.held is not None and "held_multiplier" in st:
+                rows = self.fsi.held.rows
+                rows.add_multiplier(np.array(st["held_multiplier"], dtype=float) - rows.multiplier())
         elif self.solid is not None and "solid_u" in st:
             self.solid.u = np.array(st["solid_u"], dtype=float)
         if self.forces and "forces_rows" in st:  # a checkpoint's record of the forces

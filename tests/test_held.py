@@ -1,0 +1,203 @@
+"""Held and driven bodies held exactly: the force on their surface nodes (markers) solved each step
+so that the fluid carries them to their targets (:class:`afsi.bodies.Constraint`,
+:class:`afsi.integrators.HeldNodes`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import afsi
+from afsi.bodies import Constraint
+from afsi.errors import SceneError
+
+# A disc held in a uniform stream: the inflow and both walls move at the stream's speed, so the
+# disc is the only obstacle.
+UNIFORM = """
+description = "a disc held in a uniform stream"
+effects = ["fluid", "viscosity", "convection", "solid", "held"]
+[fluid]
+lower = [0.0, 0.0]
+upper = [2.0, 1.0]
+cells = [32, 16]
+density = 1.0
+viscosity = 0.01
+boundary = {"x-" = {velocity = ["1", "0"]}, "x+" = "traction", "y-" = {velocity = ["1", "0"]}, "y+" = {velocity = ["1", "0"]}}
+[solid]
+mesh = {kind = "disc", center = [0.6, 0.5], radius = 0.15, refinements = 3, element = "P2"}
+held = {method = "constraint", tolerance = 1e-3}
+forces = {about = [0.6, 0.5]}
+[coupling]
+kernel = "ib3"
+load = "adjoint"
+[time]
+dt = 0.01
+end = 4.0
+[output]
+frames = 0
+probe_every = 1
+"""
+
+
+def _scene(tmp_path, text: str) -> str:
+    p = tmp_path / "scene.toml"
+    p.write_text(text)
+    return str(p)
+
+
+def _deviations(sim) -> np.ndarray:
+    f = sim.forces
+    column = f.columns.index("solid_deviation")
+    return np.array([row[column] for row in f.rows])
+
+
+def test_a_held_disc_in_a_uniform_stream_stays_within_the_tolerance_for_the_whole_run(tmp_path):
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, UNIFORM))
+    summary = sim.run()
+    assert sim.step_count == 400  # 4 s: 13 times the time the stream takes to pass the disc
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    dev = _deviations(sim)
+    # every step leaves each marker at most tolerance * h from its place: the constraint's residual
+    # bound, after every one of the 400 steps (no drift: a step's error is not carried on)
+    assert dev.size == 400 and dev.max() <= 1e-3 * h * (1 + 1e-9)
+    assert dev.max() < 1e-3 * 0.3  # the goal: below 1e-3 of the diameter
+    assert dev[300:].max() <= 1e-3 * h  # and not growing at the end
+    # the pinned nodes (the disc's inside) are exactly where they were
+    rows = sim.fsi.held.rows
+    assert np.array_equal(sim.fsi.X[rows.pinned], sim.solid.X[rows.pinned])
+    # the stream pushes the disc downstream, and a held disc in a symmetric stream has ~no lift
+    f = summary["forces"]["solid"]
+    assert f["fx"]["last"] > 0 and abs(f["fy"]["last"]) < 0.05 * f["fx"]["last"]
+    assert sim.fsi.held.iterations > 0 and sim.fsi.held.largest < sim.fsi.held.max_iterations
+
+
+def test_the_penalty_hold_of_the_same_disc_drifts_further(tmp_path):
+    # the same run held by the penalty the scenes used before (a spring): its surface nodes drift
+    # far more than the constraint's tolerance, which is what the exact hold removes
+    text = UNIFORM.replace('held = {method = "constraint", tolerance = 1e-3}', "held = {kappa = 1e4}").replace("end = 4.0", "end = 1.0")
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    sim.run()
+    assert _deviations(sim).max() > 100 * 1e-3 * min(sim.fluid.spaces.velocity_grid.spacing)
+
+
+@pytest.mark.parametrize("integrator", ["euler", "midpoint", "semi_implicit"])
+def test_every_integrator_holds_the_disc_to_the_tolerance(tmp_path, integrator):
+    text = UNIFORM.replace("end = 4.0", "end = 0.5").replace('load = "adjoint"', f'load = "adjoint"\nintegrator = "{integrator}"')
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    summary = sim.run()
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    assert _deviations(sim).max() <= 1e-3 * h * (1 + 1e-9)
+    assert summary["forces"]["solid"]["fx"]["last"] > 0
+
+
+DRIVEN = """
+description = "a disc driven to and fro in a closed box of fluid at rest"
+effects = ["fluid", "viscosity", "convection", "solid", "driven"]
+[fluid]
+lower = [0.0, 0.0]
+upper = [1.0, 1.0]
+cells = [16, 16]
+density = 1.0
+viscosity = 0.01
+boundary = {"x-" = "noslip", "x+" = "noslip", "y-" = "noslip", "y+" = "noslip"}
+[solid]
+mesh = {kind = "disc", center = [0.5, 0.5], radius = 0.12, refinements = 3, element = "P2"}
+driven = {method = "constraint", position = ["x + 0.1 * sin(2 * pi * t)", "y + 0.05 * (1 - cos(2 * pi * t))"]}
+forces = {about = [0.5, 0.5]}
+[coupling]
+kernel = "ib3"
+load = "adjoint"
+[time]
+dt = 0.005
+end = 1.0
+[output]
+frames = 0
+probe_every = 1
+"""
+
+
+def test_a_driven_disc_follows_its_path_to_the_tolerance(tmp_path):
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, DRIVEN))
+    sim.run()
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    assert sim.step_count == 200
+    assert _deviations(sim).max() <= 1e-3 * h * (1 + 1e-9)
+    # after one period the disc is back where it started, each node to the tolerance
+    assert np.abs(sim.fsi.X - sim.solid.X).max() <= 1e-3 * h * (1 + 1e-9)
+    # at a quarter period it was 0.1 along x and 0.05 up: the record of its centre's force
+    # changes sign with the motion (the fluid resists it)
+    fx = np.array([row[sim.forces.columns.index("solid_fx")] for row in sim.forces.rows])
+    assert fx[:40].mean() < 0 < fx[60:90].mean()
+
+
+def test_a_driven_disc_is_where_its_motion_says_at_a_quarter_period(tmp_path):
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, DRIVEN.replace("end = 1.0", "end = 0.25")))
+    sim.run()
+    moved = sim.fsi.X.mean(axis=0) - sim.solid.X.mean(axis=0)
+    assert moved == pytest.approx([0.1, 0.05], abs=1e-3 * min(sim.fluid.spaces.velocity_grid.spacing))
+
+
+def test_the_markers_are_the_surface_nodes_thinned_to_the_spacing_and_the_rest_are_pinned():
+    sim = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.mesh.refinements": 4, "solid.held": {"method": "constraint"}})
+    rows = sim.fsi.held.rows
+    X = sim.solid.X
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    on_circle = np.abs(np.linalg.norm(X[rows.rows] - [0.2, 0.2], axis=1) - 0.05) < 1e-12
+    assert on_circle.all()
+    gaps = np.linalg.norm(X[rows.rows][:, None] - X[rows.rows][None], axis=2) + np.eye(rows.rows.size)
+    assert gaps.min() >= 0.9 * h  # no two markers nearer than the spacing
+    assert gaps.min(axis=1).max() < 1.2 * h  # and none farther from the next (walked along the circle)
+    assert np.intersect1d(rows.rows, rows.pinned).size == 0
+    assert rows.rows.size + rows.pinned.size == X.shape[0]
+
+
+def test_a_retracted_surface_moves_the_markers_inward_by_that_fraction_of_the_spacing():
+    sim = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.held.retract": 0.4})
+    rows = sim.fsi.held.rows
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    r = np.linalg.norm(sim.fsi.X[rows.rows] - [0.2, 0.2], axis=1)
+    assert r == pytest.approx(0.05 - 0.4 * h, rel=1e-12)
+    with pytest.raises(SceneError, match=r"retract must be a number >= 0"):
+        afsi.Simulation.from_scene("cylinder_2d1", {"solid.held.retract": -1})
+
+
+@pytest.mark.parametrize(
+    ("held", "message"),
+    [
+        ({"method": "spring"}, r"solid\.held\.method: unknown method 'spring'; valid: constraint, penalty"),
+        ({"method": "constraint", "kappa": 1e5}, r"unknown key\(s\) kappa for method 'constraint'.*kappa is the other method's"),
+        ({"method": "penalty", "kappa": 1e5, "tolerance": 1e-3}, r"unknown key\(s\) tolerance for method 'penalty'"),
+        ({"method": "constraint", "tolerance": 0}, r"solid\.held\.tolerance must be a positive number"),
+    ],
+)
+def test_bad_holds_get_one_clear_error(tmp_path, held, message):
+    text = UNIFORM.replace('held = {method = "constraint", tolerance = 1e-3}', "held = " + _toml(held))
+    with pytest.raises(SceneError, match=message):
+        afsi.Simulation.from_scene(_scene(tmp_path, text))
+
+
+def _toml(d: dict) -> str:
+    return "{" + ", ".join(f"{k} = {v!r}".replace("'", '"') for k, v in d.items()) + "}"
+
+
+def test_a_resumed_run_with_a_held_body_equals_the_uninterrupted_one(tmp_path):
+    text = UNIFORM.replace("end = 4.0", "end = 0.2")
+    whole = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    whole.run()
+    half = afsi.Simulation.from_scene(_scene(tmp_path, text.replace("end = 0.2", "end = 0.1")))
+    half.run()
+    path = str(tmp_path / "c.npz")
+    half.save(path)
+    resumed = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    resumed.restore(dict(np.load(path)))
+    resumed.run()
+    assert np.array_equal(resumed.fluid.u, whole.fluid.u)
+    assert np.array_equal(resumed.fsi.X, whole.fsi.X)
+
+
+def test_the_constraint_needs_a_positive_tolerance():
+    from afsi import meshes
+
+    m = meshes.disc(radius=0.1, refinements=1)
+    with pytest.raises(ValueError, match="tolerance must be a positive number"):
+        Constraint(m, tolerance=0.0)
