@@ -1,6 +1,6 @@
 """Held and driven bodies held exactly: the force on their surface nodes (markers) solved each step
 so that the fluid carries them to their targets (:class:`afsi.bodies.Constraint`,
-:class:`afsi.integrators.HeldNodes`)."""
+:class:`afsi.integrators.ImplicitNodes`)."""
 
 from __future__ import annotations
 
@@ -63,12 +63,12 @@ def test_a_held_disc_in_a_uniform_stream_stays_within_the_tolerance_for_the_whol
     assert dev.max() < 1e-3 * 0.3  # the goal: below 1e-3 of the diameter
     assert dev[300:].max() <= 1e-3 * h  # and not growing at the end
     # the pinned nodes (the disc's inside) are exactly where they were
-    rows = sim.fsi.held.rows
+    rows = sim.fsi.held
     assert np.array_equal(sim.fsi.X[rows.pinned], sim.solid.X[rows.pinned])
     # the stream pushes the disc downstream, and a held disc in a symmetric stream has ~no lift
     f = summary["forces"]["solid"]
     assert f["fx"]["last"] > 0 and abs(f["fy"]["last"]) < 0.05 * f["fx"]["last"]
-    assert sim.fsi.held.iterations > 0 and sim.fsi.held.largest < sim.fsi.held.max_iterations
+    assert sim.fsi.implicit.iterations > 0 and sim.fsi.implicit.largest < sim.fsi.implicit.max_iterations
 
 
 def test_the_penalty_hold_of_the_same_disc_drifts_further(tmp_path):
@@ -139,7 +139,7 @@ def test_a_driven_disc_is_where_its_motion_says_at_a_quarter_period(tmp_path):
 
 def test_the_markers_are_the_surface_nodes_thinned_to_the_spacing_and_the_rest_are_pinned():
     sim = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.mesh.refinements": 4, "solid.held": {"method": "constraint"}})
-    rows = sim.fsi.held.rows
+    rows = sim.fsi.held
     X = sim.solid.X
     h = min(sim.fluid.spaces.velocity_grid.spacing)
     on_circle = np.abs(np.linalg.norm(X[rows.rows] - [0.2, 0.2], axis=1) - 0.05) < 1e-12
@@ -153,7 +153,7 @@ def test_the_markers_are_the_surface_nodes_thinned_to_the_spacing_and_the_rest_a
 
 def test_a_retracted_surface_moves_the_markers_inward_by_that_fraction_of_the_spacing():
     sim = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.held.retract": 0.4})
-    rows = sim.fsi.held.rows
+    rows = sim.fsi.held
     h = min(sim.fluid.spaces.velocity_grid.spacing)
     r = np.linalg.norm(sim.fsi.X[rows.rows] - [0.2, 0.2], axis=1)
     assert r == pytest.approx(0.05 - 0.4 * h, rel=1e-12)
@@ -201,3 +201,41 @@ def test_the_constraint_needs_a_positive_tolerance():
     m = meshes.disc(radius=0.1, refinements=1)
     with pytest.raises(ValueError, match="tolerance must be a positive number"):
         Constraint(m, tolerance=0.0)
+
+
+# -- Turek and Hron's flag behind a held cylinder ---------------------------------------------
+
+COARSE = {"fluid.cells": [125, 20], "solids.cylinder.mesh.refinements": 3, "solids.flag.mesh.cells": [35, 2], "time.end": 0.01, "output.frames": 0}
+
+
+@pytest.mark.parametrize("name", ["turek_hron_fsi1", "turek_hron_fsi2"])
+def test_the_turek_hron_scenes_hold_the_cylinder_and_the_flag_s_root_and_report_the_force_on_both(name):
+    sim = afsi.Simulation.from_scene(name, {**COARSE, "solids.flag.mesh.subdomains": {"root": "x < 0.259"}})
+    summary = sim.run()
+    assert sim.step_count == round(0.01 / sim.fluid.dt)
+    f = summary["forces"]
+    F, X = sim.fsi.spread
+    both = np.r_[np.arange(sim.solid.n_nodes)[sim.solid.slice("cylinder")], np.arange(sim.solid.n_nodes)[sim.solid.slice("flag")]]
+    assert f["cylinder"]["fx"]["last"] == pytest.approx(-F[both, 0].sum(), rel=1e-12)  # with the flag
+    flag = sim.solid.slice("flag")
+    assert f["flag"]["fx"]["last"] == pytest.approx(-F[flag, 0].sum(), rel=1e-12)
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    assert f["cylinder"]["deviation"]["max"] <= 1e-3 * h * (1 + 1e-9)
+    assert f["flag"]["deviation"]["max"] <= 1e-3 * h * (1 + 1e-9)  # the root's markers
+    rows = sim.fsi.held
+    root = np.intersect1d(rows.pinned, np.arange(sim.solid.n_nodes)[flag])
+    assert root.size and np.array_equal(sim.fsi.X[root], sim.solid.X[root])  # pinned where it was
+    assert np.all(F[rows.pinned] == 0.0)  # the support takes the root's reaction, not the fluid
+    if name == "turek_hron_fsi2":  # the flag's free nodes carry its excess inertia, the held ones none
+        free = np.setdiff1d(np.arange(sim.solid.n_nodes)[flag], np.r_[rows.rows, rows.pinned])
+        assert np.array_equal(sim.fsi.implicit.massive, free)
+
+
+def test_a_force_with_other_bodies_names_them(tmp_path):
+    for bad, message in (
+        (["tail"], r"solids\.cylinder\.forces\.with: tail is not another body of the scene \(flag\)"),
+        (["cylinder"], r"cylinder is not another body"),
+        ("flag", r"must be a list of other bodies' names"),
+    ):
+        with pytest.raises(SceneError, match=message):
+            afsi.Simulation.from_scene("turek_hron_fsi1", {**COARSE, "solids.cylinder.forces.with": bad})

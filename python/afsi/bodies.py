@@ -36,7 +36,7 @@ import skfem
 
 from afsi.solid import positions_at
 
-__all__ = ["Bodies", "Constraint", "HeldRows", "Hold", "Member", "Penalty", "RigidBody", "hydrodynamic_force", "part_shares"]
+__all__ = ["Bodies", "Constraint", "HeldRows", "Hold", "Member", "Penalty", "RigidBody", "hydrodynamic_force", "lumped_measure", "part_shares"]
 
 FloatArray = npt.NDArray[np.float64]
 Motion = Callable[[FloatArray, float], FloatArray]
@@ -45,6 +45,20 @@ Motion = Callable[[FloatArray, float], FloatArray]
 @skfem.BilinearForm
 def _mass(u, v, w):
     return u * v
+
+
+def lumped_measure(mesh, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> tuple[FloatArray, FloatArray]:
+    """The nodes' positions ``(n, d)`` of ``mesh`` (a :class:`afsi.meshes.SolidMesh`) and their
+    shares ``(n,)`` of the area (volume) of its elements ``elements`` (None: all): the mass matrix
+    lumped by scaling its diagonal to the part's measure (Hinton, Rock and Zienkiewicz 1976; one
+    element type a mesh, so one scale). Positive at every node of the part: the row sums of the
+    consistent P2 mass vanish at the vertices, which would hold them by their neighbours only, and
+    a body's surface nodes drift along the flow."""
+    kw = {} if elements is None else {"elements": np.asarray(elements)}
+    basis = skfem.Basis(mesh.mesh, mesh.element, intorder=mesh.default_intorder(intorder), **kw)
+    M = sp.csr_matrix(_mass.assemble(basis))
+    diag = M.diagonal()
+    return np.ascontiguousarray(basis.doflocs.T), diag * (float(M.sum()) / diag.sum())
 
 
 class Hold:
@@ -58,17 +72,8 @@ class Hold:
 
     def __init__(self, mesh, motion: Motion | None = None, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> None:
         self.motion, self.dim = motion, mesh.dim
-        kw = {} if elements is None else {"elements": np.asarray(elements)}
-        basis = skfem.Basis(mesh.mesh, mesh.element, intorder=mesh.default_intorder(intorder), **kw)
-        self.X: FloatArray = np.ascontiguousarray(basis.doflocs.T)
-        M = sp.csr_matrix(_mass.assemble(basis))
-        self.measure = float(M.sum())  # the held part's area (volume)
-        # The nodal weights: the mass matrix lumped by scaling its diagonal to the part's measure
-        # (Hinton, Rock and Zienkiewicz 1976; one element type a mesh, so one scale). Positive at
-        # every node: the row sums of the consistent P2 mass vanish at the vertices, which would
-        # hold them by their neighbours only, and a body's surface nodes drift along the flow.
-        diag = M.diagonal()
-        self.weights: FloatArray = diag * (self.measure / diag.sum())
+        self.X, self.weights = lumped_measure(mesh, elements, intorder)
+        self.measure = float(self.weights.sum())  # the held part's area (volume)
         self.nodes = np.flatnonzero(self.weights > 0)  # the held part's nodes
         self._target: tuple[float | None, FloatArray] = (None, self.X)  # (t, Y(t)): the last target
         self._mesh, self._elements = mesh, None if elements is None else np.asarray(elements)
@@ -192,7 +197,7 @@ class Penalty(Hold):
 class Constraint(Hold):
     """The exact hold: the held nodes' force is the Lagrange multiplier ``lambda`` that makes the
     fluid's velocity interpolated at them carry them to their targets in each step (the
-    integrators solve for it, :class:`afsi.integrators.HeldNodes`), to ``tolerance`` (the largest
+    integrators solve for it, :class:`afsi.integrators.ImplicitNodes`), to ``tolerance`` (the largest
     distance from the target a step may leave, in lattice spacings). No stiffness, no step limit
     of its own. :meth:`force` is the last step's multiplier (the next step's first guess), zero
     off the held nodes; its tangent is zero (the multiplier is not a function of the positions)."""
@@ -412,18 +417,20 @@ def hydrodynamic_force(F: FloatArray, positions: FloatArray, about: FloatArray |
 class HeldRows:
     """The nodes of :class:`Bodies` held or driven by a :class:`Constraint`, in the concatenated
     node arrays. Of each held part, the *markers* (``rows``) carry the multiplier: its boundary
-    nodes, thinned to at least ``spacing`` apart (a velocity constraint between points closer
-    than the lattice resolves is ill-posed: the forces that meet it differ by combinations the
-    lattice barely feels, and the force on the body with them); the other nodes of the part
-    (``pinned``) are set on their targets each step (:meth:`pin`) and spread whatever force the
-    body has there. Their targets at a time (:meth:`target`, :meth:`pinned_target`), the
-    smallest ``tolerance`` asked, and the multipliers (:meth:`multiplier`,
+    nodes, thinned to at least ``spacing`` apart, from each other and from the markers of the
+    bodies before it (a velocity constraint between points closer than the lattice resolves is
+    ill-posed: the forces that meet it differ by combinations the lattice barely feels, and the
+    force on the body with them); the other nodes of the part (``pinned``) are set on their
+    targets each step (:meth:`pin`) and spread nothing (an elastic body's force there is its
+    support's reaction: :meth:`afsi.fsi.ImmersedSolid.unpinned`). Their targets at a time
+    (:meth:`target`), the smallest ``tolerance`` asked, and the multipliers (:meth:`multiplier`,
     :meth:`add_multiplier`: kept on each body's :class:`Constraint`, zero off its markers)."""
 
     def __init__(self, bodies: Bodies, spacing: float = 0.0, lattice: float = 0.0) -> None:
         from scipy.spatial import cKDTree
 
         self._parts = []
+        earlier: list[FloatArray] = []  # the markers chosen so far
         for m, a in zip(bodies.members, bodies.offsets[:-1]):
             h = m.hold
             if not isinstance(h, Constraint):
@@ -435,15 +442,21 @@ class HeldRows:
                 m.body.X[surface] -= shift
                 bodies.X[int(a) + surface] -= shift
             chosen: list[int] = []
-            if spacing > 0:
+            if spacing > 0:  # greedy: each node unless a chosen one (of this body or one before) is nearer
                 tree = cKDTree(h.X[surface])
                 taken = np.zeros(surface.size, bool)
                 near = tree.query_ball_point(h.X[surface], spacing)
-                for i in range(surface.size):  # greedy: each node unless a chosen one is nearer than spacing
-                    if not any(taken[j] for j in near[i]):
+                if earlier:
+                    others = cKDTree(np.concatenate(earlier))
+                    taken_before = np.array([bool(others.query_ball_point(x, spacing)) for x in h.X[surface]])
+                else:
+                    taken_before = np.zeros(surface.size, bool)
+                for i in range(surface.size):
+                    if not taken_before[i] and not any(taken[j] for j in near[i]):
                         taken[i] = True
                         chosen.append(i)
                 markers = surface[np.asarray(chosen, int)]
+                earlier.append(h.X[markers])
             else:
                 markers = surface
             pinned = np.setdiff1d(h.nodes, markers)

@@ -7,7 +7,7 @@ coupling between the fluid's velocity lattice and the nodes, and an integrator f
 mass of its own (its density is the fluid's): its elastic forces act on the fluid, and it moves
 with the fluid's velocity. Nodes held or driven by an :class:`afsi.bodies.Constraint` are held
 exactly: after each fluid step, the integrator corrects the step's force on them until the fluid
-carries them to their targets (:class:`afsi.integrators.HeldNodes`).
+carries them to their targets (:class:`afsi.integrators.ImplicitNodes`).
 
 The coupling is the fluid back end's (``spaces.coupling(kernel)``): on scikit-fem the whole
 lattice (:class:`afsi.coupling.IBInterpolation`); on dolfinx each MPI rank's own part of it
@@ -63,14 +63,52 @@ class ImmersedSolid:
         #: the nodal forces ``(n, d)`` the last step spread into the fluid and the positions it
         #: spread them from (None before the first step)
         self.spread: tuple[FloatArray, FloatArray] | None = None
-        #: the exact hold of the nodes a :class:`afsi.bodies.Constraint` holds or drives (None:
-        #: there are none)
+        #: the nodes a :class:`afsi.bodies.Constraint` holds or drives (an
+        #: :class:`afsi.bodies.HeldRows`; None: there are none)
         h = float(min(self.ib.grid.spacing))
-        rows = solid.held_rows(integrators.HeldNodes.marker_spacing * h, h) if hasattr(solid, "held_rows") else None
-        self.held = integrators.HeldNodes(rows) if rows else None
+        rows = solid.held_rows(integrators.ImplicitNodes.marker_spacing * h, h) if hasattr(solid, "held_rows") else None
+        self.held = rows if rows else None
         if self.held is not None:
             self.X = solid.positions()  # (a retraction moves the reference)
-            self.held.rows.pin(self.X, fluid.t)
+            self.held.pin(self.X, fluid.t)
+        #: the nodes' velocity over the last step ``(n, d)`` and the excess inertia they spread
+        #: (:meth:`set_excess_mass`)
+        self.velocity: FloatArray = np.zeros_like(self.X)
+        self.inertia: FloatArray = np.zeros_like(self.X)
+        #: the forces solved with the fluid's response after each step (None: none)
+        self.implicit: integrators.ImplicitNodes | None = integrators.ImplicitNodes(self.held) if self.held is not None else None
+
+    def set_excess_mass(self, masses: FloatArray, gravity: FloatArray | None = None) -> None:
+        """Gives the nodes the excess masses ``masses`` ``(n,)`` (``(rho_s - rho_f) w_A``: a body
+        denser or lighter than the fluid; 0 for a neutrally buoyant one, and on held nodes) and
+        the gravity ``gravity`` ``(d,)`` acting on them: their inertia and weight are then spread
+        with their forces, solved implicitly after each step (:class:`afsi.integrators.ImplicitNodes`)."""
+        masses = np.asarray(masses, dtype=float)
+        if masses.shape != (self.X.shape[0],):
+            raise ValueError(f"fsi: excess masses must have shape ({self.X.shape[0]},), got {masses.shape}")
+        if self.held is not None:
+            masses = masses.copy()
+            masses[self.held.rows] = masses[self.held.pinned] = 0.0  # their motion is prescribed
+        g = None if gravity is None else np.asarray(gravity, dtype=float)
+        self.implicit = integrators.ImplicitNodes(self.held, masses, g) if self.held is not None or np.any(masses) else None
+        if self.implicit is not None and self.implicit.massive.size:
+            self.inertia[self.implicit.massive] = self.implicit.masses[:, None] * (0.0 if g is None else g)  # at rest: the weight
+
+    def force(self, X: FloatArray, load: float, where: str = "") -> FloatArray:
+        """The nodal forces an explicit step spreads from ``X``: the solid's, and the excess
+        inertia of the last step (the implicit solve after the fluid step corrects it)."""
+        F = self.solid.force(X, load=load, where=where)
+        if self.implicit is not None and self.implicit.massive.size:
+            F = F + self.inertia
+        return self.unpinned(F)
+
+    def unpinned(self, F: FloatArray) -> FloatArray:
+        """``F`` with the pinned nodes' forces taken off (in place): a held part's inside, set on its
+        targets, spreads nothing; an elastic body's force there is the reaction of what holds it,
+        which the support takes, not the fluid."""
+        if self.held is not None and self.held.pinned.size:
+            F[self.held.pinned] = 0.0
+        return F
 
     def set_positions(self, X: FloatArray) -> None:
         """Moves the solid's nodes to ``X`` ``(n, dim)`` (e.g. a pre-stretched start)."""
@@ -84,12 +122,15 @@ class ImmersedSolid:
         nodal forces), ``"spreading"`` (forces to the fluid's load), ``"fluid solve"``,
         ``"interpolation"`` (the fluid's velocity at the nodes, and the move)."""
         where = f"at t = {self.fluid.t + self.fluid.dt:.6g}"
+        X0 = self.X
         try:
             self.stepper.step(self, external, where)
         except OutsideBoxError as e:  # a node left the fluid box
             raise PointOutsideError(f"solid: {str(e).replace('Lagrangian point', 'node', 1)} {where}") from None
         if self.held is not None:
-            self.held.rows.pin(self.X, self.fluid.t)
+            self.held.pin(self.X, self.fluid.t)
+        if self.implicit is not None and self.implicit.massive.size:
+            self.velocity = (self.X - X0) / self.fluid.dt
         self.solid.u = (self.X - self.solid.X).ravel()
 
     def position_at(self, reference_points: FloatArray) -> FloatArray:

@@ -35,7 +35,7 @@ from afsi.coupling import Response
 from afsi.errors import SimulationError
 from afsi.solvers import rtol_keyword
 
-__all__ = ["INTEGRATORS", "ExplicitMidpoint", "ForwardEuler", "HeldNodes", "Integrator", "SemiImplicit", "make", "register"]
+__all__ = ["INTEGRATORS", "ExplicitMidpoint", "ForwardEuler", "ImplicitNodes", "Integrator", "SemiImplicit", "make", "register"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -60,16 +60,17 @@ class Integrator:
 
     @staticmethod
     def _hold(fsi, positions: FloatArray, weight: float = 1.0, offset: FloatArray | None = None, where: str = "") -> float:
-        """The exact hold of the constrained nodes (:class:`HeldNodes`), after the fluid step:
-        the nodes move by ``dt (weight S*(u^{n+1}) + offset)`` with ``S*`` the interpolation at
-        ``positions`` (where the step spread its forces). Books its time as ``"hold"`` and
-        returns it (the caller's phase leaves it out)."""
-        if fsi.held is None:
+        """The implicit nodal forces (:class:`ImplicitNodes`: the held nodes' constraint, the
+        bodies' excess inertia), after the fluid step: the nodes move by ``dt (weight
+        S*(u^{n+1}) + offset)`` with ``S*`` the interpolation at ``positions`` (where the step
+        spread its forces). Books its time as ``"implicit forces"`` and returns it (the caller's
+        phase leaves it out)."""
+        if fsi.implicit is None:
             return 0.0
         t0 = time.perf_counter()
-        fsi.held.enforce(fsi, positions, weight, offset, where)
+        fsi.implicit.enforce(fsi, positions, weight, offset, where)
         spent = time.perf_counter() - t0
-        fsi.timers["hold"] = fsi.timers.get("hold", 0.0) + spent
+        fsi.timers["implicit forces"] = fsi.timers.get("implicit forces", 0.0) + spent
         return spent
 
 
@@ -80,7 +81,7 @@ class ForwardEuler(Integrator):
     def step(self, fsi, external: FloatArray | None, where: str) -> None:
         f, ib, tm, clock = fsi.fluid, fsi.ib, fsi.timers, time.perf_counter
         t0 = clock()
-        F = fsi.solid.force(fsi.X, load=fsi.load_of_time(f.t), where=where)
+        F = fsi.force(fsi.X, load=fsi.load_of_time(f.t), where=where)
         t1 = clock()
         load = ib.solid_to_fluid(F, fsi.X)
         fsi.spread = (F, fsi.X)
@@ -106,13 +107,13 @@ class ExplicitMidpoint(Integrator):
         t0 = clock()
         Xh = fsi.X + 0.5 * dt * ib.fluid_to_solid(u0, fsi.X)
         t1 = clock()
-        F = fsi.solid.force(Xh, load=fsi.load_of_time(f.t + 0.5 * dt), where=where)
+        F = fsi.force(Xh, load=fsi.load_of_time(f.t + 0.5 * dt), where=where)
         t2 = clock()
         load = ib.solid_to_fluid(F, Xh)
         fsi.spread = (F, Xh)
         t3 = clock()
         self._fluid_step(fsi, load, external)
-        held = self._hold(fsi, Xh, 0.5, 0.5 * ib.fluid_to_solid(u0), where) if fsi.held is not None else 0.0
+        held = self._hold(fsi, Xh, 0.5, 0.5 * ib.fluid_to_solid(u0), where) if fsi.implicit is not None else 0.0
         t4 = clock()
         fsi.X = fsi.X + dt * ib.fluid_to_solid(0.5 * (u0 + f.u))
         t5 = clock()
@@ -295,7 +296,7 @@ class SemiImplicit(Integrator):
         b = dt * U0.ravel() + dt * c * R.apply(F0).ravel()
         free = None
         if fsi.held is not None:  # the exactly held nodes' displacement is their target's
-            rows = fsi.held.rows
+            rows = fsi.held
             H, pinned = rows.rows, rows.pinned
             free = np.ones((m, d))
             free[H] = free[pinned] = 0.0
@@ -309,7 +310,7 @@ class SemiImplicit(Integrator):
         dX = self._solve(R, K, dt * c, b, d, where, formed, free)
         if not np.all(np.isfinite(dX)):
             raise SimulationError(f"fsi: the semi-implicit system over the solid's nodes is singular {where}")
-        F = F0 - (K @ dX).reshape(m, d)
+        F = fsi.unpinned(F0 - (K @ dX).reshape(m, d))
         t3 = clock()
         load_vector = ib.solid_to_fluid(F)
         fsi.spread = (F, X0)
@@ -326,85 +327,129 @@ class SemiImplicit(Integrator):
         tm["interpolation"] += (t2 - t1) + (t6 - t5)
 
 
-class HeldNodes:
-    """The exact hold of the nodes that :class:`afsi.bodies.Constraint` holds or drives.
+class ImplicitNodes:
+    """The nodal forces solved with the fluid's response after each fluid step: the exact hold of
+    the markers an :class:`afsi.bodies.Constraint` holds or drives, and the excess inertia of
+    bodies denser (or lighter) than the fluid.
 
-    After an integrator's fluid step, the held nodes ``H`` would move by
-    ``dt U_H`` with ``U_H = weight S*_H u^{n+1} + offset_H``; they should land on their targets,
-    ``U_H = V_H = (Y_H(t^{n+1}) - X_H^n) / dt``. The step is affine in a further force
-    ``lambda`` on those nodes: spread, it changes the velocity by the fluid's response
-    (:meth:`afsi.fluid.ProjectionFluid.response`: the momentum solve and the projection of its
-    load), so the interpolated velocity by ``A lambda = weight S*_H L S_H lambda``. ``A lambda =
-    V_H - U_H`` is solved by restarted GMRES over the held nodes, each iteration one fluid
-    response, right-preconditioned by the lattice's local mobility ``weight dt / rho R_HH``
-    (:class:`afsi.coupling.Response` between the held nodes, at their targets; its sparse LU,
-    with ``R_HH``'s diagonal times ``regularization`` added: where the nodes are closer than
-    the lattice spacing, some combinations of their forces spread to almost nothing), until the
-    residual's 2-norm is at most ``tolerance h / dt`` (``h`` the smallest lattice spacing; the
-    nodes' deviation after the step is then at most ``tolerance`` spacings). The fluid's responses
-    of the Krylov vectors are kept, so the converged correction costs no further solve; the step's
-    velocity, pressure, spread forces and the multipliers (the next step's first guess, spread
-    with the solid's forces: warm, a step that changes little needs one or two iterations) take
-    it. A step that does not converge in ``max_iterations`` is a
-    :class:`afsi.errors.SimulationError`.
+    After an integrator's fluid step, the nodes move by ``dt U`` with ``U = weight S* u^{n+1} +
+    offset`` (``S*`` the interpolation at ``positions``). The step is affine in a further force
+    ``f`` on the nodes: spread, it changes the velocity by the fluid's response ``L`` (:meth:`afsi.
+    fluid.ProjectionFluid.response`: the momentum solve and the projection of its load), and ``U``
+    by ``weight S* L S f``. Two kinds of rows:
 
-    On held bodies the holds do not move, and the preconditioner is made once; on driven ones
-    once a step. On MPI ranks every number here is replicated (the interpolation is reduced over
-    the ranks), so each rank makes the same iterations."""
+    * a *marker* ``A`` (held or driven) should land on its target: ``U_A = (Y_A(t^{n+1}) - X_A^n) / dt``;
+    * a node of excess mass ``m_A = (rho_s - rho_f) w_A`` (``w_A`` its lumped area or volume)
+      spreads its inertia and weight ``G_A = m_A (g - (U_A - V_A^n) / dt)`` (``V^n`` the node's
+      velocity over the last step, ``g`` the gravity): implicit, so any density ratio is stable.
+
+    Both in velocity units, ``(D / C + weight S* L S) f = r``, with ``D`` 0 on markers and 1 on
+    mass rows and ``C`` 1 and ``m / dt``, solved by restarted GMRES over these nodes, each
+    iteration one fluid response, right-preconditioned by the same with the lattice's local
+    mobility ``dt / rho R`` (:class:`afsi.coupling.Response` between the nodes; its sparse LU,
+    with ``R``'s diagonal times ``regularization`` added on the markers' rows), until the
+    residual's 2-norm is at most ``tolerance h / dt`` (``h`` the smallest lattice spacing: no
+    marker ends a step farther than ``tolerance`` spacings from its target) and, where that is
+    less, ``rtol`` of the flow's largest speed in root mean square (a small step's force would
+    otherwise be loose), the mass rows scaled so that theirs is at most ``inertia_rtol`` of the
+    inertia and weight they spread. The fluid's responses of the Krylov vectors are kept, so the
+    converged correction costs no further solve; the step's velocity, pressure, spread forces,
+    the multipliers and the inertia take it (and the next step starts from them: a step that
+    changes little needs one or two iterations). A step that does not converge in
+    ``max_iterations`` is a :class:`afsi.errors.SimulationError`.
+
+    Held bodies do not move: their preconditioner is made once (at the targets); with driven or
+    massive bodies once a step. On MPI ranks every number here is replicated (the interpolation
+    is reduced over the ranks), so each rank makes the same iterations."""
 
     restart = 20
     max_iterations = 200
     regularization = 1e-2
     #: the markers' least distance apart, in lattice spacings (:class:`afsi.bodies.HeldRows`)
     marker_spacing = 0.9
+    #: lattice spacings a step (velocity times dt) where no constraint asks for less
+    tolerance = 1e-3
+    #: the mass rows' residual against the inertia and weight they spread
+    inertia_rtol = 1e-6
+    #: the markers' velocity residual (root mean square) against the flow's largest speed
+    rtol = 1e-4
 
-    def __init__(self, rows) -> None:
-        self.rows = rows  # :class:`afsi.bodies.HeldRows`
+    def __init__(self, held, masses: FloatArray | None = None, gravity: FloatArray | None = None) -> None:
+        self.held = held  # :class:`afsi.bodies.HeldRows` or None
+        H = held.rows if held else np.zeros(0, int)
+        self.massive = np.zeros(0, int) if masses is None else np.flatnonzero(masses)
+        self.masses = np.zeros(0) if masses is None else np.asarray(masses, dtype=float)[self.massive]
+        self.gravity = gravity
+        self.rows = np.concatenate([H, self.massive]).astype(int)
+        self._k = H.size
+        self.tol = min(held.tolerance, self.tolerance) if held else self.tolerance
         self.iterations = 0  # fluid responses, over the run
         self.steps = 0
         self.largest = 0  # the most iterations one step took
-        self._lu: tuple[FloatArray, Any] | None = None  # (the targets it was made at, the LU)
+        self._lu: tuple[FloatArray, Any] | None = None  # (the points it was made at, the LU)
 
-    def _preconditioner(self, ib, Y: FloatArray, scale: float):
-        if self._lu is None or not np.array_equal(self._lu[0], Y):
-            R = Response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(Y)), ib.load or "mass", ib._masses()).matrix().tocsc()
-            R = R + self.regularization * sp.diags(R.diagonal())
-            self._lu = (Y.copy(), spla.splu(R.tocsc()))
+    def _preconditioner(self, ib, points: FloatArray, weight: float, dt: float, rho: float):
+        key = np.concatenate([points.ravel(), [weight, dt]])
+        if self._lu is None or not np.array_equal(self._lu[0], key):
+            R = Response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses()).matrix().tocsr()
+            k = self._k
+            scale = weight * dt / rho
+            diagonal = np.concatenate([self.regularization * R.diagonal()[:k] * scale, dt / self.masses])
+            P = scale * R + sp.diags(diagonal)
+            self._lu = (key, spla.splu(P.tocsc()))
         lu = self._lu[1]
-        return lambda z: lu.solve(z) / scale
+        return lambda z: lu.solve(z)
 
     def enforce(self, fsi, positions: FloatArray, weight: float, offset: FloatArray | None, where: str) -> None:
-        f, ib, H = fsi.fluid, fsi.ib, self.rows.rows
+        f, ib, P, k = fsi.fluid, fsi.ib, self.rows, self._k
         dt, d = f.dt, positions.shape[1]
-        Y = self.rows.target(f.t)  # (the fluid step is made: f.t is t^{n+1})
-        U = weight * ib.fluid_to_solid(f.u, positions)[H]
+        U = weight * ib.fluid_to_solid(f.u, positions)[P]
         if offset is not None:
-            U += offset[H]
-        r: FloatArray = ((Y - fsi.X[H]) / dt - U).ravel()
-        atol = self.rows.tolerance * float(min(ib.grid.spacing)) / dt
-        solve = self._preconditioner(ib, Y, weight * dt / f.rho)
-        n_points = positions.shape[0]
-        F = np.zeros((n_points, d))
-        total = np.zeros((H.size, d))
+            U += offset[P]
+        r = np.empty((P.size, d))
+        points = positions[P].copy()
+        if k:  # (the fluid step is made: f.t is t^{n+1})
+            Y = self.held.target(f.t)
+            r[:k] = (Y - fsi.X[P[:k]]) / dt - U[:k]
+            points[:k] = Y
+        if P.size > k:  # the inertia wanted, less what was spread, over m / dt
+            m = self.masses[:, None]
+            g = 0.0 if self.gravity is None else self.gravity
+            wanted = m * (g - (U[k:] - fsi.velocity[P[k:]]) / dt)
+            r[k:] = (wanted - fsi.inertia[P[k:]]) * dt / m
+        speed = max(float(f.spaces.max_abs(f.u)), float(np.abs(r[:k] + U[:k]).max()) if k else 0.0)
+        atol = max(min(self.tol * float(min(ib.grid.spacing)) / dt, self.rtol * speed * np.sqrt(k * d)), 1e-12 * float(min(ib.grid.spacing)) / dt)
+        # the mass rows in the markers' units: their residual (the inertia's error, in velocity a
+        # step) is to be at most inertia_rtol of the inertia and weight they spread
+        scale = np.ones((P.size, 1))
+        if P.size > k:
+            asked = self.inertia_rtol * float(np.linalg.norm(wanted * dt / m))
+            scale[k:] = atol / max(asked, 1e-6 * atol)
+        r *= scale
+        r_flat: FloatArray = r.ravel()
+        solve = self._preconditioner(ib, points, weight, dt, f.rho)
+        inverse = np.concatenate([np.zeros(k), dt / self.masses])[:, None]  # D / C
+        F = np.zeros((positions.shape[0], d))
+        total = np.zeros((P.size, d))
         du_total, dp_total = np.zeros_like(f.u), np.zeros_like(f.p)
         count = 0
-        beta = float(np.linalg.norm(r))
+        beta = float(np.linalg.norm(r_flat))
         while beta > atol:
             if count >= self.max_iterations:
                 raise SimulationError(
-                    f"fsi: the held nodes' constraint did not converge {where}: velocity residual {beta:.3e} after {count} "
-                    f"fluid responses (tolerance {atol:.3e}: {self.rows.tolerance:g} lattice spacings a step); a smaller time.dt"
+                    f"fsi: the implicit nodal forces (held nodes' constraint, bodies' inertia) did not converge {where}: velocity residual "
+                    f"{beta:.3e} after {count} fluid responses (tolerance {atol:.3e}: {self.tol:g} lattice spacings a step); a smaller time.dt"
                 )
-            basis, lams, dus, dps, ws = [r / beta], [], [], [], []
+            basis, forces, dus, dps, ws = [r_flat / beta], [], [], [], []
             Hm = np.zeros((self.restart + 1, self.restart))
             y: FloatArray = np.zeros(0)
             for j in range(self.restart):
-                lam = np.stack([solve(basis[j].reshape(-1, d)[:, c]) for c in range(d)], axis=1)
-                F[H] = lam
+                z = solve(basis[j].reshape(-1, d))
+                F[P] = z
                 du, dp = f.response(ib.solid_to_fluid(F))
-                w = (weight * ib.fluid_to_solid(du)[H]).ravel()
+                w = (scale * (inverse * z + weight * ib.fluid_to_solid(du)[P])).ravel()
                 count += 1
-                lams.append(lam)
+                forces.append(z)
                 dus.append(du)
                 dps.append(dp)
                 ws.append(w)
@@ -420,21 +465,23 @@ class HeldNodes:
                 if small <= atol or Hm[j + 1, j] <= 1e-14 * beta or count >= self.max_iterations:
                     break
                 basis.append(v / Hm[j + 1, j])
-            for k, yk in enumerate(y):
-                total += yk * lams[k]
-                du_total += yk * dus[k]
-                dp_total += yk * dps[k]
-                r = r - yk * ws[k]
-            beta = float(np.linalg.norm(r))
+            for i, yi in enumerate(y):
+                total += yi * forces[i]
+                du_total += yi * dus[i]
+                dp_total += yi * dps[i]
+                r_flat = r_flat - yi * ws[i]
+            beta = float(np.linalg.norm(r_flat))
         self.iterations += count
         self.steps += 1
         self.largest = max(self.largest, count)
         if count:
             f.add_response(du_total, dp_total)
-            self.rows.add_multiplier(total)
+            if k:
+                self.held.add_multiplier(total[:k])
+            fsi.inertia[P[k:]] += total[k:]
             if fsi.spread is not None:
                 spread = fsi.spread[0].copy()
-                spread[H] += total
+                spread[P] += total
                 fsi.spread = (spread, fsi.spread[1])
 
 

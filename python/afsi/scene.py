@@ -86,6 +86,7 @@ BODY: dict[str, Any] = {
     "held": FREE,  # {method = "constraint" | "penalty", tolerance, retract or kappa, subdomains = [...]}
     "driven": FREE,  # the same and position = [expressions in x, y, z, t]
     "forces": FREE,  # {about = [...], coefficients = {density, speed, length}, published = {...}}
+    "density": None,  # the body's density (its excess over the fluid's is its inertia; effect "inertia")
 }
 """The keys of one body (the ``solid`` table, or each table of ``solids``)."""
 
@@ -97,7 +98,7 @@ SCHEMA: dict[str, Any] = {
         k: None
         for k in ("lower", "upper", "cells", "order", "density", "viscosity", "scheme", "convection_scheme", "convection_form", "solver", "kernels")
     }
-    | {"boundary": FREE, "body_force": None, "initial": None},
+    | {"boundary": FREE, "body_force": None, "initial": None, "gravity": None},
     "solid": BODY,
     "solids": FREE,  # several bodies: name = a table of BODY's keys (checked by _check_bodies)
     "coupling": {"kernel": None, "integrator": None, "load": None},
@@ -347,6 +348,7 @@ VALUE_KINDS: dict[str, tuple] = {
     "fluid.convection_form": (lambda v: isinstance(v, str), 'the form of the convection term (a string: "convective" or "skew")'),
     "fluid.solver": (lambda v: isinstance(v, str), 'the name of a linear solver (a string, e.g. "auto")'),
     "fluid.kernels": (lambda v: v in ("lattice", "assembled"), '"lattice" or "assembled" (the dolfinx back end\'s fluid kernels)'),
+    "fluid.gravity": (_is_list(_is_number), "2 or 3 finite numbers (the acceleration of gravity, one per axis)"),
     "fluid.body_force": (
         _is_list(lambda a: isinstance(a, str) or _is_number(a)),
         "a list of one expression in x, y, z, t (or finite number) per component",
@@ -357,6 +359,7 @@ VALUE_KINDS: dict[str, tuple] = {
     ),
     "solid.clamped": (_is_list(lambda a: isinstance(a, str)), "a list of boundary part names"),
     "solid.intorder": (lambda v: _is_int(v) and v > 0, "a positive integer (a quadrature order)"),
+    "solid.density": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (a mass density)"),
     "coupling.kernel": (lambda v: isinstance(v, str), 'the name of a delta kernel (a string, e.g. "ib4")'),
     "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler", "midpoint" or "semi_implicit")'),
     "coupling.load": (lambda v: v in ("adjoint", "mass", "mass_adjoint"), 'the kind of load vector (a string: "adjoint", "mass" or "mass_adjoint")'),
@@ -388,7 +391,7 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
     "description": ("one line: what the scene is (afsi scenes lists it)", NONE, ""),
     "effects": (
         "what the scene simulates: fluid, viscosity, convection, body_force, solid, elasticity, fibres, active, tethers, pressure, "
-        "held, driven; what is not listed is neither built nor computed",
+        "held, driven, inertia, gravity; what is not listed is neither built nor computed",
         '["fluid", "viscosity", "convection"]',
         "",
     ),
@@ -398,6 +401,12 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
     "fluid.cells": ("the box's cells per axis (the velocity lattice has order x cells + 1 nodes per axis)", NONE, ""),
     "fluid.order": ("the velocity's element order: 2 (Q2/Q1, the paper's) or 1 (tests of the machinery only)", "2", ""),
     "fluid.density": ("the fluid's density", NONE, "mass / length^d"),
+    "fluid.gravity": (
+        "the acceleration of gravity (with the effect gravity): it acts on the bodies' excess mass over the fluid's (the fluid's own "
+        "weight is balanced by a hydrostatic pressure, which the reported pressure leaves out)",
+        NONE,
+        "length / time^2",
+    ),
     "fluid.viscosity": ("the fluid's dynamic viscosity (0: inviscid)", NONE, "mass / (length time)"),
     "fluid.scheme": ('the projection: "chorin" (the AFSI paper\'s) or "ipcs"', '"chorin"', ""),
     "fluid.convection_scheme": ('the explicit convection: "euler" or "ab3" (Adams-Bashforth 3: a CFL limit without the viscosity)', '"euler"', ""),
@@ -445,6 +454,11 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
     "solid.initial": ("an affine start: {center = [...], stretch = [one factor > 0 per axis]}", "the reference shape", "length"),
     "solid.clamped": ("boundary parts held fixed (quasi-static scenes)", "[]", ""),
     "solid.intorder": ("the quadrature order of the solid's integrals", "2 x the element order", ""),
+    "solid.density": (
+        "the body's density (with the effect inertia): its excess over the fluid's is the inertia and weight its nodes spread, implicit",
+        "the fluid's (neutrally buoyant: nothing built)",
+        "mass / length^d",
+    ),
     "solid.held": (
         'held in place: {method = "constraint" (exact: the force on the surface nodes solved each step; tolerance = lattice spacings a step '
         'may leave a node off, 1e-3; retract = lattice spacings a rigid body\'s surface moves inward, 0) or "penalty" (a spring: kappa = '
@@ -458,7 +472,8 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
         "length",
     ),
     "solid.forces": (
-        "the force on the body, reported: {about = [point], coefficients = {density, speed, length}, published = {...}}",
+        "the force on the body, reported: {about = [point], coefficients = {density, speed, length}, published = {...}, "
+        "parts = [subdomains], with = [other bodies counted in]}",
         NONE,
         "force",
     ),

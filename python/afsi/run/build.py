@@ -54,6 +54,8 @@ KNOWN_EFFECTS = (
     "tethers",
     "held",
     "driven",
+    "inertia",
+    "gravity",
 )
 # "fluid" and "solid" together: the solid is immersed in the fluid (FSI).
 EFFECT_KEYS = {
@@ -64,6 +66,8 @@ EFFECT_KEYS = {
     "tethers": "solid.tethers",
     "held": "solid.held",
     "driven": "solid.driven",
+    "inertia": "solid.density",
+    "gravity": "fluid.gravity",
 }
 # (for a scene of several bodies, "solid." stands for each "solids.NAME.")
 
@@ -633,6 +637,44 @@ _LOAD_KINDS = {
 }
 
 
+def _excess_mass(ctx: Context, coupled, s, fluid) -> None:
+    """The excess masses ``(rho_s - rho_f) w_A`` of the bodies with a ``density`` (``w_A`` each
+    node's lumped share of its body's area or volume) and the gravity, given to ``coupled``."""
+    from afsi.bodies import Bodies, lumped_measure
+
+    masses = np.zeros(coupled.X.shape[0])
+    lines = []
+    for key, sd in scenes.body_tables(ctx.scene):
+        if "density" not in sd:
+            continue
+        rho = sd["density"]
+        if isinstance(rho, bool) or not isinstance(rho, (int, float)) or not (np.isfinite(rho) and rho > 0):
+            raise SceneError(f"{key}.density must be a positive number, got {rho!r}")
+        name = key.split(".", 1)[1] if "." in key else "solid"
+        rows = s.slice(name) if isinstance(s, Bodies) else slice(None)
+        body = s.by_name[name].body if isinstance(s, Bodies) else s
+        masses[rows] = (float(rho) - fluid.rho) * lumped_measure(body.mesh, None, sd.get("intorder"))[1]
+        lines.append(f"{name} {rho:g} (excess {float(rho) - fluid.rho:+g})")
+    gravity = None
+    if "gravity" in ctx.effects:
+        g = ctx.scene["fluid"]["gravity"]
+        if (
+            not isinstance(g, list)
+            or len(g) != s.dim
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in g)
+        ):
+            raise SceneError(f"fluid.gravity must be {s.dim} finite numbers (the acceleration of gravity), got {g!r}")
+        gravity = np.asarray(g, dtype=float)
+    coupled.set_excess_mass(masses, gravity)
+    ctx.built["inertia"] = (
+        "bodies' densities "
+        + ", ".join(lines)
+        + ": their excess inertia"
+        + (f" and weight (gravity {ctx.scene['fluid']['gravity']})" if gravity is not None else "")
+        + " spread with their forces, solved with the fluid's response each step"
+    )
+
+
 def fsi(ctx: Context, fluid, s, load_in_time: bool):
     """The :class:`afsi.fsi.ImmersedSolid` of the solid in the fluid (``scene.coupling``)."""
     from afsi import integrators
@@ -669,6 +711,15 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
         _check_overlaps(s)
     else:
         check_inside_box(np.asarray(coupled.X), fluid, "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
+    if "inertia" in ctx.effects:
+        if coupled.integrator == "semi_implicit":
+            raise SceneError(
+                "coupling.integrator: a body's inertia (the effect 'inertia') is solved after the fluid step of the explicit integrators "
+                "(euler, midpoint); semi_implicit's Lagrangian prediction does not take it: choose euler or midpoint"
+            )
+        _excess_mass(ctx, coupled, s, fluid)
+    elif "gravity" in ctx.effects:
+        raise SceneError("effects: 'gravity' acts on the bodies' excess mass over the fluid's: list 'inertia' and give a body its density")
     ctx.built["coupling"] = (
         f"kernel {coupled.ib.kernel} between the velocity lattice and the solid's nodes: spreading and interpolation "
         f"every step, {integrators.INTEGRATORS[coupled.integrator].description}; load {_LOAD_KINDS[coupled.ib.load]}"

@@ -9,6 +9,7 @@ A body reports its force when it is held or driven, or when its table has ``forc
     coefficients = {density = 1.0, speed = 1.0, length = 0.1}  # drag and lift coefficients
     published = {drag_coefficient = [5.57, 5.59]}            # intervals the summary checks
     parts = ["cylinder", "flag"]                             # subdomains with forces of their own
+    with = ["flag"]                                          # other bodies counted in (one rigid whole)
 
 The force is the fluid's on the body (:func:`afsi.bodies.hydrodynamic_force`: the negative of
 what the body spreads into the fluid), recorded after every step. Its columns are
@@ -20,7 +21,9 @@ or driven body ``NAME_deviation`` and ``NAME_rms_deviation``, its nodes' largest
 square distance from their targets. Each of ``parts`` (subdomains of the body's mesh) has the
 force, moment and coefficients of its own, ``NAME_PART_fx`` and so on: the fluid's force on the
 part, each node's force weighted by its share in the part (:func:`afsi.bodies.part_shares`; the
-parts of a body that they cover add up to its force). The summary holds the last, minimum and
+parts of a body that they cover add up to its force). With ``with`` (other bodies' names, not
+with ``parts``) the force, moment and coefficients are of the body and those together (a flag
+on a held cylinder: the force on the whole), its deviation the body's own. The summary holds the last, minimum and
 maximum of each (the parts' under ``parts``), and the Strouhal number ``f L / U`` of a periodic
 lift (``f`` from the upward crossings of its mean over the run's second half; None with fewer
 than three), and each published interval with the measured value and whether it lies inside.
@@ -54,11 +57,12 @@ def _positive(v: Any, key: str) -> float:
 
 
 class _Report:
-    def __init__(self, name: str, key: str, rows: slice, spec: dict[str, Any], dim: int, hold, mesh) -> None:
+    def __init__(self, name: str, key: str, rows: slice, spec: dict[str, Any], dim: int, hold, mesh, together: Any = None) -> None:
         self.name, self.rows, self.dim, self.hold = name, rows, dim, hold
-        extra = set(spec) - {"about", "coefficients", "published", "parts"}
+        self.together = rows if together is None else together  # the rows of the force: the body's, and its "with"
+        extra = set(spec) - {"about", "coefficients", "published", "parts", "with"}
         if extra:
-            raise SceneError(f"{key}.forces: unknown key(s) {', '.join(sorted(extra))} (about, coefficients, published, parts)")
+            raise SceneError(f"{key}.forces: unknown key(s) {', '.join(sorted(extra))} (about, coefficients, published, parts, with)")
         self.about = None
         if "about" in spec:
             a = spec["about"]
@@ -118,10 +122,10 @@ class _Report:
 
     def values(self, F: np.ndarray, X: np.ndarray, now: np.ndarray, t: float) -> list[float]:
         """The force ``F`` spread from ``X``; the deviation of the positions ``now`` at ``t``."""
-        F, X = F[self.rows], X[self.rows]
-        vals = self._force(F, X)
+        vals = self._force(F[self.together], X[self.together])
         if self.hold is not None:
             vals += [self.hold.deviation(now[self.rows], t), self.hold.rms_deviation(now[self.rows], t)]
+        F, X = F[self.rows], X[self.rows]
         for _, share in self.parts:
             vals += self._force(share[:, None] * F, X)
         return [float(v) for v in vals]
@@ -145,7 +149,21 @@ class BodyForces:
             if hold is None and "forces" not in sd:
                 continue
             mesh = member.body.mesh if isinstance(solid, Bodies) else solid.mesh
-            self.reports.append(_Report(name, key, rows, dict(sd.get("forces") or {}), solid.dim, hold, mesh))
+            spec = dict(sd.get("forces") or {})
+            together = None
+            if "with" in spec:
+                others = spec["with"]
+                names = [m.name for m in solid.members] if isinstance(solid, Bodies) else []
+                if not isinstance(others, list) or not others or not all(isinstance(o, str) for o in others):
+                    raise SceneError(f"{key}.forces.with must be a list of other bodies' names, got {others!r}")
+                unknown = [o for o in others if o not in names or o == name]
+                if unknown:
+                    rest = ", ".join(n for n in names if n != name)
+                    raise SceneError(f"{key}.forces.with: {', '.join(unknown)} is not another body of the scene ({rest})")
+                if spec.get("parts"):
+                    raise SceneError(f"{key}.forces: with and parts do not go together (a part is of the body alone)")
+                together = np.concatenate([np.arange(solid.n_nodes)[solid.slice(n)] for n in [name, *others]])
+            self.reports.append(_Report(name, key, rows, spec, solid.dim, hold, mesh, together))
         self.columns = [c for r in self.reports for c in r.columns]
         twice = sorted({c for c in self.columns if self.columns.count(c) > 1})
         if twice:
@@ -253,11 +271,20 @@ class BodyForces:
 
 def _frequency(t: np.ndarray, y: np.ndarray) -> float | None:
     """The frequency of the periodic signal ``y(t)``: from its upward crossings of its mean
-    (linearly interpolated), None with fewer than three."""
+    (linearly interpolated), None with fewer than three. A crossing counts once the signal has
+    been below the mean by a quarter of its standard deviation since the last one (a Schmitt
+    trigger), so that noise on a slow signal does not count as crossings."""
     if t.size < 4:
         return None
     z = y - y.mean()
-    up = np.flatnonzero((z[:-1] < 0) & (z[1:] >= 0))
+    low = -0.25 * float(z.std())
+    armed, crossings = False, []
+    for i in range(z.size - 1):
+        armed = armed or z[i] < low
+        if armed and z[i] < 0 <= z[i + 1]:
+            crossings.append(i)
+            armed = False
+    up = np.asarray(crossings, dtype=int)
     if up.size < 3:
         return None
     tc = t[up] - z[up] * (t[up + 1] - t[up]) / (z[up + 1] - z[up])

@@ -174,7 +174,9 @@ class Simulation:
         if self.fsi is not None:
             st["X"] = self.fsi.X
             if self.fsi.held is not None:  # the exact holds' multipliers: the next step's first guess
-                st["held_multiplier"] = self.fsi.held.rows.multiplier().copy()
+                st["held_multiplier"] = self.fsi.held.multiplier().copy()
+            if self.fsi.implicit is not None and self.fsi.implicit.massive.size:  # the excess inertia's state
+                st["node_velocity"], st["node_inertia"] = self.fsi.velocity, self.fsi.inertia.copy()
         elif self.solid is not None:
             st["solid_u"] = self.solid.u
         if self.forces:
@@ -204,8 +206,11 @@ class Simulation:
         if self.fsi is not None:
             self.fsi.set_positions(np.array(st["X"], dtype=float))
             if self.fsi.held is not None and "held_multiplier" in st:
-                rows = self.fsi.held.rows
+                rows = self.fsi.held
                 rows.add_multiplier(np.array(st["held_multiplier"], dtype=float) - rows.multiplier())
+            if "node_velocity" in st:
+                self.fsi.velocity = np.array(st["node_velocity"], dtype=float)
+                self.fsi.inertia = np.array(st["node_inertia"], dtype=float)
         elif self.solid is not None and "solid_u" in st:
             self.solid.u = np.array(st["solid_u"], dtype=float)
         if self.forces and "forces_rows" in st:  # a checkpoint's record of the forces

@@ -1,0 +1,110 @@
+"""Bodies denser or lighter than the fluid: their excess mass's inertia and weight, solved with the
+fluid's response after each step (:class:`afsi.integrators.ImplicitNodes`).
+
+The known answer: a disc released at rest in fluid at rest starts with the acceleration
+``a0 = (rho_s - rho_f) g / (rho_s + C rho_f)`` (Newton's law with the fluid's added mass
+``C rho_f A``; potential flow: ``C = 1`` in an unbounded fluid, about 1.08 in this box), whatever
+the density. The diffuse interface inflates the added mass (the lattice carries more fluid with the
+body than its area), so ``C`` is measured from one density, and the law must then predict the
+others: that is the inertia's implementation tested, apart from the interface."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import afsi
+from afsi.bodies import lumped_measure
+from afsi.errors import SceneError
+
+SETTLE = """
+description = "a disc released at rest in a closed box of fluid under gravity"
+effects = ["fluid", "viscosity", "convection", "solid", "elasticity", "inertia", "gravity"]
+[fluid]
+lower = [0.0, 0.0]
+upper = [1.0, 1.0]
+cells = [32, 32]
+density = 1.0
+viscosity = 0.001
+boundary = {"x-" = "noslip", "x+" = "noslip", "y-" = "noslip", "y+" = "noslip"}
+gravity = [0.0, -1.0]
+[solid]
+mesh = {kind = "disc", center = [0.5, 0.5], radius = 0.1, refinements = 3, element = "P2"}
+material = {name = "neo_hookean", mu = 1000.0, lmbda = 0.0}
+density = 2.0
+[coupling]
+kernel = "ib3"
+load = "adjoint"
+[time]
+dt = 2.5e-4
+end = 0.02
+[output]
+frames = 0
+"""
+
+
+def _scene(tmp_path, text: str) -> str:
+    p = tmp_path / "scene.toml"
+    p.write_text(text)
+    return str(p)
+
+
+def _start(tmp_path, density: float, integrator: str = "euler", cells: int = 32) -> float:
+    """The disc's mean acceleration over its first 0.02 s (its centre of mass's velocity over t)."""
+    text = SETTLE.replace("density = 2.0", f"density = {density}").replace("cells = [32, 32]", f"cells = [{cells}, {cells}]")
+    text = text.replace('load = "adjoint"', f'load = "adjoint"\nintegrator = "{integrator}"')
+    if cells != 32:
+        text = text.replace("refinements = 3", "refinements = 4")
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    sim.run()
+    w = lumped_measure(sim.solid.mesh)[1]
+    v = (w[:, None] * sim.fsi.velocity).sum(axis=0) / w.sum()
+    assert abs(v[0]) < 1e-3 * abs(v[1])  # straight down (or up)
+    return float(v[1] / sim.fluid.t)
+
+
+def test_the_start_of_a_released_disc_follows_newton_s_law_with_the_added_mass_for_every_density(tmp_path):
+    a2 = _start(tmp_path, 2.0)
+    assert a2 < 0  # it sinks
+    C = (2.0 - 1.0) / -a2 - 2.0  # the added mass coefficient (the lattice's), from the density 2
+    assert 1.0 < C < 2.5
+    # heavier ones sink faster, a lighter one rises; measured 0.3%, 0.1% and 1.2% off (the law
+    # leaves out the viscous drag, which differs with the speed each reaches in the window)
+    for rho in (5.0, 10.0, 0.5):
+        predicted = -(rho - 1.0) / (rho + C)
+        assert _start(tmp_path, rho) == pytest.approx(predicted, rel=0.02), rho
+
+
+def test_the_added_mass_falls_toward_potential_flow_s_as_the_lattice_is_refined(tmp_path):
+    C = [(2.0 - 1.0) / -_start(tmp_path, 2.0, cells=n) - 2.0 for n in (32, 64)]
+    # potential flow: 1 in an unbounded fluid, 1.08 inside a circle of the box's half-width
+    assert C[1] < C[0]
+    assert abs(C[1] - 1.08) < 0.75 * abs(C[0] - 1.08)
+
+
+def test_the_midpoint_integrator_takes_the_inertia_the_same_way(tmp_path):
+    assert _start(tmp_path, 2.0, "midpoint") == pytest.approx(_start(tmp_path, 2.0, "euler"), rel=0.01)
+
+
+def test_a_neutrally_buoyant_body_builds_no_inertia_and_gravity_needs_it(tmp_path):
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("density = 2.0", "density = 1.0")))
+    assert sim.fsi.implicit is None  # nothing to solve
+    with pytest.raises(SceneError, match="'gravity' acts on the bodies' excess mass"):
+        afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace('"inertia", ', "")))
+    with pytest.raises(SceneError, match="semi_implicit's Lagrangian prediction does not take it"):
+        afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace('load = "adjoint"', 'load = "adjoint"\nintegrator = "semi_implicit"')))
+    with pytest.raises(SceneError, match=r"solid\.density must be a finite number > 0"):
+        afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("density = 2.0", "density = -2.0")))
+
+
+def test_a_resumed_run_of_a_sinking_disc_equals_the_uninterrupted_one(tmp_path):
+    whole = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.005")))
+    whole.run()
+    half = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.0025")))
+    half.run()
+    path = str(tmp_path / "c.npz")
+    half.save(path)
+    resumed = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.005")))
+    resumed.restore(dict(np.load(path)))
+    resumed.run()
+    assert np.array_equal(resumed.fsi.X, whole.fsi.X)
