@@ -97,7 +97,7 @@ def test_a_neutrally_buoyant_body_builds_no_inertia_and_gravity_needs_it(tmp_pat
         afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("density = 2.0", "density = -2.0")))
 
 
-def test_a_resumed_run_of_a_sinking_disc_equals_the_uninterrupted_one(tmp_path):
+def test_a_resumed_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path):
     whole = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.005")))
     whole.run()
     half = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.0025")))
@@ -107,4 +107,9 @@ def test_a_resumed_run_of_a_sinking_disc_equals_the_uninterrupted_one(tmp_path):
     resumed = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.005")))
     resumed.restore(dict(np.load(path)))
     resumed.run()
-    assert np.array_equal(resumed.fsi.X, whole.fsi.X)
+    # below the inertia's tolerance: the resumed run makes its preconditioner at the
+    # resumed positions, the whole one kept the one it had (made again only when the nodes moved
+    # a quarter of a lattice spacing), so their iterations differ below the tolerance
+    moved = np.abs(whole.fsi.X - whole.solid.X).max()
+    print(f"resumed against whole: {np.abs(resumed.fsi.X - whole.fsi.X).max() / moved:.2e} of the motion")
+    assert moved > 1e-7 and np.abs(resumed.fsi.X - whole.fsi.X).max() <= 1e-6 * moved  # measured 3.4e-10

@@ -271,6 +271,33 @@ def forces_published(sim, history, spec):
     return {"error": max(errs), "unit": f"largest relative error against the published midpoints ({which})", "values": values}
 
 
+@measure("values_published")
+def values_published(sim, history, spec):
+    """The probes at the end against published values (``accuracy.published``: a probe column =
+    its published value) and the bodies' forces against their ``forces.published`` (as
+    :func:`forces_published`). Error: the largest relative error over them. Values: each measured
+    value and its relative error."""
+    published = spec.get("published")
+    columns = sim.probe_columns
+    if not isinstance(published, dict) or not published or not all(isinstance(v, (int, float)) and v != 0 for v in published.values()):
+        raise SceneError("accuracy.published: give {probe column = its published value (a nonzero number)}")
+    unknown = [k for k in published if k not in columns]
+    if unknown:
+        raise SceneError(f"accuracy.published: unknown probe column(s) {', '.join(unknown)}; the columns: {', '.join(columns)}")
+    now = dict(zip(columns, sim.probe_values()))
+    values: dict[str, Any] = {}
+    errs = []
+    for k, ref in published.items():
+        e = abs(float(now[k]) - float(ref)) / abs(float(ref))
+        values[k], values[f"{k}_error"] = float(now[k]), e
+        errs.append(e)
+    if sim.forces:
+        forces = forces_published(sim, history, {k: v for k, v in spec.items() if k == "values"})
+        values.update(forces["values"])
+        errs.append(forces["error"])
+    return {"error": max(errs), "unit": "largest relative error against the published values (probes at the end, forces)", "values": values}
+
+
 @measure("probes_final")
 def probes_final(sim, history, spec):
     """The scene's probe values at the end (for ``reference = "finest"``: compared with the
@@ -672,15 +699,18 @@ STUDIES: dict[str, dict[str, Any]] = {
     },
     "cylinder_2d1_hold": {
         "scene": "cylinder_2d1",
-        "about": "the cylinder of Schafer and Turek's 2D-1 held exactly (the scene's constraint), its surface retracted 0, "
+        "about": "The cylinder of Schafer and Turek's 2D-1 held exactly (the scene's constraint), its surface retracted 0, "
         "0.25 and 0.5 lattice spacings inward, on 220 x 41 and 440 x 82 cells: the drag coefficient at t = 12 against the "
         "published interval",
         "note": "Unretracted, the exactly held cylinder's drag is high by an error that halves with the spacing (first order: "
         "the diffuse interface makes the body act larger than its surface). The two lattices' difference gives that "
         "term, and a retraction of r spacings cancels a part of it proportional to r; from the unretracted and 0.25 runs "
-        "alone the term vanishes at r = 0.44, and at 0.5 the two lattices differ by 0.4% (second order). The scene "
-        "retracts 0.5. The published interval entered none of this. On 880 x 164 cells with 0.5 (dt 0.002): see the "
-        "scene's description for the measured value and its command.",
+        "alone the term vanishes at r = 0.44, and at 0.5 the two lattices differ by 0.6% (second order). The scene "
+        "retracts 0.5. The published interval entered none of this. On 880 x 164 cells with 0.5 the drag is 5.588, inside "
+        "the published interval (0.15% above its midpoint; `afsi run cylinder_2d1 --set fluid.cells=[880,164] --set "
+        "solid.mesh.refinements=5 --set time.dt=0.002`, 6000 steps in 1114 s beside other runs). The markers' largest "
+        "distance from their places over the scene's runs with 0.5 (the `solid_deviation` column of each run's probes) is "
+        "9.9e-8, 1.5e-7 and 1.3e-7 on the three lattices (below 2e-6 of the diameter), not growing.",
         "sweeps": [
             {
                 "fluid.cells": [[220, 41], [440, 82]],
@@ -725,6 +755,24 @@ STUDIES: dict[str, dict[str, Any]] = {
                 ([[220, 41]], [4], [5.0e-4], "ib4"),
                 ([[660, 123]], [6], [5.0e-4 / 3], "ib3"),
             )
+        ],
+    },
+    "turek_hron_fsi1": {
+        "scene": "turek_hron_fsi1",
+        "about": "Turek and Hron's FSI1 (the flag behind the held cylinder, Re 20): the tip's displacement at t = 6 and the "
+        "force on cylinder and flag against the published values, on 125 x 20 and 250 x 41 cells (the cylinder's and the "
+        "flag's meshes with them, the root the flag's first column of elements)",
+        "note": "The flag is as dense as the fluid; forward Euler at dt 7e-5, below the flag's explicit elastic limit. At "
+        "t = 6 the tip's vertical displacement is still rising slowly (the lift with it), so its error here is the "
+        "lattice's and the run's length together.",
+        "sweeps": [
+            {
+                "fluid.cells": [[125, 20], [250, 41]],
+                "solids.cylinder.mesh.refinements": [3, 4],
+                "solids.flag.mesh.cells": [[35, 2], [70, 4]],
+                "solids.flag.mesh.subdomains.root": ["x < 0.259", "x < 0.254"],
+                "together": ["fluid.cells", "solids.cylinder.mesh.refinements", "solids.flag.mesh.cells", "solids.flag.mesh.subdomains.root"],
+            },
         ],
     },
 }

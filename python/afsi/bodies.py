@@ -87,25 +87,26 @@ class Hold:
         faces = faces[count == 1]
         basis = skfem.Basis(m, self._mesh.element)
         nodes = np.unique(basis.get_dofs(faces).flatten())
+        facet_nodes = [basis.get_dofs(np.array([f])).flatten() for f in faces]
         if self.dim == 2:  # along the boundary's loops, so that a thinning walks along them
-            nodes = _along_loops(nodes, [basis.get_dofs(np.array([f])).flatten() for f in faces], m.facets[:, faces])
+            nodes = _along_loops(nodes, facet_nodes, m.facets[:, faces])
         where = {int(n): i for i, n in enumerate(nodes)}
         normals = np.zeros((nodes.size, self.dim))
-        centroid = m.p[:, m.t].mean(axis=1)  # (d, elements)
-        owner = {}
-        for e in elements:
-            for f in m.t2f[:, e]:
-                owner[int(f)] = int(e)
-        for f in faces:
+        in_part = np.zeros(m.t.shape[1], bool)
+        in_part[elements] = True
+        first = m.f2t[0, faces]
+        owner = np.where(in_part[first], first, m.f2t[1, faces])  # the part's element at each facet
+        centroid = m.p[:, m.t[:, owner]].mean(axis=1)  # (d, facets)
+        for j, f in enumerate(faces):
             p = m.p[:, m.facets[:, f]]  # (d, vertices)
             if self.dim == 2:
                 t = p[:, 1] - p[:, 0]
                 n = np.array([t[1], -t[0]])
             else:
                 n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-            if n @ (p.mean(axis=1) - centroid[:, owner[int(f)]]) < 0:
+            if n @ (p.mean(axis=1) - centroid[:, j]) < 0:
                 n = -n
-            for a in basis.get_dofs(np.array([f])).flatten():
+            for a in facet_nodes[j]:
                 normals[where[int(a)]] += n / np.linalg.norm(n)
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         return nodes, normals

@@ -3,11 +3,13 @@
 :class:`ImmersedSolid` holds a solid immersed in a fluid: the nodes' positions ``X``, the
 coupling between the fluid's velocity lattice and the nodes, and an integrator from
 :mod:`afsi.integrators` (``"euler"``, as the AFSI code; ``"midpoint"``, as IBAMR;
-``"semi_implicit"``, the elastic force implicit) that makes each step. The solid carries no
-mass of its own (its density is the fluid's): its elastic forces act on the fluid, and it moves
-with the fluid's velocity. Nodes held or driven by an :class:`afsi.bodies.Constraint` are held
-exactly: after each fluid step, the integrator corrects the step's force on them until the fluid
-carries them to their targets (:class:`afsi.integrators.ImplicitNodes`).
+``"semi_implicit"``, the elastic force implicit) that makes each step. The solid's elastic
+forces act on the fluid, and it moves with the fluid's velocity; by default it carries no mass of
+its own (its density is the fluid's). Two kinds of nodal force are solved after each fluid step
+with the fluid's response (:class:`afsi.integrators.ImplicitNodes`): the force on nodes held or
+driven by an :class:`afsi.bodies.Constraint`, until the fluid carries them to their targets, and
+the inertia and weight of a body denser or lighter than the fluid
+(:meth:`ImmersedSolid.set_excess_mass`).
 
 The coupling is the fluid back end's (``spaces.coupling(kernel)``): on scikit-fem the whole
 lattice (:class:`afsi.coupling.IBInterpolation`); on dolfinx each MPI rank's own part of it

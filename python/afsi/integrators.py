@@ -59,7 +59,7 @@ class Integrator:
         fsi.fluid.step(body_force=load if external is None else load + external)
 
     @staticmethod
-    def _hold(fsi, positions: FloatArray, weight: float = 1.0, offset: FloatArray | None = None, where: str = "") -> float:
+    def _implicit_forces(fsi, positions: FloatArray, weight: float = 1.0, offset: FloatArray | None = None, where: str = "") -> float:
         """The implicit nodal forces (:class:`ImplicitNodes`: the held nodes' constraint, the
         bodies' excess inertia), after the fluid step: the nodes move by ``dt (weight
         S*(u^{n+1}) + offset)`` with ``S*`` the interpolation at ``positions`` (where the step
@@ -87,13 +87,13 @@ class ForwardEuler(Integrator):
         fsi.spread = (F, fsi.X)
         t2 = clock()
         self._fluid_step(fsi, load, external)
-        held = self._hold(fsi, fsi.X, where=where)
+        solved = self._implicit_forces(fsi, fsi.X, where=where)
         t3 = clock()
         fsi.X = fsi.X + f.dt * ib.fluid_to_solid(f.u)  # the sort of X^n is reused
         t4 = clock()
         tm["force"] += t1 - t0
         tm["spreading"] += t2 - t1
-        tm["fluid solve"] += t3 - t2 - held
+        tm["fluid solve"] += t3 - t2 - solved
         tm["interpolation"] += t4 - t3
 
 
@@ -113,13 +113,13 @@ class ExplicitMidpoint(Integrator):
         fsi.spread = (F, Xh)
         t3 = clock()
         self._fluid_step(fsi, load, external)
-        held = self._hold(fsi, Xh, 0.5, 0.5 * ib.fluid_to_solid(u0), where) if fsi.implicit is not None else 0.0
+        solved = self._implicit_forces(fsi, Xh, 0.5, 0.5 * ib.fluid_to_solid(u0), where) if fsi.implicit is not None else 0.0
         t4 = clock()
         fsi.X = fsi.X + dt * ib.fluid_to_solid(0.5 * (u0 + f.u))
         t5 = clock()
         tm["force"] += t2 - t1
         tm["spreading"] += t3 - t2
-        tm["fluid solve"] += t4 - t3 - held
+        tm["fluid solve"] += t4 - t3 - solved
         tm["interpolation"] += (t1 - t0) + (t5 - t4)
 
 
@@ -316,14 +316,14 @@ class SemiImplicit(Integrator):
         fsi.spread = (F, X0)
         t4 = clock()
         self._fluid_step(fsi, load_vector, external)
-        held = self._hold(fsi, X0, where=where)
+        solved = self._implicit_forces(fsi, X0, where=where)
         t5 = clock()
         fsi.X = X0 + dt * ib.fluid_to_solid(f.u)
         t6 = clock()
         tm["force"] += t1 - t0
         tm["implicit solve"] = tm.get("implicit solve", 0.0) + t3 - t2
         tm["spreading"] += t4 - t3
-        tm["fluid solve"] += t5 - t4 - held
+        tm["fluid solve"] += t5 - t4 - solved
         tm["interpolation"] += (t2 - t1) + (t6 - t5)
 
 
@@ -334,9 +334,9 @@ class ImplicitNodes:
 
     After an integrator's fluid step, the nodes move by ``dt U`` with ``U = weight S* u^{n+1} +
     offset`` (``S*`` the interpolation at ``positions``). The step is affine in a further force
-    ``f`` on the nodes: spread, it changes the velocity by the fluid's response ``L`` (:meth:`afsi.
-    fluid.ProjectionFluid.response`: the momentum solve and the projection of its load), and ``U``
-    by ``weight S* L S f``. Two kinds of rows:
+    ``f`` on the nodes: spread, it changes the velocity by the fluid's response ``L``
+    (:meth:`afsi.fluid.ProjectionFluid.response`: the momentum solve and the projection of its
+    load), and ``U`` by ``weight S* L S f``. Two kinds of rows:
 
     * a *marker* ``A`` (held or driven) should land on its target: ``U_A = (Y_A(t^{n+1}) - X_A^n) / dt``;
     * a node of excess mass ``m_A = (rho_s - rho_f) w_A`` (``w_A`` its lumped area or volume)
@@ -350,16 +350,16 @@ class ImplicitNodes:
     with ``R``'s diagonal times ``regularization`` added on the markers' rows), until the
     residual's 2-norm is at most ``tolerance h / dt`` (``h`` the smallest lattice spacing: no
     marker ends a step farther than ``tolerance`` spacings from its target) and, where that is
-    less, ``rtol`` of the flow's largest speed in root mean square (a small step's force would
-    otherwise be loose), the mass rows scaled so that theirs is at most ``inertia_rtol`` of the
-    inertia and weight they spread. The fluid's responses of the Krylov vectors are kept, so the
+    less, ``rtol`` of the markers' force in the local mobility's measure (``rho / (dt R_AA)``
+    times the velocity: a small step's force would otherwise be loose), the mass rows scaled so
+    that theirs is at most ``inertia_rtol`` of the inertia and weight they spread. The fluid's responses of the Krylov vectors are kept, so the
     converged correction costs no further solve; the step's velocity, pressure, spread forces,
     the multipliers and the inertia take it (and the next step starts from them: a step that
     changes little needs one or two iterations). A step that does not converge in
     ``max_iterations`` is a :class:`afsi.errors.SimulationError`.
 
     Held bodies do not move: their preconditioner is made once (at the targets); with driven or
-    massive bodies once a step. On MPI ranks every number here is replicated (the interpolation
+    massive bodies again once they moved ``refresh`` lattice spacings. On MPI ranks every number here is replicated (the interpolation
     is reduced over the ranks), so each rank makes the same iterations."""
 
     restart = 20
@@ -370,9 +370,11 @@ class ImplicitNodes:
     #: lattice spacings a step (velocity times dt) where no constraint asks for less
     tolerance = 1e-3
     #: the mass rows' residual against the inertia and weight they spread
-    inertia_rtol = 1e-6
-    #: the markers' velocity residual (root mean square) against the flow's largest speed
+    inertia_rtol = 1e-4
+    #: the markers' force's relative error
     rtol = 1e-4
+    #: lattice spacings the nodes may move before the preconditioner is made again
+    refresh = 0.25
 
     def __init__(self, held, masses: FloatArray | None = None, gravity: FloatArray | None = None) -> None:
         self.held = held  # :class:`afsi.bodies.HeldRows` or None
@@ -387,16 +389,28 @@ class ImplicitNodes:
         self.steps = 0
         self.largest = 0  # the most iterations one step took
         self._lu: tuple[FloatArray, Any] | None = None  # (the points it was made at, the LU)
+        self._mobility = 0.0
 
     def _preconditioner(self, ib, points: FloatArray, weight: float, dt: float, rho: float):
+        """The preconditioner's solve, made again where the nodes moved more than ``refresh``
+        lattice spacings since it was made (or the step changed): it is an approximation either
+        way, and its factorization costs more than the solve where bodies move."""
         key = np.concatenate([points.ravel(), [weight, dt]])
-        if self._lu is None or not np.array_equal(self._lu[0], key):
+        h = float(min(ib.grid.spacing))
+        stale = (
+            self._lu is None
+            or self._lu[0].shape != key.shape
+            or not np.array_equal(self._lu[0][-2:], key[-2:])
+            or float(np.abs(self._lu[0][:-2] - key[:-2]).max(initial=0.0)) > self.refresh * h
+        )
+        if stale:
             R = Response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses()).matrix().tocsr()
             k = self._k
             scale = weight * dt / rho
             diagonal = np.concatenate([self.regularization * R.diagonal()[:k] * scale, dt / self.masses])
             P = scale * R + sp.diags(diagonal)
             self._lu = (key, spla.splu(P.tocsc()))
+            self._mobility = float(R.diagonal()[:k].mean()) if k else 0.0  # R_AA, the markers' mean
         lu = self._lu[1]
         return lambda z: lu.solve(z)
 
@@ -417,8 +431,12 @@ class ImplicitNodes:
             g = 0.0 if self.gravity is None else self.gravity
             wanted = m * (g - (U[k:] - fsi.velocity[P[k:]]) / dt)
             r[k:] = (wanted - fsi.inertia[P[k:]]) * dt / m
-        speed = max(float(f.spaces.max_abs(f.u)), float(np.abs(r[:k] + U[:k]).max()) if k else 0.0)
-        atol = max(min(self.tol * float(min(ib.grid.spacing)) / dt, self.rtol * speed * np.sqrt(k * d)), 1e-12 * float(min(ib.grid.spacing)) / dt)
+        solve = self._preconditioner(ib, points, weight, dt, f.rho)
+        placed = self.tol * float(min(ib.grid.spacing)) / dt
+        atol = placed
+        if k:  # and the markers' force to rtol: its error is about rho / (dt R_AA) times the velocity's
+            force = float(np.linalg.norm(self.held.multiplier()))
+            atol = max(min(placed, self.rtol * weight * dt / f.rho * self._mobility * force), 1e-9 * placed)
         # the mass rows in the markers' units: their residual (the inertia's error, in velocity a
         # step) is to be at most inertia_rtol of the inertia and weight they spread
         scale = np.ones((P.size, 1))
@@ -427,7 +445,6 @@ class ImplicitNodes:
             scale[k:] = atol / max(asked, 1e-6 * atol)
         r *= scale
         r_flat: FloatArray = r.ravel()
-        solve = self._preconditioner(ib, points, weight, dt, f.rho)
         inverse = np.concatenate([np.zeros(k), dt / self.masses])[:, None]  # D / C
         F = np.zeros((positions.shape[0], d))
         total = np.zeros((P.size, d))
