@@ -397,13 +397,14 @@ class ImplicitNodes:
         way, and its factorization costs more than the solve where bodies move."""
         key = np.concatenate([points.ravel(), [weight, dt]])
         h = float(min(ib.grid.spacing))
+        made = None if self._lu is None else self._lu[0]
         stale = (
-            self._lu is None
-            or self._lu[0].shape != key.shape
-            or not np.array_equal(self._lu[0][-2:], key[-2:])
-            or float(np.abs(self._lu[0][:-2] - key[:-2]).max(initial=0.0)) > self.refresh * h
+            made is None
+            or made.shape != key.shape
+            or not np.array_equal(made[-2:], key[-2:])
+            or float(np.abs(made[:-2] - key[:-2]).max(initial=0.0)) > self.refresh * h
         )
-        if stale:
+        if stale or self._lu is None:
             R = Response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses()).matrix().tocsr()
             k = self._k
             scale = weight * dt / rho

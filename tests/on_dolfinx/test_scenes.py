@@ -27,6 +27,14 @@ SHORT = {
     "land_beam": {"solid.mesh.cells": [10, 1, 1], "time.dt": 0.5, "solid.intorder": 8},
     "cylinder_2d1": {"fluid.cells": [55, 10], "solid.mesh.refinements": 2, "time.end": 3 * 0.004},
     "cylinder_2d2": {"fluid.cells": [55, 10], "solid.mesh.refinements": 2, "time.end": 3 * 0.002},
+    "turek_hron_fsi1": {
+        "fluid.cells": [125, 20],
+        "solids.cylinder.mesh.refinements": 3,
+        "solids.flag.mesh.cells": [35, 2],
+        "solids.flag.mesh.subdomains": {"root": "x < 0.259"},
+        "time.end": 3 * 7e-5,
+    },
+    "turek_hron_fsi2": {"time.end": 3 * 1.5e-4},
     # coarse: a tenth of the pressure (at 10 kPa the coarse ventricle inverts an element)
     "land_ventricle": {"solid.mesh.h": 4.0, "time.dt": 0.5, "solid.pressure.endocardium": 1.0, "solid.intorder": 8},
     # coarse: a tenth of the loads, the rotating fibres and the active stress as in the scene
