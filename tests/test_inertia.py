@@ -113,3 +113,10 @@ def test_a_resumed_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path)
     moved = np.abs(whole.fsi.X - whole.solid.X).max()
     print(f"resumed against whole: {np.abs(resumed.fsi.X - whole.fsi.X).max() / moved:.2e} of the motion")
     assert moved > 1e-7 and np.abs(resumed.fsi.X - whole.fsi.X).max() <= 1e-6 * moved  # measured 3.4e-10
+
+
+def test_a_density_without_the_inertia_effect_is_not_built_and_the_plan_says_so(tmp_path):
+    text = SETTLE.replace('"elasticity", "inertia", "gravity"]', '"elasticity"]')
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    assert sim.fsi.implicit is None and not np.any(sim.fsi.inertia)
+    assert any(line.startswith("not built (effect not listed):") and "solid.density" in line for line in sim.plan())

@@ -9,7 +9,7 @@ A body reports its force when it is held or driven, or when its table has ``forc
     coefficients = {density = 1.0, speed = 1.0, length = 0.1}  # drag and lift coefficients
     published = {drag_coefficient = [5.57, 5.59]}            # intervals the summary checks
     parts = ["cylinder", "flag"]                             # subdomains with forces of their own
-    with = ["flag"]                                          # other bodies counted in (one rigid whole)
+    # with = ["flag"]                                        # or: other bodies counted in (not with parts)
 
 The force is the fluid's on the body (:func:`afsi.bodies.hydrodynamic_force`: the negative of
 what the body spreads into the fluid), recorded after every step. Its columns are
@@ -23,10 +23,11 @@ force, moment and coefficients of its own, ``NAME_PART_fx`` and so on: the fluid
 part, each node's force weighted by its share in the part (:func:`afsi.bodies.part_shares`; the
 parts of a body that they cover add up to its force). With ``with`` (other bodies' names, not
 with ``parts``) the force, moment and coefficients are of the body and those together (a flag
-on a held cylinder: the force on the whole), its deviation the body's own. The summary holds the last, minimum and
-maximum of each (the parts' under ``parts``), and the Strouhal number ``f L / U`` of a periodic
-lift (``f`` from the upward crossings of its mean over the run's second half; None with fewer
-than three), and each published interval with the measured value and whether it lies inside.
+on a held cylinder: the force on the whole), its deviation the body's own. The summary holds
+the last, minimum and maximum of each (the parts' under ``parts``), and the Strouhal number
+``f L / U`` of a periodic lift (``f`` from the upward crossings of its mean over the run's second
+half; None with fewer than three), and each published interval with the measured value and
+whether it lies inside.
 """
 
 from __future__ import annotations
