@@ -239,3 +239,36 @@ def test_a_force_with_other_bodies_names_them(tmp_path):
     ):
         with pytest.raises(SceneError, match=message):
             afsi.Simulation.from_scene("turek_hron_fsi1", {**COARSE, "solids.cylinder.forces.with": bad})
+
+
+def test_a_cube_held_exactly_in_a_3d_channel_stays_and_reports_its_drag(tmp_path):
+    text = """
+description = "a cube held exactly in a 3D channel"
+effects = ["fluid", "viscosity", "convection", "solid", "held"]
+[fluid]
+lower = [0.0, 0.0, 0.0]
+upper = [2.0, 1.0, 1.0]
+cells = [8, 4, 4]
+density = 1.0
+viscosity = 0.1
+boundary = {"x-" = {velocity = ["4 * y * (1 - y)", "0", "0"]}, "x+" = "traction", "y-" = "noslip", "y+" = "noslip", "z-" = "noslip", "z+" = "noslip"}
+[solid]
+mesh = {kind = "box", lower = [0.4, 0.35, 0.35], upper = [0.7, 0.65, 0.65], cells = [2, 2, 2], element = "P1"}
+held = {method = "constraint"}
+forces = {about = [0.55, 0.5, 0.5]}
+[coupling]
+kernel = "ib3"
+load = "adjoint"
+[time]
+dt = 0.02
+end = 0.4
+[output]
+frames = 0
+probe_every = 1
+"""
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    summary = sim.run()
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    assert sim.fsi.held.rows.size > 0 and _deviations(sim).max() <= 1e-3 * h * (1 + 1e-9)
+    f = summary["forces"]["solid"]
+    assert f["fx"]["last"] > 0 and abs(f["fy"]["last"]) < 0.1 * f["fx"]["last"]
