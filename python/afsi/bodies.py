@@ -221,6 +221,7 @@ class Constraint(Hold):
             raise ValueError(f"constraint: retract must be a number >= 0 (lattice spacings), got {retract!r}")
         super().__init__(mesh, motion, elements, intorder)
         self.tolerance, self.retract = tolerance, retract
+        self.retracted_by = 0.0  # how far its surface was moved inward (once: :meth:`retracted`)
         n = self.X.shape[0]
         self.multiplier: FloatArray = np.zeros((n, self.dim))  # the last step's force on the nodes
         self._K = sp.csr_matrix((n * self.dim, n * self.dim))
@@ -233,6 +234,7 @@ class Constraint(Hold):
         self.X = self.X.copy()
         self.X[nodes] -= shift
         self._target = (None, self.X)
+        self.retracted_by = float(np.linalg.norm(shift, axis=1).max(initial=0.0))
 
     def tangent(self) -> sp.csr_matrix:
         return self._K
@@ -279,8 +281,8 @@ class RigidBody:
 @dataclass
 class Member:
     """One body of :class:`Bodies`: its ``name``, the ``body`` (a solid or a :class:`RigidBody`),
-    its ``hold`` (a :class:`Penalty` or a :class:`Constraint`, or None), and whether its loads are functions of time (``load_in_time``: its
-    load factor is then the time, else 1)."""
+    its ``hold`` (a :class:`Penalty` or a :class:`Constraint`, or None), and whether its loads
+    are functions of time (``load_in_time``: its load factor is then the time, else 1)."""
 
     name: str
     body: Any
@@ -437,7 +439,7 @@ class HeldRows:
             if not isinstance(h, Constraint):
                 continue
             surface, normals = h.surface()
-            if h.retract:  # a rigid body's boundary nodes moved inward (its reference shape with them)
+            if h.retract and not h.retracted_by:  # a rigid body's boundary nodes moved inward (its reference with them), once
                 shift = h.retract * lattice * normals
                 h.retracted(surface, shift)
                 m.body.X[surface] -= shift
