@@ -61,7 +61,9 @@ def test_a_held_disc_in_a_uniform_stream_stays_within_the_tolerance_for_the_whol
     # bound, after every one of the 400 steps (no drift: a step's error is not carried on)
     assert dev.size == 400 and dev.max() <= 1e-3 * h * (1 + 1e-9)
     assert dev.max() < 1e-3 * 0.3  # the goal: below 1e-3 of the diameter
-    assert dev[300:].max() <= 1e-3 * h  # and not growing at the end
+    # and not growing: the last 100 steps' largest no more than twice that of steps 100 to 200
+    # (measured: 9.2e-7 in the start-up, then 2.9e-7, 2.4e-7, 2.7e-7)
+    assert dev[300:].max() <= 2.0 * dev[100:200].max()
     # the pinned nodes (the disc's inside) are exactly where they were
     rows = sim.fsi.held
     assert np.array_equal(sim.fsi.X[rows.pinned], sim.solid.X[rows.pinned])
