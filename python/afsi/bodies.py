@@ -68,8 +68,6 @@ class Hold:
     ``motion(X, t)``: the target positions ``(d, m)`` of the reference points ``X`` ``(d, m)`` at
     time ``t`` (None: held at ``X``). :class:`Penalty` and :class:`Constraint` are the two ways."""
 
-    kind = ""
-
     def __init__(self, mesh, motion: Motion | None = None, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> None:
         self.motion, self.dim = motion, mesh.dim
         self.X, self.weights = lumped_measure(mesh, elements, intorder)
@@ -172,8 +170,6 @@ class Penalty(Hold):
     of stiffness ``kappa`` per unit area (volume) to the target, a soft hold whose deviation
     grows with the force on the body, and whose stiffness limits an explicit step."""
 
-    kind = "penalty"
-
     def __init__(self, mesh, kappa: float, motion: Motion | None = None, elements: npt.ArrayLike | None = None, intorder: int | None = None) -> None:
         kappa = float(kappa)
         if not (np.isfinite(kappa) and kappa > 0):
@@ -202,8 +198,6 @@ class Constraint(Hold):
     distance from the target a step may leave, in lattice spacings). No stiffness, no step limit
     of its own. :meth:`force` is the last step's multiplier (the next step's first guess), zero
     off the held nodes; its tangent is zero (the multiplier is not a function of the positions)."""
-
-    kind = "constraint"
 
     def __init__(
         self,

@@ -31,7 +31,7 @@ import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import reverse_cuthill_mckee
 
 from afsi import core
-from afsi.coupling import Response
+from afsi.coupling import response
 from afsi.errors import SimulationError
 from afsi.solvers import rtol_keyword
 
@@ -358,8 +358,9 @@ class ImplicitNodes:
     changes little needs one or two iterations). A step that does not converge in
     ``max_iterations`` is a :class:`afsi.errors.SimulationError`.
 
-    Held bodies do not move: their preconditioner is made once (at the targets); with driven or
-    massive bodies again once they moved ``refresh`` lattice spacings. On MPI ranks every number here is replicated (the interpolation
+    The spreading and interpolation of the iterations go through a coupling of these nodes alone
+    (:meth:`_coupling`). Held bodies do not move: their preconditioner is made once (at the
+    targets); with driven or massive bodies again once they moved ``refresh`` lattice spacings. On MPI ranks every number here is replicated (the interpolation
     is reduced over the ranks), so each rank makes the same iterations."""
 
     restart = 20
@@ -390,6 +391,7 @@ class ImplicitNodes:
         self.largest = 0  # the most iterations one step took
         self._lu: tuple[FloatArray, Any] | None = None  # (the points it was made at, the LU)
         self._mobility = 0.0
+        self._ib: Any = None  # the coupling of these nodes alone (:meth:`_coupling`)
 
     def _preconditioner(self, ib, points: FloatArray, weight: float, dt: float, rho: float):
         """The preconditioner's solve, made again where the nodes moved more than ``refresh``
@@ -405,7 +407,7 @@ class ImplicitNodes:
             or float(np.abs(made[:-2] - key[:-2]).max(initial=0.0)) > self.refresh * h
         )
         if stale or self._lu is None:
-            R = Response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses()).matrix().tocsr()
+            R = response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses())
             k = self._k
             scale = weight * dt / rho
             diagonal = np.concatenate([self.regularization * R.diagonal()[:k] * scale, dt / self.masses])
@@ -415,10 +417,18 @@ class ImplicitNodes:
         lu = self._lu[1]
         return lambda z: lu.solve(z)
 
+    def _coupling(self, fsi):
+        """A coupling of the fluid with these nodes alone (the step's spreading and interpolation
+        of the other nodes would carry zeros through every iteration), the step's kernel and load."""
+        if self._ib is None:
+            self._ib = fsi.fluid.spaces.coupling(fsi.ib.kernel, fsi.ib.load)
+        return self._ib
+
     def enforce(self, fsi, positions: FloatArray, weight: float, offset: FloatArray | None, where: str) -> None:
-        f, ib, P, k = fsi.fluid, fsi.ib, self.rows, self._k
+        f, P, k = fsi.fluid, self.rows, self._k
         dt, d = f.dt, positions.shape[1]
-        U = weight * ib.fluid_to_solid(f.u, positions)[P]
+        ib = self._coupling(fsi)
+        U = weight * ib.fluid_to_solid(f.u, positions[P])
         if offset is not None:
             U += offset[P]
         r = np.empty((P.size, d))
@@ -447,7 +457,6 @@ class ImplicitNodes:
         r *= scale
         r_flat: FloatArray = r.ravel()
         inverse = np.concatenate([np.zeros(k), dt / self.masses])[:, None]  # D / C
-        F = np.zeros((positions.shape[0], d))
         total = np.zeros((P.size, d))
         du_total, dp_total = np.zeros_like(f.u), np.zeros_like(f.p)
         count = 0
@@ -463,9 +472,8 @@ class ImplicitNodes:
             y: FloatArray = np.zeros(0)
             for j in range(self.restart):
                 z = solve(basis[j].reshape(-1, d))
-                F[P] = z
-                du, dp = f.response(ib.solid_to_fluid(F))
-                w = (scale * (inverse * z + weight * ib.fluid_to_solid(du)[P])).ravel()
+                du, dp = f.response(ib.solid_to_fluid(z))
+                w = (scale * (inverse * z + weight * ib.fluid_to_solid(du))).ravel()
                 count += 1
                 forces.append(z)
                 dus.append(du)
