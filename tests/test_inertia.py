@@ -68,7 +68,7 @@ def test_the_start_of_a_released_disc_follows_newton_s_law_with_the_added_mass_f
     assert a2 < 0  # it sinks
     C = (2.0 - 1.0) / -a2 - 2.0  # the added mass coefficient (the lattice's), from the density 2
     assert 1.0 < C < 2.5
-    # heavier ones sink faster, a lighter one rises; measured 0.3%, 0.1% and 1.2% off (the law
+    # heavier ones sink faster, a lighter one rises; measured 0.4%, 0.3% and 1.2% off (the law
     # leaves out the viscous drag, which differs with the speed each reaches in the window)
     for rho in (5.0, 10.0, 0.5):
         predicted = -(rho - 1.0) / (rho + C)
