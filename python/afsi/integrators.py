@@ -360,8 +360,9 @@ class ImplicitNodes:
 
     The spreading and interpolation of the iterations go through a coupling of these nodes alone
     (:meth:`_coupling`). Held bodies do not move: their preconditioner is made once (at the
-    targets); with driven or massive bodies again once they moved ``refresh`` lattice spacings. On MPI ranks every number here is replicated (the interpolation
-    is reduced over the ranks), so each rank makes the same iterations."""
+    targets); with driven or massive bodies again once they moved ``refresh`` lattice spacings.
+    On MPI ranks every number here is replicated (the interpolation is reduced over the ranks),
+    so each rank makes the same iterations."""
 
     restart = 20
     max_iterations = 200
