@@ -10,6 +10,7 @@ import pytest
 import afsi
 from afsi.bodies import Constraint
 from afsi.errors import SceneError
+from afsi.integrators import ImplicitNodes
 
 # A disc held in a uniform stream: the inflow and both walls move at the stream's speed, so the
 # disc is the only obstacle.
@@ -90,6 +91,23 @@ def test_every_integrator_holds_the_disc_to_the_tolerance(tmp_path, integrator):
     h = min(sim.fluid.spaces.velocity_grid.spacing)
     assert _deviations(sim).max() <= 1e-3 * h * (1 + 1e-9)
     assert summary["forces"]["solid"]["fx"]["last"] > 0
+
+
+def test_a_ramped_stream_s_forces_are_guessed_ahead_for_fewer_fluid_responses_and_the_same_hold(tmp_path, monkeypatch):
+    # the inflow speeds up linearly: each step's first guess, the forces extrapolated in time,
+    # leaves less to correct than the last step's forces (measured 202 fluid responses in 100
+    # steps against 431), and the hold and the force are the same to the tolerance (1.6e-4)
+    text = UNIFORM.replace("end = 4.0", "end = 1.0").replace('velocity = ["1", "0"]', 'velocity = ["t", "0"]')
+    runs = {}
+    for ahead in (True, False):
+        monkeypatch.setattr(ImplicitNodes, "extrapolate", ahead)
+        sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+        sim.run()
+        assert _deviations(sim).max() <= 1e-3 * min(sim.fluid.spaces.velocity_grid.spacing) * (1 + 1e-9)
+        fx = np.array([row[sim.forces.columns.index("solid_fx")] for row in sim.forces.rows])
+        runs[ahead] = (sim.fsi.implicit.iterations, fx)
+    assert runs[True][0] < 0.7 * runs[False][0]
+    assert np.abs(runs[True][1] - runs[False][1]).max() <= 1e-3 * np.abs(runs[False][1]).max()
 
 
 DRIVEN = """

@@ -15,7 +15,7 @@ import pytest
 
 import afsi
 from afsi.bodies import lumped_measure
-from afsi.errors import SceneError
+from afsi.errors import SceneError, SimulationError
 
 SETTLE = """
 description = "a disc released at rest in a closed box of fluid under gravity"
@@ -49,9 +49,10 @@ def _scene(tmp_path, text: str) -> str:
     return str(p)
 
 
-def _start(tmp_path, density: float, integrator: str = "euler", cells: int = 32) -> float:
+def _start(tmp_path, density: float, integrator: str = "euler", cells: int = 32, dt: str = "2.5e-4") -> float:
     """The disc's mean acceleration over its first 0.02 s (its centre of mass's velocity over t)."""
     text = SETTLE.replace("density = 2.0", f"density = {density}").replace("cells = [32, 32]", f"cells = [{cells}, {cells}]")
+    text = text.replace("dt = 2.5e-4", f"dt = {dt}")
     text = text.replace('load = "adjoint"', f'load = "adjoint"\nintegrator = "{integrator}"')
     if cells != 32:
         text = text.replace("refinements = 3", "refinements = 4")
@@ -86,13 +87,27 @@ def test_the_midpoint_integrator_takes_the_inertia_the_same_way(tmp_path):
     assert _start(tmp_path, 2.0, "midpoint") == pytest.approx(_start(tmp_path, 2.0, "euler"), rel=0.01)
 
 
+def test_the_semi_implicit_step_takes_the_inertia_the_same_way_for_every_density(tmp_path):
+    # its prediction carries the inertia (the local mobility has no added mass), and the
+    # correction after the fluid step makes the inertia and the elastic force those of the motion
+    # made; measured 0.4%, 0.05% and 0.07% from forward Euler's start
+    for rho in (2.0, 10.0, 0.5):
+        assert _start(tmp_path, rho, "semi_implicit") == pytest.approx(_start(tmp_path, rho, "euler"), rel=0.01), rho
+
+
+def test_the_semi_implicit_step_carries_a_dense_body_at_steps_where_forward_euler_inverts_it(tmp_path):
+    a = _start(tmp_path, 2.0, "semi_implicit")
+    for dt in ("1.0e-3", "2.0e-3"):  # 4 and 8 times the scene's step; measured -0.2440 and -0.2438 against -0.2442
+        assert _start(tmp_path, 2.0, "semi_implicit", dt=dt) == pytest.approx(a, rel=0.005), dt
+    with pytest.raises(SimulationError, match="inverted element"):
+        _start(tmp_path, 2.0, "euler", dt="1.0e-3")
+
+
 def test_a_neutrally_buoyant_body_builds_no_inertia_and_gravity_needs_it(tmp_path):
     sim = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("density = 2.0", "density = 1.0")))
     assert sim.fsi.implicit is None  # nothing to solve
     with pytest.raises(SceneError, match="'gravity' acts on the bodies' excess mass"):
         afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace('"inertia", ', "")))
-    with pytest.raises(SceneError, match="semi_implicit's Lagrangian prediction does not take it"):
-        afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace('load = "adjoint"', 'load = "adjoint"\nintegrator = "semi_implicit"')))
     with pytest.raises(SceneError, match=r"solid\.density must be a finite number > 0"):
         afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("density = 2.0", "density = -2.0")))
 
@@ -113,6 +128,24 @@ def test_a_resumed_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path)
     moved = np.abs(whole.fsi.X - whole.solid.X).max()
     print(f"resumed against whole: {np.abs(resumed.fsi.X - whole.fsi.X).max() / moved:.2e} of the motion")
     assert moved > 1e-7 and np.abs(resumed.fsi.X - whole.fsi.X).max() <= 1e-6 * moved  # measured 3.4e-10
+
+
+def test_a_resumed_semi_implicit_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path):
+    # its state carries the last step's correction of the prediction (the next step's first guess)
+    text = SETTLE.replace('load = "adjoint"', 'load = "adjoint"\nintegrator = "semi_implicit"').replace("dt = 2.5e-4", "dt = 1.0e-3")
+    whole = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    whole.run()
+    half = afsi.Simulation.from_scene(_scene(tmp_path, text.replace("end = 0.02", "end = 0.01")))
+    half.run()
+    path = str(tmp_path / "c.npz")
+    half.save(path)
+    resumed = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    resumed.restore(dict(np.load(path)))
+    resumed.run()
+    moved = np.abs(whole.fsi.X - whole.solid.X).max()
+    print(f"resumed against whole: {np.abs(resumed.fsi.X - whole.fsi.X).max() / moved:.2e} of the motion")
+    # (not to the bit: the Lagrangian solve's first guess, its last solution, is not kept; measured 1.5e-11)
+    assert moved > 1e-7 and np.abs(resumed.fsi.X - whole.fsi.X).max() <= 1e-9 * moved
 
 
 def test_a_density_without_the_inertia_effect_is_not_built_and_the_plan_says_so(tmp_path):

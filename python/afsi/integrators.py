@@ -59,16 +59,19 @@ class Integrator:
         fsi.fluid.step(body_force=load if external is None else load + external)
 
     @staticmethod
-    def _implicit_forces(fsi, positions: FloatArray, weight: float = 1.0, offset: FloatArray | None = None, where: str = "") -> float:
+    def _implicit_forces(
+        fsi, positions: FloatArray, weight: float = 1.0, offset: FloatArray | None = None, where: str = "", tangent: tuple | None = None
+    ) -> float:
         """The implicit nodal forces (:class:`ImplicitNodes`: the held nodes' constraint, the
         bodies' excess inertia), after the fluid step: the nodes move by ``dt (weight
         S*(u^{n+1}) + offset)`` with ``S*`` the interpolation at ``positions`` (where the step
-        spread its forces). Books its time as ``"implicit forces"`` and returns it (the caller's
-        phase leaves it out)."""
+        spread its forces); ``tangent``: the massive nodes' elastic tangent and linearization
+        (:meth:`ImplicitNodes.enforce`). Books its time as ``"implicit forces"`` and returns it
+        (the caller's phase leaves it out)."""
         if fsi.implicit is None:
             return 0.0
         t0 = time.perf_counter()
-        fsi.implicit.enforce(fsi, positions, weight, offset, where)
+        fsi.implicit.enforce(fsi, positions, weight, offset, where, tangent)
         spent = time.perf_counter() - t0
         fsi.timers["implicit forces"] = fsi.timers.get("implicit forces", 0.0) + spent
         return spent
@@ -152,6 +155,16 @@ class SemiImplicit(Integrator):
     Per step: one force, one tangent, the Lagrangian solve over the solid's ``dim * n`` unknowns
     (:meth:`_solve`: matrix-free GMRES, a few sparse products an iteration), one fluid solve (as
     forward Euler), two interpolations and one spread.
+
+    A body denser or lighter than the fluid (excess masses ``m``, :class:`ImplicitNodes`) adds its
+    inertia and weight ``m (g - (dX / dt - V^n) / dt)`` to the force at the new positions: in the
+    prediction ``K`` becomes ``K + m / dt^2`` and ``F0`` gains ``m (g + V^n / dt)``. The local
+    mobility has no added mass, so the predicted motion is too large for a heavy body; after the
+    fluid step :class:`ImplicitNodes` corrects the force its nodes spread to the motion made
+    (``dX = dt S* u^{n+1}``), the inertia's and the linearized elastic force's ``-K (dX - dX_pred)``
+    both, each iteration one fluid response: the step is then the implicit one it stands for (a
+    disc twice as dense as the fluid starts to sink as under forward Euler at eight times the
+    step that inverts forward Euler's, tests/test_inertia.py).
     """
 
     name = "semi_implicit"
@@ -293,7 +306,17 @@ class SemiImplicit(Integrator):
         R = ib.response_operator()
         c = self.mobility_scale * dt / f.rho  # M0 = c R
         formed = R.matrix if d == 2 else None  # in 3D the formed product is nearly dense
-        b = dt * U0.ravel() + dt * c * R.apply(F0).ravel()
+        imp = fsi.implicit
+        massive = imp is not None and imp.massive.size > 0
+        Kx = K
+        if massive:  # the excess inertia m (g - (dX / dt - V^n) / dt) enters the prediction implicitly
+            mass = np.zeros(m)
+            mass[imp.massive] = imp.masses
+            g = np.zeros(d) if imp.gravity is None else imp.gravity
+            Kx = (K + sp.diags(np.repeat(mass, d) / dt**2)).tocsr()
+            b = dt * U0.ravel() + dt * c * R.apply(F0 + mass[:, None] * (g + fsi.velocity / dt)).ravel()
+        else:
+            b = dt * U0.ravel() + dt * c * R.apply(F0).ravel()
         free = None
         if fsi.held is not None:  # the exactly held nodes' displacement is their target's
             rows = fsi.held
@@ -307,16 +330,25 @@ class SemiImplicit(Integrator):
             b = b.reshape(m, d)
             b[H], b[pinned] = target[H] - X0[H], target[pinned] - X0[pinned]
             b = b.ravel()
-        dX = self._solve(R, K, dt * c, b, d, where, formed, free)
+        dX = self._solve(R, Kx, dt * c, b, d, where, formed, free)
         if not np.all(np.isfinite(dX)):
             raise SimulationError(f"fsi: the semi-implicit system over the solid's nodes is singular {where}")
-        F = fsi.unpinned(F0 - (K @ dX).reshape(m, d))
+        F = F0 - (K @ dX).reshape(m, d)
+        tangent = None
+        if massive:  # the predicted inertia spread; corrected to the motion made after the fluid step
+            E = imp.massive
+            Dx = dX.reshape(m, d)
+            fsi.inertia[E] = imp.masses[:, None] * (g - (Dx[E] / dt - fsi.velocity[E]) / dt)
+            F += fsi.inertia
+            dofs = (E[:, None] * d + np.arange(d)).ravel()
+            tangent = (K[dofs][:, dofs].tocsr(), Dx[E])
+        F = fsi.unpinned(F)
         t3 = clock()
         load_vector = ib.solid_to_fluid(F)
         fsi.spread = (F, X0)
         t4 = clock()
         self._fluid_step(fsi, load_vector, external)
-        solved = self._implicit_forces(fsi, X0, where=where)
+        solved = self._implicit_forces(fsi, X0, where=where, tangent=tangent)
         t5 = clock()
         fsi.X = X0 + dt * ib.fluid_to_solid(f.u)
         t6 = clock()
@@ -352,11 +384,20 @@ class ImplicitNodes:
     marker ends a step farther than ``tolerance`` spacings from its target) and, where that is
     less, ``rtol`` of the markers' force in the local mobility's measure (``rho / (dt R_AA)``
     times the velocity: a small step's force would otherwise be loose), the mass rows scaled so
-    that theirs is at most ``inertia_rtol`` of the inertia and weight they spread. The fluid's responses of the Krylov vectors are kept, so the
-    converged correction costs no further solve; the step's velocity, pressure, spread forces,
-    the multipliers and the inertia take it (and the next step starts from them: a step that
-    changes little needs one or two iterations). A step that does not converge in
-    ``max_iterations`` is a :class:`afsi.errors.SimulationError`.
+    that theirs is at most ``inertia_rtol`` of the inertia and weight they spread. The fluid's
+    responses of the Krylov vectors are kept, so the converged correction costs no further
+    solve; the step's velocity, pressure, spread forces, the multipliers and the inertia take it.
+    The next step spreads them as its first guess, extrapolated linearly in time where that
+    would have guessed this step's better (:meth:`_guess`: a ramped inflow's hold takes half the
+    fluid responses; a step that changes little needs one or two). A step that does not converge
+    in ``max_iterations`` is a :class:`afsi.errors.SimulationError`.
+
+    Under :class:`SemiImplicit` the mass rows also take the change of the linearized elastic
+    force with the motion, ``-K (dt U - dX_pred)`` (the ``tangent`` of :meth:`enforce`): ``(dt / m)
+    f + (I + T) dU = r`` with ``T = dt^2 / m K``, solved as ``(I + T)^-1 (dt / m) f + dU = (I +
+    T)^-1 r`` (one sparse solve with the solid's ``I + T`` an iteration), preconditioned as above
+    with ``(I + T)`` on the mass rows' local mobility: the preconditioned operator is then the
+    fluid's response over the local mobility's again.
 
     The spreading and interpolation of the iterations go through a coupling of these nodes alone
     (:meth:`_coupling`). Held bodies do not move: their preconditioner is made once (at the
@@ -377,6 +418,8 @@ class ImplicitNodes:
     rtol = 1e-4
     #: lattice spacings the nodes may move before the preconditioner is made again
     refresh = 0.25
+    #: whether a step's first guess may be the forces extrapolated in time (:meth:`_guess`)
+    extrapolate = True
 
     def __init__(self, held, masses: FloatArray | None = None, gravity: FloatArray | None = None) -> None:
         self.held = held  # :class:`afsi.bodies.HeldRows` or None
@@ -393,11 +436,19 @@ class ImplicitNodes:
         self._lu: tuple[FloatArray, Any] | None = None  # (the points it was made at, the LU)
         self._mobility = 0.0
         self._ib: Any = None  # the coupling of these nodes alone (:meth:`_coupling`)
+        #: the change over the last step of the forces these rows ended it with, and how far the
+        #: guess they spread in the next one is ahead of them (:meth:`_guess`), ``(rows, d)``
+        #: each (None: no step yet); part of the state to resume from
+        self.trend: FloatArray | None = None
+        self.ahead: FloatArray | None = None
 
-    def _preconditioner(self, ib, points: FloatArray, weight: float, dt: float, rho: float):
+    def _preconditioner(self, ib, points: FloatArray, weight: float, dt: float, rho: float, T: sp.csr_matrix | None = None):
         """The preconditioner's solve, made again where the nodes moved more than ``refresh``
         lattice spacings since it was made (or the step changed): it is an approximation either
-        way, and its factorization costs more than the solve where bodies move."""
+        way, and its factorization costs more than the solve where bodies move. With the mass
+        rows' elastic tangent ``T`` (in their units) it couples the components: made each step,
+        over the vector unknowns, the mass rows' ``(I + T)^-1 (dt / m) f + M f`` (``M`` the local
+        mobility) solved as ``(dt / m) f + (I + T) M f`` with ``(I + T)`` times their right-hand side."""
         key = np.concatenate([points.ravel(), [weight, dt]])
         h = float(min(ib.grid.spacing))
         made = None if self._lu is None else self._lu[0]
@@ -407,14 +458,28 @@ class ImplicitNodes:
             or not np.array_equal(made[-2:], key[-2:])
             or float(np.abs(made[:-2] - key[:-2]).max(initial=0.0)) > self.refresh * h
         )
-        if stale or self._lu is None:
+        if stale or self._lu is None or T is not None:
             R = response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses())
             k = self._k
             scale = weight * dt / rho
             diagonal = np.concatenate([self.regularization * R.diagonal()[:k] * scale, dt / self.masses])
-            P = scale * R + sp.diags(diagonal)
-            self._lu = (key, spla.splu(P.tocsc()))
             self._mobility = float(R.diagonal()[:k].mean()) if k else 0.0  # R_AA, the markers' mean
+            if T is None:
+                self._lu = (key, spla.splu((scale * R + sp.diags(diagonal)).tocsc()))
+            else:
+                d = points.shape[1]
+                M = _vector_operator(scale * R, d)
+                lower = sp.vstack([sp.csr_matrix((k * d, M.shape[1])), T @ M[k * d :]])
+                P = (M + sp.diags(np.repeat(diagonal, d)) + lower).tocsc()
+                lu_vec, IT = spla.splu(P), (sp.identity(T.shape[0], format="csr") + T).tocsr()
+                self._lu = None  # (made again next step: the tangent changes)
+
+                def solve(z: FloatArray) -> FloatArray:
+                    y = z.ravel().copy()
+                    y[k * d :] = IT @ y[k * d :]
+                    return lu_vec.solve(y).reshape(z.shape)
+
+                return solve
         lu = self._lu[1]
         return lambda z: lu.solve(z)
 
@@ -425,13 +490,29 @@ class ImplicitNodes:
             self._ib = fsi.fluid.spaces.coupling(fsi.ib.kernel, fsi.ib.load)
         return self._ib
 
-    def enforce(self, fsi, positions: FloatArray, weight: float, offset: FloatArray | None, where: str) -> None:
+    def enforce(
+        self,
+        fsi,
+        positions: FloatArray,
+        weight: float,
+        offset: FloatArray | None,
+        where: str,
+        tangent: tuple[sp.csr_matrix, FloatArray] | None = None,
+    ) -> None:
+        """Solves this step's implicit forces (see the class) and adds them to the fluid's step,
+        the multipliers, the inertia and the spread forces. ``tangent``: ``(K, dX)``, the elastic
+        tangent ``K = -dF/dX`` of the massive nodes among themselves (node-major, ``(dim e, dim
+        e)`` over the mass rows) and the displacement ``dX`` ``(e, dim)`` their spread elastic
+        force was linearized at (:class:`SemiImplicit`): their rows then take the elastic force's
+        change with the motion too, ``-K (dt U - dX)``."""
         f, P, k = fsi.fluid, self.rows, self._k
         dt, d = f.dt, positions.shape[1]
         ib = self._coupling(fsi)
         U = weight * ib.fluid_to_solid(f.u, positions[P])
         if offset is not None:
             U += offset[P]
+        # the elastic tangent of the mass rows in their units (velocity): dt^2 / m K
+        T = None if tangent is None or P.size == k else (sp.diags(np.repeat(dt * dt / self.masses, d)) @ tangent[0]).tocsr()
         r = np.empty((P.size, d))
         points = positions[P].copy()
         if k:  # (the fluid step is made: f.t is t^{n+1})
@@ -443,7 +524,16 @@ class ImplicitNodes:
             g = 0.0 if self.gravity is None else self.gravity
             wanted = m * (g - (U[k:] - fsi.velocity[P[k:]]) / dt)
             r[k:] = (wanted - fsi.inertia[P[k:]]) * dt / m
-        solve = self._preconditioner(ib, points, weight, dt, f.rho)
+            if T is not None and tangent is not None:  # the elastic force at the motion made, less the one spread
+                r[k:] -= (T @ (dt * U[k:] - tangent[1]).ravel() / dt).reshape(-1, d)
+        # with the tangent the mass rows read (dt / m) f + (I + T) dU = r; solved as
+        # (I + T)^-1 (dt / m) f + dU = (I + T)^-1 r, whose preconditioned operator is the fluid's
+        # response over the local mobility's, as without it (the other form is that similarly
+        # transformed by the ill-conditioned I + T, which GMRES takes several times longer on)
+        stiff = None if T is None else spla.splu((sp.identity(T.shape[0], format="csc") + T).tocsc())
+        if stiff is not None:
+            r[k:] = stiff.solve(r[k:].ravel()).reshape(-1, d)
+        solve = self._preconditioner(ib, points, weight, dt, f.rho, T)
         placed = self.tol * float(min(ib.grid.spacing)) / dt
         atol = placed
         if k:  # and the markers' force to rtol: its error is about rho / (dt R_AA) times the velocity's
@@ -458,7 +548,7 @@ class ImplicitNodes:
         r *= scale
         r_flat: FloatArray = r.ravel()
         inverse = np.concatenate([np.zeros(k), dt / self.masses])[:, None]  # D / C
-        total = np.zeros((P.size, d))
+        total, moved = np.zeros((P.size, d)), np.zeros((P.size, d))  # the forces, and the velocity they add
         du_total, dp_total = np.zeros_like(f.u), np.zeros_like(f.p)
         count = 0
         beta = float(np.linalg.norm(r_flat))
@@ -468,18 +558,23 @@ class ImplicitNodes:
                     f"fsi: the implicit nodal forces (held nodes' constraint, bodies' inertia) did not converge {where}: velocity residual "
                     f"{beta:.3e} after {count} fluid responses (tolerance {atol:.3e}: {self.tol:g} lattice spacings a step); a smaller time.dt"
                 )
-            basis, forces, dus, dps, ws = [r_flat / beta], [], [], [], []
+            basis, forces, dus, dps, ws, vs = [r_flat / beta], [], [], [], [], []
             Hm = np.zeros((self.restart + 1, self.restart))
             y: FloatArray = np.zeros(0)
             for j in range(self.restart):
                 z = solve(basis[j].reshape(-1, d))
                 du, dp = f.response(ib.solid_to_fluid(z))
-                w = (scale * (inverse * z + weight * ib.fluid_to_solid(du))).ravel()
+                dU = weight * ib.fluid_to_solid(du)
+                w = inverse * z
+                if stiff is not None:
+                    w[k:] = stiff.solve(w[k:].ravel()).reshape(-1, d)
+                w = (scale * (w + dU)).ravel()
                 count += 1
                 forces.append(z)
                 dus.append(du)
                 dps.append(dp)
                 ws.append(w)
+                vs.append(dU)
                 v = w.copy()
                 for i in range(j + 1):  # modified Gram-Schmidt
                     Hm[i, j] = float(basis[i] @ v)
@@ -494,6 +589,7 @@ class ImplicitNodes:
                 basis.append(v / Hm[j + 1, j])
             for i, yi in enumerate(y):
                 total += yi * forces[i]
+                moved += yi * vs[i]
                 du_total += yi * dus[i]
                 dp_total += yi * dps[i]
                 r_flat = r_flat - yi * ws[i]
@@ -503,13 +599,39 @@ class ImplicitNodes:
         self.largest = max(self.largest, count)
         if count:
             f.add_response(du_total, dp_total)
-            if k:
-                self.held.add_multiplier(total[:k])
-            fsi.inertia[P[k:]] += total[k:]
             if fsi.spread is not None:
                 spread = fsi.spread[0].copy()
                 spread[P] += total
                 fsi.spread = (spread, fsi.spread[1])
+        ahead = self._guess(total, T is None)
+        if k:
+            self.held.add_multiplier(total[:k] + ahead[:k])
+        if T is None:
+            fsi.inertia[P[k:]] += total[k:] + ahead[k:]
+        elif P.size > k:  # the inertia of the motion made (the next step predicts its own)
+            fsi.inertia[P[k:]] = m * (g - (U[k:] + moved[k:] - fsi.velocity[P[k:]]) / dt)
+
+    def _guess(self, total: FloatArray, masses: bool = True) -> FloatArray:
+        """The next step's first guess, ahead of the forces this step ends with (their change over
+        this step ``change``, from the guess it spread and its correction ``total``): by ``change``
+        again (a linear extrapolation in time) where that would have guessed this step's forces
+        better than the last step's forces did, else by nothing; the markers' rows and the mass
+        rows each decided on their own. (A smooth load, as a ramped inflow or an oscillating
+        flag's inertia, is guessed far better by the extrapolation; forces that change by no more
+        than the solve's tolerance a step, as a held cylinder's in a steady stream, are not.)
+
+        ``masses`` False: the step predicts the mass rows' forces itself (:class:`SemiImplicit`);
+        they are not guessed ahead (carrying the correction its prediction needed over to the
+        next step, measured on the Turek and Hron flag, took 30% fewer fluid responses at dt
+        1.5e-4 and 12% more at 1.2e-3: the prediction's error changes sign from step to step)."""
+        change = total + self.ahead if self.ahead is not None else total.copy()
+        ahead = np.zeros_like(change)
+        if self.extrapolate and self.trend is not None and self.trend.shape == change.shape:
+            for rows in (slice(0, self._k), slice(self._k, None) if masses else slice(0, 0)):
+                if np.linalg.norm(change[rows] - self.trend[rows]) < np.linalg.norm(change[rows]):
+                    ahead[rows] = change[rows]
+        self.trend, self.ahead = change, ahead
+        return ahead
 
 
 def _vector_operator(G: sp.csr_matrix, d: int) -> sp.csr_matrix:

@@ -712,11 +712,6 @@ def fsi(ctx: Context, fluid, s, load_in_time: bool):
     else:
         check_inside_box(np.asarray(coupled.X), fluid, "solid.mesh" + (" (placed by solid.initial)" if start is not None else ""))
     if "inertia" in ctx.effects:
-        if coupled.integrator == "semi_implicit":
-            raise SceneError(
-                "coupling.integrator: a body's inertia (the effect 'inertia') is solved after the fluid step of the explicit integrators "
-                "(euler, midpoint); semi_implicit's Lagrangian prediction does not take it: choose euler or midpoint"
-            )
         _excess_mass(ctx, coupled, s, fluid)
     elif "gravity" in ctx.effects:
         raise SceneError("effects: 'gravity' acts on the bodies' excess mass over the fluid's: list 'inertia' and give a body its density")

@@ -177,6 +177,8 @@ class Simulation:
                 st["held_multiplier"] = self.fsi.held.multiplier().copy()
             if self.fsi.implicit is not None and self.fsi.implicit.massive.size:  # the excess inertia's state
                 st["node_velocity"], st["node_inertia"] = self.fsi.velocity, self.fsi.inertia.copy()
+            if self.fsi.implicit is not None and self.fsi.implicit.trend is not None:  # its first guess's
+                st["implicit_trend"], st["implicit_ahead"] = self.fsi.implicit.trend.copy(), self.fsi.implicit.ahead.copy()
         elif self.solid is not None:
             st["solid_u"] = self.solid.u
         if self.forces:
@@ -211,6 +213,10 @@ class Simulation:
             if "node_velocity" in st:
                 self.fsi.velocity = np.array(st["node_velocity"], dtype=float)
                 self.fsi.inertia = np.array(st["node_inertia"], dtype=float)
+            if self.fsi.implicit is not None:  # (a checkpoint from before the guess was kept: none)
+                trend, ahead = st.get("implicit_trend"), st.get("implicit_ahead")
+                self.fsi.implicit.trend = None if trend is None else np.array(trend, dtype=float)
+                self.fsi.implicit.ahead = None if ahead is None else np.array(ahead, dtype=float)
         elif self.solid is not None and "solid_u" in st:
             self.solid.u = np.array(st["solid_u"], dtype=float)
         if self.forces and "forces_rows" in st:  # a checkpoint's record of the forces
