@@ -113,7 +113,7 @@ bench-python: develop
 # Accuracy against cost: the built-in studies (afsi.accuracy.STUDIES) into docs/accuracy/NAME/
 # (accuracy.csv, accuracy.json, accuracy.png), then docs/accuracy.md from their JSON. About 80-90
 # minutes on a 2-core machine; one study: `afsi accuracy --study NAME --out DIR`.
-ACCURACY_STUDIES := taylor_green land_ventricle land_ventricle_active ellipse_relaxation valve_tip valve_integrators cylinder_2d1 cylinder_2d1_hold cylinder_2d2 turek_hron_fsi1
+ACCURACY_STUDIES := taylor_green land_ventricle land_ventricle_active ellipse_relaxation valve_tip valve_integrators cylinder_2d1 cylinder_2d1_hold cylinder_2d2 turek_hron_fsi1 turek_hron_fsi2
 
 accuracy: develop
 	for s in $(ACCURACY_STUDIES); do $(VENV)/bin/afsi accuracy --study $$s --out docs/accuracy/$$s --force || exit 1; done

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -223,3 +224,28 @@ def test_forces_published_measures_the_chosen_published_values():
     assert drag_only["values"]["solid_lift_coefficient_error"] == pytest.approx(pub["lift_coefficient"]["relative_error"], rel=1e-12)
     every = accuracy.MEASURES["forces_published"](sim, {}, {})
     assert every["error"] == pytest.approx(max(p["relative_error"] for p in pub.values()), rel=1e-12)
+
+
+def test_oscillation_published_measures_a_swing_s_mean_amplitude_and_frequency():
+    # a probe swinging 0.02 +- 0.05 at 2 Hz and another at 0.5 +- 0.1, 3.8 Hz, sampled as a run
+    # records them, measured over a window that leaves out a transient
+    t = np.linspace(0.0, 6.0, 3001)
+    a = np.where(t < 1.0, 0.0, 0.02 + 0.05 * np.sin(2 * np.pi * 2.0 * t))
+    b = 0.5 + 0.1 * np.sin(2 * np.pi * 3.8 * t)
+    history = {"columns": ["a", "b"], "probes": np.column_stack([t, a, b]).tolist()}
+    swings = {"a": {"mean": 0.0, "amplitude": 0.055, "frequency": 2.0}, "b": {"amplitude": 0.1, "frequency": 4.0}}
+    spec = {"window": [2.0, 6.0], "oscillations": swings}
+    sim = SimpleNamespace(time=6.0)
+    out = accuracy.MEASURES["oscillation_published"](sim, history, spec)
+    v = out["values"]
+    assert v["a_mean"] == pytest.approx(0.02, abs=1e-4) and v["a_amplitude"] == pytest.approx(0.05, rel=1e-3)
+    assert v["a_frequency"] == pytest.approx(2.0, rel=1e-3) and v["b_frequency"] == pytest.approx(3.8, rel=1e-3)
+    # the errors: a's amplitude 9% (0.05 against 0.055) and b's frequency 5% (3.8 against 4); a's
+    # mean, 0.02 against 0, enters none
+    assert v["a_amplitude_error"] == pytest.approx(0.005 / 0.055, rel=1e-2)
+    assert out["error"] == pytest.approx(max(v["a_amplitude_error"], v["b_frequency_error"]), rel=1e-12)
+    assert "a_mean_error" not in v
+    with pytest.raises(SceneError, match="not a probe column"):
+        accuracy.MEASURES["oscillation_published"](sim, history, {"oscillations": {"c": {"amplitude": 1.0, "frequency": 1.0}}})
+    with pytest.raises(SceneError, match="give its amplitude and frequency"):
+        accuracy.MEASURES["oscillation_published"](sim, history, {"oscillations": {"a": {"mean": 1.0}}})

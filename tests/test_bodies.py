@@ -14,7 +14,7 @@ from afsi import materials, meshes
 from afsi.bodies import Bodies, Member, Penalty, RigidBody, hydrodynamic_force, part_shares
 from afsi.errors import SceneError, SimulationError
 from afsi.run import Run, guards
-from afsi.run.forces import _frequency, strouhal
+from afsi.run.forces import frequency, strouhal
 from afsi.solid import Solid
 
 # -- the penalty -------------------------------------------------------------------------------
@@ -133,9 +133,9 @@ def test_part_shares_split_each_node_and_add_up_to_one_over_parts_that_cover_the
 def test_the_frequency_of_a_sampled_sine_and_its_strouhal_number():
     t = np.linspace(0.0, 10.0, 4001)
     y = 0.3 + np.sin(2 * np.pi * 3.1 * t + 0.4)
-    assert _frequency(t, y) == pytest.approx(3.1, rel=1e-3)
+    assert frequency(t, y) == pytest.approx(3.1, rel=1e-3)
     assert strouhal(t, y, length=0.1, speed=1.0) == pytest.approx(0.31, rel=1e-3)
-    assert _frequency(t, np.exp(-t)) is None  # no oscillation: no frequency
+    assert frequency(t, np.exp(-t)) is None  # no oscillation: no frequency
 
 
 # -- scenes ------------------------------------------------------------------------------------

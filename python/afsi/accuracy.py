@@ -40,6 +40,7 @@ from afsi import references
 from afsi import scene as scenes
 from afsi.errors import SceneError, SimulationError
 from afsi.run import Progress, Simulation
+from afsi.run.forces import frequency as _frequency
 
 __all__ = ["MEASURES", "STUDIES", "REFERENCE_KINDS", "parse_sweep", "parse_sweeps", "grid", "run_sweep", "run_study", "write_markdown", "measure"]
 
@@ -269,6 +270,43 @@ def forces_published(sim, history, spec):
         raise SceneError("accuracy: forces_published needs a body with forces.published (and forces.coefficients) of accuracy.values")
     which = "published values" if chosen is None else ", ".join(chosen)
     return {"error": max(errs), "unit": f"largest relative error against the published midpoints ({which})", "values": values}
+
+
+@measure("oscillation_published")
+def oscillation_published(sim, history, spec):
+    """Recorded probe columns' periodic swing over t in ``accuracy.window`` against published ones:
+    ``accuracy.oscillations = {column = {mean = ..., amplitude = ..., frequency = ...}}`` (a
+    benchmark's ``mean +- amplitude [frequency]``). Ours: the mean ``(max + min) / 2``, the amplitude
+    ``(max - min) / 2`` and the frequency from the upward crossings of the mean (a Schmitt trigger,
+    :func:`afsi.run.forces.frequency`). Error: the largest relative error of an amplitude or a
+    frequency (a mean near zero has no relative error worth the name: it is a value only)."""
+    rows = np.asarray(history.get("probes", []), dtype=float)
+    cols = history.get("columns", [])
+    published = spec.get("oscillations")
+    if not isinstance(published, dict) or not published:
+        raise SceneError("accuracy.oscillations: give {probe column = {mean = ..., amplitude = ..., frequency = ...}}")
+    if rows.ndim != 2 or len(rows) < 4:
+        raise SceneError("accuracy: oscillation_published needs probes recorded during the run (the scene's probes)")
+    lo, hi = spec.get("window", [0.0, float(sim.time)])
+    mine = (rows[:, 0] >= lo) & (rows[:, 0] <= hi)
+    errs, values = [], {}
+    for col, ref in published.items():
+        if col not in cols:
+            raise SceneError(f"accuracy.oscillations: {col!r} is not a probe column; the scene's: {', '.join(cols)}")
+        if not isinstance(ref, dict) or not {"amplitude", "frequency"} <= set(ref):
+            raise SceneError(f"accuracy.oscillations.{col}: give its amplitude and frequency (and mean)")
+        t, y = rows[mine, 0], rows[mine, 1 + cols.index(col)]
+        if t.size < 4:
+            raise SceneError(f"accuracy.oscillations: no probes in the window t in [{lo}, {hi}]")
+        swing = _frequency(t, y)
+        ours = {"mean": float(0.5 * (y.max() + y.min())), "amplitude": float(0.5 * (y.max() - y.min())), "frequency": swing}
+        for k, v in ours.items():
+            values[f"{col}_{k}"] = float("nan") if v is None else v
+            if k != "mean" and k in ref:
+                e = float("nan") if v is None else abs(v - float(ref[k])) / abs(float(ref[k]))
+                values[f"{col}_{k}_error"] = e
+                errs.append(e)
+    return {"error": max(errs), "unit": "largest relative error of the swings' amplitudes and frequencies", "values": values}
 
 
 @measure("values_published")
@@ -772,6 +810,30 @@ STUDIES: dict[str, dict[str, Any]] = {
                 "solids.flag.mesh.cells": [[35, 2], [70, 4]],
                 "solids.flag.mesh.subdomains.root": ["x < 0.259", "x < 0.254"],
                 "together": ["fluid.cells", "solids.cylinder.mesh.refinements", "solids.flag.mesh.cells", "solids.flag.mesh.subdomains.root"],
+            },
+        ],
+    },
+    "turek_hron_fsi2": {
+        "scene": "turek_hron_fsi2",
+        "about": "Turek and Hron's FSI2 (the flag ten times as dense as the fluid behind the held cylinder, Re 100): the tip's "
+        "periodic swing over t in [17, 22] (amplitude and frequency of ux and uy) against the published ones, on 62 x 10 and "
+        "125 x 20 cells (the cylinder's and the flag's meshes with them, the root the flag's first column of elements)",
+        "note": "Forward Euler at dt 3e-4 and 1.5e-4, below the flag's explicit elastic limit on each lattice; the flag's "
+        "inertia is solved with the fluid's response each step. On 62 x 10 cells the flag is one lattice spacing thick.",
+        "sweeps": [
+            {
+                "fluid.cells": [[62, 10], [125, 20]],
+                "solids.cylinder.mesh.refinements": [2, 3],
+                "solids.flag.mesh.cells": [[17, 1], [35, 2]],
+                "solids.flag.mesh.subdomains.root": ["x < 0.27", "x < 0.259"],
+                "time.dt": [3.0e-4, 1.5e-4],
+                "together": [
+                    "fluid.cells",
+                    "solids.cylinder.mesh.refinements",
+                    "solids.flag.mesh.cells",
+                    "solids.flag.mesh.subdomains.root",
+                    "time.dt",
+                ],
             },
         ],
     },

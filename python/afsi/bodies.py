@@ -196,8 +196,9 @@ class Constraint(Hold):
     fluid's velocity interpolated at them carry them to their targets in each step (the
     integrators solve for it, :class:`afsi.integrators.ImplicitNodes`), to ``tolerance`` (the largest
     distance from the target a step may leave, in lattice spacings). No stiffness, no step limit
-    of its own. :meth:`force` is the last step's multiplier (the next step's first guess), zero
-    off the held nodes; its tangent is zero (the multiplier is not a function of the positions)."""
+    of its own. :meth:`force` is the next step's first guess of the multiplier (the last step's,
+    extrapolated in time where that guesses better: :meth:`afsi.integrators.ImplicitNodes._guess`),
+    zero off the held nodes; its tangent is zero (the multiplier is not a function of the positions)."""
 
     def __init__(
         self,
@@ -217,7 +218,7 @@ class Constraint(Hold):
         self.tolerance, self.retract = tolerance, retract
         self.retracted_by = 0.0  # how far its surface was moved inward (once: :meth:`retracted`)
         n = self.X.shape[0]
-        self.multiplier: FloatArray = np.zeros((n, self.dim))  # the last step's force on the nodes
+        self.multiplier: FloatArray = np.zeros((n, self.dim))  # the next step's first guess of the force on the nodes
         self._K = sp.csr_matrix((n * self.dim, n * self.dim))
 
     def force(self, chi: FloatArray, t: float) -> FloatArray:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from afsi import Simulation
+from afsi.integrators import ImplicitNodes
 
 STEPS = 200
 CASES = {
@@ -66,9 +67,7 @@ def test_a_run_resumes_on_the_other_back_end(tmp_path):
     assert np.abs(a["X"] - b["X"]).max() <= 1e-12
 
 
-def test_backends_agree_on_the_exact_hold_of_a_cylinder():
-    # the constraint's iterations run on each back end's fluid responses: the same forces, the
-    # same markers' positions and the same flow after 200 steps
+def _held_cylinder_on_both_backends():
     over = {"fluid.cells": [55, 10], "solid.mesh.refinements": 3, "time.end": STEPS * 0.004}
     runs = {}
     for backend in ("skfem", "dolfinx"):
@@ -76,8 +75,27 @@ def test_backends_agree_on_the_exact_hold_of_a_cylinder():
         summary = sim.run()
         assert sim.step_count == STEPS
         runs[backend] = (summary["forces"]["solid"], sim.fsi.X.copy(), sim.fluid.spaces.to_lattice(sim.fluid.u))
-    (fs, Xs, us), (fd, Xd, ud) = runs["skfem"], runs["dolfinx"]
+    return runs["skfem"], runs["dolfinx"]
+
+
+def test_backends_agree_on_the_exact_hold_of_a_cylinder(monkeypatch):
+    # the constraint's iterations run on each back end's fluid responses: from the same first
+    # guesses (the last step's forces), the same forces, the same markers' positions and the same
+    # flow after 200 steps, to round-off
+    monkeypatch.setattr(ImplicitNodes, "extrapolate", False)
+    (fs, Xs, us), (fd, Xd, ud) = _held_cylinder_on_both_backends()
     assert fd["drag_coefficient"]["last"] == pytest.approx(fs["drag_coefficient"]["last"], rel=1e-8)
     assert fd["lift_coefficient"]["last"] == pytest.approx(fs["lift_coefficient"]["last"], rel=1e-6, abs=1e-10)
     assert np.abs(Xd - Xs).max() <= 1e-9
     assert np.abs(ud - us).max() <= 1e-8 * np.abs(us).max()
+
+
+def test_backends_agree_on_the_exact_hold_to_its_tolerance_with_the_guess_extrapolated():
+    # each step's choice of first guess (extrapolated or not) compares two norms that round-off
+    # can tip differently on the two back ends; the forces then differ by no more than the
+    # solve's tolerance (the markers' force to 1e-4): measured drag 3.6e-5, lift 8e-5, flow 1.2e-5
+    (fs, Xs, us), (fd, Xd, ud) = _held_cylinder_on_both_backends()
+    assert fd["drag_coefficient"]["last"] == pytest.approx(fs["drag_coefficient"]["last"], rel=2e-4)
+    assert fd["lift_coefficient"]["last"] == pytest.approx(fs["lift_coefficient"]["last"], rel=5e-4)
+    assert np.abs(Xd - Xs).max() <= 1e-3 * 2.2 / 110  # the tolerance: 1e-3 lattice spacings
+    assert np.abs(ud - us).max() <= 1e-4 * np.abs(us).max()

@@ -39,7 +39,7 @@ import numpy as np
 from afsi.bodies import Bodies, hydrodynamic_force, part_shares
 from afsi.errors import SceneError
 
-__all__ = ["PUBLISHED", "BodyForces", "strouhal"]
+__all__ = ["PUBLISHED", "BodyForces", "frequency", "strouhal"]
 
 PUBLISHED = {
     "drag_coefficient": "the last drag coefficient",
@@ -246,7 +246,7 @@ class BodyForces:
                     body.setdefault("parts", {}).setdefault(part, {})[short] = values
             if r.scale is not None:
                 lift = cols["lift_coefficient"]
-                f = _frequency(t[second_half], lift[second_half])
+                f = frequency(t[second_half], lift[second_half])
                 body["lift_frequency"] = f
                 body["strouhal"] = None if f is None else f * r.length / r.speed
                 measured = {
@@ -270,7 +270,7 @@ class BodyForces:
         return out
 
 
-def _frequency(t: np.ndarray, y: np.ndarray) -> float | None:
+def frequency(t: np.ndarray, y: np.ndarray) -> float | None:
     """The frequency of the periodic signal ``y(t)``: from its upward crossings of its mean
     (linearly interpolated), None with fewer than three. A crossing counts once the signal has
     been below the mean by a quarter of its standard deviation since the last one (a Schmitt
@@ -294,5 +294,5 @@ def _frequency(t: np.ndarray, y: np.ndarray) -> float | None:
 
 def strouhal(t: np.ndarray, lift: np.ndarray, length: float, speed: float) -> float | None:
     """``f L / U`` of the lift series (see :class:`BodyForces`), over all of it."""
-    f = _frequency(np.asarray(t, dtype=float), np.asarray(lift, dtype=float))
+    f = frequency(np.asarray(t, dtype=float), np.asarray(lift, dtype=float))
     return None if f is None else f * length / speed
