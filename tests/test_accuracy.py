@@ -157,6 +157,8 @@ def test_builtin_studies_name_scenes_with_an_accuracy_table():
         sc = resolve(st["scene"], st.get("overrides"))
         assert sc["accuracy"]["measure"] in accuracy.MEASURES, name
         assert sc["accuracy"]["reference"] in accuracy.REFERENCE_KINDS, name
+        if sc["accuracy"]["measure"] in ("probe_curves", "oscillation_published"):  # measured on the recorded probes
+            assert sc["accuracy"].get("probe_every", 0) > 0 and sc.get("probes"), name
         for g in st["sweeps"] if isinstance(st["sweeps"], list) else [st["sweeps"]]:
             keys = {k: v for k, v in g.items() if k != accuracy.TOGETHER}
             for point in accuracy.grid(keys, g.get(accuracy.TOGETHER, ())):

@@ -225,7 +225,7 @@ def probe_curves(sim, history, spec):
     if not isinstance(curves, dict) or not curves:
         raise SceneError("accuracy.curves: give {probe column = reference source}")
     if rows.ndim != 2 or len(rows) < 2:
-        raise SceneError("accuracy: probe_curves needs probes recorded during the run (the scene's probes)")
+        raise SceneError("accuracy: probe_curves needs probes recorded during the run (the scene's probes, every accuracy.probe_every steps)")
     end = float(sim.time)
     lo, hi = spec.get("window", [0.0, end])
     errs, values = [], {}
@@ -286,7 +286,9 @@ def oscillation_published(sim, history, spec):
     if not isinstance(published, dict) or not published:
         raise SceneError("accuracy.oscillations: give {probe column = {mean = ..., amplitude = ..., frequency = ...}}")
     if rows.ndim != 2 or len(rows) < 4:
-        raise SceneError("accuracy: oscillation_published needs probes recorded during the run (the scene's probes)")
+        raise SceneError(
+            "accuracy: oscillation_published needs probes recorded during the run (the scene's probes, every accuracy.probe_every steps)"
+        )
     lo, hi = spec.get("window", [0.0, float(sim.time)])
     mine = (rows[:, 0] >= lo) & (rows[:, 0] <= hi)
     errs, values = [], {}
