@@ -821,7 +821,10 @@ STUDIES: dict[str, dict[str, Any]] = {
         "periodic swing over t in [17, 22] (amplitude and frequency of ux and uy) against the published ones, on 62 x 10 and "
         "125 x 20 cells (the cylinder's and the flag's meshes with them, the root the flag's first column of elements)",
         "note": "Forward Euler at dt 3e-4 and 1.5e-4, below the flag's explicit elastic limit on each lattice; the flag's "
-        "inertia is solved with the fluid's response each step. On 62 x 10 cells the flag is one lattice spacing thick.",
+        "inertia is solved with the fluid's response each step. On 62 x 10 cells the flag is one lattice spacing thick and "
+        "barely flutters (its tip's uy swings by 0.009 at 1.5 Hz); on 125 x 20, two spacings thick, the flutter is periodic "
+        "from about t = 16, the frequencies within 1.1% (uy) and 4.4% (ux), the amplitudes 19% and 23% low. The next lattice "
+        "(250 x 41) is projected at more than an hour here (docs/numerics.md).",
         "sweeps": [
             {
                 "fluid.cells": [[62, 10], [125, 20]],
