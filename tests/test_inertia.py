@@ -131,7 +131,7 @@ def test_a_resumed_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path)
 
 
 def test_a_resumed_semi_implicit_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path):
-    # its state carries the last step's correction of the prediction (the next step's first guess)
+    # its prediction takes the nodes' velocity over the last step from the state
     text = SETTLE.replace('load = "adjoint"', 'load = "adjoint"\nintegrator = "semi_implicit"').replace("dt = 2.5e-4", "dt = 1.0e-3")
     whole = afsi.Simulation.from_scene(_scene(tmp_path, text))
     whole.run()
@@ -144,7 +144,7 @@ def test_a_resumed_semi_implicit_run_of_a_sinking_disc_follows_the_uninterrupted
     resumed.run()
     moved = np.abs(whole.fsi.X - whole.solid.X).max()
     print(f"resumed against whole: {np.abs(resumed.fsi.X - whole.fsi.X).max() / moved:.2e} of the motion")
-    # (not to the bit: the Lagrangian solve's first guess, its last solution, is not kept; measured 1.5e-11)
+    # (not to the bit: the Lagrangian solve's first guess, its last solution, is not kept; measured 2.3e-11)
     assert moved > 1e-7 and np.abs(resumed.fsi.X - whole.fsi.X).max() <= 1e-9 * moved
 
 

@@ -163,8 +163,8 @@ class SemiImplicit(Integrator):
     fluid step :class:`ImplicitNodes` corrects the force its nodes spread to the motion made
     (``dX = dt S* u^{n+1}``), the inertia's and the linearized elastic force's ``-K (dX - dX_pred)``
     both, each iteration one fluid response: the step is then the implicit one it stands for (a
-    disc twice as dense as the fluid starts to sink as under forward Euler at eight times the
-    step that inverts forward Euler's, tests/test_inertia.py).
+    disc twice as dense as the fluid starts to sink as under forward Euler at 2.5e-4 at four and
+    eight times that step, where forward Euler inverts an element at four, tests/test_inertia.py).
     """
 
     name = "semi_implicit"
@@ -616,9 +616,10 @@ class ImplicitNodes:
         this step ``change``, from the guess it spread and its correction ``total``): by ``change``
         again (a linear extrapolation in time) where that would have guessed this step's forces
         better than the last step's forces did, else by nothing; the markers' rows and the mass
-        rows each decided on their own. (A smooth load, as a ramped inflow or an oscillating
-        flag's inertia, is guessed far better by the extrapolation; forces that change by no more
-        than the solve's tolerance a step, as a held cylinder's in a steady stream, are not.)
+        rows each decided on their own. (A smooth load, as a ramped inflow's hold, is guessed far
+        better by the extrapolation: half the fluid responses; forces that change by about the
+        solve's tolerance a step, as the held cylinder's at cylinder_2d2's start, are not: the
+        extrapolation doubles the initial residual there.)
 
         ``masses`` False: the step predicts the mass rows' forces itself (:class:`SemiImplicit`);
         they are not guessed ahead (carrying the correction its prediction needed over to the
