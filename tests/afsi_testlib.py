@@ -1,5 +1,5 @@
 """Shared helpers of the Python test suite: independent kernel formulas, brute-force references,
-point generators and error-message parsing. Nothing here calls the library's spreading or
+point generators, error-message parsing and a resumed run beside the whole one. Nothing here calls the library's spreading or
 interpolation; the brute-force references use only ``core.delta`` and ``Grid.node_coordinates``."""
 
 from __future__ import annotations
@@ -9,6 +9,7 @@ import re
 
 import numpy as np
 
+import afsi
 from afsi import core
 
 KERNELS = ("linear", "ib3", "ib4", "ib6", "bspline3", "bspline4")
@@ -203,3 +204,24 @@ def names_index(msg, i, before="("):
     (i.e. in the part that names entities, not inside the coordinates)."""
     head = msg.split(before, 1)[0]
     return re.search(rf"(?<![\d.]){i}(?![\d.])", head) is not None
+
+
+def whole_and_resumed(tmp_path, text: str, end: str, half: str):
+    """A scene's run to its ``end`` (the text's ``end = END``) and the same run resumed from a
+    checkpoint written at ``half``: the two finished :class:`afsi.Simulation` objects."""
+
+    def scene(t: str) -> str:
+        p = tmp_path / "scene.toml"
+        p.write_text(t)
+        return str(p)
+
+    whole = afsi.Simulation.from_scene(scene(text))
+    whole.run()
+    first = afsi.Simulation.from_scene(scene(text.replace(f"end = {end}", f"end = {half}")))
+    first.run()
+    path = str(tmp_path / "c.npz")
+    first.save(path)
+    resumed = afsi.Simulation.from_scene(scene(text))
+    resumed.restore(dict(np.load(path)))
+    resumed.run()
+    return whole, resumed

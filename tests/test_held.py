@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from afsi_testlib import whole_and_resumed
 
 import afsi
 from afsi.bodies import Constraint
@@ -202,15 +203,7 @@ def _toml(d: dict) -> str:
 
 def test_a_resumed_run_with_a_held_body_equals_the_uninterrupted_one(tmp_path):
     text = UNIFORM.replace("end = 4.0", "end = 0.2")
-    whole = afsi.Simulation.from_scene(_scene(tmp_path, text))
-    whole.run()
-    half = afsi.Simulation.from_scene(_scene(tmp_path, text.replace("end = 0.2", "end = 0.1")))
-    half.run()
-    path = str(tmp_path / "c.npz")
-    half.save(path)
-    resumed = afsi.Simulation.from_scene(_scene(tmp_path, text))
-    resumed.restore(dict(np.load(path)))
-    resumed.run()
+    whole, resumed = whole_and_resumed(tmp_path, text, "0.2", "0.1")
     assert np.array_equal(resumed.fluid.u, whole.fluid.u)
     assert np.array_equal(resumed.fsi.X, whole.fsi.X)
 

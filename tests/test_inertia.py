@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from afsi_testlib import whole_and_resumed
 
 import afsi
 from afsi.bodies import lumped_measure
@@ -113,15 +114,7 @@ def test_a_neutrally_buoyant_body_builds_no_inertia_and_gravity_needs_it(tmp_pat
 
 
 def test_a_resumed_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path):
-    whole = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.005")))
-    whole.run()
-    half = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.0025")))
-    half.run()
-    path = str(tmp_path / "c.npz")
-    half.save(path)
-    resumed = afsi.Simulation.from_scene(_scene(tmp_path, SETTLE.replace("end = 0.02", "end = 0.005")))
-    resumed.restore(dict(np.load(path)))
-    resumed.run()
+    whole, resumed = whole_and_resumed(tmp_path, SETTLE.replace("end = 0.02", "end = 0.005"), "0.005", "0.0025")
     # below the inertia's tolerance: the resumed run makes its preconditioner at the
     # resumed positions, the whole one kept the one it had (made again only when the nodes moved
     # a quarter of a lattice spacing), so their iterations differ below the tolerance
@@ -133,15 +126,7 @@ def test_a_resumed_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path)
 def test_a_resumed_semi_implicit_run_of_a_sinking_disc_follows_the_uninterrupted_one(tmp_path):
     # its prediction takes the nodes' velocity over the last step from the state
     text = SETTLE.replace('load = "adjoint"', 'load = "adjoint"\nintegrator = "semi_implicit"').replace("dt = 2.5e-4", "dt = 1.0e-3")
-    whole = afsi.Simulation.from_scene(_scene(tmp_path, text))
-    whole.run()
-    half = afsi.Simulation.from_scene(_scene(tmp_path, text.replace("end = 0.02", "end = 0.01")))
-    half.run()
-    path = str(tmp_path / "c.npz")
-    half.save(path)
-    resumed = afsi.Simulation.from_scene(_scene(tmp_path, text))
-    resumed.restore(dict(np.load(path)))
-    resumed.run()
+    whole, resumed = whole_and_resumed(tmp_path, text, "0.02", "0.01")
     moved = np.abs(whole.fsi.X - whole.solid.X).max()
     print(f"resumed against whole: {np.abs(resumed.fsi.X - whole.fsi.X).max() / moved:.2e} of the motion")
     # (not to the bit: the Lagrangian solve's first guess, its last solution, is not kept; measured 2.3e-11)
