@@ -824,7 +824,7 @@ STUDIES: dict[str, dict[str, Any]] = {
         "inertia is solved with the fluid's response each step. On 62 x 10 cells the flag is one lattice spacing thick and "
         "barely flutters (its tip's uy swings by 0.009 at 1.5 Hz); on 125 x 20, two spacings thick, the flutter is periodic "
         "from about t = 16, the frequencies within 1.1% (uy) and 4.4% (ux), the amplitudes 19% and 23% low. The next lattice "
-        "(250 x 41) is projected at more than an hour here (docs/numerics.md).",
+        "(250 x 41) is projected at 2.4 hours or more here (58 ms a step to t = 4 on two threads: docs/numerics.md).",
         "sweeps": [
             {
                 "fluid.cells": [[62, 10], [125, 20]],
