@@ -1,5 +1,5 @@
 """Shared helpers of the Python test suite: independent kernel formulas, brute-force references,
-point generators, error-message parsing and a resumed run beside the whole one. Nothing here calls the library's spreading or
+point generators, error-message parsing, a resumed run beside the whole one and a shared scene. Nothing here calls the library's spreading or
 interpolation; the brute-force references use only ``core.delta`` and ``Grid.node_coordinates``."""
 
 from __future__ import annotations
@@ -225,3 +225,23 @@ def whole_and_resumed(tmp_path, text: str, end: str, half: str):
     resumed.restore(dict(np.load(path)))
     resumed.run()
     return whole, resumed
+
+
+_CUBE_IN_CHANNEL = """
+effects = ["fluid", "viscosity", "convection", "solid", "held"]
+[fluid]
+lower = [0.0, 0.0, 0.0]
+upper = [2.0, 1.0, 1.0]
+cells = [8, 4, 4]
+density = 1.0
+viscosity = 0.1
+boundary = {"x-" = {velocity = ["4 * y * (1 - y)", "0", "0"]}, "x+" = "traction", "y-" = "noslip", "y+" = "noslip", "z-" = "noslip", "z+" = "noslip"}
+[solid]
+mesh = {kind = "box", lower = [0.4, 0.35, 0.35], upper = [0.7, 0.65, 0.65], cells = [2, 2, 2], element = "P1"}
+"""
+
+
+def cube_in_channel(description: str, rest: str) -> str:
+    """A scene's text: a 0.3 cube (P1 tetrahedra) in a 2 x 1 x 1 channel of 8 x 4 x 4 cells with a
+    parabolic inflow, followed by ``rest`` (the solid's hold and forces, the coupling, the time)."""
+    return f'\ndescription = "{description}"' + _CUBE_IN_CHANNEL + rest.strip() + "\n"

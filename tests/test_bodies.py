@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from afsi_testlib import cube_in_channel
 
 import afsi
 from afsi import materials, meshes
@@ -482,18 +483,9 @@ def test_a_held_table_without_its_effect_is_not_built_and_the_plan_says_so(tmp_p
 
 
 def test_a_held_cube_in_a_3d_channel_reports_its_force_and_moment(tmp_path):
-    text = """
-description = "a held cube in a 3D channel"
-effects = ["fluid", "viscosity", "convection", "solid", "held"]
-[fluid]
-lower = [0.0, 0.0, 0.0]
-upper = [2.0, 1.0, 1.0]
-cells = [8, 4, 4]
-density = 1.0
-viscosity = 0.1
-boundary = {"x-" = {velocity = ["4 * y * (1 - y)", "0", "0"]}, "x+" = "traction", "y-" = "noslip", "y+" = "noslip", "z-" = "noslip", "z+" = "noslip"}
-[solid]
-mesh = {kind = "box", lower = [0.4, 0.35, 0.35], upper = [0.7, 0.65, 0.65], cells = [2, 2, 2], element = "P1"}
+    text = cube_in_channel(
+        "a held cube in a 3D channel",
+        """
 held = {kappa = 1e3}
 forces = {about = [0.55, 0.5, 0.5], coefficients = {density = 1.0, speed = 1.0, length = 0.3}}
 [coupling]
@@ -501,7 +493,8 @@ load = "adjoint"
 [time]
 dt = 0.02
 end = 0.2
-"""
+""",
+    )
     sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
     summary = sim.run()
     f = summary["forces"]["solid"]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from afsi_testlib import whole_and_resumed
+from afsi_testlib import cube_in_channel, whole_and_resumed
 
 import afsi
 from afsi.bodies import Constraint
@@ -255,18 +255,9 @@ def test_a_force_with_other_bodies_names_them(tmp_path):
 
 
 def test_a_cube_held_exactly_in_a_3d_channel_stays_and_reports_its_drag(tmp_path):
-    text = """
-description = "a cube held exactly in a 3D channel"
-effects = ["fluid", "viscosity", "convection", "solid", "held"]
-[fluid]
-lower = [0.0, 0.0, 0.0]
-upper = [2.0, 1.0, 1.0]
-cells = [8, 4, 4]
-density = 1.0
-viscosity = 0.1
-boundary = {"x-" = {velocity = ["4 * y * (1 - y)", "0", "0"]}, "x+" = "traction", "y-" = "noslip", "y+" = "noslip", "z-" = "noslip", "z+" = "noslip"}
-[solid]
-mesh = {kind = "box", lower = [0.4, 0.35, 0.35], upper = [0.7, 0.65, 0.65], cells = [2, 2, 2], element = "P1"}
+    text = cube_in_channel(
+        "a cube held exactly in a 3D channel",
+        """
 held = {method = "constraint"}
 forces = {about = [0.55, 0.5, 0.5]}
 [coupling]
@@ -278,7 +269,8 @@ end = 0.4
 [output]
 frames = 0
 probe_every = 1
-"""
+""",
+    )
     sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
     summary = sim.run()
     h = min(sim.fluid.spaces.velocity_grid.spacing)

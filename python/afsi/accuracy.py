@@ -40,7 +40,7 @@ from afsi import references
 from afsi import scene as scenes
 from afsi.errors import SceneError, SimulationError
 from afsi.run import Progress, Simulation
-from afsi.run.forces import frequency as _frequency
+from afsi.run.forces import frequency
 
 __all__ = ["MEASURES", "STUDIES", "REFERENCE_KINDS", "parse_sweep", "parse_sweeps", "grid", "run_sweep", "run_study", "write_markdown", "measure"]
 
@@ -300,7 +300,7 @@ def oscillation_published(sim, history, spec):
         t, y = rows[mine, 0], rows[mine, 1 + cols.index(col)]
         if t.size < 4:
             raise SceneError(f"accuracy.oscillations: no probes in the window t in [{lo}, {hi}]")
-        swing = _frequency(t, y)
+        swing = frequency(t, y)
         ours = {"mean": float(0.5 * (y.max() + y.min())), "amplitude": float(0.5 * (y.max() - y.min())), "frequency": swing}
         for k, v in ours.items():
             values[f"{col}_{k}"] = float("nan") if v is None else v

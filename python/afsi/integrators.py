@@ -470,13 +470,12 @@ class ImplicitNodes:
                 d = points.shape[1]
                 M = _vector_operator(scale * R, d)
                 lower = sp.vstack([sp.csr_matrix((k * d, M.shape[1])), T @ M[k * d :]])
-                P = (M + sp.diags(np.repeat(diagonal, d)) + lower).tocsc()
-                lu_vec, IT = spla.splu(P), (sp.identity(T.shape[0], format="csr") + T).tocsr()
+                lu_vec = spla.splu((M + sp.diags(np.repeat(diagonal, d)) + lower).tocsc())
                 self._lu = None  # (made again next step: the tangent changes)
 
                 def solve(z: FloatArray) -> FloatArray:
                     y = z.ravel().copy()
-                    y[k * d :] = IT @ y[k * d :]
+                    y[k * d :] += T @ y[k * d :]
                     return lu_vec.solve(y).reshape(z.shape)
 
                 return solve
