@@ -1,6 +1,7 @@
 """Shared helpers of the Python test suite: independent kernel formulas, brute-force references,
-point generators, error-message parsing, a resumed run beside the whole one and a shared scene. Nothing here calls the library's spreading or
-interpolation; the brute-force references use only ``core.delta`` and ``Grid.node_coordinates``."""
+point generators, error-message parsing, a resumed run beside the whole one and a shared scene.
+Nothing here calls the library's spreading or interpolation; the brute-force references use only
+``core.delta`` and ``Grid.node_coordinates``."""
 
 from __future__ import annotations
 
