@@ -17,6 +17,8 @@ from afsi_testlib import whole_and_resumed
 import afsi
 from afsi.bodies import lumped_measure
 from afsi.errors import SceneError, SimulationError
+from afsi.fsi import PenaltyInertia
+from afsi.run.guards import estimated_limits
 
 SETTLE = """
 description = "a disc released at rest in a closed box of fluid under gravity"
@@ -138,3 +140,56 @@ def test_a_density_without_the_inertia_effect_is_not_built_and_the_plan_says_so(
     sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
     assert sim.fsi.implicit is None and not np.any(sim.fsi.inertia)
     assert any(line.startswith("not built (effect not listed):") and "solid.density" in line for line in sim.plan())
+
+
+# -- the penalty inertia: the excess mass on sprung copies of the nodes --------------------------
+
+
+def _fall(tmp_path, density: float, inertia: str, dt: str = "2.5e-4", integrator: str = "euler") -> float:
+    """The disc's mean acceleration over its first 0.05 s, from its centre of mass's fall
+    ``y = a t^2 / 2`` (the penalty's springs ring at about a step's period: a snapshot of the
+    velocity would carry it)."""
+    text = SETTLE.replace("density = 2.0", f"density = {density}").replace("dt = 2.5e-4", f"dt = {dt}").replace("end = 0.02", "end = 0.05")
+    text = text.replace('load = "adjoint"', f'load = "adjoint"\ninertia = "{inertia}"\nintegrator = "{integrator}"')
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    sim.run()
+    w = lumped_measure(sim.solid.mesh)[1]
+    y = float((w * (sim.fsi.X - sim.solid.X)[:, 1]).sum() / w.sum())
+    return 2.0 * y / sim.fluid.t**2
+
+
+def test_the_penalty_inertia_sinks_a_disc_as_the_implicit_one(tmp_path, monkeypatch):
+    # the springs' compliance is the error: measured 5e-5 and 1.3e-4 at densities 2 and 10, and
+    # 2e-4 and 5e-4 with springs a quarter as stiff
+    for rho in (2.0, 10.0):
+        implicit, penalty = _fall(tmp_path, rho, "implicit"), _fall(tmp_path, rho, "penalty")
+        assert implicit < 0 and penalty == pytest.approx(implicit, rel=5e-4), rho
+        monkeypatch.setattr(PenaltyInertia, "BETA", PenaltyInertia.BETA / 2)
+        softer = _fall(tmp_path, rho, "penalty")
+        monkeypatch.undo()
+        assert abs(softer / implicit - 1) > 2.5 * abs(penalty / implicit - 1), rho
+
+
+def test_the_penalty_inertia_solves_no_fluid_response_and_refuses_what_it_cannot_carry(tmp_path):
+    text = SETTLE.replace("density = 2.0", "density = 10.0").replace('load = "adjoint"', 'load = "adjoint"\ninertia = "penalty"')
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+    assert sim.fsi.implicit is None and sim.fsi.penalty is not None  # nothing solved with the fluid's response
+    assert any("stiff springs" in line for line in sim.plan())
+    implicit = afsi.Simulation.from_scene(_scene(tmp_path, text.replace('inertia = "penalty"', 'inertia = "implicit"')))
+    (_, with_springs, why), (_, without, _) = estimated_limits(sim)[0], estimated_limits(implicit)[0]
+    assert with_springs == pytest.approx(0.866 * without, rel=1e-3) and "springs" in why  # they share the explicit budget
+    with pytest.raises(SceneError, match="denser than the fluid only"):
+        afsi.Simulation.from_scene(_scene(tmp_path, text.replace("density = 10.0", "density = 0.5")))
+    with pytest.raises(SceneError, match="forward Euler"):
+        afsi.Simulation.from_scene(_scene(tmp_path, text.replace('inertia = "penalty"', 'inertia = "penalty"\nintegrator = "midpoint"')))
+    with pytest.raises(SceneError, match="coupling.inertia must be"):
+        afsi.Simulation.from_scene(_scene(tmp_path, text.replace('inertia = "penalty"', 'inertia = "explicit"')))
+
+
+def test_a_resumed_run_of_a_disc_with_the_penalty_inertia_follows_the_uninterrupted_one(tmp_path):
+    text = SETTLE.replace('load = "adjoint"', 'load = "adjoint"\ninertia = "penalty"')
+    whole, resumed = whole_and_resumed(tmp_path, text, "0.02", "0.01")
+    moved = np.abs(whole.fsi.X - whole.solid.X).max()
+    assert moved > 1e-7
+    assert np.abs(resumed.fsi.X - whole.fsi.X).max() <= 1e-12 * moved
+    assert np.abs(resumed.fsi.penalty.Y - whole.fsi.penalty.Y).max() <= 1e-12 * moved

@@ -101,7 +101,7 @@ SCHEMA: dict[str, Any] = {
     | {"boundary": FREE, "body_force": None, "initial": None, "gravity": None},
     "solid": BODY,
     "solids": FREE,  # several bodies: name = a table of BODY's keys (checked by _check_bodies)
-    "coupling": {"kernel": None, "integrator": None, "load": None},
+    "coupling": {"kernel": None, "integrator": None, "load": None, "inertia": None},
     "probes": FREE,
     "reference": FREE,
     "time": {"dt": None, "end": None, "stability_check": None},
@@ -363,6 +363,7 @@ VALUE_KINDS: dict[str, tuple] = {
     "coupling.kernel": (lambda v: isinstance(v, str), 'the name of a delta kernel (a string, e.g. "ib4")'),
     "coupling.integrator": (lambda v: isinstance(v, str), 'the name of an integrator (a string: "euler", "midpoint" or "semi_implicit")'),
     "coupling.load": (lambda v: v in ("adjoint", "mass", "mass_adjoint"), 'the kind of load vector (a string: "adjoint", "mass" or "mass_adjoint")'),
+    "coupling.inertia": (lambda v: v in ("implicit", "penalty"), 'how a body\'s excess mass is carried (a string: "implicit" or "penalty")'),
     "time.dt": (lambda v: v == "auto" or (_is_number(v) and v > 0), 'a finite number > 0 (a time step), or "auto"'),
     "time.end": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0 (a time)"),
     "time.stability_check": (lambda v: isinstance(v, str), 'the name of a time-step check (a string, e.g. "refuse" or "warn")'),
@@ -455,7 +456,7 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
     "solid.clamped": ("boundary parts held fixed (quasi-static scenes)", "[]", ""),
     "solid.intorder": ("the quadrature order of the solid's integrals", "2 x the element order", ""),
     "solid.density": (
-        "the body's density (with the effect inertia): its excess over the fluid's is the inertia and weight its nodes spread, implicit",
+        "the body's density (with the effect inertia): its excess over the fluid's is the inertia and weight its nodes spread (coupling.inertia)",
         "the fluid's (neutrally buoyant: nothing built)",
         "mass / length^d",
     ),
@@ -481,6 +482,12 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
     "coupling.kernel": ("the delta kernel: linear, ib3, ib4 (Peskin's), ib6, bspline3, bspline4", '"ib4"', ""),
     "coupling.integrator": ('the coupled time step: "euler" (the AFSI code\'s), "midpoint" (IBAMR\'s), "semi_implicit"', '"euler"', ""),
     "coupling.load": ('the fluid\'s load vector: "mass" (the AFSI code\'s), "adjoint" or "mass_adjoint" (docs/coupling.md)', '"mass"', ""),
+    "coupling.inertia": (
+        'the bodies\' excess mass (with the effect inertia): "implicit", solved with the fluid\'s response each step, or "penalty", '
+        "on sprung copies of the nodes stepped explicitly (forward Euler, bodies denser than the fluid; docs/coupling.md)",
+        '"implicit"',
+        "",
+    ),
     "probes": (
         "recorded every output.probe_every steps: NAME = {point = [...]} (a solid point, body = NAME with several), {velocity = [...]}, "
         '{pressure = [...] or "CAVITY"}, {cavity = PART, closed_by = PART, period = T}',

@@ -637,12 +637,19 @@ _LOAD_KINDS = {
 }
 
 
+_INERTIA_KINDS = {
+    "implicit": "spread with their forces, solved with the fluid's response each step",
+    "penalty": "on copies of the nodes tied to them by stiff springs, stepped explicitly (no fluid response solved)",
+}
+
+
 def _excess_mass(ctx: Context, coupled, s, fluid) -> None:
     """The excess masses ``(rho_s - rho_f) w_A`` of the bodies with a ``density`` (``w_A`` each
     node's lumped share of its body's area or volume) and the gravity, given to ``coupled``."""
     from afsi.bodies import Bodies, lumped_measure
 
-    masses = np.zeros(coupled.X.shape[0])
+    method = ctx.scene.get("coupling", {}).get("inertia", "implicit")  # (its kind checked with the scene's values)
+    masses, fluid_masses = np.zeros(coupled.X.shape[0]), np.zeros(coupled.X.shape[0])
     lines = []
     for key, sd in scenes.body_tables(ctx.scene):
         if "density" not in sd:
@@ -653,7 +660,13 @@ def _excess_mass(ctx: Context, coupled, s, fluid) -> None:
         name = key.split(".", 1)[1] if "." in key else "solid"
         rows = s.slice(name) if isinstance(s, Bodies) else slice(None)
         body = s.by_name[name].body if isinstance(s, Bodies) else s
-        masses[rows] = (float(rho) - fluid.rho) * lumped_measure(body.mesh, None, sd.get("intorder"))[1]
+        w = lumped_measure(body.mesh, None, sd.get("intorder"))[1]
+        masses[rows], fluid_masses[rows] = (float(rho) - fluid.rho) * w, fluid.rho * w
+        if method == "penalty" and rho < fluid.rho:
+            raise SceneError(
+                f"{key}.density: {rho:g} is below the fluid's {fluid.rho:g}; the penalty inertia (coupling.inertia) carries "
+                'the excess mass of bodies denser than the fluid only: use coupling.inertia = "implicit"'
+            )
         lines.append(f"{name} {rho:g} (excess {float(rho) - fluid.rho:+g})")
     gravity = None
     if "gravity" in ctx.effects:
@@ -665,13 +678,17 @@ def _excess_mass(ctx: Context, coupled, s, fluid) -> None:
         ):
             raise SceneError(f"fluid.gravity must be {s.dim} finite numbers (the acceleration of gravity), got {g!r}")
         gravity = np.asarray(g, dtype=float)
-    coupled.set_excess_mass(masses, gravity)
+    try:
+        coupled.set_excess_mass(masses, gravity, method, fluid_masses)
+    except ValueError as e:
+        raise SceneError(f"coupling.inertia = {method!r}: {str(e).removeprefix('fsi: ')}") from None
     ctx.built["inertia"] = (
         "bodies' densities "
         + ", ".join(lines)
         + ": their excess inertia"
         + (f" and weight (gravity {ctx.scene['fluid']['gravity']})" if gravity is not None else "")
-        + " spread with their forces, solved with the fluid's response each step"
+        + " "
+        + _INERTIA_KINDS[method]
     )
 
 

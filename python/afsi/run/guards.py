@@ -22,7 +22,9 @@ the ones it has, :attr:`afsi.integrators.Integrator.limits`) and compares ``time
   pair (``"mass_adjoint"``; the valve on 64 x 16 cells stable at 2.25e-4 to t = 1, unstable at
   2.5e-4 within 9 steps; the estimate 2.3e-4). The limit depends on the
   solid's mesh and shape as well, so it is an estimate: past it the run is warned; past
-  ``REFUSE`` times it, refused.
+  ``REFUSE`` times it, refused. A body whose excess mass rides on the penalty inertia's springs
+  (``coupling.inertia = "penalty"``, :class:`afsi.fsi.PenaltyInertia`) takes
+  ``sqrt(1 - BETA^2 / C_P^2) = 0.87`` of it: the springs' stiffness shares the explicit budget.
 * penalty (the explicit integrators, for a held or driven body, :mod:`afsi.bodies`):
   ``dt_p = C_P sqrt(rho / kappa)``, ``kappa`` the penalty's stiffness per unit area (volume): the
   body's nodes and the fluid they carry are a mass ``rho`` per unit area on a spring ``kappa``,
@@ -219,6 +221,26 @@ def _penalties(solid) -> list:
     return [(m.name, m.hold.kappa) for m in solid.members if isinstance(m.hold, Penalty)] if isinstance(solid, Bodies) else []
 
 
+def _springs_factor() -> float:
+    """What the penalty inertia's springs (:class:`afsi.fsi.PenaltyInertia`, a stiffness of at
+    most ``BETA^2 rho_f / dt^2`` per unit area on the nodes) leave of the elastic limit: the two
+    stiffnesses share the explicit budget ``(C_P / dt)^2 rho_f``."""
+    from afsi.fsi import PenaltyInertia
+
+    return float(np.sqrt(1.0 - PenaltyInertia.BETA**2 / C_PENALTY**2))
+
+
+def _has_copies(sim, name: str | None) -> bool:
+    """Whether body ``name`` (None: the one solid) has nodes on the penalty inertia's springs."""
+    p = sim.fsi.penalty
+    if p is None:
+        return False
+    if name is None:
+        return bool(p.nodes.size)
+    rows = sim.solid.slice(name)
+    return bool(((p.nodes >= rows.start) & (p.nodes < rows.stop)).any())
+
+
 def _max_boundary_speed(fluid, end: float) -> float:
     u0 = fluid.spaces.max_abs(fluid.u)
     if not fluid.driven:
@@ -244,6 +266,8 @@ def estimated_limits(sim, integrator: str | None = None) -> list[tuple[str, floa
             limit, why = elastic_limit(body, h, sim.fsi.ib.kernel, f.rho)
             if _load_factor(sim.fsi.ib.load) != 1.0:
                 limit, why = _load_factor(sim.fsi.ib.load) * limit, f"{why}, {sim.fsi.ib.load.replace('_', '-')} load"
+            if _has_copies(sim, name):  # the springs take a share of the explicit limit
+                limit, why = _springs_factor() * limit, f"{why}, the penalty inertia's springs"
             if np.isfinite(limit):
                 limits.append(("elastic", limit, why if name is None else f"body {name}: {why}"))
         for name, kappa in _penalties(sim.solid):

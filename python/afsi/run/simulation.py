@@ -177,6 +177,8 @@ class Simulation:
                 st["held_multiplier"] = self.fsi.held.multiplier().copy()
             if self.fsi.implicit is not None and self.fsi.implicit.massive.size:  # the excess inertia's state
                 st["node_velocity"], st["node_inertia"] = self.fsi.velocity, self.fsi.inertia.copy()
+            if self.fsi.penalty is not None:  # the sprung copies carrying the excess mass
+                st["penalty_Y"], st["penalty_V"], st["node_velocity"] = self.fsi.penalty.Y, self.fsi.penalty.V, self.fsi.velocity
             if self.fsi.implicit is not None and self.fsi.implicit.trend is not None:  # its first guess's
                 st["implicit_trend"], st["implicit_ahead"] = self.fsi.implicit.trend.copy(), self.fsi.implicit.ahead.copy()
         elif self.solid is not None:
@@ -212,7 +214,11 @@ class Simulation:
                 rows.add_multiplier(np.array(st["held_multiplier"], dtype=float) - rows.multiplier())
             if "node_velocity" in st:
                 self.fsi.velocity = np.array(st["node_velocity"], dtype=float)
+            if "node_inertia" in st:
                 self.fsi.inertia = np.array(st["node_inertia"], dtype=float)
+            if self.fsi.penalty is not None and "penalty_Y" in st:
+                self.fsi.penalty.Y = np.array(st["penalty_Y"], dtype=float)
+                self.fsi.penalty.V = np.array(st["penalty_V"], dtype=float)
             if self.fsi.implicit is not None:  # (a checkpoint from before the guess was kept: none)
                 trend, ahead = st.get("implicit_trend"), st.get("implicit_ahead")
                 self.fsi.implicit.trend = None if trend is None else np.array(trend, dtype=float)
