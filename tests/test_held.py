@@ -239,9 +239,11 @@ def test_the_turek_hron_scenes_hold_the_cylinder_and_the_flag_s_root_and_report_
     root = np.intersect1d(rows.pinned, np.arange(sim.solid.n_nodes)[flag])
     assert root.size and np.array_equal(sim.fsi.X[root], sim.solid.X[root])  # pinned where it was
     assert np.all(F[rows.pinned] == 0.0)  # the support takes the root's reaction, not the fluid
-    if name == "turek_hron_fsi2":  # the flag's free nodes carry its excess inertia, the held ones none
+    if name == "turek_hron_fsi2":  # the flag's free nodes carry its excess inertia (on the springs' copies), the held ones none
         free = np.setdiff1d(np.arange(sim.solid.n_nodes)[flag], np.r_[rows.rows, rows.pinned])
-        assert np.array_equal(sim.fsi.implicit.massive, free)
+        assert np.array_equal(sim.fsi.penalty.nodes, free) and not sim.fsi.implicit.massive.size
+        implicit = afsi.Simulation.from_scene(name, {**COARSE, "solids.flag.mesh.subdomains": {"root": "x < 0.259"}, "coupling.inertia": "implicit"})
+        assert np.array_equal(implicit.fsi.implicit.massive, free)
 
 
 def test_a_force_with_other_bodies_names_them(tmp_path):

@@ -818,20 +818,22 @@ STUDIES: dict[str, dict[str, Any]] = {
     "turek_hron_fsi2": {
         "scene": "turek_hron_fsi2",
         "about": "Turek and Hron's FSI2 (the flag ten times as dense as the fluid behind the held cylinder, Re 100): the tip's "
-        "periodic swing over t in [17, 22] (amplitude and frequency of ux and uy) against the published ones, on 62 x 10 and "
-        "125 x 20 cells (the cylinder's and the flag's meshes with them, the root the flag's first column of elements)",
-        "note": "Forward Euler at dt 3e-4 and 1.5e-4, below the flag's explicit elastic limit on each lattice; the flag's "
-        "inertia is solved with the fluid's response each step. On 62 x 10 cells the flag is one lattice spacing thick and "
-        "barely flutters (its tip's uy swings by 0.009 at 1.5 Hz); on 125 x 20, two spacings thick, the flutter is periodic "
-        "from about t = 16, the frequencies within 1.1% (uy) and 4.4% (ux), the amplitudes 19% and 23% low. The next lattice "
-        "(250 x 41) is projected at 2.4 hours or more here (58 ms a step to t = 4 on two threads: docs/numerics.md).",
+        "periodic swing over t in [17, 22] (amplitude and frequency of ux and uy) against the published ones, on 62 x 10, "
+        "125 x 20 and 250 x 41 cells (the cylinder's and the flag's meshes with them, the root the flag's first column of elements)",
+        "note": "Forward Euler at dt 3e-4, 1.5e-4 and 1e-4, below the flag's explicit elastic limit on each lattice; the "
+        "flag's excess mass on sprung copies of its nodes (the scene's coupling.inertia = \"penalty\": no fluid response "
+        "solved for it; the implicit inertia gives the 125 x 20 figures within 0.05% at four times the cost a step, "
+        "docs/numerics.md). On 62 x 10 cells the flag is one lattice spacing thick and barely flutters (its tip's uy swings "
+        "by 0.009 at 1.5 Hz); on 125 x 20, two spacings thick, the flutter is periodic from about t = 16, the frequencies "
+        "within 1.1% (uy) and 4.4% (ux), the amplitudes 19% and 23% low; on 250 x 41, four spacings thick, periodic from "
+        "about t = 10, every amplitude and frequency within 4% (uy's amplitude and frequency each 1.3% low, ux's frequency 3.9% high).",
         "sweeps": [
             {
-                "fluid.cells": [[62, 10], [125, 20]],
-                "solids.cylinder.mesh.refinements": [2, 3],
-                "solids.flag.mesh.cells": [[17, 1], [35, 2]],
-                "solids.flag.mesh.subdomains.root": ["x < 0.27", "x < 0.259"],
-                "time.dt": [3.0e-4, 1.5e-4],
+                "fluid.cells": [[62, 10], [125, 20], [250, 41]],
+                "solids.cylinder.mesh.refinements": [2, 3, 4],
+                "solids.flag.mesh.cells": [[17, 1], [35, 2], [70, 4]],
+                "solids.flag.mesh.subdomains.root": ["x < 0.27", "x < 0.259", "x < 0.254"],
+                "time.dt": [3.0e-4, 1.5e-4, 1.0e-4],
                 "together": [
                     "fluid.cells",
                     "solids.cylinder.mesh.refinements",
