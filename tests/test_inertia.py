@@ -145,12 +145,12 @@ def test_a_density_without_the_inertia_effect_is_not_built_and_the_plan_says_so(
 # -- the penalty inertia: the excess mass on sprung copies of the nodes --------------------------
 
 
-def _fall(tmp_path, density: float, inertia: str, dt: str = "2.5e-4", integrator: str = "euler") -> float:
+def _fall(tmp_path, density: float, inertia: str) -> float:
     """The disc's mean acceleration over its first 0.05 s, from its centre of mass's fall
     ``y = a t^2 / 2`` (the penalty's springs ring at about a step's period: a snapshot of the
     velocity would carry it)."""
-    text = SETTLE.replace("density = 2.0", f"density = {density}").replace("dt = 2.5e-4", f"dt = {dt}").replace("end = 0.02", "end = 0.05")
-    text = text.replace('load = "adjoint"', f'load = "adjoint"\ninertia = "{inertia}"\nintegrator = "{integrator}"')
+    text = SETTLE.replace("density = 2.0", f"density = {density}").replace("end = 0.02", "end = 0.05")
+    text = text.replace('load = "adjoint"', f'load = "adjoint"\ninertia = "{inertia}"')
     sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
     sim.run()
     w = lumped_measure(sim.solid.mesh)[1]
