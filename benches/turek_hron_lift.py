@@ -4,11 +4,13 @@ held turned about its root so that its tip stands as high as the elastic flag's,
 
     .venv/bin/python benches/turek_hron_lift.py [--end 6] [--tip 1.2285e-3] [--set KEY=VALUE ...]
 
-Each variant is ``turek_hron_fsi1`` (250 x 41 cells) run from rest to ``--end``: the flag held
-whole (``held`` over the whole body), driven to its reference turned by ``tip / 0.351`` about the
-root's centre (the turn ramped over the first second: ``driven``, the exact constraint), and the
-scene as shipped. Printed: the drag and lift on cylinder and flag together and the tip's uy at the
-end. About ten minutes a variant on one thread.
+Each variant is ``turek_hron_fsi1`` (250 x 41 cells) with the flag meshed from the cylinder's
+surface by 70 x 4 P2 cells (its nodes half a lattice spacing apart, the root its first column: the
+mesh whose elastic flag takes the extra lift), run from rest to ``--end``: the flag held whole
+(``held`` over the whole body), driven to its reference turned by ``tip / 0.351`` about the root's
+centre (the turn ramped over the first second: ``driven``, the exact constraint), and elastic.
+Printed: the drag and lift on cylinder and flag together and the tip's uy at the end. About ten
+minutes a variant on one thread.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from afsi.scene import builtin_text, parse_overrides
 ROOT = (0.24899, 0.2)
 LENGTH = 0.6 - ROOT[0]
 HELD = 'held = {method = "constraint", tolerance = 1.0e-3, subdomains = ["root"]}'
+FINE_MESH = {"solids.flag.mesh.lower": [ROOT[0], 0.19], "solids.flag.mesh.cells": [70, 4], "solids.flag.mesh.subdomains.root": "x < 0.254"}
 
 
 def variant(name: str, tip: float) -> str:
@@ -46,7 +49,7 @@ def main() -> None:
     ap.add_argument("--tip", type=float, default=1.2285e-3, help="the turned flag's tip height (the elastic flag's at t = 6)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
-    overrides = {"time.end": args.end, "output.frames": 0, **parse_overrides(args.set)}
+    overrides = {"time.end": args.end, "output.frames": 0, **FINE_MESH, **parse_overrides(args.set)}
     with tempfile.TemporaryDirectory() as tmp:
         for name in ("straight", "turned", "elastic"):
             path = pathlib.Path(tmp) / f"{name}.toml"

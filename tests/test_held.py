@@ -246,6 +246,17 @@ def test_the_turek_hron_scenes_hold_the_cylinder_and_the_flag_s_root_and_report_
         assert np.array_equal(implicit.fsi.implicit.massive, free)
 
 
+def test_a_held_root_may_lie_inside_the_held_cylinder_but_a_free_part_may_not():
+    # turek_hron_fsi1's flag starts one column inside the cylinder, that column held with it
+    sim = afsi.Simulation.from_scene("turek_hron_fsi1", {"time.end": 0.01, "output.frames": 0})
+    flag = sim.solid.by_name["flag"].body
+    assert flag.X[:, 0].min() < 0.2 + np.sqrt(0.05**2 - 0.01**2)  # inside the cylinder's surface
+    with pytest.raises(SceneError, match="the bodies cylinder and flag overlap"):  # a free element inside
+        afsi.Simulation.from_scene("turek_hron_fsi1", {"solids.flag.mesh.subdomains.root": "x < 0.244"})
+    with pytest.raises(SceneError, match="the bodies cylinder and flag overlap"):  # held by a penalty: it may slip
+        afsi.Simulation.from_scene("turek_hron_fsi1", {"solids.flag.held": {"kappa": 1e8, "subdomains": ["root"]}})
+
+
 def test_a_force_with_other_bodies_names_them(tmp_path):
     for bad, message in (
         (["tail"], r"solids\.cylinder\.forces\.with: tail is not another body of the scene \(flag\)"),

@@ -801,17 +801,19 @@ STUDIES: dict[str, dict[str, Any]] = {
         "scene": "turek_hron_fsi1",
         "about": "Turek and Hron's FSI1 (the flag behind the held cylinder, Re 20): the tip's displacement at t = 6 and the "
         "force on cylinder and flag against the published values, on 125 x 20 and 250 x 41 cells (the cylinder's and the "
-        "flag's meshes with them, the root the flag's first column of elements)",
+        "flag's meshes with them, the flag's nodes a lattice spacing apart, the root its first column of elements, inside "
+        "the cylinder and held with it)",
         "note": "The flag is as dense as the fluid; forward Euler at dt 7e-5, below the flag's explicit elastic limit. At "
-        "t = 6 the tip's vertical displacement is still rising slowly (the lift with it), so its error here is the "
-        "lattice's and the run's length together.",
+        "t = 6 the tip's vertical displacement is still rising slowly (by about 3e-5 a second on 250 x 41), so its error "
+        "here is the lattice's and the run's length together. With the flag's nodes half a spacing apart (70 x 4 cells on "
+        "250 x 41) its bending raised the lift instead of lowering it: uy 51% high, the drag 5.0% (docs/numerics.md).",
         "sweeps": [
             {
                 "fluid.cells": [[125, 20], [250, 41]],
                 "solids.cylinder.mesh.refinements": [3, 4],
-                "solids.flag.mesh.cells": [[35, 2], [70, 4]],
-                "solids.flag.mesh.subdomains.root": ["x < 0.259", "x < 0.254"],
-                "together": ["fluid.cells", "solids.cylinder.mesh.refinements", "solids.flag.mesh.cells", "solids.flag.mesh.subdomains.root"],
+                "solids.flag.mesh.lower": [[0.22899, 0.19], [0.23899, 0.19]],
+                "solids.flag.mesh.cells": [[18, 1], [36, 2]],
+                "together": ["fluid.cells", "solids.cylinder.mesh.refinements", "solids.flag.mesh.lower", "solids.flag.mesh.cells"],
             },
         ],
     },

@@ -600,17 +600,29 @@ def _initial_positions(ctx: Context, s) -> np.ndarray | None:
     return X if moved else None
 
 
-def _found(find, point: np.ndarray) -> bool:
+def _found(find, point: np.ndarray) -> int:
+    """The element of ``find``'s mesh that holds ``point``; -1 where none does."""
     try:
-        return bool(np.asarray(find(*point.reshape(-1, 1)))[0] >= 0)
+        return int(np.asarray(find(*point.reshape(-1, 1)))[0])
     except ValueError:  # outside the mesh
-        return False
+        return -1
+
+
+def _held_elements(member) -> np.ndarray:
+    """The elements of a body that its :class:`afsi.bodies.Constraint` holds (none without one)."""
+    from afsi.bodies import Constraint
+
+    h = member.hold
+    if not isinstance(h, Constraint) or h.motion is not None:
+        return np.zeros(0, int)
+    return np.arange(member.body.mesh.mesh.t.shape[1]) if h._elements is None else h._elements
 
 
 def _check_overlaps(bodies) -> None:
     """No two bodies overlap in their reference configurations: no element centre of one lies
     inside another's mesh (bodies that touch share only boundary points, never an element's
-    centre)."""
+    centre), except where both elements are held exactly in place: a flag's held root may lie
+    inside the held cylinder it is clamped into, as one rigid support."""
     members = bodies.members
     for i, a in enumerate(members):
         for b in members[i + 1 :]:
@@ -621,12 +633,15 @@ def _check_overlaps(bodies) -> None:
                 X1 = first.body.X
                 near = np.flatnonzero(np.all((centres >= X1.min(axis=0)) & (centres <= X1.max(axis=0)), axis=1))
                 find = m1.element_finder()
-                inside = [k for k in near if _found(find, centres[k])]
-                if inside:
-                    k = int(inside[0])
+                held1, held2 = _held_elements(first), _held_elements(second)
+                for k in near:
+                    e = _found(find, centres[k])
+                    if e < 0 or (np.isin(k, held2) and np.isin(e, held1)):
+                        continue
                     raise SceneError(
                         f"solids: the bodies {first.name} and {second.name} overlap (an element of {second.name} centred at "
-                        f"({', '.join(f'{v:g}' for v in centres[k])}) lies inside {first.name}); move one, or give them one mesh with subdomains"
+                        f"({', '.join(f'{v:g}' for v in centres[k])}) lies inside {first.name}); move one, or give them one mesh "
+                        "with subdomains (held parts may overlap held parts)"
                     )
 
 
