@@ -76,6 +76,11 @@ class Hold:
         self._target: tuple[float | None, FloatArray] = (None, self.X)  # (t, Y(t)): the last target
         self._mesh, self._elements = mesh, None if elements is None else np.asarray(elements)
 
+    @property
+    def elements(self) -> npt.NDArray[np.int64]:
+        """The held part's elements (indices into the body's mesh)."""
+        return np.arange(self._mesh.mesh.t.shape[1]) if self._elements is None else self._elements
+
     def surface(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
         """The nodes on the held part's boundary (its elements' facets that no other of its
         elements shares) and their outward unit normals ``(k, d)`` (the mean of their facets')."""

@@ -30,8 +30,8 @@ SHORT = {
     "turek_hron_fsi1": {
         "fluid.cells": [125, 20],
         "solids.cylinder.mesh.refinements": 3,
-        "solids.flag.mesh.cells": [35, 2],
-        "solids.flag.mesh.subdomains": {"root": "x < 0.259"},
+        "solids.flag.mesh.lower": [0.22899, 0.19],
+        "solids.flag.mesh.cells": [18, 1],
         "time.end": 3 * 7e-5,
     },
     "turek_hron_fsi2": {"time.end": 3 * 1.5e-4},
@@ -53,7 +53,18 @@ SHORT = {
 # displacements 8.6e-2 at degree 4, 1.2e-2 at 8, falling with the degree; ventricle3d_beating's
 # velocity 1.2e-2 and displacements 1.4e-2 at degree 8. With matching rules (2D) the active
 # stress on a function fibre agrees to 1e-12 (test_dolfinx_solid.py).
-TOL = {"ventricle3d": 1e-6, "land_beam": 1e-6, "land_ventricle": 1e-6, "land_ventricle_active": 3e-2, "ventricle3d_beating": 3e-2}
+# turek_hron_fsi1's flag root lies inside the held cylinder: its markers there are near-redundant
+# constraints (the fluid inside the cylinder's surface is held already), and the hold's solve then
+# carries round-off further: the back ends agree to 3.7e-8 of the velocity (the same iterations,
+# with the guess's extrapolation on or off), against 1e-10 with the root outside the cylinder.
+TOL = {
+    "ventricle3d": 1e-6,
+    "land_beam": 1e-6,
+    "land_ventricle": 1e-6,
+    "land_ventricle_active": 3e-2,
+    "ventricle3d_beating": 3e-2,
+    "turek_hron_fsi1": 1e-6,
+}
 
 
 def test_every_builtin_scene_is_covered():

@@ -615,7 +615,7 @@ def _held_elements(member) -> np.ndarray:
     h = member.hold
     if not isinstance(h, Constraint) or h.motion is not None:
         return np.zeros(0, int)
-    return np.arange(member.body.mesh.mesh.t.shape[1]) if h._elements is None else h._elements
+    return h.elements
 
 
 def _check_overlaps(bodies) -> None:
