@@ -32,6 +32,8 @@ FINE_MESH = {"solids.flag.mesh.lower": [ROOT[0], 0.19], "solids.flag.mesh.cells"
 
 def variant(name: str, tip: float) -> str:
     text = builtin_text("turek_hron_fsi1")
+    if HELD not in text:
+        raise SystemExit(f"turek_hron_lift: the scene's flag is no longer held by {HELD!r}: update the bench")
     if name == "straight":
         return text.replace(HELD, 'held = {method = "constraint", tolerance = 1.0e-3}')
     if name == "turned":

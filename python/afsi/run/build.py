@@ -677,11 +677,6 @@ def _excess_mass(ctx: Context, coupled, s, fluid) -> None:
         body = s.by_name[name].body if isinstance(s, Bodies) else s
         w = lumped_measure(body.mesh, None, sd.get("intorder"))[1]
         masses[rows], fluid_masses[rows] = (float(rho) - fluid.rho) * w, fluid.rho * w
-        if method == "penalty" and rho < fluid.rho:
-            raise SceneError(
-                f"{key}.density: {rho:g} is below the fluid's {fluid.rho:g}; the penalty inertia (coupling.inertia) carries "
-                'the excess mass of bodies denser than the fluid only: use coupling.inertia = "implicit"'
-            )
         lines.append(f"{name} {rho:g} (excess {float(rho) - fluid.rho:+g})")
     gravity = None
     if "gravity" in ctx.effects:
