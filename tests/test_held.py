@@ -172,12 +172,38 @@ def test_the_markers_are_the_surface_nodes_thinned_to_the_spacing_and_the_rest_a
     assert rows.rows.size + rows.pinned.size == X.shape[0]
 
 
+def test_volume_markers_are_the_surface_ones_then_the_inside_thinned_to_the_spacing():
+    held = {"method": "constraint", "markers": "volume"}
+    sim = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.mesh.refinements": 4, "solid.held": held})
+    rows = sim.fsi.held
+    X = sim.solid.X
+    h = min(sim.fluid.spaces.velocity_grid.spacing)
+    r = np.linalg.norm(X[rows.rows] - [0.2, 0.2], axis=1)
+    ring = np.abs(r - 0.05) < 1e-12
+    on_surface = {"fluid.cells": [110, 20], "solid.mesh.refinements": 4, "solid.held": {"method": "constraint"}}
+    surface = afsi.Simulation.from_scene("cylinder_2d1", on_surface)
+    assert np.array_equal(rows.rows[: ring.sum()], surface.fsi.held.rows)  # the surface's markers first, the same ones
+    assert ring[: ring.sum()].all() and (r[ring.sum() :] < 0.05 - 0.9 * h + 1e-12).all()
+    gaps = np.linalg.norm(X[rows.rows][:, None] - X[rows.rows][None], axis=2) + np.eye(rows.rows.size)
+    assert gaps.min() >= 0.9 * h
+    # every node of the disc has a marker within 1.3 spacings: the inside is covered
+    assert np.linalg.norm(X[:, None] - X[rows.rows][None], axis=2).min(axis=1).max() < 1.3 * h
+    assert rows.rows.size + rows.pinned.size == X.shape[0] and np.intersect1d(rows.rows, rows.pinned).size == 0
+    with pytest.raises(SceneError, match=r"solid\.held\.markers must be one of 'surface', 'volume'"):
+        afsi.Simulation.from_scene("cylinder_2d1", {"solid.held.markers": "ring"})
+
+
 def test_a_retracted_surface_moves_the_markers_inward_by_that_fraction_of_the_spacing():
-    sim = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.held.retract": 0.4})
+    held = {"method": "constraint", "retract": 0.4, "markers": "volume"}
+    sim = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.held": held})
     rows = sim.fsi.held
     h = min(sim.fluid.spaces.velocity_grid.spacing)
     r = np.linalg.norm(sim.fsi.X[rows.rows] - [0.2, 0.2], axis=1)
-    assert r == pytest.approx(0.05 - 0.4 * h, rel=1e-12)
+    outer = r > 0.05 - 0.9 * h  # the surface's markers (the inside's lie a marker spacing further in)
+    assert r[outer] == pytest.approx(0.05 - 0.4 * h, rel=1e-12)
+    unmoved = afsi.Simulation.from_scene("cylinder_2d1", {"fluid.cells": [110, 20], "solid.held": {**held, "retract": 0.0}})
+    inner = rows.rows[~outer]
+    assert inner.size > 0 and np.array_equal(sim.fsi.X[inner], unmoved.fsi.X[inner])  # the inside's markers stay where they were
     with pytest.raises(SceneError, match=r"retract must be a number >= 0"):
         afsi.Simulation.from_scene("cylinder_2d1", {"solid.held.retract": -1})
 
@@ -290,3 +316,28 @@ probe_every = 1
     assert sim.fsi.held.rows.size > 0 and _deviations(sim).max() <= 1e-3 * h * (1 + 1e-9)
     f = summary["forces"]["solid"]
     assert f["fx"]["last"] > 0 and abs(f["fy"]["last"]) < 0.1 * f["fx"]["last"]
+
+
+def test_volume_markers_hold_the_fluid_inside_and_bring_the_drag_at_re_50_to_the_body_fitted_one():
+    # cylinder_2d2's channel at Re 50 (mean inflow 0.5), steady; 220 x 41 cells, to t = 2
+    from afsi.references import cylinder
+
+    reference = cylinder.steady(50.0, near=0.004, far=0.03)["drag_coefficient"]  # 3.692 (3.694 on finer meshes)
+    flow = {
+        "fluid.boundary.x-": {"velocity": ["4 * 0.75 * y * (0.41 - y) / 0.41**2", "0"]},
+        "solid.forces.coefficients": {"density": 1.0, "speed": 0.5, "length": 0.1},
+        "fluid.scheme": "ipcs",  # no splitting error in the steady state
+        "time.dt": 1e-3,
+        "time.end": 2.0,
+    }
+    drag, inside = {}, {}
+    for markers in ("surface", "volume"):
+        sim = afsi.Simulation.from_scene("cylinder_2d2", {**flow, "solid.held.markers": markers})
+        summary = sim.run()
+        drag[markers] = summary["forces"]["solid"]["drag_coefficient"]["last"]
+        x = sim.fluid.spaces.velocity_points
+        core = np.hypot(x[0] - 0.2, x[1] - 0.2) < 0.03
+        inside[markers] = float(np.hypot(*sim.fluid.u[:, core]).max()) / 0.5
+    assert inside["surface"] > 0.25 and inside["volume"] < 0.1  # the fluid inside a ring of markers circulates
+    assert drag["surface"] > 1.025 * reference
+    assert drag["volume"] == pytest.approx(reference, rel=0.01)

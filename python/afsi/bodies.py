@@ -36,10 +36,28 @@ import skfem
 
 from afsi.solid import positions_at
 
-__all__ = ["Bodies", "Constraint", "HeldRows", "Hold", "Member", "Penalty", "RigidBody", "hydrodynamic_force", "lumped_measure", "part_shares"]
+__all__ = [
+    "MARKERS",
+    "Bodies",
+    "Constraint",
+    "HeldRows",
+    "Hold",
+    "Member",
+    "Penalty",
+    "RigidBody",
+    "hydrodynamic_force",
+    "lumped_measure",
+    "part_shares",
+]
 
 FloatArray = npt.NDArray[np.float64]
 Motion = Callable[[FloatArray, float], FloatArray]
+
+MARKERS = ("surface", "volume")
+"""Where an exact hold's markers are (:class:`Constraint`): on the held part's surface alone, or
+over all of it (the surface's first): a ring of markers leaves the fluid inside free to move, and
+that inside flow makes a held cylinder's drag high by a part that grows with the Reynolds number
+(docs/numerics.md, bodies in flow)."""
 
 
 @skfem.BilinearForm
@@ -203,7 +221,9 @@ class Constraint(Hold):
     distance from the target a step may leave, in lattice spacings). No stiffness, no step limit
     of its own. :meth:`force` is the next step's first guess of the multiplier (the last step's,
     extrapolated in time where that guesses better: :meth:`afsi.integrators.ImplicitNodes._guess`),
-    zero off the held nodes; its tangent is zero (the multiplier is not a function of the positions)."""
+    zero off the held nodes; its tangent is zero (the multiplier is not a function of the positions).
+    ``retract``: lattice spacings its surface nodes move inward (a rigid body's); ``markers``: where
+    the multiplier acts (:data:`MARKERS`: the surface, the default, or the whole held part)."""
 
     def __init__(
         self,
@@ -213,14 +233,17 @@ class Constraint(Hold):
         intorder: int | None = None,
         tolerance: float = 1e-3,
         retract: float = 0.0,
+        markers: str = "surface",
     ) -> None:
         tolerance, retract = float(tolerance), float(retract)
+        if markers not in MARKERS:
+            raise ValueError(f"constraint: markers must be one of {', '.join(MARKERS)}, got {markers!r}")
         if not (np.isfinite(tolerance) and tolerance > 0):
             raise ValueError(f"constraint: tolerance must be a positive number (lattice spacings), got {tolerance!r}")
         if not (np.isfinite(retract) and retract >= 0):
             raise ValueError(f"constraint: retract must be a number >= 0 (lattice spacings), got {retract!r}")
         super().__init__(mesh, motion, elements, intorder)
-        self.tolerance, self.retract = tolerance, retract
+        self.tolerance, self.retract, self.markers = tolerance, retract, markers
         self.retracted_by = 0.0  # how far its surface was moved inward (once: :meth:`retracted`)
         n = self.X.shape[0]
         self.multiplier: FloatArray = np.zeros((n, self.dim))  # the next step's first guess of the force on the nodes
@@ -228,6 +251,16 @@ class Constraint(Hold):
 
     def force(self, chi: FloatArray, t: float) -> FloatArray:
         return self.multiplier.copy()
+
+    def candidates(self) -> tuple[npt.NDArray[np.int64], FloatArray]:
+        """The nodes the markers are chosen from, surface nodes first (along the boundary's
+        loops), and their outward normals ``(k, d)`` (zero inside): the :meth:`surface` alone,
+        or with ``markers = "volume"`` the part's other nodes after it."""
+        nodes, normals = self.surface()
+        if self.markers == "surface":
+            return nodes, normals
+        inside = np.setdiff1d(self.nodes, nodes)
+        return np.concatenate([nodes, inside]), np.concatenate([normals, np.zeros((inside.size, self.dim))])
 
     def retracted(self, nodes: npt.NDArray[np.int64], shift: FloatArray) -> None:
         """Moves the reference (and so the target) of ``nodes`` by ``-shift`` ``(k, d)``."""
@@ -420,7 +453,8 @@ def hydrodynamic_force(F: FloatArray, positions: FloatArray, about: FloatArray |
 class HeldRows:
     """The nodes of :class:`Bodies` held or driven by a :class:`Constraint`, in the concatenated
     node arrays. Of each held part, the *markers* (``rows``) carry the multiplier: its boundary
-    nodes, thinned to at least ``spacing`` apart, from each other and from the markers of the
+    nodes (with ``markers = "volume"`` its other nodes after them: :meth:`Constraint.candidates`),
+    thinned to at least ``spacing`` apart, from each other and from the markers of the
     bodies before it (a velocity constraint between points closer than the lattice resolves is
     ill-posed: the forces that meet it differ by combinations the lattice barely feels, and the
     force on the body with them); the other nodes of the part (``pinned``) are set on their
@@ -438,7 +472,7 @@ class HeldRows:
             h = m.hold
             if not isinstance(h, Constraint):
                 continue
-            surface, normals = h.surface()
+            surface, normals = h.candidates()
             if h.retract and not h.retracted_by:  # a rigid body's boundary nodes moved inward (its reference with them), once
                 shift = h.retract * lattice * normals
                 h.retracted(surface, shift)

@@ -83,7 +83,7 @@ BODY: dict[str, Any] = {
     "initial": FREE,
     "clamped": None,
     "intorder": None,
-    "held": FREE,  # {method = "constraint" | "penalty", tolerance, retract or kappa, subdomains = [...]}
+    "held": FREE,  # {method = "constraint" | "penalty", tolerance, retract, markers or kappa, subdomains = [...]}
     "driven": FREE,  # the same and position = [expressions in x, y, z, t]
     "forces": FREE,  # {about = [...], coefficients = {density, speed, length}, published = {...}}
     "density": None,  # the body's density (its excess over the fluid's is its inertia; effect "inertia")
@@ -461,14 +461,16 @@ KEY_DOCS: dict[str, tuple[str, str, str]] = {
         "mass / length^d",
     ),
     "solid.held": (
-        'held in place: {method = "constraint" (exact: the force on the surface nodes solved each step; tolerance = lattice spacings a step '
-        'may leave a node off, 1e-3; retract = lattice spacings a rigid body\'s surface moves inward, 0) or "penalty" (a spring: kappa = '
-        "stiffness per area; the default where kappa is given), subdomains = [...]}",
+        'held in place: {method = "constraint" (exact: the force on its markers solved each step; tolerance = lattice spacings a step '
+        "may leave a node off, 1e-3; retract = lattice spacings a rigid body's surface moves inward, 0; markers = "
+        '"surface" (the default: the surface nodes) or "volume" (all of the held part\'s nodes: the fluid inside is held too)) '
+        'or "penalty" (a spring: kappa = stiffness per area; the default where kappa is given), subdomains = [...]}',
         NONE,
         "",
     ),
     "solid.driven": (
-        "driven along a path, held as solid.held is: {method, tolerance, retract or kappa, position = [expressions in x, y, z, t], subdomains}",
+        "driven along a path, held as solid.held is: {method, tolerance, retract, markers or kappa, "
+        "position = [expressions in x, y, z, t], subdomains}",
         NONE,
         "length",
     ),

@@ -2,6 +2,8 @@
 
 - :mod:`afsi.references.ghia1982`: the lid-driven cavity centreline velocities of Ghia, Ghia &
   Shin (1982), as arrays in the module.
+- :mod:`afsi.references.cylinder`: computed, not published: the steady flow past Schafer and
+  Turek's cylinder, body fitted (its drag and lift at any Reynolds number of the steady branch).
 - ``data/valve2d/*.csv`` (:data:`DATA`): the top-leaflet tip displacement of the 2D idealized
   valve, columns ``time_s,displacement_cm``, digitized from Kamensky et al. 2015 (CMAME 284,
   body-fitted ALE) and Black & Park 2025 (CMAME 435, meshes M2 and M3), as distributed with the

@@ -468,7 +468,7 @@ def _hold(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
     """The body's hold (``held`` or ``driven``, if listed): an :class:`afsi.bodies.Constraint`
     (``method = "constraint"``, the default) or an :class:`afsi.bodies.Penalty` (``method =
     "penalty"``, the default where a ``kappa`` is given); or None."""
-    from afsi.bodies import Constraint, Penalty
+    from afsi.bodies import MARKERS, Constraint, Penalty
 
     given = [k for k in ("held", "driven") if k in sd and k in ctx.effects]
     if not given:
@@ -480,11 +480,11 @@ def _hold(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
     method = spec.get("method", "penalty" if "kappa" in spec else "constraint")
     if method not in HOLD_METHODS:
         raise SceneError(f"{pkey}.method: unknown method {method!r}; valid: {', '.join(HOLD_METHODS)}")
-    own = {"constraint": {"tolerance", "retract"}, "penalty": {"kappa"}}[method]
+    own = {"constraint": {"tolerance", "retract", "markers"}, "penalty": {"kappa"}}[method]
     allowed = {"method", "subdomains"} | own | ({"position"} if which == "driven" else set())
     extra = set(spec) - allowed
     if extra:
-        other = [k for k in extra if k in {"kappa", "tolerance", "retract"}]
+        other = [k for k in extra if k in {"kappa", "tolerance", "retract", "markers"}]
         hint = f"; {', '.join(other)} is the other method's" if other else ""
         raise SceneError(f"{pkey}: unknown key(s) {', '.join(sorted(extra))} for method {method!r} ({', '.join(sorted(allowed))}){hint}")
     motion = None
@@ -523,9 +523,13 @@ def _hold(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
         raise SceneError(f"{pkey}.retract must be a number >= 0 (lattice spacings the surface nodes move inward), got {retract!r}")
     if retract and "material" in sd:
         raise SceneError(f"{pkey}.retract: only a body without a material (rigid) can have its surface retracted")
-    hold = Constraint(body.mesh, motion, elements, sd.get("intorder"), tolerance=tol, retract=retract)
+    markers = spec.get("markers", "surface")
+    if markers not in MARKERS:
+        raise SceneError(f"{pkey}.markers must be one of {', '.join(repr(m) for m in MARKERS)} (where the hold's force acts), got {markers!r}")
+    hold = Constraint(body.mesh, motion, elements, sd.get("intorder"), tolerance=tol, retract=retract, markers=markers)
+    nodes = "surface nodes'" if markers == "surface" else "nodes' (surface and inside)"
     ctx.built[f"{label} {which}"] = (
-        f"{what} over {where} exactly (its surface nodes' force solved each step so that the fluid carries them to their targets, "
+        f"{what} over {where} exactly (its {nodes} force solved each step so that the fluid carries them to their targets, "
         f"to {tol:g} lattice spacings" + (f"; the surface retracted {retract:g} lattice spacings inward)" if retract else ")")
     )
     return hold
