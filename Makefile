@@ -112,7 +112,7 @@ bench-python: develop
 
 # Accuracy against cost: the built-in studies (afsi.accuracy.STUDIES) into docs/accuracy/NAME/
 # (accuracy.csv, accuracy.json, accuracy.png), then docs/accuracy.md from their JSON. About four
-# hours on a 2-core machine (the recorded runs add up to 236 minutes); one study: `afsi accuracy --study NAME --out DIR`.
+# hours on a 2-core machine (the recorded runs add up to 233 minutes); one study: `afsi accuracy --study NAME --out DIR`.
 ACCURACY_STUDIES := taylor_green land_ventricle land_ventricle_active ellipse_relaxation valve_tip valve_integrators cylinder_2d1 cylinder_2d1_hold cylinder_2d2 turek_hron_fsi1 turek_hron_fsi2
 
 accuracy: develop

@@ -217,6 +217,9 @@ def test_the_forces_on_a_body_s_parts_add_up_to_its_force_and_mirror_each_other(
         "solid.forces.about": [0.2, 0.205],
         "solid.forces.parts": ["upper", "lower"],
         "time.end": 0.4,
+        # the surface's markers mirror each other; the inside's (markers = "volume", the scene's),
+        # thinned greedily in node order, do not, and the halves' drag then differs by 1.5e-6
+        "solid.held.markers": "surface",
     }
     sim = afsi.Simulation.from_scene("cylinder_2d1", over)
     assert "solid_upper_fx" in sim.probe_columns and "solid_lower_lift_coefficient" in sim.probe_columns

@@ -739,23 +739,31 @@ STUDIES: dict[str, dict[str, Any]] = {
     },
     "cylinder_2d1_hold": {
         "scene": "cylinder_2d1",
-        "about": "The cylinder of Schafer and Turek's 2D-1 held exactly (the scene's constraint), its surface retracted 0, "
-        "0.25 and 0.5 lattice spacings inward, on 220 x 41 and 440 x 82 cells: the drag coefficient at t = 12 against the "
-        "published interval",
+        "about": "The cylinder of Schafer and Turek's 2D-1 held exactly (the scene's constraint, its markers over the whole "
+        "disc), its surface retracted 0, 0.25 and 0.5 lattice spacings inward, and with the markers on its surface alone at "
+        "0.5, on 220 x 41 and 440 x 82 cells: the drag coefficient at t = 12 against the published interval",
         "note": "Unretracted, the exactly held cylinder's drag is high by an error that halves with the spacing (first order: "
-        "the diffuse interface makes the body act larger than its surface). The two lattices' difference gives that "
-        "term, and a retraction of r spacings cancels a part of it proportional to r; from the unretracted and 0.25 runs "
-        "alone the term vanishes at r = 0.44, and at 0.5 the two lattices differ by 0.6% (second order). The scene "
-        "retracts 0.5. The published interval entered none of this. On 880 x 164 cells with 0.5 the drag is 5.588, inside "
-        "the published interval (0.15% above its midpoint; `afsi run cylinder_2d1 --set fluid.cells=[880,164] --set "
-        "solid.mesh.refinements=5 --set time.dt=0.002`, 6000 steps in 1114 s beside other runs). The markers' largest "
-        "distance from their places over the scene's runs with 0.5 (the `solid_deviation` column of each run's probes) is "
-        "9.9e-8, 1.5e-7 and 1.3e-7 on the three lattices (below 2e-6 of the diameter), not growing.",
+        "the diffuse interface makes the body act larger than its surface): 4.9% and 2.5% on the two lattices. A "
+        "retraction of r spacings cancels a part of it proportional to r; from the unretracted and 0.25 runs alone the "
+        "term vanishes at r = 0.44 (220 x 41) and 0.42 (440 x 82), and at 0.5 the drag is 0.15% and 0.11% from the "
+        "published midpoint (5.588 and 5.574; the body-fitted steady drag of afsi.references.cylinder is 5.579). The "
+        "scene retracts 0.5. The published interval entered none of this. With the markers on the surface alone "
+        "(the last two rows) the fluid inside the ring moves, and at Re 20 the drag comes out near the published one "
+        "all the same (5.546 and 5.579); at Re 50 and 100 it does not "
+        "(docs/numerics.md, bodies in flow), which is why the scene holds the whole disc.",
         "sweeps": [
             {
                 "fluid.cells": [[220, 41], [440, 82]],
                 "solid.mesh.refinements": [4, 5],
                 "solid.held.retract": [0.0, 0.25, 0.5],
+                "solid.held.markers": ["volume"],
+                "together": ["fluid.cells", "solid.mesh.refinements"],
+            },
+            {
+                "fluid.cells": [[220, 41], [440, 82]],
+                "solid.mesh.refinements": [4, 5],
+                "solid.held.retract": [0.5],
+                "solid.held.markers": ["surface"],
                 "together": ["fluid.cells", "solid.mesh.refinements"],
             },
         ],
