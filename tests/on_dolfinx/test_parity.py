@@ -93,9 +93,12 @@ def test_backends_agree_on_the_exact_hold_of_a_cylinder(monkeypatch):
 def test_backends_agree_on_the_exact_hold_to_its_tolerance_with_the_guess_extrapolated():
     # each step's choice of first guess (extrapolated or not) compares two norms that round-off
     # can tip differently on the two back ends; the forces then differ by no more than the
-    # solve's tolerance (the markers' force to 1e-4): measured drag 3.6e-5, lift 8e-5, flow 1.2e-5
+    # solve's tolerance (the markers' force to 1e-4 of its norm, which the drag dominates):
+    # measured (markers over the disc, the scene's) drag 1.0e-4, lift 6.9e-4 of its 0.909 (1.2e-4
+    # of the drag), flow 7.3e-6; with the surface's markers alone 3.6e-5, 8e-5, 1.2e-5
     (fs, Xs, us), (fd, Xd, ud) = _held_cylinder_on_both_backends()
-    assert fd["drag_coefficient"]["last"] == pytest.approx(fs["drag_coefficient"]["last"], rel=2e-4)
-    assert fd["lift_coefficient"]["last"] == pytest.approx(fs["lift_coefficient"]["last"], rel=5e-4)
+    drag = fs["drag_coefficient"]["last"]
+    assert fd["drag_coefficient"]["last"] == pytest.approx(drag, rel=2e-4)
+    assert abs(fd["lift_coefficient"]["last"] - fs["lift_coefficient"]["last"]) <= 2e-4 * drag
     assert np.abs(Xd - Xs).max() <= 1e-3 * 2.2 / 110  # the tolerance: 1e-3 lattice spacings
     assert np.abs(ud - us).max() <= 1e-4 * np.abs(us).max()

@@ -527,9 +527,9 @@ def _hold(ctx: Context, body, sd: Mapping[str, Any], key: str, label: str):
     if markers not in MARKERS:
         raise SceneError(f"{pkey}.markers must be one of {', '.join(repr(m) for m in MARKERS)} (where the hold's force acts), got {markers!r}")
     hold = Constraint(body.mesh, motion, elements, sd.get("intorder"), tolerance=tol, retract=retract, markers=markers)
-    nodes = "surface nodes'" if markers == "surface" else "nodes' (surface and inside)"
+    nodes = "surface nodes" if markers == "surface" else "nodes, surface and inside,"
     ctx.built[f"{label} {which}"] = (
-        f"{what} over {where} exactly (its {nodes} force solved each step so that the fluid carries them to their targets, "
+        f"{what} over {where} exactly (the force on its {nodes} solved each step so that the fluid carries them to their targets, "
         f"to {tol:g} lattice spacings" + (f"; the surface retracted {retract:g} lattice spacings inward)" if retract else ")")
     )
     return hold
