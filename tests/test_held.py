@@ -338,6 +338,6 @@ def test_volume_markers_hold_the_fluid_inside_and_bring_the_drag_at_re_50_to_the
         x = sim.fluid.spaces.velocity_points
         core = np.hypot(x[0] - 0.2, x[1] - 0.2) < 0.03
         inside[markers] = float(np.hypot(*sim.fluid.u[:, core]).max()) / 0.5
-    assert inside["surface"] > 0.25 and inside["volume"] < 0.15  # the fluid inside a ring of markers moves (0.39 and 0.10 at t = 3)
-    assert drag["surface"] > 1.025 * reference
-    assert drag["volume"] == pytest.approx(reference, rel=0.01)
+    assert inside["surface"] > 0.25 and inside["volume"] < 0.15  # the fluid inside a ring of markers moves (measured 0.39 and 0.097)
+    assert drag["surface"] > 1.025 * reference  # measured 3.813 against 3.692: +3.3%
+    assert drag["volume"] == pytest.approx(reference, rel=0.01)  # 3.677: -0.40%

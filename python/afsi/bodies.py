@@ -472,30 +472,30 @@ class HeldRows:
             h = m.hold
             if not isinstance(h, Constraint):
                 continue
-            surface, normals = h.candidates()
+            candidates, normals = h.candidates()
             if h.retract and not h.retracted_by:  # a rigid body's boundary nodes moved inward (its reference with them), once
                 shift = h.retract * lattice * normals
-                h.retracted(surface, shift)
-                m.body.X[surface] -= shift
-                bodies.X[int(a) + surface] -= shift
+                h.retracted(candidates, shift)
+                m.body.X[candidates] -= shift
+                bodies.X[int(a) + candidates] -= shift
             chosen: list[int] = []
             if spacing > 0:  # greedy: each node unless a chosen one (of this body or one before) is nearer
-                tree = cKDTree(h.X[surface])
-                taken = np.zeros(surface.size, bool)
-                near = tree.query_ball_point(h.X[surface], spacing)
+                tree = cKDTree(h.X[candidates])
+                taken = np.zeros(candidates.size, bool)
+                near = tree.query_ball_point(h.X[candidates], spacing)
                 if earlier:
                     others = cKDTree(np.concatenate(earlier))
-                    taken_before = np.array([bool(others.query_ball_point(x, spacing)) for x in h.X[surface]])
+                    taken_before = np.array([bool(others.query_ball_point(x, spacing)) for x in h.X[candidates]])
                 else:
-                    taken_before = np.zeros(surface.size, bool)
-                for i in range(surface.size):
+                    taken_before = np.zeros(candidates.size, bool)
+                for i in range(candidates.size):
                     if not taken_before[i] and not any(taken[j] for j in near[i]):
                         taken[i] = True
                         chosen.append(i)
-                markers = surface[np.asarray(chosen, int)]
+                markers = candidates[np.asarray(chosen, int)]
                 earlier.append(h.X[markers])
             else:
-                markers = surface
+                markers = candidates
             pinned = np.setdiff1d(h.nodes, markers)
             self._parts.append((h, markers, pinned, int(a)))
         self.rows = np.concatenate([a + k for _, k, _, a in self._parts]) if self._parts else np.zeros(0, int)

@@ -137,8 +137,7 @@ def steady(reynolds: float, near: float = 0.002, far: float = 0.02, tol: float =
     A = _viscous.assemble(ub, nu=VISCOSITY)
     B = _divergence.assemble(ub, pb)
     walls = np.unique(np.concatenate([ub.get_dofs(b).all() for b in ("cylinder", "inflow", "walls")]))
-    inflow = ub.get_dofs("inflow")
-    rows = np.concatenate([inflow.nodal["u^1"], inflow.facet.get("u^1", np.zeros(0, np.int64))]).astype(np.int64)
+    rows = ub.get_dofs("inflow").all("u^1")
     y = ub.doflocs[1, rows]
     mean = reynolds * VISCOSITY / DIAMETER
     peak = 1.5 * mean
@@ -149,8 +148,8 @@ def steady(reynolds: float, near: float = 0.002, far: float = 0.02, tol: float =
         boundary = np.zeros(ub.N)
         boundary[rows] = 4.0 * top * y * (HEIGHT - y) / HEIGHT**2
         u[walls] = boundary[walls]
-        k = 0
-        while k < max_newton:
+        converged, k = False, 0
+        while not converged and k < max_newton:
             k += 1
             W = ub.interpolate(u)
             K = sp.bmat([[A + _linearized.assemble(ub, w=W), B.T], [B, None]], "csr")
@@ -158,17 +157,13 @@ def steady(reynolds: float, near: float = 0.002, far: float = 0.02, tol: float =
             x = skfem.solve(*skfem.condense(K, rhs, x=np.concatenate([boundary, np.zeros(pb.N)]), D=walls))
             change = np.linalg.norm(x[: ub.N] - u)
             u, p = x[: ub.N], x[ub.N :]
-            if change <= tol * np.linalg.norm(u):
-                break
-        if change > tol * np.linalg.norm(u):
+            converged = change <= tol * np.linalg.norm(u)
+        if not converged:
             raise RuntimeError(f"steady: Newton did not converge at inflow peak {top:g} in {max_newton} iterations (Re {reynolds:g})")
         iterations.append(k)
     residual = A @ u + _convection.assemble(ub, w=ub.interpolate(u)) + B.T @ p
     cylinder = ub.get_dofs("cylinder")
-    force = [
-        -float(residual[np.concatenate([cylinder.nodal[c], cylinder.facet.get(c, np.zeros(0, np.int64))]).astype(np.int64)].sum())
-        for c in ("u^1", "u^2")
-    ]
+    force = [-float(residual[cylinder.all(c)].sum()) for c in ("u^1", "u^2")]
     scale = 2.0 / (mean**2 * DIAMETER)
     return {
         "reynolds": float(reynolds),
