@@ -97,8 +97,10 @@ def test_every_integrator_holds_the_disc_to_the_tolerance(tmp_path, integrator):
 def test_a_ramped_stream_s_forces_are_guessed_ahead_for_fewer_fluid_responses_and_the_same_hold(tmp_path, monkeypatch):
     # the inflow speeds up linearly: each step's first guess, the forces extrapolated in time,
     # leaves less to correct than the last step's forces (measured 202 fluid responses in 100
-    # steps against 431), and the hold and the force are the same to the tolerance (1.6e-4)
+    # steps against 431), and the hold and the force are the same to the tolerance (1.6e-4);
+    # preconditioned by the local mobility (with the exact one every step takes one response)
     text = UNIFORM.replace("end = 4.0", "end = 1.0").replace('velocity = ["1", "0"]', 'velocity = ["t", "0"]')
+    monkeypatch.setattr(ImplicitNodes, "exact_unknowns", 0)
     runs = {}
     for ahead in (True, False):
         monkeypatch.setattr(ImplicitNodes, "extrapolate", ahead)
@@ -227,11 +229,62 @@ def _toml(d: dict) -> str:
     return "{" + ", ".join(f"{k} = {v!r}".replace("'", '"') for k, v in d.items()) + "}"
 
 
-def test_a_resumed_run_with_a_held_body_equals_the_uninterrupted_one(tmp_path):
+@pytest.mark.parametrize("half", ["0.05", "0.1", "0.15"])
+def test_a_resumed_run_with_a_held_body_equals_the_uninterrupted_one(tmp_path, half):
+    # the markers' exact mobility is formed at the start of step 11 (measured: the first ten
+    # spent 67 fluid responses, its columns are 64): resumed before, at and after it
     text = UNIFORM.replace("end = 4.0", "end = 0.2")
-    whole, resumed = whole_and_resumed(tmp_path, text, "0.2", "0.1")
+    whole, resumed = whole_and_resumed(tmp_path, text, "0.2", half)
+    assert whole.fsi.implicit.uses_exact() and resumed.fsi.implicit.uses_exact()
     assert np.array_equal(resumed.fluid.u, whole.fluid.u)
     assert np.array_equal(resumed.fsi.X, whole.fsi.X)
+
+
+def test_a_held_body_s_exact_mobility_is_formed_once_and_a_step_then_takes_one_response_or_none(tmp_path, monkeypatch):
+    # the held markers' mobility is the same at every step: once the steps have spent as many
+    # fluid responses as it has columns, it is formed and preconditions the solve (measured on
+    # this disc: at step 11, 6.7 responses a step before it and 0.59 after)
+    text = UNIFORM.replace("end = 4.0", "end = 2.0")
+    runs = {}
+    for exact in (True, False):
+        if not exact:
+            monkeypatch.setattr(ImplicitNodes, "exact_unknowns", 0)
+        sim = afsi.Simulation.from_scene(_scene(tmp_path, text))
+        imp = sim.fsi.implicit
+        record: list = []
+        summary = sim.run(progress=lambda s, imp=imp, record=record: record.append((imp.iterations, imp.formed)))
+        assert _deviations(sim).max() <= 1e-3 * min(sim.fluid.spaces.velocity_grid.spacing) * (1 + 1e-9)
+        fx = np.array([row[sim.forces.columns.index("solid_fx")] for row in sim.forces.rows])
+        runs[exact] = (sim, np.diff([0] + [r[0] for r in record]), np.array([r[1] for r in record]), fx, summary)
+    sim, responses, formed, fx, summary = runs[True]
+    imp = sim.fsi.implicit
+    columns = imp.rows.size * sim.fluid.spaces.dim
+    assert formed[-1] == columns and imp.uses_exact()  # formed once
+    first = int(np.argmax(formed > 0))  # the step that formed it
+    assert responses[:first].sum() >= columns > responses[: first - 1].sum()  # when it had paid for itself
+    assert responses[first:].max() <= 1 and responses[first:].mean() < 0.8
+    expected = {"steps": 200, "fluid_responses": int(responses.sum()), "largest": int(responses.max()), "forming_exact_mobility": columns}
+    assert summary["implicit_forces"] == expected
+    # the local mobility alone makes more responses a step over the same steps, and the forces
+    # agree with it to the solve's tolerance
+    _, local, never, local_fx, _ = runs[False]
+    assert never[-1] == 0 and local[first:].mean() > 1.5 * responses[first:].mean()
+    assert np.abs(fx - local_fx).max() <= 1e-3 * np.abs(local_fx).max()
+    # and it is the mobility: it takes the velocity that forces on the markers make back to them
+    points = sim.fsi.held.target(sim.fluid.t)
+    ib = imp._coupling(sim.fsi)
+    solve = imp._exact_solve(sim.fsi, ib, points, sim.fsi.X[imp.rows], 1.0)
+    z = np.random.default_rng(1).standard_normal(points.shape)
+    du, _ = sim.fluid.response(ib.solid_to_fluid(z, points))
+    # (to single precision: the preconditioner is kept so; measured 8.1e-7)
+    assert np.abs(solve(ib.fluid_to_solid(du, points)) - z).max() <= 1e-5 * np.abs(z).max()
+
+
+def test_a_driven_body_s_mobility_is_not_formed(tmp_path):
+    # its markers' targets move each step, and with them the mobility
+    sim = afsi.Simulation.from_scene(_scene(tmp_path, DRIVEN.replace("end = 1.0", "end = 0.5")))
+    sim.run()
+    assert sim.fsi.implicit.formed == 0 and not sim.fsi.implicit.uses_exact()
 
 
 def test_the_constraint_needs_a_positive_tolerance():

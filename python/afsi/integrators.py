@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.sparse.csgraph import reverse_cuthill_mckee
@@ -402,6 +403,10 @@ class ImplicitNodes:
     The spreading and interpolation of the iterations go through a coupling of these nodes alone
     (:meth:`_coupling`). Held bodies do not move: their preconditioner is made once (at the
     targets); with driven or massive bodies again once they moved ``refresh`` lattice spacings.
+    Held markers alone (no mass rows) have a mobility ``weight S* L S`` that does not change from
+    step to step: once the iterations at the same targets have spent as many fluid responses as
+    forming it exactly costs (one a column: at most :attr:`exact_unknowns` of them), it is formed
+    and preconditions instead (:meth:`_exact_solve`), and a step then takes one response or none.
     On MPI ranks every number here is replicated (the interpolation is reduced over the ranks),
     so each rank makes the same iterations."""
 
@@ -420,6 +425,9 @@ class ImplicitNodes:
     refresh = 0.25
     #: whether a step's first guess may be the forces extrapolated in time (:meth:`_guess`)
     extrapolate = True
+    #: the most unknowns (markers times the dimension) whose exact mobility is formed (its
+    #: matrix and LU: 200 MB at 4096)
+    exact_unknowns = 4096
 
     def __init__(self, held, masses: FloatArray | None = None, gravity: FloatArray | None = None) -> None:
         self.held = held  # :class:`afsi.bodies.HeldRows` or None
@@ -436,6 +444,14 @@ class ImplicitNodes:
         self._lu: tuple[FloatArray, Any] | None = None  # (the points it was made at, the LU)
         self._mobility = 0.0
         self._ib: Any = None  # the coupling of these nodes alone (:meth:`_coupling`)
+        self._exact: tuple[FloatArray, Any] | None = None  # (the targets it was formed at, its LU)
+        #: the targets (and weight and step) the steps' responses were spent at, and how many
+        #: (:meth:`_exact_solve`); part of the state to resume from
+        self.spent: tuple[FloatArray | None, int] = (None, 0)
+        self.formed = 0  # fluid responses spent forming exact mobilities, over the run
+        #: whether the next step forms the markers' exact mobility at once: the state resumed
+        #: from had it (:meth:`uses_exact`)
+        self.resume_exact = False
         #: the change over the last step of the forces these rows ended it with, and how far the
         #: guess they spread in the next one is ahead of them (:meth:`_guess`), ``(rows, d)``
         #: each (None: no step yet); part of the state to resume from
@@ -459,11 +475,10 @@ class ImplicitNodes:
             or float(np.abs(made[:-2] - key[:-2]).max(initial=0.0)) > self.refresh * h
         )
         if stale or self._lu is None or T is not None:
-            R = response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses())
+            R = self._local_mobility(ib, points)
             k = self._k
             scale = weight * dt / rho
             diagonal = np.concatenate([self.regularization * R.diagonal()[:k] * scale, dt / self.masses])
-            self._mobility = float(R.diagonal()[:k].mean()) if k else 0.0  # R_AA, the markers' mean
             if T is None:
                 self._lu = (key, spla.splu((scale * R + sp.diags(diagonal)).tocsc()))
             else:
@@ -481,6 +496,62 @@ class ImplicitNodes:
                 return solve
         lu = self._lu[1]
         return lambda z: lu.solve(z)
+
+    def _local_mobility(self, ib, points: FloatArray) -> sp.csr_matrix:
+        """The lattice's local mobility ``R`` between the nodes at ``points``
+        (:func:`afsi.coupling.response`); keeps the markers' mean ``R_AA``, the measure of the
+        force that :attr:`rtol` is of."""
+        R = response(core.Plan(ib.grid, ib.kernel, np.ascontiguousarray(points)), ib.load or "mass", ib._masses())
+        self._mobility = float(R.diagonal()[: self._k].mean()) if self._k else 0.0
+        return R
+
+    def _exact_solve(self, fsi, ib, points: FloatArray, current: FloatArray, weight: float):
+        """The solve of the markers' exact mobility ``weight S* L S`` at their targets
+        ``points`` (a dense LU), where it is formed: the targets, ``weight`` and ``dt`` the same
+        as at the last step (a held body's; a driven one's targets move each step), at most
+        :attr:`exact_unknowns` columns, and the iterations at these targets have spent as many
+        fluid responses as forming it costs, one a column (the ski rental's rule: whatever the
+        run's length, at most twice what the better of the two choices would have spent). The
+        preconditioned operator is then the identity up to how far the nodes are from their
+        targets: one iteration meets the tolerance. ``current``: where the nodes are (the
+        iterations' coupling is left there). None where not formed. A run resumed from a state
+        that had it (:attr:`resume_exact`) forms it again at its first step, as it was."""
+        f = fsi.fluid
+        n, d = points.size, points.shape[1]
+        key = np.concatenate([points.ravel(), [weight, f.dt]])
+        if self._exact is not None and np.array_equal(self._exact[0], key):
+            lu = self._exact[1]
+            return lambda z: sla.lu_solve(lu, z.ravel().astype(np.float32)).astype(float).reshape(z.shape)
+        made, spent = self.spent
+        resumed, self.resume_exact = self.resume_exact, False
+        if not resumed:
+            if made is None or not np.array_equal(made, key):
+                self._exact, self.spent = None, (key, 0)
+                return None
+            if n > self.exact_unknowns or spent < n:
+                return None
+        self.spent = (key, spent)
+        self._local_mobility(ib, points)
+        M = np.empty((n, n))
+        z = np.zeros(n)
+        for j in range(n):
+            z[j] = 1.0
+            du, _ = f.response(ib.solid_to_fluid(z.reshape(-1, d), points))
+            M[:, j] = weight * ib.fluid_to_solid(du, points).ravel()
+            z[j] = 0.0
+        ib.set_points(current)
+        self.formed += n
+        # in single precision: as a preconditioner it needs no more (its solve's relative error,
+        # about the condition number, 5.0e2 on cylinder_2d2's 913 markers at 440 x 82 cells,
+        # times 6e-8, is what one iteration leaves of the residual), and its solve, which reads
+        # the whole LU, took 0.37 ms there against 1.73 in double (13 MB: it stays in the cache)
+        self._exact = (key, sla.lu_factor(M.astype(np.float32), overwrite_a=True))
+        return self._exact_solve(fsi, ib, points, current, weight)
+
+    def uses_exact(self) -> bool:
+        """Whether the steps are preconditioned by the markers' exact mobility (part of the state
+        to resume from: the resumed run forms it again, so that it makes the same steps)."""
+        return self._exact is not None
 
     def _coupling(self, fsi):
         """A coupling of the fluid with these nodes alone (the step's spreading and interpolation
@@ -532,7 +603,8 @@ class ImplicitNodes:
         stiff = None if T is None else spla.splu((sp.identity(T.shape[0], format="csc") + T).tocsc())
         if stiff is not None:
             r[k:] = stiff.solve(r[k:].ravel()).reshape(-1, d)
-        solve = self._preconditioner(ib, points, weight, dt, f.rho, T)
+        exact = self._exact_solve(fsi, ib, points, positions[P], weight) if T is None and P.size == k else None
+        solve = exact or self._preconditioner(ib, points, weight, dt, f.rho, T)
         placed = self.tol * float(min(ib.grid.spacing)) / dt
         atol = placed
         if k:  # and the markers' force to rtol: its error is about rho / (dt R_AA) times the velocity's
@@ -594,6 +666,8 @@ class ImplicitNodes:
                 r_flat = r_flat - yi * ws[i]
             beta = float(np.linalg.norm(r_flat))
         self.iterations += count
+        if self.spent[0] is not None:
+            self.spent = (self.spent[0], self.spent[1] + count)
         self.steps += 1
         self.largest = max(self.largest, count)
         if count:
@@ -602,7 +676,15 @@ class ImplicitNodes:
                 spread = fsi.spread[0].copy()
                 spread[P] += total
                 fsi.spread = (spread, fsi.spread[1])
-        ahead = self._guess(total, T is None)
+        # a step left within the tolerance without a response: the exact mobility still gives the
+        # markers' forces that would have met their targets exactly, by a solve over the markers
+        # alone; the guess extrapolates those and not the forces spread, whose error the next
+        # steps' forces undo (extrapolated, it made their residuals several times larger:
+        # cylinder_2d2 on 440 x 82 cells took 0.75 fluid responses a step so, 0.49 this way)
+        exact_rest = np.zeros_like(total)
+        if exact is not None and count == 0 and beta > 0:
+            exact_rest = exact(r_flat.reshape(-1, d))
+        ahead = self._guess(total + exact_rest, T is None) + exact_rest
         if k:
             self.held.add_multiplier(total[:k] + ahead[:k])
         if T is None:

@@ -150,6 +150,12 @@ def cost_table(summary: dict[str, Any]) -> str:
     rows = [f"{'phase':16s} {'total [s]':>10s} {'ms/step':>9s} {'share':>7s}"]
     for k, v in summary.get("cost", {}).items():
         rows.append(f"{k:16s} {v['s']:10.2f} {v['ms_per_step']:9.3f} {100 * v['share']:6.1f}%")
+    imp = summary.get("implicit_forces")
+    if imp and imp["steps"]:
+        line = f"implicit forces: {imp['fluid_responses'] / imp['steps']:.3g} fluid responses a step (at most {imp['largest']})"
+        if imp["forming_exact_mobility"]:
+            line += f", and {imp['forming_exact_mobility']} forming the markers' exact mobility"
+        rows.append(line)
     return "\n".join(rows)
 
 

@@ -181,6 +181,11 @@ class Simulation:
                 st["penalty_Y"], st["penalty_V"], st["node_velocity"] = self.fsi.penalty.Y, self.fsi.penalty.V, self.fsi.velocity
             if self.fsi.implicit is not None and self.fsi.implicit.trend is not None:  # its first guess's
                 st["implicit_trend"], st["implicit_ahead"] = self.fsi.implicit.trend.copy(), self.fsi.implicit.ahead.copy()
+            if self.fsi.implicit is not None:  # the responses its solves spent, and whether on the exact mobility
+                at, spent = self.fsi.implicit.spent
+                st["implicit_exact"], st["implicit_spent"] = self.fsi.implicit.uses_exact(), spent
+                if at is not None:
+                    st["implicit_spent_at"] = at.copy()
         elif self.solid is not None:
             st["solid_u"] = self.solid.u
         if self.forces:
@@ -223,6 +228,9 @@ class Simulation:
                 trend, ahead = st.get("implicit_trend"), st.get("implicit_ahead")
                 self.fsi.implicit.trend = None if trend is None else np.array(trend, dtype=float)
                 self.fsi.implicit.ahead = None if ahead is None else np.array(ahead, dtype=float)
+                at = st.get("implicit_spent_at")
+                self.fsi.implicit.spent = (None if at is None else np.array(at, dtype=float), int(st.get("implicit_spent", 0)))
+                self.fsi.implicit.resume_exact = bool(st.get("implicit_exact", False)) and not self.fsi.implicit.uses_exact()
         elif self.solid is not None and "solid_u" in st:
             self.solid.u = np.array(st["solid_u"], dtype=float)
         if self.forces and "forces_rows" in st:  # a checkpoint's record of the forces
@@ -407,6 +415,14 @@ class Simulation:
             out["probes"] = dict(zip(self.probe_columns, self.probe_values()))
         if self.forces:
             out["forces"] = self.forces.summary()
+        imp = None if self.fsi is None else self.fsi.implicit
+        if imp is not None:  # what the exact holds' and the excess inertia's solves took
+            out["implicit_forces"] = {
+                "steps": imp.steps,
+                "fluid_responses": imp.iterations,
+                "largest": imp.largest,
+                "forming_exact_mobility": imp.formed,
+            }
         out["cost"] = self.cost()
         return out
 

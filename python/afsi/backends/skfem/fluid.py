@@ -160,6 +160,7 @@ class _Helmholtz:
             faces = [spaces.face_dofs(f, space) for f in dirichlet_faces]
             self.D, self.A_D = (np.unique(np.concatenate(faces)) if faces else np.zeros(0, np.int64)), None
         self._alpha, self._beta = alpha, beta
+        self._lift: tuple[FloatArray, FloatArray] | None = None  # (g_D, A_D g_D): :meth:`_lifted`
         self._mass_gradient: list[core.KronOperator] | None = None
         if strategy == "fastdiag":
             kinds = [face_kinds(dirichlet_faces, ax) for ax in "xyz"[: spaces.dim]]
@@ -198,11 +199,21 @@ class _Helmholtz:
             op.apply(p, out=x[c])
         return x
 
+    def _lifted(self, gD: FloatArray) -> FloatArray:
+        """``A_D g_D``, the Dirichlet values' part of the load, kept while they stay the same (a
+        steady inflow's: made once, where each step's sparse product cost an eighth of the solve)."""
+        assert self.A_D is not None  # (only with a lift)
+        if self._lift is None or not np.array_equal(self._lift[0], gD):
+            self._lift = (gD.copy(), (self.A_D @ gD.T).T)
+        return self._lift[1]
+
     def solve(self, b: FloatArray, g: FloatArray | None = None) -> FloatArray:
         """``b``: ``(n,)`` or rows ``(m, n)``; ``g``: the Dirichlet values, same shape (or None: 0)."""
         rhs = b
-        if g is not None and self.A_D is not None and bool(np.any(g[..., self.D])):
-            rhs = b - (self.A_D @ g[..., self.D].T).T
+        if g is not None and self.A_D is not None:
+            gD = g[..., self.D]
+            if bool(np.any(gD)):
+                rhs = b - self._lifted(gD)
         if self._fd is not None:
             x = self._fd.solve(rhs)
         else:
