@@ -34,6 +34,25 @@ __all__ = ["ImmersedSolid", "PenaltyInertia", "PointOutsideError"]
 FloatArray = npt.NDArray[np.float64]
 
 
+class NodeRows:
+    """A coupling (``ib``) of some of the solid's ``n`` nodes, ``rows``, that takes and gives arrays
+    over all of them: the other nodes' forces are not spread (they are zero: the caller's) and
+    their velocity is given as zero. ``X`` as the coupling's: None reuses the last points."""
+
+    def __init__(self, ib, rows: npt.NDArray[np.int64], n: int) -> None:
+        self.ib, self.rows, self.n = ib, rows, n
+        self.kernel, self.load, self.grid = ib.kernel, ib.load, ib.grid
+
+    def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
+        return self.ib.solid_to_fluid(F[self.rows], None if X is None else X[self.rows])
+
+    def fluid_to_solid(self, u: FloatArray, X: FloatArray | None = None) -> FloatArray:
+        part = self.ib.fluid_to_solid(u, None if X is None else X[self.rows])
+        U = np.zeros((self.n, part.shape[1]))
+        U[self.rows] = part
+        return U
+
+
 class PenaltyInertia:
     """The excess mass of bodies denser than the fluid on copies of their nodes, tied to the nodes
     by stiff springs (the penalty immersed boundary method for a body with mass: Kim and Peskin
@@ -135,6 +154,14 @@ class ImmersedSolid:
         #: (:meth:`set_excess_mass`)
         self.velocity: FloatArray = np.zeros_like(self.X)
         self.inertia: FloatArray = np.zeros_like(self.X)
+        #: the coupling the explicit integrators spread and interpolate through: of the nodes that
+        #: are not pinned (:class:`NodeRows`; a held part's inside spreads nothing and is set on
+        #: its targets after each step: 7408 of cylinder_2d2's 8321 nodes on 440 x 82 cells), or
+        #: :attr:`ib` where none is
+        self.coupled = self.ib
+        if self.held is not None and self.held.pinned.size:
+            moving = np.setdiff1d(np.arange(self.X.shape[0]), self.held.pinned)
+            self.coupled = NodeRows(fluid.spaces.coupling(kernel, load), moving, self.X.shape[0])
         #: the forces solved with the fluid's response after each step (None: none)
         self.implicit: integrators.ImplicitNodes | None = integrators.ImplicitNodes(self.held) if self.held is not None else None
         #: the excess mass carried on sprung copies of the nodes (None: solved implicitly, or none)

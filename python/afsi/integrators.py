@@ -83,7 +83,7 @@ class ForwardEuler(Integrator):
     description = "forward Euler"
 
     def step(self, fsi, external: FloatArray | None, where: str) -> None:
-        f, ib, tm, clock = fsi.fluid, fsi.ib, fsi.timers, time.perf_counter
+        f, ib, tm, clock = fsi.fluid, fsi.coupled, fsi.timers, time.perf_counter
         t0 = clock()
         F = fsi.force(fsi.X, load=fsi.load_of_time(f.t), where=where)
         t1 = clock()
@@ -93,7 +93,7 @@ class ForwardEuler(Integrator):
         self._fluid_step(fsi, load, external)
         solved = self._implicit_forces(fsi, fsi.X, where=where)
         t3 = clock()
-        fsi.X = fsi.X + f.dt * ib.fluid_to_solid(f.u)  # the sort of X^n is reused
+        fsi.X = fsi.X + f.dt * ib.fluid_to_solid(f.u)  # the sort of X^n is reused (pinned nodes: set after)
         t4 = clock()
         tm["force"] += t1 - t0
         tm["spreading"] += t2 - t1
@@ -106,10 +106,11 @@ class ExplicitMidpoint(Integrator):
     description = "explicit midpoint"
 
     def step(self, fsi, external: FloatArray | None, where: str) -> None:
-        f, ib, tm, clock = fsi.fluid, fsi.ib, fsi.timers, time.perf_counter
+        f, ib, tm, clock = fsi.fluid, fsi.coupled, fsi.timers, time.perf_counter
         dt, u0 = f.dt, f.u
         t0 = clock()
-        Xh = fsi.X + 0.5 * dt * ib.fluid_to_solid(u0, fsi.X)
+        # (every node: the pinned ones' half-step positions are where the solid's force is taken)
+        Xh = fsi.X + 0.5 * dt * fsi.ib.fluid_to_solid(u0, fsi.X)
         t1 = clock()
         F = fsi.force(Xh, load=fsi.load_of_time(f.t + 0.5 * dt), where=where)
         t2 = clock()
