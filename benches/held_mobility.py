@@ -3,15 +3,18 @@
 over the disc) stepped with the hold preconditioned by the lattice's local mobility alone and by
 the markers' exact mobility once it has paid for itself (the default), side by side in one run.
 
-    .venv/bin/python benches/held_mobility.py [--cells 220] [--end 4] [--set KEY=VALUE ...]
+    .venv/bin/python benches/held_mobility.py [--cells 220] [--end 8] [--set KEY=VALUE ...]
 
 Printed per variant: the fluid responses a step over the whole run and over its second half (the
 exact mobility is formed early on, the flow sheds from about t = 2), the most one step took, the
 responses spent forming, the milliseconds a step of the hold and of the fluid over the second
 half, the stepping time and the largest drag and lift coefficients of the second half; and the
-two runs' largest drag difference over the run against the drag (the hold's force is solved to
-1e-4 of its size). The default, 220 x 41 cells to t = 4 (8000 steps): about five minutes on two
-threads. ``--cells 440`` uses 440 x 82 cells, five refinements of the disc and dt 2.5e-4.
+two runs' largest differences of the drag and lift coefficients over the second half (the
+hold's force is solved to 1e-4 of its size; the exact mobility's steps differ from the local
+one's within that). The default, the scene as shipped (220 x 41 cells to t = 8, 16000 steps):
+about six minutes on two threads; the two runs one after the other, so that the machine's speed
+may differ between them (the fluid's milliseconds a step show by how much). ``--cells 440`` uses
+440 x 82 cells, five refinements of the disc and dt 2.5e-4 (about 25 minutes).
 """
 
 from __future__ import annotations
@@ -65,6 +68,7 @@ def run(cells: int, end: float, exact: bool, extra: dict) -> dict:
         "max_drag": float(drag[half:].max()),
         "max_lift": float(lift[half:].max()),
         "drag": drag,
+        "lift": lift,
         "summary": summary,
     }
 
@@ -72,7 +76,7 @@ def run(cells: int, end: float, exact: bool, extra: dict) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--cells", type=int, default=220, help="cells along the channel (41/220 of it across)")
-    ap.add_argument("--end", type=float, default=4.0)
+    ap.add_argument("--end", type=float, default=8.0)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
     extra = parse_overrides(args.set)
@@ -86,8 +90,11 @@ def main() -> None:
             f"{r['max_drag']:.5f},{r['max_lift']:.5f}",
             flush=True,
         )
-    difference = np.abs(runs[True]["drag"] - runs[False]["drag"]).max() / np.abs(runs[False]["drag"]).max()
-    print(f"largest drag difference over the run: {difference:.2e} of the drag")
+    for name in ("drag", "lift"):
+        a, b = runs[False][name], runs[True][name]
+        late = slice(a.size // 2, None)
+        difference = np.abs(b[late] - a[late]).max()
+        print(f"largest {name} coefficient difference over the second half: {difference:.2e} (its largest magnitude: {np.abs(a[late]).max():.4f})")
 
 
 if __name__ == "__main__":

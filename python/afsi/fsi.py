@@ -29,7 +29,7 @@ import numpy.typing as npt
 from afsi import integrators
 from afsi.errors import OutsideBoxError, PointOutsideError
 
-__all__ = ["ImmersedSolid", "PenaltyInertia", "PointOutsideError"]
+__all__ = ["ImmersedSolid", "NodeRows", "PenaltyInertia", "PointOutsideError"]
 
 FloatArray = npt.NDArray[np.float64]
 

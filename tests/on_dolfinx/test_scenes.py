@@ -91,13 +91,18 @@ def test_scene_runs_on_dolfinx_as_on_skfem(scene):
     assert "dolfinx" in " ".join(sim_d.plan()) or sim_d.fluid is None
     tol = TOL.get(scene, 1e-10)
     for key in a:
+        floor = 0.0
         if key == "chi":  # compare the displacements: positions are O(1) whatever happens
             ref, got = a["chi"] - a["X"], b["chi"] - b["X"]
+            # a held body's are its hold's residual, at the positions' round-off once its exact
+            # mobility is formed (cylinder_2d2's here, formed at its third step: 1e-15): they
+            # agree to 1e-13 at least
+            floor = 1e-13
         else:
             ref, got = a[key], b[key]
         scale = np.abs(ref).max()
         assert scale > 0, key
-        assert np.abs(got - ref).max() <= tol * scale, (key, np.abs(got - ref).max() / scale)
+        assert np.abs(got - ref).max() <= max(tol * scale, floor), (key, np.abs(got - ref).max() / scale)
 
 
 def test_materials_by_subdomain_run_on_dolfinx_as_on_skfem():
