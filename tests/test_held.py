@@ -280,6 +280,26 @@ def test_a_held_body_s_exact_mobility_is_formed_once_and_a_step_then_takes_one_r
     assert np.abs(solve(ib.fluid_to_solid(du, points)) - z).max() <= 1e-5 * np.abs(z).max()
 
 
+def test_the_explicit_steps_couple_the_nodes_that_are_not_pinned_alone():
+    # a held part's inside is set on its targets after each step and spreads no force: the
+    # explicit integrators' coupling leaves it out, and gives what the whole coupling gives
+    from afsi.fsi import NodeRows
+
+    sim = afsi.Simulation.from_scene("cylinder_2d2", {"fluid.cells": [55, 10], "solid.mesh.refinements": 2})
+    fsi, pinned = sim.fsi, sim.fsi.held.pinned
+    coupled = fsi.coupled
+    assert isinstance(coupled, NodeRows) and pinned.size > 0
+    assert np.intersect1d(coupled.rows, pinned).size == 0 and coupled.rows.size + pinned.size == fsi.X.shape[0]
+    rng = np.random.default_rng(3)
+    F = rng.standard_normal(fsi.X.shape)
+    F[pinned] = 0.0
+    whole = fsi.ib.solid_to_fluid(F, fsi.X)
+    assert np.abs(coupled.solid_to_fluid(F, fsi.X) - whole).max() <= 1e-13 * np.abs(whole).max()
+    u = rng.standard_normal(sim.fluid.u.shape)
+    U, every = coupled.fluid_to_solid(u, fsi.X), fsi.ib.fluid_to_solid(u, fsi.X)
+    assert np.array_equal(U[coupled.rows], every[coupled.rows]) and not U[pinned].any()
+
+
 def test_a_driven_body_s_mobility_is_not_formed(tmp_path):
     # its markers' targets move each step, and with them the mobility
     sim = afsi.Simulation.from_scene(_scene(tmp_path, DRIVEN.replace("end = 1.0", "end = 0.5")))
