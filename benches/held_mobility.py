@@ -24,7 +24,6 @@ import time
 
 import numpy as np
 
-from afsi.integrators import ImplicitNodes
 from afsi.run.simulation import Simulation
 from afsi.scene import parse_overrides
 
@@ -35,23 +34,20 @@ def run(cells: int, end: float, exact: bool, extra: dict) -> dict:
         overrides.update(
             {"fluid.cells": [cells, round(cells * 41 / 220)], "solid.mesh.refinements": 5 if cells >= 440 else 4, "time.dt": 5e-4 * 220 / cells}
         )
-    limit = ImplicitNodes.exact_unknowns
-    ImplicitNodes.exact_unknowns = limit if exact else 0
-    try:
-        sim = Simulation.from_scene("cylinder_2d2", overrides)
-        imp = sim.fsi.implicit
-        half = sim.total_steps // 2
-        marks: dict = {}
+    sim = Simulation.from_scene("cylinder_2d2", overrides)
+    imp = sim.fsi.implicit
+    if not exact:
+        imp.exact_unknowns = 0  # (never formed)
+    half = sim.total_steps // 2
+    marks: dict = {}
 
-        def progress(s) -> None:
-            if s.step_count == half:
-                marks.update(responses=imp.iterations, timers=dict(s.fsi.timers), wall=time.perf_counter())
+    def progress(s) -> None:
+        if s.step_count == half:
+            marks.update(responses=imp.iterations, timers=dict(s.fsi.timers))
 
-        t0 = time.perf_counter()
-        summary = sim.run(progress=progress)
-        wall = time.perf_counter() - t0
-    finally:
-        ImplicitNodes.exact_unknowns = limit
+    t0 = time.perf_counter()
+    sim.run(progress=progress)
+    wall = time.perf_counter() - t0
     steps = sim.step_count - half
     timers = sim.fsi.timers
     rows = np.array(sim.forces.rows)
@@ -69,7 +65,6 @@ def run(cells: int, end: float, exact: bool, extra: dict) -> dict:
         "max_lift": float(lift[half:].max()),
         "drag": drag,
         "lift": lift,
-        "summary": summary,
     }
 
 

@@ -41,7 +41,6 @@ class NodeRows:
 
     def __init__(self, ib, rows: npt.NDArray[np.int64], n: int) -> None:
         self.ib, self.rows, self.n = ib, rows, n
-        self.kernel, self.load, self.grid = ib.kernel, ib.load, ib.grid
 
     def solid_to_fluid(self, F: FloatArray, X: FloatArray | None = None) -> FloatArray:
         return self.ib.solid_to_fluid(F[self.rows], None if X is None else X[self.rows])

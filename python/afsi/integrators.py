@@ -521,8 +521,7 @@ class ImplicitNodes:
         n, d = points.size, points.shape[1]
         key = np.concatenate([points.ravel(), [weight, f.dt]])
         if self._exact is not None and np.array_equal(self._exact[0], key):
-            lu = self._exact[1]
-            return lambda z: sla.lu_solve(lu, z.ravel().astype(np.float32)).astype(float).reshape(z.shape)
+            return _single_precision_solve(self._exact[1])
         made, spent = self.spent
         resumed, self.resume_exact = self.resume_exact, False
         if not resumed:
@@ -547,7 +546,7 @@ class ImplicitNodes:
         # times 6e-8, is what one iteration leaves of the residual), and its solve, which reads
         # the whole LU, took 0.37 ms there against 1.73 in double (13 MB: it stays in the cache)
         self._exact = (key, sla.lu_factor(M.astype(np.float32), overwrite_a=True))
-        return self._exact_solve(fsi, ib, points, current, weight)
+        return _single_precision_solve(self._exact[1])
 
     def uses_exact(self) -> bool:
         """Whether the steps are preconditioned by the markers' exact mobility (part of the state
@@ -715,6 +714,12 @@ class ImplicitNodes:
                     ahead[rows] = change[rows]
         self.trend, self.ahead = change, ahead
         return ahead
+
+
+def _single_precision_solve(lu):
+    """The solve of a single-precision LU (:func:`scipy.linalg.lu_factor`'s) for double arrays of
+    any shape, flattened (the result in double, in their shape)."""
+    return lambda z: sla.lu_solve(lu, z.ravel().astype(np.float32)).astype(float).reshape(z.shape)
 
 
 def _vector_operator(G: sp.csr_matrix, d: int) -> sp.csr_matrix:
